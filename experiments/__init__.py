@@ -1,0 +1,1 @@
+"""Experiment runners and the ``hwp`` command line (cleanrl-style scripts that import the library)."""
