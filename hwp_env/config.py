@@ -1,0 +1,248 @@
+"""Typed scenario configuration shared by both hwp scenarios.
+
+:class:`ScenarioConfig` is a frozen dataclass with units in its field names. Its defaults
+reproduce the paper's scenario (section 2.2: 3.75 m lanes, four following stages at 90,
+100, 110 and 120 km/h, five in-lane leader offsets per stage, 50 Hz). ``gymnasium.make``
+passes a plain ``config`` dict; :func:`make_config` turns it into a validated
+``ScenarioConfig`` and rejects unknown keys with the closest valid name.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from hwp_env.errors import ConfigError
+
+__all__ = ["ScenarioConfig", "make_config", "KMH"]
+
+#: One km/h in m/s.
+KMH = 1.0 / 3.6
+
+ACTION_MODES = ("control", "reference")
+DIRECTIONS = ("left", "right")
+
+
+def _check_range(name: str, value: Any, low: float, high: float, unit: str = "",
+                 low_open: bool = False) -> None:
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    ok = ok and (value > low if low_open else value >= low) and value <= high
+    if not ok:
+        bracket = "(" if low_open else "["
+        suffix = f" {unit}" if unit else ""
+        raise ConfigError(f"{name} = {value!r} is out of range {bracket}{low:g}, {high:g}]{suffix}")
+
+
+@dataclass(frozen=True)
+class ScenarioConfig:
+    """Configuration of ``hwp/FollowingDriving-v0`` and ``hwp/FreeDriving-v0``.
+
+    Road and traffic:
+        lanes_count: main lanes (2 to 4); the ego drives in the rightmost one.
+        lane_width_m: lane width [m] (3.0 to 4.5; the paper uses 3.75).
+        traffic_density_veh_per_km: adjacent-lane traffic density per lane [veh/km].
+        traffic_speed_range_kmh: desired speeds of adjacent traffic [km/h], drawn
+            uniformly per vehicle; each lane further left adds ``traffic_lane_speed_step_kmh``.
+        traffic_lane_speed_step_kmh: extra desired speed per lane further left [km/h].
+        traffic_window_behind_m / traffic_window_ahead_m: adjacent traffic is simulated in
+            this window around the ego and replenished at its edges [m].
+
+    Vehicles:
+        ego_width_m, leader_width_m, vehicle_length_m: body sizes [m] (the paper's ego is 2.1 m wide).
+        ego_initial_speed_kmh: ego speed at reset [km/h].
+
+    Timing:
+        simulation_frequency_hz: physics rate (the paper: 50 Hz, Ts = 0.02 s).
+        policy_frequency_hz: action rate; must divide the simulation frequency.
+
+    Actions:
+        action_mode: ``"control"`` ([acceleration, steering]) or ``"reference"``
+            ([acceleration, desired lateral offset in the lane]).
+        accel_range_mps2: action 1.0 maps to this acceleration [m/s^2], -1.0 to its negative.
+        steering_range_rad: action 1.0 maps to this front-wheel angle [rad].
+        reference_range_m: in reference mode, action 1.0 maps to this lateral offset [m].
+
+    Leader script (FollowingDriving):
+        stage_speeds_kmh: leader speed of each stage [km/h].
+        offset_magnitudes_m: the leader's in-lane offsets of each stage [m], in order.
+        first_offset_direction: ``"left"`` or ``"right"``; directions alternate.
+        offset_ramp_s: raised-cosine ramp out (and back) duration [s].
+        offset_hold_s: hold at the offset [s].
+        offset_pause_s: settling pause after each offset; the case window ends with it, so
+            it must leave room for a follower reacting up to 2 s late [s].
+        leader_entry_headway_s: the leader appears on the on-ramp this time headway
+            (at its stage speed) ahead of the ego's front bumper [s].
+        ramp_run_s: time on the acceleration lane before the merge starts [s].
+        lane_change_s: duration of the merge and of the exit lane change [s].
+        settle_s: time between the end of the merge and the first offset [s].
+        exit_hold_s: time between the last case and the start of the exit [s].
+        exit_run_s: time on the deceleration lane before the leader leaves the road [s].
+        leaderless_s: leaderless stretch between stages [s].
+
+    FreeDriving:
+        duration_s: episode duration of FreeDriving [s].
+        speed_limit_kmh: the posted limit (informational; reported in ``info``) [km/h].
+    """
+
+    lanes_count: int = 3
+    lane_width_m: float = 3.75
+    traffic_density_veh_per_km: float = 15.0
+    traffic_speed_range_kmh: tuple[float, float] = (95.0, 120.0)
+    traffic_lane_speed_step_kmh: float = 10.0
+    traffic_window_behind_m: float = 250.0
+    traffic_window_ahead_m: float = 400.0
+
+    ego_width_m: float = 2.1
+    leader_width_m: float = 1.9
+    vehicle_length_m: float = 5.0
+    ego_initial_speed_kmh: float = 90.0
+
+    simulation_frequency_hz: int = 50
+    policy_frequency_hz: int = 50
+
+    action_mode: str = "control"
+    accel_range_mps2: float = 5.0
+    steering_range_rad: float = 0.05
+    reference_range_m: float = 1.0
+
+    stage_speeds_kmh: tuple[float, ...] = (90.0, 100.0, 110.0, 120.0)
+    offset_magnitudes_m: tuple[float, ...] = (0.2, 0.3, 0.4, 0.5, 0.6)
+    first_offset_direction: str = "left"
+    offset_ramp_s: float = 2.0
+    offset_hold_s: float = 3.0
+    offset_pause_s: float = 5.0
+    leader_entry_headway_s: float = 2.0
+    ramp_run_s: float = 3.0
+    lane_change_s: float = 4.0
+    settle_s: float = 25.0
+    exit_hold_s: float = 2.0
+    exit_run_s: float = 3.0
+    leaderless_s: float = 8.0
+
+    duration_s: float = 180.0
+    speed_limit_kmh: float = 120.0
+
+    def __post_init__(self) -> None:
+        # Normalise sequence fields to tuples of floats so the config stays hashable.
+        for name in ("traffic_speed_range_kmh", "stage_speeds_kmh", "offset_magnitudes_m"):
+            value = getattr(self, name)
+            if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
+                raise ConfigError(f"{name} = {value!r} must be a sequence of numbers")
+            object.__setattr__(self, name, tuple(float(v) for v in value))
+        self._validate()
+
+    def _validate(self) -> None:
+        if not isinstance(self.lanes_count, int) or isinstance(self.lanes_count, bool) \
+                or not 2 <= self.lanes_count <= 4:
+            raise ConfigError(f"lanes_count = {self.lanes_count!r} is out of range [2, 4] (an integer)")
+        _check_range("lane_width_m", self.lane_width_m, 3.0, 4.5, "m")
+        _check_range("traffic_density_veh_per_km", self.traffic_density_veh_per_km, 0.0, 60.0, "veh/km")
+        speeds = self.traffic_speed_range_kmh
+        if len(speeds) != 2 or not (30.0 <= speeds[0] <= speeds[1] <= 140.0):
+            raise ConfigError(
+                f"traffic_speed_range_kmh = {self.traffic_speed_range_kmh!r} must be (min, max) "
+                "with 30 <= min <= max <= 140 km/h")
+        _check_range("traffic_lane_speed_step_kmh", self.traffic_lane_speed_step_kmh, 0.0, 20.0, "km/h")
+        _check_range("traffic_window_behind_m", self.traffic_window_behind_m, 50.0, 2000.0, "m")
+        _check_range("traffic_window_ahead_m", self.traffic_window_ahead_m, 100.0, 2000.0, "m")
+        _check_range("ego_width_m", self.ego_width_m, 1.0, 2.6, "m")
+        _check_range("leader_width_m", self.leader_width_m, 1.0, 2.6, "m")
+        _check_range("vehicle_length_m", self.vehicle_length_m, 2.0, 12.0, "m")
+        _check_range("ego_initial_speed_kmh", self.ego_initial_speed_kmh, 0.0, 140.0, "km/h")
+        for name in ("simulation_frequency_hz", "policy_frequency_hz"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or not 1 <= value <= 1000:
+                raise ConfigError(f"{name} = {value!r} is out of range [1, 1000] Hz (an integer)")
+        if self.simulation_frequency_hz % self.policy_frequency_hz:
+            raise ConfigError(
+                f"policy_frequency_hz = {self.policy_frequency_hz} must divide "
+                f"simulation_frequency_hz = {self.simulation_frequency_hz}")
+        if self.action_mode not in ACTION_MODES:
+            raise ConfigError(f"action_mode = {self.action_mode!r} must be one of {ACTION_MODES}")
+        _check_range("accel_range_mps2", self.accel_range_mps2, 0.0, 10.0, "m/s^2", low_open=True)
+        _check_range("steering_range_rad", self.steering_range_rad, 0.0, 0.5, "rad", low_open=True)
+        _check_range("reference_range_m", self.reference_range_m, 0.0, self.lane_width_m, "m", low_open=True)
+        if not self.stage_speeds_kmh:
+            raise ConfigError("stage_speeds_kmh = () must list at least one stage speed")
+        for i, v in enumerate(self.stage_speeds_kmh):
+            _check_range(f"stage_speeds_kmh[{i}]", v, 30.0, 140.0, "km/h")
+        if not self.offset_magnitudes_m:
+            raise ConfigError("offset_magnitudes_m = () must list at least one offset")
+        max_offset = self.lane_width_m / 2.0 - self.leader_width_m / 2.0
+        for i, m in enumerate(self.offset_magnitudes_m):
+            _check_range(f"offset_magnitudes_m[{i}]", m, 0.0, max_offset, "m (the leader must stay in its lane)",
+                         low_open=True)
+        if self.first_offset_direction not in DIRECTIONS:
+            raise ConfigError(
+                f"first_offset_direction = {self.first_offset_direction!r} must be one of {DIRECTIONS}")
+        _check_range("offset_ramp_s", self.offset_ramp_s, 0.2, 30.0, "s")
+        _check_range("offset_hold_s", self.offset_hold_s, 0.0, 60.0, "s")
+        _check_range("offset_pause_s", self.offset_pause_s, 2.0, 60.0,
+                     "s (the case window must cover a follower reacting up to 2 s late)")
+        _check_range("leader_entry_headway_s", self.leader_entry_headway_s, 0.5, 10.0, "s")
+        _check_range("ramp_run_s", self.ramp_run_s, 0.0, 60.0, "s")
+        _check_range("lane_change_s", self.lane_change_s, 1.0, 20.0, "s")
+        _check_range("settle_s", self.settle_s, 0.0, 300.0, "s")
+        _check_range("exit_hold_s", self.exit_hold_s, 0.0, 60.0, "s")
+        _check_range("exit_run_s", self.exit_run_s, 0.5, 60.0, "s")
+        _check_range("leaderless_s", self.leaderless_s, 0.0, 300.0, "s")
+        _check_range("duration_s", self.duration_s, 0.0, 7200.0, "s", low_open=True)
+        _check_range("speed_limit_kmh", self.speed_limit_kmh, 30.0, 140.0, "km/h")
+
+    # -- derived quantities -------------------------------------------------------------
+    @property
+    def simulation_dt_s(self) -> float:
+        """Physics time step [s]."""
+        return 1.0 / self.simulation_frequency_hz
+
+    @property
+    def policy_dt_s(self) -> float:
+        """Time between two actions [s]."""
+        return 1.0 / self.policy_frequency_hz
+
+    @property
+    def frames_per_action(self) -> int:
+        return self.simulation_frequency_hz // self.policy_frequency_hz
+
+    def to_dict(self) -> dict[str, Any]:
+        """The config as a JSON-serialisable dict (tuples become lists)."""
+        out = {}
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            out[f.name] = list(value) if isinstance(value, tuple) else value
+        return out
+
+    @classmethod
+    def field_names(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in dataclasses.fields(cls))
+
+
+def make_config(config: ScenarioConfig | Mapping[str, Any] | None = None, **overrides: Any) -> ScenarioConfig:
+    """Build a validated :class:`ScenarioConfig` from a config, a dict, or keyword overrides.
+
+    Raises:
+        ConfigError: for an unknown key (naming the closest valid key) or an invalid value.
+    """
+    if isinstance(config, ScenarioConfig):
+        base: dict[str, Any] = config.to_dict()
+    elif config is None:
+        base = {}
+    elif isinstance(config, Mapping):
+        base = dict(config)
+    else:
+        raise ConfigError(f"config must be a ScenarioConfig or a dict, not {type(config).__name__}")
+    base.update(overrides)
+    valid = ScenarioConfig.field_names()
+    for key in base:
+        if key not in valid:
+            close = difflib.get_close_matches(str(key), valid, n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else f"; valid keys: {', '.join(valid)}"
+            raise ConfigError(f"unknown scenario config key {key!r}{hint}")
+    try:
+        return ScenarioConfig(**base)
+    except TypeError as err:  # pragma: no cover - guarded by the key check above
+        raise ConfigError(str(err)) from None

@@ -1,0 +1,171 @@
+"""The leader script of FollowingDriving: stages, merges, in-lane offsets, exits, cases.
+
+Pure and simulator-free: from a :class:`~hwp_env.config.ScenarioConfig` it builds the
+time line of every stage and the lateral reference the leader tracks, as a list of
+:class:`Segment` pieces (constant or raised-cosine). All lateral positions here are
+relative to the **ego-lane centre**, ISO 8855 signs (+ left); the on-ramp and off-ramp
+lanes lie one lane width to the right (``-lane_width_m``).
+
+A stage (times relative to its start) runs::
+
+    0                      leader appears on the on-ramp's acceleration lane
+    ramp_run_s             merge starts (raised-cosine lane change into the ego lane)
+    + lane_change_s        merge ends: the leader is *settled* in the ego lane
+    + settle_s             first in-lane offset starts
+    5 x (ramp, hold, ramp back, pause)   the five offsets: one *case* each
+    + exit_hold_s          exit lane change to the off-ramp starts (no longer settled)
+    + lane_change_s        on the deceleration lane
+    + exit_run_s           the leader leaves the road
+    + leaderless_s         the next stage starts
+
+A case window runs from the start of an offset to the end of its settling pause, which
+is at least 2 s, so a follower reacting up to 2 s late finishes its response inside it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from hwp_env.config import ScenarioConfig
+
+__all__ = ["CaseLabel", "Segment", "LeaderScript", "PHASES"]
+
+#: Phases of the leader, in the order they occur in a stage.
+PHASES = ("absent", "ramp", "merging", "settled", "exiting")
+
+
+@dataclass(frozen=True)
+class CaseLabel:
+    """One leader offset: a *case* of the paper's Fig. 5 grid.
+
+    Attributes:
+        index: case number, ``stage_index * offsets_per_stage + offset_index`` (time order).
+        stage_index: stage (column of Fig. 5), 0 = the slowest.
+        offset_index: offset within the stage (row of Fig. 5).
+        start_s: window start (the offset starts) [s].
+        end_s: window end (the settling pause ends) [s].
+        magnitude_m: offset magnitude [m].
+        direction: +1 left, -1 right.
+        stage_speed_kmh: the leader's speed in this stage [km/h].
+    """
+
+    index: int
+    stage_index: int
+    offset_index: int
+    start_s: float
+    end_s: float
+    magnitude_m: float
+    direction: int
+    stage_speed_kmh: float
+
+
+@dataclass(frozen=True)
+class Segment:
+    """A piece of the leader's lateral reference: raised cosine from ``y_start_m`` to ``y_end_m``."""
+
+    start_s: float
+    end_s: float
+    y_start_m: float
+    y_end_m: float
+    phase: str
+    stage_index: int
+    case_index: int = -1
+
+    def evaluate(self, t: float) -> tuple[float, float, float]:
+        """Reference (position [m], rate [m/s], acceleration [m/s^2]) at time ``t``."""
+        dy = self.y_end_m - self.y_start_m
+        if dy == 0.0:
+            return self.y_start_m, 0.0, 0.0
+        duration = self.end_s - self.start_s
+        u = min(max((t - self.start_s) / duration, 0.0), 1.0)
+        w = math.pi / duration
+        return (self.y_start_m + dy * 0.5 * (1.0 - math.cos(math.pi * u)),
+                dy * 0.5 * w * math.sin(math.pi * u),
+                dy * 0.5 * w * w * math.cos(math.pi * u))
+
+
+@dataclass(frozen=True)
+class StageTimes:
+    """Absolute times of one stage [s]."""
+
+    index: int
+    speed_kmh: float
+    start_s: float
+    merge_start_s: float
+    merge_end_s: float
+    exit_start_s: float
+    exit_end_s: float
+    removal_s: float
+
+
+class LeaderScript:
+    """The complete leader time line of one FollowingDriving episode.
+
+    Args:
+        config: the scenario configuration.
+    """
+
+    def __init__(self, config: ScenarioConfig) -> None:
+        self.config = config
+        w = config.lane_width_m
+        ramp_y = -w
+        segments: list[Segment] = []
+        cases: list[CaseLabel] = []
+        stages: list[StageTimes] = []
+        n_offsets = len(config.offset_magnitudes_m)
+        t = 0.0
+        for k, speed in enumerate(config.stage_speeds_kmh):
+            start = t
+            merge_start = start + config.ramp_run_s
+            merge_end = merge_start + config.lane_change_s
+            segments.append(Segment(start, merge_start, ramp_y, ramp_y, "ramp", k))
+            segments.append(Segment(merge_start, merge_end, ramp_y, 0.0, "merging", k))
+            offset_start = merge_end + config.settle_s
+            segments.append(Segment(merge_end, offset_start, 0.0, 0.0, "settled", k))
+            t = offset_start
+            sign = 1 if config.first_offset_direction == "left" else -1
+            for j, magnitude in enumerate(config.offset_magnitudes_m):
+                case_index = k * n_offsets + j
+                y = sign * magnitude
+                out_end = t + config.offset_ramp_s
+                hold_end = out_end + config.offset_hold_s
+                back_end = hold_end + config.offset_ramp_s
+                pause_end = back_end + config.offset_pause_s
+                segments += [
+                    Segment(t, out_end, 0.0, y, "settled", k, case_index),
+                    Segment(out_end, hold_end, y, y, "settled", k, case_index),
+                    Segment(hold_end, back_end, y, 0.0, "settled", k, case_index),
+                    Segment(back_end, pause_end, 0.0, 0.0, "settled", k, case_index),
+                ]
+                cases.append(CaseLabel(case_index, k, j, t, pause_end, magnitude, sign, speed))
+                t = pause_end
+                sign = -sign
+            exit_start = t + config.exit_hold_s
+            exit_end = exit_start + config.lane_change_s
+            removal = exit_end + config.exit_run_s
+            segments += [
+                Segment(t, exit_start, 0.0, 0.0, "settled", k),
+                Segment(exit_start, exit_end, 0.0, ramp_y, "exiting", k),
+                Segment(exit_end, removal, ramp_y, ramp_y, "exiting", k),
+            ]
+            stages.append(StageTimes(k, speed, start, merge_start, merge_end, exit_start, exit_end, removal))
+            t = removal
+            if k < len(config.stage_speeds_kmh) - 1:
+                segments.append(Segment(t, t + config.leaderless_s, 0.0, 0.0, "absent", -1))
+                t += config.leaderless_s
+        self.segments: tuple[Segment, ...] = tuple(segments)
+        self.cases: tuple[CaseLabel, ...] = tuple(cases)
+        self.stages: tuple[StageTimes, ...] = tuple(stages)
+        #: End of the script: the last leader leaves the road [s].
+        self.duration_s: float = t
+
+    def segment_index_at(self, t: float, hint: int = 0) -> int:
+        """Index of the segment containing ``t`` (searching forward from ``hint``); -1 after the end."""
+        segments = self.segments
+        i = max(0, min(hint, len(segments) - 1))
+        if t < segments[i].start_s:
+            i = 0
+        while i < len(segments) and t >= segments[i].end_s:
+            i += 1
+        return i if i < len(segments) else -1
