@@ -18,10 +18,12 @@ from typing import Any
 
 from hwp_env.errors import ConfigError
 
-__all__ = ["ScenarioConfig", "make_config", "KMH"]
+__all__ = ["ScenarioConfig", "make_config", "KMH", "SAFE_BOUNDARY_MARGIN_M"]
 
 #: One km/h in m/s.
 KMH = 1.0 / 3.6
+#: The safe boundaries lie this far inside the ego lane's markings (paper Fig. 8) [m].
+SAFE_BOUNDARY_MARGIN_M = 0.2
 
 ACTION_MODES = ("control", "reference")
 DIRECTIONS = ("left", "right")
@@ -118,7 +120,7 @@ class ScenarioConfig:
     leader_entry_headway_s: float = 2.0
     ramp_run_s: float = 3.0
     lane_change_s: float = 4.0
-    settle_s: float = 25.0
+    settle_s: float = 40.0
     exit_hold_s: float = 2.0
     exit_run_s: float = 3.0
     leaderless_s: float = 8.0

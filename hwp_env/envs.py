@@ -24,7 +24,7 @@ from gymnasium import spaces
 from highway_env.envs.common.abstract import AbstractEnv
 
 from controllers.steering import lateral_tracking_steering
-from hwp_env.config import KMH, ScenarioConfig, make_config
+from hwp_env.config import KMH, SAFE_BOUNDARY_MARGIN_M, ScenarioConfig, make_config
 from hwp_env.errors import ConfigError
 from hwp_env.observation import OBSERVATION_FIELDS, SENSOR_RANGE_M, observation_bounds, observation_table
 from hwp_env.scenario import CaseLabel, LeaderScript
@@ -32,8 +32,6 @@ from hwp_env.traffic import AdjacentTraffic
 
 __all__ = ["HighwayScenarioEnv", "FollowingDrivingEnv", "FreeDrivingEnv", "SAFE_BOUNDARY_MARGIN_M"]
 
-#: The safe boundaries lie this far inside the ego lane's markings (paper Fig. 8) [m].
-SAFE_BOUNDARY_MARGIN_M = 0.2
 #: Speeds are clipped to [0, MAX_SPEED_MPS]: highway-env's 40 m/s cap, no reversing.
 MAX_SPEED_MPS = 40.0
 #: In reference mode the feed-forward lateral speed of the commanded offset is capped [m/s].

@@ -1,0 +1,412 @@
+"""Intelligent Driver Model (paper Eq. 3 and 4, Table 1) and the personal headway mapping.
+
+The IDM acceleration is
+
+    dv/dt = a [1 - (v/v0)^delta - (s*(v, dv) / s)^2]
+    s*(v, dv) = s0 + s1 sqrt(v/v0) + max(0, v T + v dv / (2 sqrt(a b)))
+
+with ``s`` the net (bumper-to-bumper) gap and ``dv = v - v_leader`` the approach rate. The
+dynamic part of ``s*`` is clipped at zero as in Treiber's formulation, so a fast-receding
+leader never produces a negative desired gap.
+
+Realised versus IDM time headway
+--------------------------------
+The free-road term ``(v/v0)^delta`` also acts in car-following, so the steady-state gap is
+``(s0 + s1 sqrt(v/v0) + v T) / sqrt(1 - (v/v0)^delta)``, not ``s0 + v T``. Setting
+``T = T_p`` as the paper does therefore realises a longer headway than the driver kept, and
+behind a leader at ``v >= v0`` no equilibrium exists at all. The pilot instead maps the
+driver's headway ``T_p`` (what they actually kept) to the IDM ``T`` that realises it at the
+current speed (:func:`idm_time_headway_for`, mode ``"realised"``, the default), with the
+desired speed ``v0 = PILOT_DESIRED_SPEED_MPS`` (150 km/h) set a margin above the fastest
+120 km/h stage. The paper's literal ``T = T_p`` stays available as mode ``"literal"``.
+
+Realised time headway gap_eq(v) / v for ``T_p = 1.5 s`` and the other Table 1 parameters
+(a = 0.73 m/s2, b = 1.67 m/s2, delta = 4, s0 = 2 m, s1 = 0 m):
+
+    ======  =====================  =====================  ==========================
+    speed   literal T = T_p        literal T = T_p        mapped (default)
+    [km/h]  v0 = 120 km/h [s]      v0 = 150 km/h [s]      v0 = 150 km/h: IDM T -> [s]
+    ======  =====================  =====================  ==========================
+    90      1.911 (1.27 T_p)       1.694 (1.13 T_p)       1.319 -> 1.500
+    100     2.185 (1.46 T_p)       1.755 (1.17 T_p)       1.272 -> 1.500
+    110     2.887 (1.92 T_p)       1.857 (1.24 T_p)       1.199 -> 1.500
+    120     no equilibrium (inf)   2.030 (1.35 T_p)       1.093 -> 1.500
+    ======  =====================  =====================  ==========================
+
+Without the jam distance the literal factor is ``1 / sqrt(1 - (v/v0)^4)``: 1.21 at 90 km/h
+and 1.85 at 110 km/h for v0 = 120 km/h (the ratios quoted in the issue); the ``s0 / v``
+term adds about 0.1 s on top.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Mapping
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from hwp_env.errors import ConfigError
+
+KPH_TO_MPS = 1.0 / 3.6
+
+IDM_EMERGENCY_DECEL_MPS2 = 9.0
+"""Largest deceleration the model returns [m/s2] (about 0.92 g, a dry-road full brake).
+
+The IDM interaction term grows without bound as the gap closes; a real vehicle cannot
+brake harder than tyre friction allows, so :func:`idm_acceleration_array` clips its output
+at ``-IDM_EMERGENCY_DECEL_MPS2`` and returns exactly that for a gap ``<= 0`` (overlap or
+contact). The clip keeps the output finite and monotone in the gap.
+"""
+
+_MIN_DIVISOR_GAP_M = 1e-9
+
+PILOT_DESIRED_SPEED_MPS = 150.0 * KPH_TO_MPS
+"""IDM desired speed v0 used by the pilot [m/s] (150 km/h).
+
+It sits 30 km/h above the fastest experiment stage (120 km/h) so that an equilibrium gap
+exists behind a 120 km/h leader. A larger margin makes the mapped ``T`` less sensitive to
+speed errors near the top stage (the ``sqrt(1 - (v/v0)^4)`` factor is flatter), at the price
+of a stronger free-road acceleration; the cruise set speed of the pilot, not ``v0``, limits
+the speed on a free road.
+"""
+
+IDM_MIN_TIME_HEADWAY_S = 0.1
+"""Smallest IDM time headway returned by :func:`idm_time_headway_for` [s].
+
+At low speed the jam terms alone can exceed the desired gap ``v * T_des``; no non-negative
+``T`` then realises the desired headway and the mapping returns this floor instead.
+"""
+
+HEADWAY_MODES = ("realised", "literal")
+"""Ways of turning a driver's headway ``T_p`` into the IDM ``T``.
+
+``"realised"`` (default): the IDM ``T`` whose equilibrium time headway equals ``T_p`` at
+the current speed. ``"literal"``: ``T = T_p`` as in the paper's Table 1.
+"""
+
+
+def _check_finite(name: str, value: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ConfigError(f"{name} = {value!r} must be a real number")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ConfigError(f"{name} = {value} must be finite")
+    return value
+
+
+def _check_positive(name: str, value: float, unit: str) -> float:
+    value = _check_finite(name, value)
+    if value <= 0.0:
+        raise ConfigError(f"{name} = {value} is out of range (0, inf) {unit}")
+    return value
+
+
+def _check_non_negative(name: str, value: float, unit: str) -> float:
+    value = _check_finite(name, value)
+    if value < 0.0:
+        raise ConfigError(f"{name} = {value} is out of range [0, inf) {unit}")
+    return value
+
+
+@dataclass(frozen=True)
+class IDMParams:
+    """IDM parameters (paper Table 1).
+
+    Attributes:
+        desired_speed_mps: Desired speed v0 [m/s] (default 120 km/h).
+        time_headway_s: Time headway T [s].
+        max_accel_mps2: Maximum acceleration a [m/s2].
+        comfort_decel_mps2: Desired (comfortable) deceleration b [m/s2].
+        accel_exponent: Acceleration exponent delta [-].
+        jam_distance_m: Jam distance s0 [m].
+        jam_distance_nonlinear_m: Jam distance s1 of the ``sqrt(v/v0)`` term [m].
+
+    Raises:
+        ConfigError: A value is non-finite, a speed, acceleration, headway or the exponent
+            is not positive, or a jam distance is negative.
+    """
+
+    desired_speed_mps: float = 120.0 * KPH_TO_MPS
+    time_headway_s: float = 1.5
+    max_accel_mps2: float = 0.73
+    comfort_decel_mps2: float = 1.67
+    accel_exponent: float = 4.0
+    jam_distance_m: float = 2.0
+    jam_distance_nonlinear_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        units = {
+            "desired_speed_mps": "m/s",
+            "time_headway_s": "s",
+            "max_accel_mps2": "m/s2",
+            "comfort_decel_mps2": "m/s2",
+            "accel_exponent": "(dimensionless)",
+        }
+        for name, unit in units.items():
+            object.__setattr__(self, name, _check_positive(name, getattr(self, name), unit))
+        for name in ("jam_distance_m", "jam_distance_nonlinear_m"):
+            object.__setattr__(self, name, _check_non_negative(name, getattr(self, name), "m"))
+
+    def with_time_headway(self, time_headway_s: float) -> IDMParams:
+        """Returns a copy with another time headway T [s] (validated)."""
+        return replace(self, time_headway_s=time_headway_s)
+
+
+def idm_acceleration_array(
+    speed_mps: ArrayLike,
+    gap_m: ArrayLike,
+    approach_rate_mps: ArrayLike,
+    desired_speed_mps: ArrayLike,
+    time_headway_s: ArrayLike,
+    max_accel_mps2: ArrayLike,
+    comfort_decel_mps2: ArrayLike,
+    accel_exponent: ArrayLike,
+    jam_distance_m: ArrayLike,
+    jam_distance_nonlinear_m: ArrayLike,
+) -> np.ndarray:
+    """IDM acceleration (Eq. 3 and 4), broadcast over every argument.
+
+    The hot path of the simulator: no validation, the parameters are assumed valid (see
+    :class:`IDMParams`).
+
+    Args:
+        speed_mps: Ego speed v [m/s]; negative values count as 0.
+        gap_m: Net gap s to the leader, bumper to bumper [m]; ``np.inf`` means free road.
+            A gap ``<= 0`` returns ``-IDM_EMERGENCY_DECEL_MPS2``.
+        approach_rate_mps: ``v - v_leader`` [m/s], positive when closing in.
+        desired_speed_mps: v0 [m/s].
+        time_headway_s: T [s].
+        max_accel_mps2: a [m/s2].
+        comfort_decel_mps2: b [m/s2].
+        accel_exponent: delta [-].
+        jam_distance_m: s0 [m].
+        jam_distance_nonlinear_m: s1 [m].
+
+    Returns:
+        Acceleration [m/s2] in ``[-IDM_EMERGENCY_DECEL_MPS2, a]``, float64, broadcast shape.
+    """
+    gap = np.asarray(gap_m, dtype=float)
+    v = np.maximum(speed_mps, 0.0)
+    rel = v / desired_speed_mps
+    dynamic = v * time_headway_s + v * approach_rate_mps / (
+        2.0 * np.sqrt(np.multiply(max_accel_mps2, comfort_decel_mps2))
+    )
+    s_star = jam_distance_m + jam_distance_nonlinear_m * np.sqrt(rel) + np.maximum(dynamic, 0.0)
+    # A floor on the divisor avoids overflow for vanishing gaps (such entries end at the
+    # emergency clip anyway); gap <= 0 entries are overwritten below.
+    safe_gap = np.maximum(gap, _MIN_DIVISOR_GAP_M)
+    accel = max_accel_mps2 * (1.0 - rel**accel_exponent - (s_star / safe_gap) ** 2)
+    accel = np.where(gap > 0.0, accel, -IDM_EMERGENCY_DECEL_MPS2)
+    return np.maximum(accel, -IDM_EMERGENCY_DECEL_MPS2)
+
+
+def idm_acceleration(
+    speed_mps: ArrayLike,
+    gap_m: ArrayLike | None,
+    approach_rate_mps: ArrayLike,
+    params: IDMParams,
+) -> float | np.ndarray:
+    """IDM acceleration for one parameter set.
+
+    Args:
+        speed_mps: Ego speed v [m/s].
+        gap_m: Net gap to the leader [m], or ``None`` when there is no leader (free road).
+        approach_rate_mps: ``v - v_leader`` [m/s]; ignored on a free road.
+        params: IDM parameters.
+
+    Returns:
+        Acceleration [m/s2]: a ``float`` for scalar inputs, else an array.
+    """
+    accel = idm_acceleration_array(
+        speed_mps,
+        np.inf if gap_m is None else gap_m,
+        approach_rate_mps,
+        params.desired_speed_mps,
+        params.time_headway_s,
+        params.max_accel_mps2,
+        params.comfort_decel_mps2,
+        params.accel_exponent,
+        params.jam_distance_m,
+        params.jam_distance_nonlinear_m,
+    )
+    return float(accel) if accel.ndim == 0 else accel
+
+
+def _as_output(value: np.ndarray) -> float | np.ndarray:
+    return float(value) if value.ndim == 0 else value
+
+
+def equilibrium_gap_m(speed_mps: ArrayLike, params: IDMParams) -> float | np.ndarray:
+    """Steady-state net gap behind a leader driving at the same constant speed.
+
+    ``(s0 + s1 sqrt(v/v0) + v T) / sqrt(1 - (v/v0)^delta)``.
+
+    Args:
+        speed_mps: Common speed v [m/s]; negative values count as 0.
+        params: IDM parameters.
+
+    Returns:
+        Gap [m]; ``np.inf`` where ``v >= v0`` (no equilibrium exists).
+    """
+    v = np.maximum(np.asarray(speed_mps, dtype=float), 0.0)
+    rel = v / params.desired_speed_mps
+    free = 1.0 - rel**params.accel_exponent
+    numerator = (
+        params.jam_distance_m
+        + params.jam_distance_nonlinear_m * np.sqrt(rel)
+        + v * params.time_headway_s
+    )
+    with np.errstate(divide="ignore", invalid="ignore"):
+        gap = np.where(free > 0.0, numerator / np.sqrt(np.where(free > 0.0, free, 1.0)), np.inf)
+    return _as_output(gap)
+
+
+def _check_speed_below_v0(speed_mps: float, params: IDMParams) -> float:
+    speed = _check_positive("speed_mps", speed_mps, "m/s")
+    if speed >= params.desired_speed_mps:
+        raise ConfigError(
+            f"speed_mps = {speed} is out of range (0, {params.desired_speed_mps}) m/s: no IDM "
+            "equilibrium exists at or above the desired speed; raise desired_speed_mps "
+            f"(the pilot uses PILOT_DESIRED_SPEED_MPS = {PILOT_DESIRED_SPEED_MPS:.3f} m/s)"
+        )
+    return speed
+
+
+def realised_time_headway_s(time_headway_s: float, speed_mps: float, params: IDMParams) -> float:
+    """Time headway an IDM with ``T = time_headway_s`` actually keeps at a steady speed.
+
+    Args:
+        time_headway_s: IDM time headway T [s].
+        speed_mps: Common speed of leader and follower [m/s], > 0.
+        params: The other IDM parameters (their ``time_headway_s`` is ignored).
+
+    Returns:
+        ``equilibrium_gap_m(v) / v`` [s]; ``math.inf`` when ``v >= v0``.
+
+    Raises:
+        ConfigError: ``speed_mps`` is not positive and finite.
+    """
+    speed = _check_positive("speed_mps", speed_mps, "m/s")
+    return float(equilibrium_gap_m(speed, params.with_time_headway(time_headway_s))) / speed
+
+
+def idm_time_headway_for(
+    desired_headway_s: float,
+    speed_mps: float,
+    params: IDMParams,
+    mode: str = "realised",
+) -> float:
+    """IDM time headway T that realises a desired steady-state time headway.
+
+    Mode ``"realised"`` solves ``gap_eq(v) = v T_des`` for T in closed form:
+    ``T = (v T_des sqrt(1 - (v/v0)^delta) - s0 - s1 sqrt(v/v0)) / v``, floored at
+    ``IDM_MIN_TIME_HEADWAY_S`` where the jam terms alone exceed the desired gap (low speed).
+    Evaluate it at the stage speed (the leader's speed when following, see
+    :class:`PersonalHeadway`). Mode ``"literal"`` returns ``desired_headway_s`` (paper).
+
+    Args:
+        desired_headway_s: Headway the driver keeps, T_p [s], > 0.
+        speed_mps: Speed at which the headway is to be realised [m/s]. In mode
+            ``"realised"`` it must be in ``(0, v0)``; values ``<= 0`` return the floor.
+        params: IDM parameters (their ``time_headway_s`` is ignored).
+        mode: One of :data:`HEADWAY_MODES`.
+
+    Returns:
+        IDM time headway T [s].
+
+    Raises:
+        ConfigError: Unknown mode, a non-positive desired headway, or ``speed_mps >= v0``
+            in mode ``"realised"``.
+    """
+    if mode not in HEADWAY_MODES:
+        raise ConfigError(f"mode = {mode!r} is not one of {HEADWAY_MODES}")
+    desired = _check_positive("desired_headway_s", desired_headway_s, "s")
+    if mode == "literal":
+        return desired
+    speed = _check_finite("speed_mps", speed_mps)
+    if speed <= 0.0:
+        # Limit v -> 0+: the jam distance alone exceeds any gap v * T_des.
+        return IDM_MIN_TIME_HEADWAY_S
+    speed = _check_speed_below_v0(speed, params)
+    rel = speed / params.desired_speed_mps
+    free = math.sqrt(1.0 - rel**params.accel_exponent)
+    jam = params.jam_distance_m + params.jam_distance_nonlinear_m * math.sqrt(rel)
+    headway = (speed * desired * free - jam) / speed
+    return max(headway, IDM_MIN_TIME_HEADWAY_S)
+
+
+def interpolate_headway(
+    band_speeds_mps: ArrayLike, headways_s: ArrayLike, speed_mps: ArrayLike
+) -> float | np.ndarray:
+    """Headway at a speed, interpolated linearly between per-band headways.
+
+    Outside the band range the nearest band's headway is held constant.
+
+    Args:
+        band_speeds_mps: Strictly increasing band speeds [m/s], shape (k,).
+        headways_s: Headway of each band [s], shape (k,), finite and > 0.
+        speed_mps: Speed(s) at which to evaluate [m/s].
+
+    Returns:
+        Headway [s]: a ``float`` for a scalar speed, else an array.
+
+    Raises:
+        ConfigError: Mismatched or empty bands, non-increasing speeds or invalid headways.
+    """
+    speeds = np.asarray(band_speeds_mps, dtype=float)
+    headways = np.asarray(headways_s, dtype=float)
+    if speeds.ndim != 1 or speeds.size == 0 or speeds.shape != headways.shape:
+        raise ConfigError(
+            f"band_speeds_mps (shape {speeds.shape}) and headways_s (shape {headways.shape}) "
+            "must be non-empty 1-D arrays of the same length"
+        )
+    if not np.all(np.isfinite(speeds)) or np.any(np.diff(speeds) <= 0.0):
+        raise ConfigError(
+            f"band_speeds_mps = {speeds.tolist()} must be finite and strictly increasing"
+        )
+    if not np.all(np.isfinite(headways)) or np.any(headways <= 0.0):
+        raise ConfigError(f"headways_s = {headways.tolist()} must be finite and in (0, inf) s")
+    return _as_output(np.interp(np.asarray(speed_mps, dtype=float), speeds, headways))
+
+
+@dataclass(frozen=True)
+class PersonalHeadway:
+    """A driver's time headway T_p per speed band (paper Table 2).
+
+    Which speed selects the headway is the caller's choice. The pilot uses the LEADER's
+    speed when a leader is present (the stage speed, so the headway does not chase the
+    ego's own speed transients while it closes in or falls back) and the ego speed
+    otherwise.
+
+    Attributes:
+        band_speeds_mps: Strictly increasing band speeds [m/s] (e.g. 90..120 km/h).
+        headways_s: T_p of each band [s].
+
+    Raises:
+        ConfigError: See :func:`interpolate_headway`.
+    """
+
+    band_speeds_mps: tuple[float, ...]
+    headways_s: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        speeds = tuple(float(s) for s in self.band_speeds_mps)
+        headways = tuple(float(h) for h in self.headways_s)
+        interpolate_headway(speeds, headways, speeds[0] if speeds else 0.0)
+        object.__setattr__(self, "band_speeds_mps", speeds)
+        object.__setattr__(self, "headways_s", headways)
+
+    @classmethod
+    def from_kph(cls, headway_by_band_kph: Mapping[int, float]) -> PersonalHeadway:
+        """Builds it from ``{band speed [km/h]: T_p [s]}`` (the profile format)."""
+        bands = sorted(headway_by_band_kph)
+        return cls(
+            tuple(b * KPH_TO_MPS for b in bands), tuple(headway_by_band_kph[b] for b in bands)
+        )
+
+    def at(self, speed_mps: ArrayLike) -> float | np.ndarray:
+        """T_p [s] at ``speed_mps`` [m/s], linear between bands, constant outside."""
+        speeds = np.asarray(speed_mps, dtype=float)
+        return _as_output(np.interp(speeds, self.band_speeds_mps, self.headways_s))

@@ -1,0 +1,217 @@
+"""The highway pilot: personal IDM speed control plus leader-aware lane keeping (paper Fig. 7).
+
+:class:`HighwayPilot` drives an hwp scenario from its observation alone and speaks
+stable-baselines3's ``predict`` protocol, so the pilot, the human-driver models and RL
+agents are all evaluated through one code path.
+
+Speed control
+    The IDM (:func:`controllers.idm.idm_acceleration_array`) with Table 1's parameters and
+    desired speed ``PILOT_DESIRED_SPEED_MPS`` (150 km/h). The driver's headway T_p is
+    interpolated on the **leader's** speed (the stage speed; the ego's own speed when no
+    leader is targeted) and, by default (``headway_mode="realised"``), mapped to the IDM
+    ``T`` whose equilibrium realises exactly T_p at that speed
+    (:func:`controllers.idm.idm_time_headway_for`); ``headway_mode="literal"`` uses the
+    paper's ``T = T_p``. A cruise set speed (130 km/h by default, above the fastest stage so
+    the pilot can close a gap behind a 120 km/h leader) caps the free-road speed:
+    ``a = min(a_IDM, clip(k (v_set - v), -b, a))``. The leader is the IDM target once its
+    body overlaps the ego lane (from the middle of its merge to the middle of its exit).
+
+Lane keeping
+    :class:`controllers.lateral.LateralReference` (Eq. 5 with the safe-boundary bound)
+    gives the desired offset, fed with the leader's in-lane offset while the leader is
+    settled in the ego lane. The bound is the safe bound of Fig. 8 (from lane width, ego
+    width and the 0.2 m margin) less ``tracking_margin_m`` (0.05 m), so the tracking error
+    cannot carry the body over the safe boundary. In ``action_mode="control"`` the pilot
+    steers with :func:`controllers.steering.lateral_tracking_steering` (the reference's
+    rate and its change as feed-forward, one sample of look-ahead); in
+    ``action_mode="reference"`` it outputs the offset and lets the env track it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from controllers.algorithms import LateralBehaviour, PilotSpec
+from controllers.idm import (
+    HEADWAY_MODES,
+    PILOT_DESIRED_SPEED_MPS,
+    IDMParams,
+    PersonalHeadway,
+    idm_acceleration_array,
+    idm_time_headway_for,
+)
+from controllers.lateral import LateralReference, safe_lateral_bound_m
+from controllers.steering import lateral_tracking_steering
+from hwp_env.config import KMH, SAFE_BOUNDARY_MARGIN_M, ScenarioConfig, make_config
+from hwp_env.errors import ConfigError
+from hwp_env.observation import OBS, OBSERVATION_FIELDS
+
+__all__ = ["HighwayPilot", "DEFAULT_TIME_HEADWAY_S", "DEFAULT_CRUISE_SPEED_MPS"]
+
+#: Headway of an un-personalised pilot in every band [s].
+DEFAULT_TIME_HEADWAY_S = {90: 1.8, 100: 1.8, 110: 1.8, 120: 1.8}
+#: Cruise set speed on a free road [m/s] (130 km/h).
+DEFAULT_CRUISE_SPEED_MPS = 130.0 * KMH
+_CRUISE_GAIN_PER_S = 0.5
+_N_OBS = len(OBSERVATION_FIELDS)
+
+
+@dataclass
+class _EnvState:
+    reference: LateralReference
+    rate_mps: float = 0.0
+
+
+class HighwayPilot:
+    """Rule-based highway pilot with the ``predict`` protocol of stable-baselines3.
+
+    Args:
+        lateral: lane-keeping behaviour (Typical, Following or Opposite).
+        time_headway_s: T_p per band speed [km/h -> s].
+        scenario: the env's scenario config (lane width, ego size, action mode and scaling).
+        headway_mode: ``"realised"`` (default) or ``"literal"`` (the paper's T = T_p).
+        idm_params: IDM parameters; ``time_headway_s`` is replaced per step.
+        cruise_speed_mps: free-road set speed [m/s].
+        tracking_margin_m: the reference stays this far inside the safe bound [m].
+        name: a label for reports.
+    """
+
+    def __init__(
+        self,
+        lateral: LateralBehaviour | None = None,
+        time_headway_s: Mapping[int, float] | None = None,
+        scenario: ScenarioConfig | Mapping | None = None,
+        *,
+        headway_mode: str = "realised",
+        idm_params: IDMParams | None = None,
+        cruise_speed_mps: float = DEFAULT_CRUISE_SPEED_MPS,
+        tracking_margin_m: float = 0.05,
+        name: str = "pilot",
+    ) -> None:
+        if headway_mode not in HEADWAY_MODES:
+            raise ConfigError(f"headway_mode = {headway_mode!r} must be one of {HEADWAY_MODES}")
+        if not (math.isfinite(cruise_speed_mps) and 0.0 < cruise_speed_mps <= 40.0):
+            raise ConfigError(f"cruise_speed_mps = {cruise_speed_mps!r} is out of range (0, 40] m/s")
+        self.lateral = lateral if lateral is not None else LateralBehaviour.typical()
+        self.headway = PersonalHeadway.from_kph(time_headway_s or DEFAULT_TIME_HEADWAY_S)
+        self.scenario = make_config(scenario)
+        self.headway_mode = headway_mode
+        self.idm_params = idm_params or IDMParams(desired_speed_mps=PILOT_DESIRED_SPEED_MPS)
+        if cruise_speed_mps >= self.idm_params.desired_speed_mps:
+            raise ConfigError(
+                f"cruise_speed_mps = {cruise_speed_mps:.3g} must be below the IDM desired speed "
+                f"{self.idm_params.desired_speed_mps:.3g} m/s")
+        self.cruise_speed_mps = cruise_speed_mps
+        self.name = name
+        cfg = self.scenario
+        safe = safe_lateral_bound_m(cfg.lane_width_m, cfg.ego_width_m, SAFE_BOUNDARY_MARGIN_M)
+        if not 0.0 <= tracking_margin_m < safe:
+            raise ConfigError(f"tracking_margin_m = {tracking_margin_m!r} is out of range [0, {safe:g}) m")
+        self.bound_m = safe - tracking_margin_m
+        self._dt = cfg.policy_dt_s
+        self._target_lane_half_width = 0.5 * cfg.lane_width_m
+        self._states: list[_EnvState] = []
+        p = self.idm_params
+        self._idm_fixed = (p.max_accel_mps2, p.comfort_decel_mps2, p.accel_exponent,
+                           p.jam_distance_m, p.jam_distance_nonlinear_m)
+
+    # -- construction helpers -----------------------------------------------------------
+    @classmethod
+    def from_spec(cls, spec: PilotSpec, scenario: ScenarioConfig | Mapping | None = None,
+                  **kwargs) -> HighwayPilot:
+        """The pilot of one compared algorithm (``comparison_algorithms(profile)[name]``)."""
+        kwargs.setdefault("name", spec.name)
+        return cls(spec.lateral, spec.time_headway_s, scenario, **kwargs)
+
+    def _new_state(self) -> _EnvState:
+        return _EnvState(self.lateral.make_reference(self._dt, bound_m=self.bound_m))
+
+    def reset(self) -> None:
+        """Forget all per-episode state (call at the start of every episode)."""
+        self._states = []
+
+    # -- control -------------------------------------------------------------------------
+    def idm_time_headway(self, leader_speed_mps: float) -> float:
+        """The IDM ``T`` used behind a leader at ``leader_speed_mps`` [s]."""
+        t_p = float(self.headway.at(leader_speed_mps))
+        if self.headway_mode == "literal":
+            return t_p
+        return idm_time_headway_for(t_p, leader_speed_mps, self.idm_params, mode="realised")
+
+    def acceleration(self, obs: np.ndarray) -> float:
+        """Longitudinal acceleration command [m/s^2] for one observation."""
+        v = float(obs[OBS.ego_speed_mps])
+        targeted = obs[OBS.leader_present] > 0.5 and \
+            abs(float(obs[OBS.leader_lane_position_m])) < self._target_lane_half_width
+        p = self.idm_params
+        if targeted:
+            v_leader = max(v + float(obs[OBS.leader_relative_speed_mps]), 0.0)
+            headway = self.idm_time_headway(max(v_leader, 0.1))
+            gap = float(obs[OBS.leader_gap_m])
+            approach = -float(obs[OBS.leader_relative_speed_mps])
+        else:
+            headway = self.idm_time_headway(max(v, 0.1))
+            gap, approach = math.inf, 0.0
+        a_idm = float(idm_acceleration_array(v, gap, approach, p.desired_speed_mps, headway,
+                                             *self._idm_fixed))
+        a_cruise = min(max(_CRUISE_GAIN_PER_S * (self.cruise_speed_mps - v), -p.comfort_decel_mps2),
+                       p.max_accel_mps2)
+        return min(a_idm, a_cruise)
+
+    def _act(self, obs: np.ndarray, state: _EnvState) -> np.ndarray:
+        cfg = self.scenario
+        present = obs[OBS.leader_present] > 0.5
+        settled = bool(present and obs[OBS.leader_settled] > 0.5)
+        y_ref = state.reference.update(float(obs[OBS.leader_lateral_offset_m]) if present else None,
+                                       settled)
+        rate = state.reference.lateral_speed_mps
+        rate_change = (rate - state.rate_mps) / self._dt
+        state.rate_mps = rate
+        accel = self.acceleration(obs) / cfg.accel_range_mps2
+        if cfg.action_mode == "reference":
+            lateral = y_ref / cfg.reference_range_m
+        else:
+            steering = lateral_tracking_steering(
+                float(obs[OBS.ego_lateral_offset_m]), float(obs[OBS.ego_heading_rad]),
+                float(obs[OBS.ego_speed_mps]), y_ref + rate * self._dt, rate, rate_change,
+                length_m=cfg.vehicle_length_m)
+            lateral = steering / cfg.steering_range_rad
+        return np.array([min(max(accel, -1.0), 1.0), min(max(lateral, -1.0), 1.0)], dtype=np.float32)
+
+    def predict(self, observation: np.ndarray, state=None, episode_start=None,
+                deterministic: bool = True):
+        """Action for an observation (or a batch ``(n_envs, n_obs)``), stable-baselines3 style.
+
+        Args:
+            observation: one observation or a batch of them.
+            state: unused (the pilot keeps its per-env history itself); returned as ``None``.
+            episode_start: bool or array of bools; ``True`` resets that env's history. Pass
+                it at the first step of every episode (or call :meth:`reset`).
+            deterministic: ignored; the pilot is deterministic.
+
+        Returns:
+            ``(action, None)`` with ``action`` of shape ``(2,)`` or ``(n_envs, 2)``.
+        """
+        obs = np.asarray(observation, dtype=np.float32)
+        single = obs.ndim == 1
+        batch = obs.reshape(1, -1) if single else obs
+        if batch.ndim != 2 or batch.shape[1] != _N_OBS:
+            raise ValueError(f"observation must have shape ({_N_OBS},) or (n_envs, {_N_OBS}), "
+                             f"got {obs.shape}")
+        n = batch.shape[0]
+        if len(self._states) != n:
+            self._states = [self._new_state() for _ in range(n)]
+        if episode_start is not None:
+            starts = np.broadcast_to(np.asarray(episode_start, dtype=bool), (n,))
+            for i in np.flatnonzero(starts):
+                self._states[i] = self._new_state()
+        actions = np.stack([self._act(batch[i], self._states[i]) for i in range(n)])
+        return (actions[0] if single else actions), None
+
+    def __repr__(self) -> str:
+        return (f"HighwayPilot(name={self.name!r}, lateral={self.lateral}, "
+                f"headway_mode={self.headway_mode!r})")

@@ -1,0 +1,424 @@
+"""Driver personalization profiles (paper Table 2) and their JSON file format.
+
+File format, schema id ``hwp.profiles/1``::
+
+    {
+      "schema": "hwp.profiles/1",
+      "drivers": [
+        {
+          "driver_id": "0",
+          "style": "unaffected",
+          "time_headway_s": {"90": 2.23, "100": 2.80, "110": 3.50, "120": 3.46},
+          "alpha": 0.0,
+          "tau_s": 0.0,
+          "extra": {}
+        }
+      ]
+    }
+
+- ``driver_id``: non-empty string, unique in the file.
+- ``style``: ``"affected"`` (the paper's C_a) or ``"unaffected"`` (C_u).
+- ``time_headway_s``: the driver's kept time headway T_p [s] per speed band; keys are the
+  band speeds in km/h written as integer strings, values in (0, 10] s.
+- ``alpha``: lateral sensitivity [-] in [-1, 1]; ``tau_s``: response delay [s] in [0, 2].
+- ``extra`` (optional): a JSON object carried through unchanged, for additional per-driver
+  data (e.g. fitted IDM parameters or the true parameters of a synthetic driver).
+
+Any other key, at the top level or in a driver, is an error naming the key.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import numbers
+import os
+import tempfile
+from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass, field
+from functools import lru_cache
+from importlib import resources
+from pathlib import Path
+from typing import Any, Literal
+
+from controllers.idm import PersonalHeadway
+from hwp_env.errors import ConfigError, DataFormatError
+
+PROFILES_SCHEMA = "hwp.profiles/1"
+"""Schema id written to and required in profile files."""
+
+STYLES = ("affected", "unaffected")
+"""Driver styles: affected (C_a) or unaffected (C_u) by the leader's lateral motion."""
+
+TABLE2_BAND_SPEEDS_KPH = (90, 100, 110, 120)
+"""Speed bands of the paper's experiment stages [km/h]."""
+
+MAX_TIME_HEADWAY_S = 10.0
+"""Largest accepted personal time headway [s]; beyond it the driver is not following."""
+
+MAX_BAND_SPEED_KPH = 250
+"""Largest accepted band speed [km/h]."""
+
+_DRIVER_KEYS = ("driver_id", "style", "time_headway_s", "alpha", "tau_s")
+_OPTIONAL_DRIVER_KEYS = ("extra",)
+_TOP_KEYS = ("schema", "drivers")
+
+
+class FrozenMapping(Mapping[Any, Any]):
+    """A read-only, hashable mapping (keeps frozen dataclasses hashable).
+
+    Items are kept in insertion order; equality follows :class:`dict` semantics, so it also
+    compares equal to a plain ``dict`` with the same items.
+    """
+
+    __slots__ = ("_data", "_hash")
+
+    def __init__(self, items: Mapping[Any, Any] | Iterable[tuple[Any, Any]] = ()) -> None:
+        self._data = dict(items)
+        self._hash: int | None = None
+
+    def __getitem__(self, key: Any) -> Any:
+        return self._data[key]
+
+    def __iter__(self) -> Iterator[Any]:
+        return iter(self._data)
+
+    def __len__(self) -> int:
+        return len(self._data)
+
+    def __hash__(self) -> int:
+        if self._hash is None:
+            self._hash = hash(frozenset(self._data.items()))
+        return self._hash
+
+    def __eq__(self, other: object) -> bool:
+        if isinstance(other, FrozenMapping):
+            return self._data == other._data
+        if isinstance(other, Mapping):
+            return self._data == dict(other)
+        return NotImplemented
+
+    def __repr__(self) -> str:
+        return f"FrozenMapping({self._data!r})"
+
+
+def _freeze_json(value: Any, where: str) -> Any:
+    """Deep-freezes a JSON-like value: objects to FrozenMapping, arrays to tuples."""
+    if isinstance(value, Mapping):
+        frozen = {}
+        for key, item in value.items():
+            if not isinstance(key, str):
+                raise ConfigError(f"{where}: key {key!r} must be a string")
+            frozen[key] = _freeze_json(item, f"{where}[{key!r}]")
+        return FrozenMapping(frozen)
+    if isinstance(value, (list, tuple)):
+        return tuple(_freeze_json(item, f"{where}[{i}]") for i, item in enumerate(value))
+    if value is None or isinstance(value, (str, bool, int)):
+        return value
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            raise ConfigError(f"{where} = {value} must be finite (JSON has no NaN or inf)")
+        return value
+    raise ConfigError(
+        f"{where} = {value!r} of type {type(value).__name__} is not a JSON value "
+        "(use str, int, float, bool, None, lists and string-keyed mappings)"
+    )
+
+
+def _thaw_json(value: Any) -> Any:
+    if isinstance(value, Mapping):
+        return {key: _thaw_json(item) for key, item in value.items()}
+    if isinstance(value, tuple):
+        return [_thaw_json(item) for item in value]
+    return value
+
+
+def _is_real(value: Any) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+@dataclass(frozen=True)
+class DriverProfile:
+    """Personalization parameters of one driver (a row of the paper's Table 2).
+
+    Attributes:
+        driver_id: Non-empty identifier, unique within a profile set.
+        style: ``"affected"`` (C_a) or ``"unaffected"`` (C_u).
+        time_headway_s: Kept time headway T_p [s] per band speed [km/h], values in (0, 10];
+            stored as a read-only :class:`FrozenMapping` sorted by band speed.
+        alpha: Lateral sensitivity [-] in [-1, 1].
+        tau_s: Lateral response delay [s] in [0, 2].
+        extra: Additional JSON-like data carried through the profile file (deep-frozen).
+
+    Raises:
+        ConfigError: A field is invalid; the message names the driver and the field.
+    """
+
+    driver_id: str
+    style: Literal["affected", "unaffected"]
+    time_headway_s: Mapping[int, float]
+    alpha: float
+    tau_s: float
+    extra: Mapping[str, Any] = field(default_factory=FrozenMapping)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.driver_id, str) or not self.driver_id:
+            raise ConfigError(f"driver_id = {self.driver_id!r} must be a non-empty string")
+        who = f"driver {self.driver_id!r}"
+        if self.style not in STYLES:
+            raise ConfigError(f"{who}: style = {self.style!r} is not one of {STYLES}")
+        if not isinstance(self.time_headway_s, Mapping) or not self.time_headway_s:
+            raise ConfigError(
+                f"{who}: time_headway_s must be a non-empty mapping of band speed [km/h] "
+                f"to headway [s], got {self.time_headway_s!r}"
+            )
+        headways = {}
+        for band, headway in self.time_headway_s.items():
+            if isinstance(band, bool) or not isinstance(band, numbers.Integral):
+                raise ConfigError(
+                    f"{who}: time_headway_s key {band!r} must be an integer band speed in km/h"
+                )
+            if not 0 < band <= MAX_BAND_SPEED_KPH:
+                raise ConfigError(
+                    f"{who}: time_headway_s band {band} km/h is out of range "
+                    f"(0, {MAX_BAND_SPEED_KPH}] km/h"
+                )
+            if not _is_real(headway) or not math.isfinite(headway):
+                raise ConfigError(
+                    f"{who}: time_headway_s['{band}'] = {headway!r} must be a finite number"
+                )
+            if not 0.0 < headway <= MAX_TIME_HEADWAY_S:
+                raise ConfigError(
+                    f"{who}: time_headway_s['{band}'] = {float(headway)} is out of range "
+                    f"(0, {MAX_TIME_HEADWAY_S:g}] s"
+                )
+            headways[int(band)] = float(headway)
+        object.__setattr__(
+            self, "time_headway_s", FrozenMapping(sorted(headways.items()))
+        )
+        for name, (low, high), unit in (
+            ("alpha", (-1.0, 1.0), ""),
+            ("tau_s", (0.0, 2.0), " s"),
+        ):
+            value = getattr(self, name)
+            if not _is_real(value) or not math.isfinite(value):
+                raise ConfigError(f"{who}: {name} = {value!r} must be a finite number")
+            if not low <= value <= high:
+                raise ConfigError(
+                    f"{who}: {name} = {float(value)} is out of range [{low:g}, {high:g}]{unit}"
+                )
+            object.__setattr__(self, name, float(value))
+        if not isinstance(self.extra, Mapping):
+            raise ConfigError(f"{who}: extra = {self.extra!r} must be a mapping")
+        object.__setattr__(self, "extra", _freeze_json(self.extra, f"{who}: extra"))
+
+    @property
+    def personal_headway(self) -> PersonalHeadway:
+        """The band headways as a :class:`~controllers.idm.PersonalHeadway`."""
+        return PersonalHeadway.from_kph(self.time_headway_s)
+
+    def to_json_dict(self) -> dict[str, Any]:
+        """The driver's entry in the ``hwp.profiles/1`` format."""
+        entry: dict[str, Any] = {
+            "driver_id": self.driver_id,
+            "style": self.style,
+            "time_headway_s": {str(band): t for band, t in self.time_headway_s.items()},
+            "alpha": self.alpha,
+            "tau_s": self.tau_s,
+        }
+        if self.extra:
+            entry["extra"] = _thaw_json(self.extra)
+        return entry
+
+
+def _parse_driver(entry: Any, position: int) -> DriverProfile:
+    where = f"drivers[{position}]"
+    if not isinstance(entry, dict):
+        raise DataFormatError(f"{where} must be a JSON object, got {type(entry).__name__}")
+    driver_id = entry.get("driver_id")
+    if isinstance(driver_id, str) and driver_id:
+        where = f"driver {driver_id!r}"
+    unknown = sorted(set(entry) - set(_DRIVER_KEYS) - set(_OPTIONAL_DRIVER_KEYS))
+    if unknown:
+        raise DataFormatError(
+            f"{where}: unknown key {unknown[0]!r}; allowed keys are "
+            f"{', '.join(_DRIVER_KEYS + _OPTIONAL_DRIVER_KEYS)} (put additional data under 'extra')"
+        )
+    for key in _DRIVER_KEYS:
+        if key not in entry:
+            raise DataFormatError(f"{where}: missing field {key!r}")
+    if not isinstance(driver_id, str):
+        raise DataFormatError(
+            f"{where}: driver_id = {driver_id!r} must be a string, e.g. \"{driver_id}\""
+        )
+    raw_headways = entry["time_headway_s"]
+    if not isinstance(raw_headways, dict):
+        raise DataFormatError(
+            f"{where}: time_headway_s must be an object like {{\"90\": 2.0}}, "
+            f"got {raw_headways!r}"
+        )
+    headways = {}
+    for key, value in raw_headways.items():
+        try:
+            band = int(key)
+        except ValueError:
+            band = None
+        if band is None or str(band) != key:
+            raise DataFormatError(
+                f"{where}: time_headway_s key {key!r} must be an integer band speed in km/h, "
+                "e.g. \"90\""
+            )
+        headways[band] = value
+    extra = entry.get("extra", {})
+    if not isinstance(extra, dict):
+        raise DataFormatError(f"{where}: extra must be a JSON object, got {extra!r}")
+    try:
+        return DriverProfile(
+            driver_id=driver_id,
+            style=entry["style"],
+            time_headway_s=headways,
+            alpha=entry["alpha"],
+            tau_s=entry["tau_s"],
+            extra=extra,
+        )
+    except ConfigError as exc:
+        raise DataFormatError(str(exc)) from exc
+
+
+def _parse_document(text: str, source: str) -> list[DriverProfile]:
+    try:
+        document = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise DataFormatError(f"{source}: not valid JSON ({exc})") from exc
+    if not isinstance(document, dict):
+        raise DataFormatError(
+            f"{source}: expected a JSON object with 'schema' and 'drivers', "
+            f"got {type(document).__name__}"
+        )
+    schema = document.get("schema")
+    if schema != PROFILES_SCHEMA:
+        found = "no 'schema' key" if "schema" not in document else f"schema {schema!r}"
+        raise DataFormatError(
+            f"{source}: unknown profile schema: found {found}, expected {PROFILES_SCHEMA!r}"
+        )
+    unknown = sorted(set(document) - set(_TOP_KEYS))
+    if unknown:
+        raise DataFormatError(
+            f"{source}: unknown top-level key {unknown[0]!r}; allowed keys are "
+            f"{', '.join(_TOP_KEYS)}"
+        )
+    drivers = document.get("drivers")
+    if not isinstance(drivers, list):
+        raise DataFormatError(f"{source}: missing field 'drivers' (a JSON array of drivers)")
+    profiles = []
+    for position, entry in enumerate(drivers):
+        try:
+            profiles.append(_parse_driver(entry, position))
+        except DataFormatError as exc:
+            raise DataFormatError(f"{source}: {exc}") from exc
+    try:
+        _check_unique(profiles)
+    except ConfigError as exc:
+        raise DataFormatError(f"{source}: {exc}") from exc
+    return profiles
+
+
+def _check_unique(profiles: Iterable[DriverProfile]) -> None:
+    seen: set[str] = set()
+    for profile in profiles:
+        if profile.driver_id in seen:
+            raise ConfigError(
+                f"duplicate driver_id {profile.driver_id!r}; driver ids must be unique"
+            )
+        seen.add(profile.driver_id)
+
+
+def load_profiles(path: str | os.PathLike[str]) -> list[DriverProfile]:
+    """Reads an ``hwp.profiles/1`` file.
+
+    Args:
+        path: Profile file.
+
+    Returns:
+        The drivers in file order.
+
+    Raises:
+        DataFormatError: The file is missing or unreadable, not JSON, has another schema,
+            misses a field, has an unknown key, an out-of-range value or duplicate ids.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError as exc:
+        raise DataFormatError(f"{path}: profile file not found") from exc
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DataFormatError(f"{path}: cannot read profile file ({exc})") from exc
+    return _parse_document(text, str(path))
+
+
+def save_profiles(profiles: Iterable[DriverProfile], path: str | os.PathLike[str]) -> None:
+    """Writes profiles as an ``hwp.profiles/1`` file, atomically.
+
+    The document goes to a temporary file in the target directory, which then replaces
+    ``path`` (``os.replace``), so readers never see a half-written file.
+
+    Args:
+        profiles: Drivers to write, in order.
+        path: Target file; its directory must exist.
+
+    Raises:
+        ConfigError: Duplicate driver ids or an entry that is not a DriverProfile.
+    """
+    profiles = list(profiles)
+    for profile in profiles:
+        if not isinstance(profile, DriverProfile):
+            raise ConfigError(f"save_profiles expects DriverProfile objects, got {profile!r}")
+    _check_unique(profiles)
+    document = {
+        "schema": PROFILES_SCHEMA,
+        "drivers": [profile.to_json_dict() for profile in profiles],
+    }
+    path = Path(path)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as handle:
+            json.dump(document, handle, indent=2, allow_nan=False)
+            handle.write("\n")
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp_name, path)
+    except BaseException:
+        try:
+            os.unlink(tmp_name)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def get_profile(profiles: Iterable[DriverProfile], driver_id: str) -> DriverProfile:
+    """The profile with ``driver_id``.
+
+    Raises:
+        ConfigError: No such driver (the message lists the available ids).
+    """
+    profiles = list(profiles)
+    for profile in profiles:
+        if profile.driver_id == driver_id:
+            return profile
+    available = ", ".join(repr(p.driver_id) for p in profiles)
+    raise ConfigError(f"unknown driver_id {driver_id!r}; available: {available}")
+
+
+@lru_cache(maxsize=1)
+def _table2() -> tuple[DriverProfile, ...]:
+    resource = resources.files("controllers").joinpath("data").joinpath("table2_profiles.json")
+    return tuple(_parse_document(resource.read_text(encoding="utf-8"), "table2_profiles.json"))
+
+
+def table2_profiles() -> list[DriverProfile]:
+    """The paper's Table 2 drivers 0..15 (package data ``controllers/data/table2_profiles.json``).
+
+    Returns:
+        A new list of the 16 profiles, in driver order.
+    """
+    return list(_table2())

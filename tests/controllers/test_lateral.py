@@ -1,0 +1,239 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from controllers.lateral import (
+    LateralReference,
+    delay_samples,
+    lateral_reference_trajectory,
+    safe_lateral_bound_m,
+)
+from hwp_env.errors import ConfigError, DataFormatError
+
+TS = 0.02
+
+
+def _leader_weave(n: int = 400, amplitude_m: float = 0.4) -> np.ndarray:
+    """A smooth lateral weave of the leader, starting at 0.1 m (non-zero baseline)."""
+    t = np.arange(n) * TS
+    return 0.1 + amplitude_m * np.sin(2 * np.pi * 0.3 * t)
+
+
+def _online(ref: LateralReference, leader: np.ndarray) -> np.ndarray:
+    return np.array([ref.update(float(y)) for y in leader])
+
+
+def test_safe_bound_paper_example() -> None:
+    assert safe_lateral_bound_m(3.75, 2.1) == pytest.approx(0.625)
+    assert safe_lateral_bound_m(3.75, 2.1, margin_m=0.0) == pytest.approx(0.825)
+
+
+def test_safe_bound_errors() -> None:
+    with pytest.raises(ConfigError, match=r"vehicle does not fit: lane_width_m = 2.5 m"):
+        safe_lateral_bound_m(2.5, 2.1)
+    with pytest.raises(ConfigError, match=r"lane_width_m = -3.75 is out of range \(0, inf\) m"):
+        safe_lateral_bound_m(-3.75, 2.1)
+    with pytest.raises(ConfigError, match=r"vehicle_width_m = 0.0 is out of range"):
+        safe_lateral_bound_m(3.75, 0.0)
+    with pytest.raises(ConfigError, match=r"margin_m = -0.1 is out of range \[0, inf\) m"):
+        safe_lateral_bound_m(3.75, 2.1, margin_m=-0.1)
+    with pytest.raises(ConfigError, match=r"lane_width_m = nan must be finite"):
+        safe_lateral_bound_m(float("nan"), 2.1)
+
+
+def test_delay_rounding() -> None:
+    assert delay_samples(0.5, TS) == 25
+    assert delay_samples(1.03, TS) == 52  # 51.5 rounds half up
+    assert delay_samples(1.293, TS) == 65
+    assert delay_samples(0.0, TS) == 0
+    np.testing.assert_array_equal(delay_samples([0.01, 0.029], TS), [1, 1])
+
+
+def test_full_following_shifts_by_exact_delay() -> None:
+    leader = _leader_weave()
+    out = lateral_reference_trajectory(leader, 1.0, 0.5, bound_m=0.625)
+    d = 25
+    np.testing.assert_allclose(out[d:], leader[:-d] - leader[0], atol=1e-12)
+    np.testing.assert_array_equal(out[: d + 1], 0.0)
+
+
+def test_half_gain_halves_and_opposite_mirrors() -> None:
+    leader = _leader_weave()
+    full = lateral_reference_trajectory(leader, 1.0, 0.5)
+    np.testing.assert_allclose(lateral_reference_trajectory(leader, 0.5, 0.5), full / 2, atol=1e-12)
+    np.testing.assert_allclose(lateral_reference_trajectory(leader, -1.0, 0.5), -full, atol=1e-12)
+
+
+def test_initial_offset_and_recursion_definition() -> None:
+    leader = _leader_weave(200)
+    alpha, d, y0 = 0.7, 10, 0.05
+    out = lateral_reference_trajectory(leader, alpha, d * TS, initial_offset_m=y0)
+    # Eq. 5 literally: y(k) = y(k-1) + alpha * dy_l(k - d), dy_l(j) = 0 for j < 1.
+    expected = [y0]
+    for k in range(1, len(leader)):
+        j = k - d
+        dy = leader[j] - leader[j - 1] if j >= 1 else 0.0
+        expected.append(expected[-1] + alpha * dy)
+    np.testing.assert_allclose(out, expected, atol=1e-12)
+
+
+def test_batch_shapes_and_rows() -> None:
+    leader = _leader_weave(100)
+    alphas = np.array([0.0, 0.5, 1.0])
+    taus = np.array([0.0, 0.2, 1.0])
+    out = lateral_reference_trajectory(leader, alphas, taus, bound_m=0.3)
+    assert out.shape == (3, 100)
+    for row, (a, t) in enumerate(zip(alphas, taus)):
+        single = lateral_reference_trajectory(leader, a, t, bound_m=0.3)
+        np.testing.assert_array_equal(out[row], single)
+    assert lateral_reference_trajectory(leader, alphas, 0.5).shape == (3, 100)
+    assert lateral_reference_trajectory(leader, 0.5, 0.5).shape == (100,)
+    assert lateral_reference_trajectory(np.array([]), alphas, 0.5).shape == (3, 0)
+
+
+def test_no_windup_after_clipping() -> None:
+    leader = np.concatenate([np.zeros(50), np.full(100, 0.9), np.zeros(100)])
+    out = lateral_reference_trajectory(leader, 1.0, 0.0, bound_m=0.625)
+    assert out.max() == pytest.approx(0.625)
+    np.testing.assert_allclose(out[60:150], 0.625)
+    np.testing.assert_allclose(out[150:], 0.0, atol=1e-12)
+    ref = LateralReference(1.0, 0.0, bound_m=0.625)
+    np.testing.assert_allclose(_online(ref, leader), out, atol=1e-12)
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    leader=st.lists(st.floats(-5.0, 5.0), min_size=1, max_size=80),
+    alpha=st.floats(-1.0, 1.0),
+    tau=st.floats(0.0, 2.0),
+    bound=st.floats(0.05, 1.0),
+)
+def test_bound_holds_for_any_input(
+    leader: list[float], alpha: float, tau: float, bound: float
+) -> None:
+    out = lateral_reference_trajectory(np.array(leader), alpha, tau, bound_m=bound)
+    assert np.all(np.abs(out) <= bound)
+    ref = LateralReference(alpha, tau, bound_m=bound)
+    online = [ref.update(y, leader_settled=(i % 7 != 3)) for i, y in enumerate(leader)]
+    assert all(abs(y) <= bound for y in online)
+
+
+@pytest.mark.parametrize(("alpha", "tau"), [(1.0, 0.5), (0.913, 1.03), (-0.6, 0.0), (0.0, 2.0)])
+def test_online_equals_batch(alpha: float, tau: float) -> None:
+    leader = _leader_weave(500, amplitude_m=0.8)  # large enough to hit the bound
+    batch = lateral_reference_trajectory(leader, alpha, tau, bound_m=0.625, initial_offset_m=0.1)
+    ref = LateralReference(alpha, tau, bound_m=0.625, initial_offset_m=0.1)
+    np.testing.assert_allclose(_online(ref, leader), batch, atol=1e-12)
+    ref.reset()
+    np.testing.assert_allclose(_online(ref, leader), batch, atol=1e-12)
+
+
+def test_lateral_speed_is_last_change_over_sample_time() -> None:
+    ref = LateralReference(1.0, 0.0)
+    assert ref.lateral_speed_mps == 0.0
+    ref.update(0.0)
+    ref.update(0.01)
+    assert ref.lateral_speed_mps == pytest.approx(0.01 / TS)
+    assert ref.offset_m == pytest.approx(0.01)
+
+
+def test_returns_to_centre_at_bounded_speed_without_leader() -> None:
+    ref = LateralReference(1.0, 0.0, return_speed_mps=0.3)
+    ref.update(0.0)
+    ref.update(0.5)
+    assert ref.offset_m == pytest.approx(0.5)
+    values = [ref.update(None) for _ in range(150)]
+    steps = np.diff([0.5, *values])
+    assert np.all(steps <= 0.0)
+    assert np.all(np.abs(steps) <= 0.3 * TS + 1e-12)
+    assert values[0] == pytest.approx(0.5 - 0.3 * TS)
+    assert ref.lateral_speed_mps == 0.0
+    assert values[-1] == 0.0  # reached after 0.5 / 0.3 s = 84 samples, then held
+    assert not ref.tracking
+
+
+def test_unsettled_leader_is_ignored() -> None:
+    ref = LateralReference(1.0, 0.0, return_speed_mps=0.3)
+    ref.update(0.0)
+    ref.update(-0.4)
+    out = [ref.update(y, leader_settled=False) for y in (0.6, -0.6, 0.6)]
+    np.testing.assert_allclose(out, [-0.4 + 0.006, -0.4 + 0.012, -0.4 + 0.018])
+
+
+def test_new_leader_starts_fresh_history() -> None:
+    ref = LateralReference(1.0, 0.2, return_speed_mps=0.3)  # d = 10
+    for y in np.linspace(0.0, 0.4, 30):
+        ref.update(float(y))
+    ref.update(None)
+    current = ref.offset_m
+    assert 0.0 < current < 0.4
+    # The new leader sits at 0.3 m: its absolute offset is not a stimulus, only its motion.
+    new_leader = np.concatenate([np.full(20, 0.3), 0.3 + np.linspace(0.0, 0.2, 30)])
+    online = _online(ref, new_leader)
+    expected = lateral_reference_trajectory(new_leader, 1.0, 0.2, initial_offset_m=current)
+    np.testing.assert_allclose(online, expected, atol=1e-12)
+    np.testing.assert_allclose(online[:30], current)
+
+
+def test_reset_restores_initial_state() -> None:
+    ref = LateralReference(0.5, 0.0, initial_offset_m=0.1)
+    assert ref.offset_m == pytest.approx(0.1)
+    ref.update(0.0)
+    ref.update(0.4)
+    ref.reset()
+    assert (ref.offset_m, ref.lateral_speed_mps, ref.tracking) == (0.1, 0.0, False)
+
+
+def test_parameters_are_read_only() -> None:
+    ref = LateralReference(0.5, 1.03)
+    assert (ref.alpha, ref.tau_s, ref.sample_time_s, ref.delay_samples) == (0.5, 1.03, 0.02, 52)
+    with pytest.raises(AttributeError):
+        ref.alpha = 1.0  # type: ignore[misc]
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "pattern"),
+    [
+        ({"alpha": 1.5}, r"alpha = 1.5 is out of range \[-1.0, 1.0\]"),
+        ({"alpha": float("nan")}, r"alpha = nan must be finite"),
+        ({"tau_s": -0.1}, r"tau_s = -0.1 is out of range \[0.0, 2.0\] s"),
+        ({"tau_s": 2.5}, r"tau_s = 2.5 is out of range \[0.0, 2.0\] s"),
+        ({"sample_time_s": 0.0}, r"sample_time_s = 0.0 is out of range \(0, inf\) s"),
+        ({"bound_m": 0.0}, r"bound_m = 0.0 is out of range \(0, inf\) m"),
+        ({"return_speed_mps": -1.0}, r"return_speed_mps = -1.0 is out of range \(0, inf\) m/s"),
+        ({"alpha": "1"}, r"alpha = '1' must be a real number"),
+    ],
+)
+def test_reference_validation(kwargs: dict[str, object], pattern: str) -> None:
+    args = {"alpha": 0.5, "tau_s": 0.5, **kwargs}
+    with pytest.raises(ConfigError, match=pattern):
+        LateralReference(**args)  # type: ignore[arg-type]
+
+
+def test_update_rejects_non_finite_offset() -> None:
+    ref = LateralReference(0.5, 0.5)
+    with pytest.raises(DataFormatError, match=r"leader_offset_m = nan must be finite"):
+        ref.update(float("nan"))
+
+
+def test_trajectory_validation() -> None:
+    leader = _leader_weave(10)
+    with pytest.raises(DataFormatError, match=r"must be a 1-D array .* got shape \(2, 5\)"):
+        lateral_reference_trajectory(leader.reshape(2, 5), 0.5, 0.5)
+    with pytest.raises(DataFormatError, match=r"contains NaN or inf"):
+        lateral_reference_trajectory(np.array([0.0, np.nan]), 0.5, 0.5)
+    with pytest.raises(ConfigError, match=r"alpha = -1.2 is out of range"):
+        lateral_reference_trajectory(leader, np.array([0.5, -1.2]), 0.5)
+    with pytest.raises(ConfigError, match=r"tau_s = 3.0 is out of range"):
+        lateral_reference_trajectory(leader, 0.5, np.array([0.5, 3.0]))
+    with pytest.raises(ConfigError, match=r"do not broadcast together"):
+        lateral_reference_trajectory(leader, np.zeros(3), np.zeros(2))
+    with pytest.raises(ConfigError, match=r"must be scalars or 1-D arrays"):
+        lateral_reference_trajectory(leader, np.zeros((2, 2)), 0.5)
+    with pytest.raises(ConfigError, match=r"bound_m = -1.0 is out of range"):
+        lateral_reference_trajectory(leader, 0.5, 0.5, bound_m=-1.0)
+    with pytest.raises(ConfigError, match=r"sample_time_s = -0.02 is out of range"):
+        lateral_reference_trajectory(leader, 0.5, 0.5, sample_time_s=-0.02)
