@@ -191,20 +191,20 @@ _EPISODE_INFO_COLUMNS: tuple[Column, ...] = (
     Column("stage_index", "int16", "-", "Index of the current scenario stage; -1 when no stage is active."),
     Column("case_index", "int16", "-", "Index of the current case in `cases`; -1 when not inside a case."),
     Column("offset_index", "int16", "-", "Index of the current case's lateral offset within its stage; -1 when not inside a case."),
-    Column("ego_x_m", "float64", "m", "Ego longitudinal position along the road."),
+    Column("ego_x_m", "float64", "m", "Ego longitudinal position (its centre) along the road."),
     Column("ego_lateral_offset_m", "float64", "m", "Ego lateral offset from the ego-lane centre (+ = left)."),
     Column("ego_speed_mps", "float64", "m/s", "Ego speed."),
     Column("ego_accel_mps2", "float64", "m/s^2", "Ego longitudinal acceleration."),
-    Column("ego_heading_rad", "float64", "rad", "Ego heading relative to the lane direction."),
+    Column("ego_heading_rad", "float64", "rad", "Ego heading relative to the lane direction (+ = towards the left)."),
     Column("ego_steering_rad", "float64", "rad", "Ego front-wheel steering angle."),
     Column("ego_lateral_reference_m", "float64", "m", "Commanded ego lateral offset from the ego-lane centre (+ = left); NaN outside the reference action mode."),
-    Column("leader_present", "bool", "-", "Whether a leader vehicle is ahead in the ego lane."),
-    Column("leader_x_m", "float64", "m", "Leader longitudinal position along the road; NaN without leader."),
+    Column("leader_present", "bool", "-", "Whether a leader is on the road (on the on-ramp, in the ego lane or on the off-ramp)."),
+    Column("leader_x_m", "float64", "m", "Leader longitudinal position (its centre) along the road; NaN without leader."),
     Column("leader_lateral_offset_m", "float64", "m", "Leader lateral offset from the centre of its own lane (+ = left); NaN without leader."),
     Column("leader_lane_position_m", "float64", "m", "Leader lateral position relative to the ego-lane centre (+ = left); NaN without leader."),
     Column("leader_speed_mps", "float64", "m/s", "Leader speed; NaN without leader."),
     Column("leader_accel_mps2", "float64", "m/s^2", "Leader longitudinal acceleration; NaN without leader."),
-    Column("leader_settled", "bool", "-", "Whether the leader has reached its commanded lateral offset."),
+    Column("leader_settled", "bool", "-", "Whether the leader has merged into the ego lane and is not leaving it."),
     Column("leader_offset_reference_m", "float64", "m", "Commanded leader lateral offset within its lane (+ = left); NaN without leader."),
     Column("gap_m", "float64", "m", "Net gap from the ego front to the leader rear; NaN without leader."),
     Column("time_headway_s", "float64", "s", "`gap_m` divided by the ego speed; NaN without leader or at standstill."),
@@ -241,6 +241,26 @@ EPISODE_SCHEMA = TableSchema(
 
 
 # --------------------------------------------------------------------------- writer
+
+
+#: Codes of the gaze areas of interest (paper Fig. 3, plus ``other``) in ``aoi``.
+GAZE_AOIS: tuple[str, ...] = ("panel", "front", "lane_markers", "other")
+
+#: Eye-tracking samples of one episode (25 Hz in the paper), one file per episode, written
+#: with :func:`write_table` next to the episode log it belongs to.
+GAZE_SCHEMA = TableSchema(
+    id="hwp.gaze/1",
+    columns=(
+        Column("time_s", "float64", "s", "Time since the start of the episode (the `time_s` of the episode log)."),
+        Column("aoi", "int16", "-", "Area of interest: 0 panel, 1 front (the leader in following driving, the far road ahead in free driving), 2 lane_markers, 3 other."),
+    ),
+    metadata=(
+        MetadataKey("driver_id", "string", "Driver the samples belong to."),
+        MetadataKey("scenario", "string", "`following` or `free`."),
+        MetadataKey("sample_rate_hz", "number", "Eye-tracker sampling rate (25 Hz in the paper)."),
+        MetadataKey("episode_file", "string", "File name of the episode log recorded with these samples."),
+    ),
+)
 
 
 def _json_default(value: Any) -> Any:
@@ -712,8 +732,12 @@ def _value_error(column: Column, row: int, value: Any, expected: str) -> LogForm
     )
 
 
+#: Every table schema documented in ``docs/log-format.md``.
+SCHEMAS: tuple[TableSchema, ...] = (EPISODE_SCHEMA, GAZE_SCHEMA)
+
+
 def _main() -> None:
-    sys.stdout.write(schema_markdown(EPISODE_SCHEMA))
+    sys.stdout.write("\n".join(schema_markdown(schema) for schema in SCHEMAS))
 
 
 if __name__ == "__main__":

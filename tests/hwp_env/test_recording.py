@@ -26,6 +26,7 @@ from hwp_env.recording import (
     load_episode,
     load_episodes,
     load_table,
+    SCHEMAS,
     schema_markdown,
     write_table,
 )
@@ -167,10 +168,11 @@ def test_schema_holds_info_keys_then_action_and_reward():
 
 def test_docs_contain_the_generated_schema_tables():
     doc = (REPO / "docs" / "log-format.md").read_text(encoding="utf-8")
-    assert schema_markdown(EPISODE_SCHEMA) in doc, (
-        "docs/log-format.md is out of date; replace its generated block with the output of "
-        "`python -m hwp_env.recording`"
-    )
+    for schema in SCHEMAS:
+        assert schema_markdown(schema) in doc, (
+            f"docs/log-format.md is out of date for {schema.id}; replace its generated blocks "
+            "with the output of `python -m hwp_env.recording`"
+        )
 
 
 def test_table_schema_rejects_bad_declarations():
