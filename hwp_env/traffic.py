@@ -4,9 +4,11 @@ The traffic of every lane left of the ego lane is simulated as numpy arrays (one
 vehicle), not as highway-env ``IDMVehicle`` objects: highway-env searches the closest
 lane and the neighbours of every vehicle in Python every frame, which dominates a 50 Hz
 step. Each lane keeps a fixed number of vehicles, ``round(density * window length)``,
-inside a window around the ego; a vehicle that falls behind the window is moved ahead of
-the frontmost vehicle of its lane and one that escapes ahead is moved behind the
-rearmost, with a fresh random desired speed, so the density holds over the whole episode.
+inside a window around the ego. The window is periodic: a vehicle that falls behind it
+reappears one window length ahead (and one that escapes ahead reappears behind) as a new
+vehicle with a fresh random desired speed, and the frontmost vehicle of a lane follows
+the rearmost one shifted by the window length, so gaps hold across the wrap and the
+density holds exactly over the whole episode.
 
 Longitudinal behaviour is the IDM (:func:`controllers.idm.idm_acceleration_array`, the
 same model the pilot uses) with per-vehicle desired speeds; the leader of a vehicle is
@@ -53,6 +55,15 @@ class AdjacentTraffic:
         self.per_lane = per_lane
         self.spacing_m = 1000.0 / config.traffic_density_veh_per_km if per_lane else np.inf
         self.lane = np.repeat(np.arange(1, n_lanes + 1), per_lane)
+        self.window_m = config.traffic_window_behind_m + config.traffic_window_ahead_m
+        # Positions, in lane-then-x sorted order, of each lane's rearmost and frontmost vehicle.
+        starts = np.arange(n_lanes) * per_lane
+        self._lane_last_sorted = starts + per_lane - 1
+        # Sorted position of each vehicle's leader: the next one, wrapping at the lane end.
+        self._next_sorted = np.arange(per_lane * n_lanes) + 1
+        if per_lane:
+            self._next_sorted[self._lane_last_sorted] = starts
+        self._lane_members = {lane: np.flatnonzero(self.lane == lane) for lane in range(1, n_lanes + 1)}
         self.y = self.lane * config.lane_width_m
         n = self.lane.size
         self.x = np.zeros(n)
@@ -87,14 +98,16 @@ class AdjacentTraffic:
         """Advance one simulation frame and replenish the window."""
         if not self.count:
             return
-        x, v, lane, length = self.x, self.v, self.lane, self.length_m
-        order = np.lexsort((x, lane))
+        x, v, length = self.x, self.v, self.length_m
+        order = np.lexsort((x, self.lane))
         xs, vs = x[order], v[order]
-        same_lane_ahead = lane[order][1:] == lane[order][:-1]
-        gap = np.full(self.count, np.inf)
-        rel = np.zeros(self.count)
-        gap[:-1] = np.where(same_lane_ahead, xs[1:] - xs[:-1] - length, np.inf)
-        rel[:-1] = np.where(same_lane_ahead, vs[:-1] - vs[1:], 0.0)
+        # Each lane is periodic with the window length: the frontmost vehicle follows the
+        # rearmost one shifted by a window length, so gaps are kept across the wrap.
+        ahead = order[self._next_sorted]
+        x_ahead = x[ahead]
+        x_ahead[self._lane_last_sorted] += self.window_m
+        gap = x_ahead - xs - length
+        rel = vs - v[ahead]
         # The ego is an obstacle to vehicles behind it in any lane its body overlaps.
         overlap = np.abs(self.y[order] - ego_y_m) < 0.5 * (ego_width_m + self.width_m)
         behind_ego = overlap & (xs < ego_x_m)
@@ -116,31 +129,22 @@ class AdjacentTraffic:
         self._replenish(ego_x_m)
 
     def _replenish(self, ego_x_m: float) -> None:
-        cfg = self.config
-        behind = self.x < ego_x_m - cfg.traffic_window_behind_m
-        ahead = self.x > ego_x_m + cfg.traffic_window_ahead_m
-        if not (behind.any() or ahead.any()):
-            return
-        for i in np.flatnonzero(behind | ahead):
-            in_lane = self.lane == self.lane[i]
-            in_lane[i] = False
-            others = self.x[in_lane]
-            spacing = self.spacing_m * self.rng.uniform(0.7, 1.3)
-            if behind[i]:
-                self.x[i] = (others.max() if others.size else ego_x_m) + spacing
-            else:
-                self.x[i] = (others.min() if others.size else ego_x_m) - spacing
-            self.v0[i] = self._draw_desired_speeds(self.lane[i:i + 1])[0]
-            self.v[i] = self.v0[i]
+        """Wrap vehicles that left the window to its other end, as new vehicles."""
+        rear = ego_x_m - self.config.traffic_window_behind_m
+        behind = self.x < rear
+        ahead = self.x >= rear + self.window_m
+        wrapped = behind | ahead
+        if wrapped.any():
+            self.x = self.x + self.window_m * (behind.astype(float) - ahead.astype(float))
+            self.v0[wrapped] = self._draw_desired_speeds(self.lane[wrapped])
 
     def neighbours(self, lane_index: int, ego_x_m: float) -> tuple[int, int]:
         """Indices of the nearest vehicle ahead of and behind ``ego_x_m`` in a lane (-1: none)."""
-        in_lane = self.lane == lane_index
-        if not in_lane.any():
+        members = self._lane_members.get(lane_index)
+        if members is None or not members.size:
             return -1, -1
-        dx = np.where(in_lane, self.x - ego_x_m, np.nan)
-        ahead = np.where(dx >= 0.0, dx, np.inf)
-        behind = np.where(dx < 0.0, -dx, np.inf)
-        i_ahead = int(np.argmin(ahead)) if np.isfinite(ahead).any() else -1
-        i_behind = int(np.argmin(behind)) if np.isfinite(behind).any() else -1
+        dx = self.x[members] - ego_x_m
+        in_front = dx >= 0.0
+        i_ahead = int(members[np.argmin(np.where(in_front, dx, np.inf))]) if in_front.any() else -1
+        i_behind = int(members[np.argmax(np.where(in_front, -np.inf, dx))]) if not in_front.all() else -1
         return i_ahead, i_behind
