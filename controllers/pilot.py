@@ -134,6 +134,11 @@ class HighwayPilot:
         """Forget all per-episode state (call at the start of every episode)."""
         self._states = []
 
+    @property
+    def lateral_reference_m(self) -> tuple[float, ...]:
+        """The desired lateral offset of the last :meth:`predict`, one per env [m]."""
+        return tuple(state.reference.offset_m for state in self._states)
+
     # -- control -------------------------------------------------------------------------
     def idm_time_headway(self, leader_speed_mps: float) -> float:
         """The IDM ``T`` used behind a leader at ``leader_speed_mps`` [s]."""
