@@ -29,10 +29,15 @@ from dataclasses import dataclass
 
 from hwp_env.config import ScenarioConfig
 
-__all__ = ["CaseLabel", "Segment", "LeaderScript", "PHASES"]
+__all__ = ["CaseLabel", "Segment", "LeaderScript", "PHASES", "STEADY_CASES", "steady_following_window"]
 
 #: Phases of the leader, in the order they occur in a stage.
 PHASES = ("absent", "ramp", "merging", "settled", "exiting")
+
+#: The steady car-following part of a stage is its last this many case windows: after the
+#: merge (the leader enters at a 2 s headway) an IDM-type follower needs about 40 s to
+#: settle on its own headway, which the default ``settle_s`` plus the first cases provide.
+STEADY_CASES = 2
 
 
 @dataclass(frozen=True)
@@ -169,3 +174,23 @@ class LeaderScript:
         while i < len(segments) and t >= segments[i].end_s:
             i += 1
         return i if i < len(segments) else -1
+
+
+def steady_following_window(cases, stage_index: int, n_cases: int = STEADY_CASES) -> tuple[float, float]:
+    """``(start_s, end_s)`` of the steady following of a stage: its last ``n_cases`` case windows.
+
+    Args:
+        cases: the episode's case labels (:class:`CaseLabel` objects or their dicts, as
+            stored in a log's ``metadata["cases"]``).
+        stage_index: the stage.
+        n_cases: how many of the stage's last cases count as steady.
+    """
+    def get(case, key):
+        return case[key] if isinstance(case, dict) else getattr(case, key)
+
+    stage_cases = sorted((c for c in cases if get(c, "stage_index") == stage_index),
+                         key=lambda c: get(c, "start_s"))
+    if not stage_cases:
+        raise ValueError(f"no case of stage {stage_index} in the case labels")
+    window = stage_cases[-n_cases:]
+    return float(get(window[0], "start_s")), float(get(window[-1], "end_s"))

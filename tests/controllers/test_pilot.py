@@ -12,6 +12,7 @@ from controllers.idm import PILOT_DESIRED_SPEED_MPS, IDMParams
 from hwp_env.config import KMH
 from hwp_env.errors import ConfigError
 from hwp_env.observation import OBS, OBSERVATION_FIELDS
+from hwp_env.scenario import steady_following_window
 
 BANDS = (90, 100, 110, 120)
 
@@ -137,7 +138,9 @@ def test_table2_pilot_keeps_the_personal_headway_safely(personalised_runs, drive
     for k, band in enumerate(BANDS):
         # Steady state: the last two case windows of the stage (the IDM needs ~40 s to
         # settle after the merge, which the 40 s settle phase provides).
-        steady = (t >= env.cases[5 * k + 3].start_s) & (t <= env.cases[5 * k + 4].end_s)
+        start, end = steady_following_window(env.cases, k)
+        assert (start, end) == (env.cases[5 * k + 3].start_s, env.cases[5 * k + 4].end_s)
+        steady = (t >= start) & (t <= end)
         assert np.nanmean(headway[steady]) == pytest.approx(profile.time_headway_s[band], abs=0.1)
 
 
