@@ -66,7 +66,7 @@ class CalibrateIdmArgs:
     fit_exponent: bool = False
     validate: bool = False
     min_validation_s: float = 15.0
-    prior_weight: float = 3e-4
+    prior_weight: float = 1e-3
     figure_pairs: int = 4
 
 

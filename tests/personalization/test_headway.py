@@ -1,0 +1,111 @@
+"""The shared T_p rule on synthetic data with a known headway."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from personalization.headway import (
+    SteadyFollowingRule,
+    assign_speed_bands,
+    fill_missing_bands,
+    personal_time_headway,
+    steady_following_mask,
+    time_headway_per_band,
+)
+
+DT = 0.1
+
+
+def _stages(headways: dict[int, float], seconds: float = 60.0):
+    """Steady following at each stage speed with a known headway, joined by ramps."""
+    t, gap, v, v_lead, label = [], [], [], [], []
+    now = 0.0
+    for band, headway in headways.items():
+        n = int(seconds / DT)
+        speed = band / 3.6 + 0.05 * np.sin(np.arange(n) * DT)  # small steady wobble
+        t.append(now + np.arange(n) * DT)
+        v.append(speed)
+        v_lead.append(speed)
+        gap.append(headway * speed)
+        label.append(np.full(n, float(band)))
+        now += n * DT
+    return (np.concatenate(x) for x in (t, gap, v, v_lead, label))
+
+
+def test_known_headway_per_band_from_speed_and_from_labels() -> None:
+    truth = {90: 1.8, 100: 2.1, 110: 2.4, 120: 2.9}
+    t, gap, v, v_lead, label = _stages(truth)
+    by_speed = personal_time_headway(t, gap, v, v_lead)
+    by_label = personal_time_headway(t, gap, v, v_lead, band_labels=label)
+    for result in (by_speed, by_label):
+        assert set(result.time_headway_s) == set(truth)
+        for band, headway in truth.items():
+            assert result.time_headway_s[band] == pytest.approx(headway, rel=1e-9)
+
+
+def test_transients_are_excluded() -> None:
+    n = 600
+    t = np.arange(n) * DT
+    v = np.full(n, 25.0)
+    v_lead = v.copy()
+    gap = 1.5 * v
+    # A cut-in at 20 s: leader 10 m closer and 3 m/s slower for 5 s.
+    cut = (t >= 20) & (t < 25)
+    gap[cut] = 1.5 * 25.0 - 10.0
+    v_lead[cut] = 22.0
+    mask = steady_following_mask(t, gap, v, v_lead)
+    assert not mask[cut].any()
+    assert not mask[t < 3.0].any()  # settle time after the leader appears
+    assert mask[(t > 30)].all()
+    est = time_headway_per_band(gap, v, np.full(n, 90.0), mask)
+    assert est.time_headway_s[90] == pytest.approx(1.5)
+
+
+def test_leader_absence_restarts_settle_time_and_exclusions_have_margins() -> None:
+    n = 400
+    t = np.arange(n) * DT
+    v = np.full(n, 30.0)
+    gap = 2.0 * v
+    gap[100:120] = np.nan  # no leader from 10 s to 12 s
+    exclude = np.zeros(n, bool)
+    exclude[300] = True  # a merge at 30 s
+    rule = SteadyFollowingRule(settle_time_s=3.0, exclusion_margin_s=2.0)
+    mask = steady_following_mask(t, gap, v, v, exclude=exclude, rule=rule)
+    assert not mask[120:150].any() and mask[151:270].all()
+    # The excluded 28..32 s break the stretch: following restarts, settled from 35.1 s.
+    assert not mask[280:351].any() and mask[352:].all()
+
+
+def test_slow_and_accelerating_samples_are_dropped() -> None:
+    t = np.arange(100) * DT
+    v = np.linspace(2.0, 30.0, 100)  # 2.8 m/s^2
+    mask = steady_following_mask(t, 1.5 * v, v, v, rule=SteadyFollowingRule(settle_time_s=0))
+    assert not mask.any()
+
+
+def test_bands_nearest_centre_within_half_width() -> None:
+    speeds = np.array([90.0, 94.9, 95.1, 84.0, 126.0]) / 3.6
+    bands = assign_speed_bands(speed_mps=speeds)
+    np.testing.assert_array_equal(bands[:3], [90.0, 90.0, 100.0])
+    assert np.isnan(bands[3:]).all()
+    with pytest.raises(ValueError, match="not one of bands_kmh"):
+        assign_speed_bands(band_labels=[95.0])
+    with pytest.raises(ValueError, match="exactly one"):
+        assign_speed_bands()
+
+
+def test_sparse_band_is_left_out_and_fill_holds_nearest() -> None:
+    est = time_headway_per_band(
+        np.full(15, 50.0), np.full(15, 25.0), np.r_[np.full(12, 90.0), np.full(3, 100.0)],
+        np.ones(15, bool),
+    )
+    assert est.time_headway_s == {90: 2.0} and est.n_samples == {90: 12, 100: 3}
+    assert fill_missing_bands({100: 2.0, 120: 3.0}) == {90: 2.0, 100: 2.0, 110: 2.0, 120: 3.0}
+    with pytest.raises(ValueError, match="no band"):
+        fill_missing_bands({})
+
+
+def test_rule_validates_fields() -> None:
+    with pytest.raises(ValueError, match="max_relative_speed_mps"):
+        SteadyFollowingRule(max_relative_speed_mps=-1.0)
