@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
+import numbers
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -29,9 +30,13 @@ ACTION_MODES = ("control", "reference")
 DIRECTIONS = ("left", "right")
 
 
+def _is_integer(value: Any) -> bool:
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+
+
 def _check_range(name: str, value: Any, low: float, high: float, unit: str = "",
                  low_open: bool = False) -> None:
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    ok = isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
     ok = ok and (value > low if low_open else value >= low) and value <= high
     if not ok:
         bracket = "(" if low_open else "["
@@ -132,14 +137,23 @@ class ScenarioConfig:
         # Normalise sequence fields to tuples of floats so the config stays hashable.
         for name in ("traffic_speed_range_kmh", "stage_speeds_kmh", "offset_magnitudes_m"):
             value = getattr(self, name)
-            if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__"):
+            if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__") or not all(
+                    isinstance(v, numbers.Real) and not isinstance(v, bool) for v in value):
                 raise ConfigError(f"{name} = {value!r} must be a sequence of numbers")
             object.__setattr__(self, name, tuple(float(v) for v in value))
+        # numpy scalars become plain Python numbers, so the config stays JSON-serialisable.
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(f.default, bool) or isinstance(value, bool):
+                continue
+            if isinstance(f.default, int) and isinstance(value, numbers.Integral):
+                object.__setattr__(self, f.name, int(value))
+            elif isinstance(f.default, float) and isinstance(value, numbers.Real):
+                object.__setattr__(self, f.name, float(value))
         self._validate()
 
     def _validate(self) -> None:
-        if not isinstance(self.lanes_count, int) or isinstance(self.lanes_count, bool) \
-                or not 2 <= self.lanes_count <= 4:
+        if not _is_integer(self.lanes_count) or not 2 <= self.lanes_count <= 4:
             raise ConfigError(f"lanes_count = {self.lanes_count!r} is out of range [2, 4] (an integer)")
         _check_range("lane_width_m", self.lane_width_m, 3.0, 4.5, "m")
         _check_range("traffic_density_veh_per_km", self.traffic_density_veh_per_km, 0.0, 60.0, "veh/km")
@@ -157,7 +171,7 @@ class ScenarioConfig:
         _check_range("ego_initial_speed_kmh", self.ego_initial_speed_kmh, 0.0, 140.0, "km/h")
         for name in ("simulation_frequency_hz", "policy_frequency_hz"):
             value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or not 1 <= value <= 1000:
+            if not _is_integer(value) or not 1 <= value <= 1000:
                 raise ConfigError(f"{name} = {value!r} is out of range [1, 1000] Hz (an integer)")
         if self.simulation_frequency_hz % self.policy_frequency_hz:
             raise ConfigError(

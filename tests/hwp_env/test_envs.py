@@ -320,6 +320,8 @@ def test_rgb_array_rendering_is_headless_and_not_blank():
     ({"action_mode": "steer"}, r"action_mode = 'steer' must be one of \('control', 'reference'\)"),
     ({"stage_speeds_kmh": ()}, r"stage_speeds_kmh = \(\) must list at least one stage speed"),
     ({"stage_speeds_kmh": "fast"}, r"stage_speeds_kmh = 'fast' must be a sequence of numbers"),
+    ({"offset_magnitudes_m": (0.2, "x")}, r"offset_magnitudes_m = \(0.2, 'x'\) must be a sequence of numbers"),
+    ({"lanes_count": 3.0}, r"lanes_count = 3.0 is out of range \[2, 4\] \(an integer\)"),
     ({"traffic_speed_range_kmh": (120, 90)}, r"traffic_speed_range_kmh = \(120.0, 90.0\) must be \(min, max\)"),
 ])
 def test_bad_configs_raise_config_errors_naming_the_field(config, message):
