@@ -184,6 +184,10 @@ def lateral_reference_trajectory(
     return out[0] if scalar else out
 
 
+#: The return to the centre-line snaps to 0 below this offset [m].
+_RETURN_SNAP_M = 1e-4
+
+
 class LateralReference:
     """Online Eq. 5: the desired lateral offset y_e(k), one :meth:`update` per sample.
 
@@ -191,7 +195,8 @@ class LateralReference:
     :func:`lateral_reference_trajectory` on the same samples (the delay uses a ring buffer
     of the leader's offsets). Without a leader (``None``), or while the leader is not
     settled (merging in or leaving the lane), the reference ignores the leader and moves
-    back towards the centre-line at no more than ``return_speed_mps``. When a leader is
+    back towards the centre-line at no more than ``return_speed_mps`` (and, by default, with at
+    most ``return_accel_mps2`` of lateral acceleration). When a leader is
     settled again a fresh history starts: the accumulator restarts from the current
     reference value and the leader's baseline is its offset at that first settled sample.
 
@@ -201,6 +206,10 @@ class LateralReference:
         sample_time_s: Sample time Ts [s], > 0 (the paper's 50 Hz gives 0.02 s).
         bound_m: Safe bound on ``|y_e|`` [m], > 0 (see :func:`safe_lateral_bound_m`).
         return_speed_mps: Largest lateral speed when returning to the centre [m/s], > 0.
+        return_accel_mps2: Largest lateral acceleration of the return [m/s^2], > 0, so the
+            return starts and ends smoothly (an exponential approach, time constant
+            ``2 * return_speed_mps / return_accel_mps2``, capped at ``return_speed_mps``);
+            ``None`` returns at a constant ``return_speed_mps`` from the first sample.
         initial_offset_m: Reference after :meth:`reset` [m] (clipped to the bound).
 
     Raises:
@@ -215,6 +224,7 @@ class LateralReference:
         *,
         bound_m: float = 0.625,
         return_speed_mps: float = 0.3,
+        return_accel_mps2: float | None = 0.5,
         initial_offset_m: float = 0.0,
     ) -> None:
         self._alpha = _finite("alpha", alpha)
@@ -230,6 +240,13 @@ class LateralReference:
             raise ConfigError(
                 f"return_speed_mps = {self._return_speed_mps} is out of range (0, inf) m/s"
             )
+        if return_accel_mps2 is not None:
+            return_accel_mps2 = _finite("return_accel_mps2", return_accel_mps2)
+            if return_accel_mps2 <= 0.0:
+                raise ConfigError(
+                    f"return_accel_mps2 = {return_accel_mps2} is out of range (0, inf) m/s^2 (or None)"
+                )
+        self._return_accel_mps2 = return_accel_mps2
         self._initial_offset_m = _finite("initial_offset_m", initial_offset_m)
         self._delay = int(delay_samples(self._tau_s, self._sample_time_s))
         self._buffer = np.zeros(self._delay + 1)
@@ -291,6 +308,27 @@ class LateralReference:
         self._baseline_m = 0.0
         self._first_update = True
 
+    def _return_step(self, previous: float) -> float:
+        """One sample of the return to the centre-line (speed- and acceleration-limited)."""
+        dt, v_max = self._sample_time_s, self._return_speed_mps
+        if self._return_accel_mps2 is None:
+            step = v_max * dt
+            return previous - math.copysign(min(abs(previous), step), previous)
+        if abs(previous) < _RETURN_SNAP_M:
+            return 0.0
+        a_max = self._return_accel_mps2
+        # An exponential approach (time constant 2 v_max / a_max, so its own deceleration
+        # stays below a_max/2) capped at v_max, entered with at most a_max: smooth at both
+        # ends, no overshoot of the centre-line.
+        desired = -previous * a_max / (2.0 * v_max)
+        desired = min(max(desired, -v_max), v_max)
+        speed = min(max(self._lateral_speed_mps, -v_max), v_max)
+        speed += min(max(desired - speed, -a_max * dt), a_max * dt)
+        offset = previous + speed * dt
+        if offset * previous <= 0.0:
+            return 0.0
+        return min(max(offset, -self._bound_m), self._bound_m)
+
     def update(self, leader_offset_m: float | None, leader_settled: bool = True) -> float:
         """Advances one sample.
 
@@ -330,8 +368,7 @@ class LateralReference:
             if leader_offset_m is not None and not math.isfinite(float(leader_offset_m)):
                 raise DataFormatError(f"leader_offset_m = {leader_offset_m} must be finite")
             self._tracking = False
-            step = self._return_speed_mps * self._sample_time_s
-            offset = previous - math.copysign(min(abs(previous), step), previous)
+            offset = self._return_step(previous)
         self._first_update = False
         self._offset_m = offset
         self._lateral_speed_mps = (offset - previous) / self._sample_time_s

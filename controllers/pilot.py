@@ -57,6 +57,8 @@ DEFAULT_TIME_HEADWAY_S = {90: 1.8, 100: 1.8, 110: 1.8, 120: 1.8}
 #: Cruise set speed on a free road [m/s] (130 km/h).
 DEFAULT_CRUISE_SPEED_MPS = 130.0 * KMH
 _CRUISE_GAIN_PER_S = 0.5
+#: Bound of the lateral-acceleration feed-forward of the reference [m/s^2].
+_MAX_FF_ACCEL_MPS2 = 1.0
 _N_OBS = len(OBSERVATION_FIELDS)
 
 
@@ -174,7 +176,10 @@ class HighwayPilot:
         y_ref = state.reference.update(float(obs[OBS.leader_lateral_offset_m]) if present else None,
                                        settled)
         rate = state.reference.lateral_speed_mps
-        rate_change = (rate - state.rate_mps) / self._dt
+        # The reference's lateral acceleration as feed-forward, limited: the reference has
+        # kinks (start of a return to the centre, reaching the bound) whose one-sample
+        # derivative would otherwise be a lateral-acceleration spike.
+        rate_change = min(max((rate - state.rate_mps) / self._dt, -_MAX_FF_ACCEL_MPS2), _MAX_FF_ACCEL_MPS2)
         state.rate_mps = rate
         accel = self.acceleration(obs) / cfg.accel_range_mps2
         if cfg.action_mode == "reference":

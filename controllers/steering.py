@@ -12,6 +12,8 @@ counter-clockwise, both relative to the lane direction):
 
 * outer loop: desired course ``theta_d = asin((dy_ref + k_y * (y_ref - y)) / v)``;
 * inner loop: desired yaw rate ``r_d = ddy_ref / v + k_psi * (theta_d - psi)``;
+* the yaw rate is limited so that the lateral acceleration ``v * r`` stays below
+  ``max_lateral_accel_mps2`` (2 m/s^2);
 * the kinematic bicycle (highway-env's ``Vehicle``, centre of gravity at half length):
   ``r = v * sin(beta) / (L / 2)`` and ``beta = atan(tan(delta) / 2)``, inverted for the
   front-wheel angle ``delta``.
@@ -44,16 +46,23 @@ class LateralTrackingGains:
     Args:
         lateral_gain_per_s: ``k_y``, lateral error to lateral speed [1/s].
         heading_gain_per_s: ``k_psi``, course error to yaw rate [1/s].
+        max_lateral_accel_mps2: the commanded yaw rate is limited to ``this / v``, so the
+            lateral acceleration ``v * r`` stays below it (lane-keeping systems limit it to
+            a few m/s^2 for comfort) [m/s^2].
     """
 
     lateral_gain_per_s: float = 2.0
     heading_gain_per_s: float = 8.0
+    max_lateral_accel_mps2: float = 2.0
 
     def __post_init__(self) -> None:
         for name in ("lateral_gain_per_s", "heading_gain_per_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and 0.0 < value <= 50.0):
                 raise ConfigError(f"{name} = {value!r} is out of range (0, 50] 1/s")
+        value = self.max_lateral_accel_mps2
+        if not (math.isfinite(value) and 0.0 < value <= 10.0):
+            raise ConfigError(f"max_lateral_accel_mps2 = {value!r} is out of range (0, 10] m/s^2")
 
 
 _DEFAULT_GAINS = LateralTrackingGains()
@@ -90,5 +99,7 @@ def lateral_tracking_steering(
     lateral_speed = reference_rate_mps + gains.lateral_gain_per_s * (reference_m - lateral_offset_m)
     course = math.asin(max(-_MAX_COURSE_RAD, min(_MAX_COURSE_RAD, lateral_speed / v)))
     yaw_rate = reference_accel_mps2 / v + gains.heading_gain_per_s * (course - heading_rad)
+    max_yaw_rate = gains.max_lateral_accel_mps2 / v
+    yaw_rate = min(max(yaw_rate, -max_yaw_rate), max_yaw_rate)
     sin_beta = max(-1.0, min(1.0, yaw_rate * (length_m / 2.0) / v))
     return math.atan(2.0 * math.tan(math.asin(sin_beta)))

@@ -141,7 +141,7 @@ def test_lateral_speed_is_last_change_over_sample_time() -> None:
 
 
 def test_returns_to_centre_at_bounded_speed_without_leader() -> None:
-    ref = LateralReference(1.0, 0.0, return_speed_mps=0.3)
+    ref = LateralReference(1.0, 0.0, return_speed_mps=0.3, return_accel_mps2=None)
     ref.update(0.0)
     ref.update(0.5)
     assert ref.offset_m == pytest.approx(0.5)
@@ -156,11 +156,25 @@ def test_returns_to_centre_at_bounded_speed_without_leader() -> None:
 
 
 def test_unsettled_leader_is_ignored() -> None:
-    ref = LateralReference(1.0, 0.0, return_speed_mps=0.3)
+    ref = LateralReference(1.0, 0.0, return_speed_mps=0.3, return_accel_mps2=None)
     ref.update(0.0)
     ref.update(-0.4)
     out = [ref.update(y, leader_settled=False) for y in (0.6, -0.6, 0.6)]
     np.testing.assert_allclose(out, [-0.4 + 0.006, -0.4 + 0.012, -0.4 + 0.018])
+
+
+def test_default_return_is_smooth_bounded_in_speed_and_acceleration() -> None:
+    ref = LateralReference(1.0, 0.0, return_speed_mps=0.3, return_accel_mps2=0.5)
+    ref.update(0.0)
+    for y in np.linspace(0.0, 0.5, 100):  # the leader drifts 0.5 m left at 0.25 m/s, then vanishes
+        ref.update(float(y))
+    values = np.array([ref.offset_m] + [ref.update(None) for _ in range(600)])
+    speed = np.diff(values) / TS
+    accel = np.diff(np.concatenate([[0.25], speed])) / TS
+    assert np.all(np.abs(speed) <= 0.3 + 1e-9)
+    assert np.all(np.abs(accel[1:]) <= 0.5 + 1e-6)  # the first sample leaves the leader's drift
+    assert np.all(values >= 0.0) and values[-1] == 0.0  # reaches the centre without crossing it
+    assert ref.lateral_speed_mps == 0.0
 
 
 def test_new_leader_starts_fresh_history() -> None:
