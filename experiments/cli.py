@@ -18,6 +18,8 @@ from hwp_env.errors import HwpError
 #: Modules that define subcommands, in the order ``hwp --help`` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
     "experiments.reproduce",
+    "experiments.manual",
+    "experiments.calibrate_idm",
     "experiments.render",
     "experiments.bench",
 )

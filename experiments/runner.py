@@ -1,0 +1,351 @@
+"""A small experiment runner: units of work in, one set of files per unit out, resumable.
+
+A :class:`WorkUnit` is one episode: (driver, scenario, algorithm, base seed). A function
+``execute(unit, out_dir) -> UnitResult`` runs it and writes its files under ``out_dir``
+(atomically: nothing that looks complete may exist before it returns). :func:`run_units`
+calls it for every unit, serially or in worker processes, and keeps a manifest:
+
+``<out_dir>/manifest.json`` (schema ``hwp.manifest/1``, written atomically after every
+finished unit)::
+
+    {"schema": "hwp.manifest/1",
+     "run": {...},                        # what the caller says identifies the run
+     "units": [{"key": "3/following/human/0", "driver_id": "3", "driver_index": 3,
+                "scenario": "following", "algorithm": "human", "seed": 0,
+                "status": "complete" | "pending" | "failed",
+                "files": [{"path": "logs/...", "bytes": 123, "sha256": "..."}],
+                "summary": {...}, "error": null | "one line"}]}
+
+Units appear in the order given, whatever order they finish in, and the manifest holds no
+times or process ids, so a serial and a parallel run write identical manifests.
+
+Resume: rerunning into the same folder with the same ``run`` skips a unit whose manifest
+entry is complete, whose files all exist with the recorded size and SHA-256, and (if the
+caller passes ``verify``) whose files load as complete. Every other unit is (re)done. A
+killed run therefore loses only the units in flight; their half-written output never
+counts, because a unit is complete only once the manifest says so.
+
+Seeds come from the unit (:meth:`WorkUnit.seed_sequence`: ``SeedSequence`` of the base
+seed, the driver index and stable ids of scenario and algorithm), never from the order of
+execution. The local backend is a ``concurrent.futures.ProcessPoolExecutor`` (``spawn``
+start method: safe with threads and identical on every platform); ``execute`` and
+``verify`` must be picklable (module-level functions or ``functools.partial`` of them).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import hashlib
+import json
+import multiprocessing
+import os
+import re
+import tempfile
+import traceback
+import zlib
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from hwp_env.errors import ConfigError, HwpError, LogFormatError
+
+__all__ = [
+    "MANIFEST_SCHEMA",
+    "WorkUnit",
+    "UnitResult",
+    "RunReport",
+    "run_units",
+    "load_manifest",
+]
+
+MANIFEST_SCHEMA = "hwp.manifest/1"
+_KEY_PART = re.compile(r"[A-Za-z0-9_.-]+")
+
+
+def _stable_id(text: str) -> int:
+    """A process-independent integer for a string (``hash()`` is salted per process)."""
+    return zlib.crc32(text.encode("utf-8"))
+
+
+@dataclass(frozen=True)
+class WorkUnit:
+    """One episode to run.
+
+    Attributes:
+        driver_id: Driver (file-name safe: letters, digits, ``_``, ``.``, ``-``).
+        driver_index: Position of the driver in its population (enters the seed).
+        scenario: Scenario name, e.g. ``"following"``.
+        algorithm: Who drives, e.g. ``"human"`` or ``"P"``.
+        seed: Base seed of the run, >= 0.
+    """
+
+    driver_id: str
+    driver_index: int
+    scenario: str
+    algorithm: str
+    seed: int
+
+    def __post_init__(self) -> None:
+        for name in ("driver_id", "scenario", "algorithm"):
+            value = getattr(self, name)
+            if not isinstance(value, str) or not _KEY_PART.fullmatch(value):
+                raise ConfigError(f"{name} = {value!r} must be a non-empty name of letters, digits, '_', '.' or '-'")
+        for name in ("driver_index", "seed"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+                raise ConfigError(f"{name} = {value!r} must be a non-negative integer")
+            object.__setattr__(self, name, int(value))
+
+    @property
+    def key(self) -> str:
+        """Unique name of the unit in a manifest."""
+        return f"{self.driver_id}/{self.scenario}/{self.algorithm}/{self.seed}"
+
+    def seed_sequence(self) -> np.random.SeedSequence:
+        """The unit's own seed sequence (independent of execution order and worker)."""
+        return np.random.SeedSequence(
+            (self.seed, self.driver_index, _stable_id(self.scenario), _stable_id(self.algorithm)))
+
+
+@dataclass(frozen=True)
+class UnitResult:
+    """What ``execute`` returns.
+
+    Attributes:
+        files: Paths of the files written, relative to ``out_dir`` (POSIX style).
+        summary: JSON-serialisable facts about the unit for the manifest (no timings, so
+            reruns are identical).
+    """
+
+    files: tuple[str, ...]
+    summary: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class RunReport:
+    """Outcome of :func:`run_units`.
+
+    Attributes:
+        manifest_path: The manifest written.
+        executed: Keys of the units run now, in the given order.
+        skipped: Keys of the units found complete and not rerun.
+        failed: Key -> one-line error of the units that raised.
+    """
+
+    manifest_path: Path
+    executed: list[str] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+    failed: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return not self.failed
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for chunk in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def _write_json_atomic(document: Mapping[str, Any], path: Path) -> None:
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as handle:
+            json.dump(document, handle, indent=1, sort_keys=False, allow_nan=False)
+            handle.write("\n")
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp_name, path)
+    except BaseException:
+        try:
+            os.unlink(tmp_name)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def load_manifest(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Reads a manifest written by :func:`run_units`.
+
+    Raises:
+        LogFormatError: The file is not a ``hwp.manifest/1`` JSON document.
+    """
+    path = Path(path)
+    try:
+        document = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise LogFormatError(f"{path}: manifest not found; run the experiment first") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise LogFormatError(f"{path}: unreadable manifest ({exc}); delete it to redo every unit") from None
+    if not isinstance(document, dict) or document.get("schema") != MANIFEST_SCHEMA \
+            or not isinstance(document.get("units"), list):
+        raise LogFormatError(f"{path}: not a {MANIFEST_SCHEMA} manifest; delete it to redo every unit")
+    return document
+
+
+def _entry(unit: WorkUnit, status: str = "pending", files: Sequence[Mapping[str, Any]] = (),
+           summary: Mapping[str, Any] | None = None, error: str | None = None) -> dict[str, Any]:
+    return {"key": unit.key, "driver_id": unit.driver_id, "driver_index": unit.driver_index,
+            "scenario": unit.scenario, "algorithm": unit.algorithm, "seed": unit.seed,
+            "status": status, "files": list(files), "summary": dict(summary or {}), "error": error}
+
+
+def _file_records(out_dir: Path, files: Iterable[str]) -> list[dict[str, Any]]:
+    records = []
+    for name in files:
+        path = out_dir / name
+        if not path.is_file():
+            raise LogFormatError(f"execute reported {name} but {path} does not exist; fix the unit function")
+        records.append({"path": Path(name).as_posix(), "bytes": path.stat().st_size, "sha256": _sha256(path)})
+    return records
+
+
+def _is_complete(entry: Mapping[str, Any] | None, unit: WorkUnit, out_dir: Path,
+                 verify: Callable[[WorkUnit, Path, Sequence[str]], bool] | None) -> bool:
+    if not entry or entry.get("status") != "complete" or not entry.get("files"):
+        return False
+    try:
+        for record in entry["files"]:
+            path = out_dir / record["path"]
+            if not path.is_file() or path.stat().st_size != record["bytes"] or _sha256(path) != record["sha256"]:
+                return False
+        return verify is None or bool(verify(unit, out_dir, [r["path"] for r in entry["files"]]))
+    except (HwpError, OSError, KeyError, TypeError):
+        # A damaged file or entry means "not complete": the unit is redone, not skipped.
+        return False
+
+
+def _execute_one(execute: Callable[[WorkUnit, Path], UnitResult], unit: WorkUnit,
+                 out_dir: Path) -> tuple[UnitResult | None, str | None]:
+    """Runs one unit; an exception becomes a one-line error for the manifest."""
+    try:
+        result = execute(unit, out_dir)
+    except Exception as exc:  # recorded as a failed unit and reported, never swallowed
+        where = traceback.extract_tb(exc.__traceback__)[-1]
+        message = " ".join(str(exc).split()) or type(exc).__name__
+        return None, f"{type(exc).__name__}: {message} ({Path(where.filename).name}:{where.lineno})"
+    if not isinstance(result, UnitResult):
+        return None, f"execute returned {type(result).__name__}, expected UnitResult"
+    return result, None
+
+
+def run_units(
+    units: Sequence[WorkUnit],
+    execute: Callable[[WorkUnit, Path], UnitResult],
+    out_dir: str | os.PathLike[str],
+    *,
+    run_info: Mapping[str, Any] | None = None,
+    workers: int = 1,
+    verify: Callable[[WorkUnit, Path, Sequence[str]], bool] | None = None,
+    progress: bool = True,
+    description: str = "units",
+    manifest_name: str = "manifest.json",
+) -> RunReport:
+    """Runs every unit not already complete in ``out_dir`` and keeps the manifest.
+
+    Args:
+        units: The units, in manifest order; keys must be unique.
+        execute: ``execute(unit, out_dir) -> UnitResult``; writes the unit's files
+            atomically and derives all randomness from ``unit.seed_sequence()``.
+        out_dir: Output folder (created if missing).
+        run_info: JSON-serialisable description of the run (population, configs, ...). A
+            rerun into a folder whose manifest has another ``run`` is refused.
+        workers: Worker processes; 1 runs in this process.
+        verify: Optional ``verify(unit, out_dir, files) -> bool`` deciding whether existing
+            files load as complete (on top of the size and SHA-256 check).
+        progress: Show a tqdm progress bar (on a terminal).
+        description: Label of the progress bar.
+        manifest_name: File name of the manifest in ``out_dir``.
+
+    Returns:
+        A :class:`RunReport`; failed units are recorded in the manifest with their error.
+
+    Raises:
+        ConfigError: Duplicate unit keys, ``workers < 1``, or ``out_dir`` holds another run.
+        LogFormatError: An existing manifest is unreadable.
+    """
+    units = list(units)
+    keys = [u.key for u in units]
+    if len(set(keys)) != len(keys):
+        duplicate = next(k for k in keys if keys.count(k) > 1)
+        raise ConfigError(f"duplicate work unit {duplicate!r}; every (driver, scenario, algorithm, seed) once")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ConfigError(f"workers = {workers!r} must be a positive integer")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    manifest_path = out / manifest_name
+    run = json.loads(json.dumps(dict(run_info or {})))  # normalise (tuples -> lists) and check
+    old_entries: dict[str, Mapping[str, Any]] = {}
+    if manifest_path.exists():
+        old = load_manifest(manifest_path)
+        if old.get("run") != run:
+            raise ConfigError(f"{out} holds another run ({manifest_name} records run {old.get('run')}); "
+                              "rerun with the same arguments to resume, or choose another output folder")
+        old_entries = {e.get("key"): e for e in old["units"] if isinstance(e, dict)}
+
+    report = RunReport(manifest_path=manifest_path)
+    entries: dict[str, dict[str, Any]] = {}
+    pending: list[WorkUnit] = []
+    for unit in units:
+        previous = old_entries.get(unit.key)
+        if _is_complete(previous, unit, out, verify):
+            entries[unit.key] = dict(previous)
+            report.skipped.append(unit.key)
+        else:
+            entries[unit.key] = _entry(unit)
+            pending.append(unit)
+
+    def save() -> None:
+        _write_json_atomic({"schema": MANIFEST_SCHEMA, "run": run,
+                            "units": [entries[k] for k in keys]}, manifest_path)
+
+    def record(unit: WorkUnit, result: UnitResult | None, error: str | None) -> None:
+        if error is None:
+            try:
+                files = _file_records(out, result.files)
+            except HwpError as exc:
+                error = str(exc)
+        if error is None:
+            entries[unit.key] = _entry(unit, "complete", files, result.summary)
+        else:
+            entries[unit.key] = _entry(unit, "failed", error=error)
+            report.failed[unit.key] = error
+        save()
+
+    save()
+    bar = tqdm(total=len(units), initial=len(units) - len(pending), desc=description, unit="unit",
+               disable=None if progress else True, dynamic_ncols=True)
+    executed: set[str] = set()
+    try:
+        if workers == 1 or len(pending) <= 1:
+            for unit in pending:
+                result, error = _execute_one(execute, unit, out)
+                record(unit, result, error)
+                executed.add(unit.key)
+                bar.update()
+        else:
+            context = multiprocessing.get_context("spawn")
+            with concurrent.futures.ProcessPoolExecutor(max_workers=min(workers, len(pending)),
+                                                        mp_context=context) as pool:
+                futures = {pool.submit(_execute_one, execute, unit, out): unit for unit in pending}
+                try:
+                    for future in concurrent.futures.as_completed(futures):
+                        unit = futures[future]
+                        result, error = future.result()
+                        record(unit, result, error)
+                        executed.add(unit.key)
+                        bar.update()
+                except BaseException:
+                    pool.shutdown(wait=False, cancel_futures=True)
+                    raise
+    finally:
+        bar.close()
+    report.executed = [k for k in keys if k in executed]
+    return report
