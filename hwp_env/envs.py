@@ -122,6 +122,23 @@ class HighwayScenarioEnv(AbstractEnv):
     def script(self) -> LeaderScript | None:
         return self._script
 
+    def traffic_snapshot(self) -> dict[str, np.ndarray | float]:
+        """The adjacent traffic now (copies), for loggers and exporters.
+
+        Returns:
+            ``vehicle_id`` (unique within the episode: a vehicle that wraps around the
+            periodic traffic window is a new vehicle), ``x_m`` (centre, along the road),
+            ``lateral_m`` (centre, from the ego-lane centre, + left), ``speed_mps``,
+            ``accel_mps2``, ``lane`` (1 = the lane left of the ego lane, 2 = next, ...),
+            and the scalars ``length_m`` and ``width_m``.
+        """
+        if self._traffic is None:
+            raise RuntimeError("call reset() before traffic_snapshot()")
+        t = self._traffic
+        return {"vehicle_id": t.vehicle_id.copy(), "x_m": t.x.copy(), "lateral_m": t.y.astype(float),
+                "speed_mps": t.v.copy(), "accel_mps2": t.accel.copy(), "lane": t.lane.copy(),
+                "length_m": t.length_m, "width_m": t.width_m}
+
     def default_config(self) -> dict:  # type: ignore[override]
         # highway-env's own config dict holds only viewer settings here; the scenario is
         # configured by ScenarioConfig.

@@ -67,6 +67,8 @@ class AdjacentTraffic:
         self.y = self.lane * config.lane_width_m
         n = self.lane.size
         self.x = np.zeros(n)
+        self.vehicle_id = np.arange(n)
+        self._next_id = n
         self.v = np.zeros(n)
         self.v0 = np.zeros(n)
         self.accel = np.zeros(n)
@@ -89,6 +91,8 @@ class AdjacentTraffic:
         slots = np.tile(np.arange(self.per_lane, dtype=float), cfg.lanes_count - 1)
         jitter = self.rng.uniform(-0.3, 0.3, size=self.count)
         self.x = rear + (slots + 0.5 + jitter) * self.spacing_m
+        self.vehicle_id = np.arange(self.count)
+        self._next_id = self.count
         self.v0 = self._draw_desired_speeds(self.lane)
         self.v = self.v0.copy()
         self.accel = np.zeros(self.count)
@@ -137,6 +141,9 @@ class AdjacentTraffic:
         if wrapped.any():
             self.x = self.x + self.window_m * (behind.astype(float) - ahead.astype(float))
             self.v0[wrapped] = self._draw_desired_speeds(self.lane[wrapped])
+            n_new = int(wrapped.sum())
+            self.vehicle_id[wrapped] = np.arange(self._next_id, self._next_id + n_new)
+            self._next_id += n_new
 
     def neighbours(self, lane_index: int, ego_x_m: float) -> tuple[int, int]:
         """Indices of the nearest vehicle ahead of and behind ``ego_x_m`` in a lane (-1: none)."""

@@ -347,3 +347,23 @@ def test_make_config_accepts_instances_and_keyword_overrides():
     config = make_config(ScenarioConfig(lanes_count=2), lane_width_m=3.5)
     assert (config.lanes_count, config.lane_width_m) == (2, 3.5)
     assert make_config(config.to_dict()) == config
+
+
+def test_traffic_snapshot_gives_new_ids_to_vehicles_that_wrap():
+    env = gym.make(hwp_env.FOLLOWING_DRIVING_ID, config=SHORT)
+    env.reset(seed=2)
+    previous = env.unwrapped.traffic_snapshot()
+    assert set(previous) == {"vehicle_id", "x_m", "lateral_m", "speed_mps", "accel_mps2", "lane",
+                             "length_m", "width_m"}
+    assert len(set(previous["vehicle_id"].tolist())) == previous["x_m"].size
+    window = 650.0
+    wraps = 0
+    for _ in range(1500):  # 30 s: slower traffic falls out of the window behind the ego
+        env.step(np.zeros(2, np.float32))
+        now = env.unwrapped.traffic_snapshot()
+        jumped = np.abs(now["x_m"] - previous["x_m"]) > 0.5 * window
+        renewed = now["vehicle_id"] != previous["vehicle_id"]
+        np.testing.assert_array_equal(jumped, renewed)
+        wraps += int(jumped.sum())
+        previous = now
+    assert wraps > 0 and previous["vehicle_id"].max() == previous["x_m"].size + wraps - 1
