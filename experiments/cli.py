@@ -19,7 +19,10 @@ from hwp_env.errors import HwpError
 COMMAND_MODULES: tuple[str, ...] = (
     "experiments.reproduce",
     "experiments.manual",
+    "experiments.personalize",
     "experiments.calibrate_idm",
+    "experiments.highd",
+    "experiments.export_highd",
     "experiments.render",
     "experiments.bench",
 )

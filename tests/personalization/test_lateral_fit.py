@@ -1,0 +1,211 @@
+"""alpha/tau fits: the paper's grid search (exact against brute force) and the pooled fit."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from controllers.lateral import delay_samples, lateral_reference_trajectory
+from hwp_env.errors import ConfigError, DataFormatError
+from personalization.lateral_fit import (
+    PAPER_ALPHA_GRID,
+    PAPER_TAU_GRID_S,
+    LateralCase,
+    fine_tau_grid_s,
+    fit_cases_grid,
+    fit_paper,
+    fit_pooled,
+    grid_squared_errors,
+)
+from personalization.similarity import AffectedTest, case_similarity
+
+TS = 0.02
+BOUND = 0.625
+MAGNITUDES = (0.2, 0.3, 0.4, 0.5, 0.6)
+
+
+def raised_cosine_offset(magnitude_m, ramp_s=2.0, hold_s=3.0, pause_s=5.0, ts=TS):
+    t = np.arange(0.0, 2 * ramp_s + hold_s + pause_s, ts)
+    y = np.zeros_like(t)
+    up = t < ramp_s
+    y[up] = 0.5 * (1 - np.cos(np.pi * t[up] / ramp_s))
+    y[(t >= ramp_s) & (t < ramp_s + hold_s)] = 1.0
+    down = (t >= ramp_s + hold_s) & (t < 2 * ramp_s + hold_s)
+    y[down] = 0.5 * (1 + np.cos(np.pi * (t[down] - ramp_s - hold_s) / ramp_s))
+    return magnitude_m * y
+
+
+def ou_noise(n, sd_m, correlation_s, rng, ts=TS):
+    k = np.exp(-ts / correlation_s)
+    x = np.empty(n)
+    x[0] = rng.normal(0.0, sd_m)
+    shocks = rng.normal(0.0, sd_m * np.sqrt(1 - k * k), n)
+    for i in range(1, n):
+        x[i] = k * x[i - 1] + shocks[i]
+    return x
+
+
+def driver_cases(alpha, tau_s, wander_sd_m, rng, start_m=0.0, bound_m=BOUND):
+    """20 cases: the scenario's offsets, alternating sides; ego = Eq. 5 + OU wander."""
+    cases = []
+    for j in range(20):
+        leader = raised_cosine_offset(MAGNITUDES[j % 5]) * (1 if j % 2 == 0 else -1)
+        ego = lateral_reference_trajectory(
+            leader, alpha, tau_s, initial_offset_m=start_m, bound_m=bound_m
+        )
+        if wander_sd_m:
+            ego = ego + ou_noise(leader.size, wander_sd_m, 4.0, rng)
+        cases.append(LateralCase(ego, leader, label=f"case {j}"))
+    return cases
+
+
+def brute_force_sse(case, alphas, taus, bound_m):
+    """Eq. 5 evaluated at every grid point separately."""
+    sse = np.empty((alphas.size, taus.size))
+    for (i, a), (j, t) in itertools.product(enumerate(alphas), enumerate(taus)):
+        prediction = lateral_reference_trajectory(
+            case.leader_offset_m, a, t, sample_time_s=TS,
+            initial_offset_m=float(case.ego_offset_m[0]), bound_m=bound_m,
+        )
+        sse[i, j] = np.sum((case.ego_offset_m - prediction) ** 2)
+    return sse
+
+
+@pytest.mark.parametrize("bound_m", [None, BOUND])
+@pytest.mark.parametrize("seed", range(3))
+def test_grid_errors_equal_brute_force_at_every_grid_point(seed, bound_m):
+    rng = np.random.default_rng(seed)
+    # Start near the bound so that clipping is active on part of the grid.
+    case = driver_cases(0.8, 1.1, 0.05, rng, start_m=0.3)[4 + 10 * (seed % 2)]
+    fast = grid_squared_errors(case, sample_time_s=TS, bound_m=bound_m)
+    slow = brute_force_sse(case, PAPER_ALPHA_GRID, PAPER_TAU_GRID_S, bound_m)
+    np.testing.assert_allclose(fast, slow, rtol=1e-9, atol=1e-12)
+    if bound_m is not None:
+        unclipped = grid_squared_errors(case, sample_time_s=TS)
+        assert not np.allclose(unclipped, fast)  # the clip matters in this case
+
+
+def test_grid_search_picks_the_brute_force_optimum():
+    rng = np.random.default_rng(7)
+    cases = driver_cases(0.7, 0.9, 0.1, rng, start_m=0.1)
+    fit = fit_cases_grid(cases, sample_time_s=TS, bound_m=BOUND)
+    for k, case in enumerate(cases):
+        slow = brute_force_sse(case, PAPER_ALPHA_GRID, PAPER_TAU_GRID_S, BOUND)
+        i, j = np.unravel_index(np.argmin(slow), slow.shape)
+        assert (fit.alpha[k], fit.tau_s[k]) == (PAPER_ALPHA_GRID[i], PAPER_TAU_GRID_S[j])
+        assert fit.sse_m2[k] == pytest.approx(slow[i, j], rel=1e-9, abs=1e-12)
+        assert fit.rmse_m[k] == pytest.approx(np.sqrt(slow[i, j] / case.n_samples))
+
+
+@pytest.mark.parametrize(("alpha", "tau_s"), [(0.35, 0.65), (0.9, 1.05), (1.0, 2.0), (0.05, 0.05)])
+def test_grid_search_recovers_noise_free_grid_parameters(alpha, tau_s):
+    cases = driver_cases(alpha, tau_s, 0.0, None, start_m=0.05)
+    fit = fit_cases_grid(cases, sample_time_s=TS, bound_m=BOUND)
+    np.testing.assert_allclose(fit.alpha, alpha)
+    np.testing.assert_allclose(fit.tau_s, tau_s)
+    np.testing.assert_allclose(fit.sse_m2, 0.0, atol=1e-12)
+
+
+def test_a_motionless_ego_gets_alpha_zero_and_the_smallest_tau():
+    leader = raised_cosine_offset(0.4)
+    fit = fit_cases_grid([LateralCase(np.zeros_like(leader), leader)], sample_time_s=TS)
+    assert (fit.alpha[0], fit.tau_s[0]) == (0.0, 0.05)
+
+
+def test_paper_method_averages_the_affected_cases():
+    cases = driver_cases(0.6, 1.0, 0.0, None)[:2] + driver_cases(0.4, 0.5, 0.0, None)[:2]
+    fit = fit_paper(cases, [True, True, True, False], sample_time_s=TS, bound_m=BOUND)
+    assert fit.method == "paper" and fit.n_cases == 3
+    assert fit.alpha == pytest.approx((0.6 + 0.6 + 0.4) / 3)
+    assert fit.tau_s == pytest.approx((1.0 + 1.0 + 0.5) / 3)
+    assert fit.rmse_m > 0.0
+
+
+def test_paper_method_without_affected_cases_gives_zero():
+    cases = driver_cases(0.6, 1.0, 0.0, None)[:3]
+    fit = fit_paper(cases, [False] * 3, sample_time_s=TS)
+    assert (fit.alpha, fit.tau_s, fit.n_cases) == (0.0, 0.0, 0)
+    assert np.isnan(fit.rmse_m)
+
+
+def test_fine_tau_grid_is_every_sample_delay():
+    grid = fine_tau_grid_s(TS)
+    assert grid.size == 100
+    assert grid[0] == pytest.approx(TS) and grid[-1] == pytest.approx(2.0)
+
+
+@pytest.mark.parametrize(("alpha", "tau_s"), [(0.37, 0.68), (0.913, 1.03), (0.5, 1.99)])
+def test_pooled_fit_recovers_noise_free_parameters_off_the_paper_grid(alpha, tau_s):
+    cases = driver_cases(alpha, tau_s, 0.0, None)
+    fit = fit_pooled(cases, sample_time_s=TS, bound_m=BOUND)
+    assert fit.method == "pooled" and fit.n_cases == 20
+    assert fit.alpha == pytest.approx(alpha, abs=1e-9)
+    assert fit.tau_s == pytest.approx(delay_samples(tau_s, TS) * TS, abs=1e-9)
+    assert fit.rmse_m == pytest.approx(0.0, abs=1e-6)
+
+
+def test_pooled_fit_accounts_for_the_safe_boundary_clip():
+    # Starting 0.3 m left, the 0.5 and 0.6 m left offsets with alpha 0.95 hit the bound.
+    cases = driver_cases(0.95, 1.2, 0.0, None, start_m=0.3)
+    clipped = fit_pooled(cases, sample_time_s=TS, bound_m=BOUND)
+    assert clipped.alpha == pytest.approx(0.95, abs=1e-9)
+    assert clipped.tau_s == pytest.approx(1.2, abs=1e-9)
+    naive = fit_pooled(cases, sample_time_s=TS)  # ignores the clip: biased
+    assert abs(naive.alpha - 0.95) > 0.01
+
+
+def test_pooled_fit_of_an_unresponsive_driver_is_zero():
+    leader = raised_cosine_offset(0.5)
+    ego = -0.2 * (leader - leader[0])  # moves away: least squares wants alpha < 0
+    fit = fit_pooled([LateralCase(ego, leader)], sample_time_s=TS)
+    assert (fit.alpha, fit.tau_s) == (0.0, 0.0)
+    assert fit_pooled([], sample_time_s=TS).n_cases == 0
+
+
+def test_pooled_fit_removes_the_selection_bias_of_weak_responders():
+    """The paper's method fits only cases that passed the (paper's raw) test: alpha comes out high."""
+    alpha, tau = 0.55, 0.95
+    paper, pooled = [], []
+    for seed in range(6):
+        cases = driver_cases(alpha, tau, 0.12, np.random.default_rng(seed))
+        affected = [
+            case_similarity(c.ego_offset_m, c.leader_offset_m, 25.0, sample_time_s=TS,
+                            test=AffectedTest(align="none")).affected
+            for c in cases
+        ]
+        paper.append(fit_paper(cases, affected, sample_time_s=TS, bound_m=BOUND).alpha)
+        pooled.append(fit_pooled(cases, sample_time_s=TS, bound_m=BOUND).alpha)
+    assert np.mean(paper) > alpha + 0.08
+    assert abs(np.mean(pooled) - alpha) < 0.07
+    assert abs(np.mean(pooled) - alpha) < abs(np.mean(paper) - alpha)
+
+
+def test_lateral_case_rejects_bad_data():
+    with pytest.raises(DataFormatError, match="driver 3, case 7: ego or leader offsets contain NaN"):
+        LateralCase(np.r_[0.0, np.nan], np.zeros(2), label="driver 3, case 7")
+    with pytest.raises(DataFormatError, match=r"case: needs at least 2 samples, got 1"):
+        LateralCase(np.zeros(1), np.zeros(1))
+    with pytest.raises(DataFormatError, match=r"got shapes \(3,\) and \(4,\)"):
+        LateralCase(np.zeros(3), np.zeros(4))
+
+
+@pytest.mark.parametrize(
+    ("call", "match"),
+    [
+        (lambda c: fit_cases_grid(c, sample_time_s=-0.02), r"sample_time_s = -0.02 is out of range"),
+        (lambda c: fit_cases_grid(c, bound_m=0.0), r"bound_m = 0.0 is out of range \(0, inf\) m"),
+        (lambda c: fit_cases_grid(c, alpha_grid=[0.5, 1.5]), "alpha_grid value 1.5 is out of range"),
+        (lambda c: fit_cases_grid(c, tau_grid_s=[]), "tau_grid_s must be a non-empty 1-D array"),
+        (lambda c: fit_cases_grid([np.zeros(3)]), "expected LateralCase objects, got ndarray"),
+        (lambda c: fit_paper(c, [True]), r"affected has shape \(1,\), expected \(2,\)"),
+        (lambda c: fit_pooled(c, alpha_range=(0.5, 0.2)), "alpha_range = .* must satisfy"),
+        (lambda c: fit_pooled(c, max_iterations=0), "max_iterations = 0 must be an integer >= 1"),
+        (lambda c: fine_tau_grid_s(3.0), r"leaves no delay in \(0, 2.0\] s"),
+    ],
+)
+def test_fits_reject_bad_parameters(call, match):
+    cases = driver_cases(0.5, 1.0, 0.0, None)[:2]
+    with pytest.raises(ConfigError, match=match):
+        call(cases)

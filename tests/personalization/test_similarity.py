@@ -1,0 +1,224 @@
+"""Hausdorff distance and the lag-compensated affected test on synthetic cases."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hwp_env.errors import ConfigError, DataFormatError
+from personalization.similarity import (
+    AffectedTest,
+    case_similarity,
+    hausdorff_distance,
+    trajectory_points,
+)
+
+TS = 0.02
+SPEED = 25.0
+
+
+def raised_cosine_offset(magnitude_m, ramp_s=2.0, hold_s=3.0, pause_s=5.0, ts=TS):
+    """The scenario's case shape: ramp out, hold, ramp back, pause."""
+    t = np.arange(0.0, 2 * ramp_s + hold_s + pause_s, ts)
+    y = np.zeros_like(t)
+    up = t < ramp_s
+    y[up] = 0.5 * (1 - np.cos(np.pi * t[up] / ramp_s))
+    y[(t >= ramp_s) & (t < ramp_s + hold_s)] = 1.0
+    down = (t >= ramp_s + hold_s) & (t < 2 * ramp_s + hold_s)
+    y[down] = 0.5 * (1 + np.cos(np.pi * (t[down] - ramp_s - hold_s) / ramp_s))
+    return magnitude_m * y
+
+
+def delayed(signal, delay_s, gain=1.0, ts=TS):
+    d = int(round(delay_s / ts))
+    index = np.maximum(np.arange(signal.size) - d, 0)
+    return gain * (signal[index] - signal[0]) + signal[0]
+
+
+def ou_noise(n, sd_m, correlation_s, rng, ts=TS):
+    k = np.exp(-ts / correlation_s)
+    x = np.empty(n)
+    x[0] = rng.normal(0.0, sd_m)
+    shocks = rng.normal(0.0, sd_m * np.sqrt(1 - k * k), n)
+    for i in range(1, n):
+        x[i] = k * x[i - 1] + shocks[i]
+    return x
+
+
+def brute_hausdorff(a, b):
+    d = np.linalg.norm(a[:, None, :] - b[None, :, :], axis=2)
+    return max(d.min(axis=1).max(), d.min(axis=0).max())
+
+
+def test_hausdorff_matches_the_definition():
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(size=(40, 2)), rng.normal(size=(25, 2)) + 0.3
+    assert hausdorff_distance(a, b) == pytest.approx(brute_hausdorff(a, b), abs=1e-12)
+    assert hausdorff_distance(a, b) == hausdorff_distance(b, a)
+    assert hausdorff_distance(a, a) == 0.0
+
+
+def test_hausdorff_of_parallel_lines_is_their_separation():
+    x = np.linspace(0, 100, 50)
+    assert hausdorff_distance(np.c_[x, 0 * x], np.c_[x, 0 * x + 0.4]) == pytest.approx(0.4)
+
+
+@pytest.mark.parametrize(
+    ("a", "b", "match"),
+    [
+        (np.zeros((0, 2)), np.zeros((3, 2)), r"point set a must have shape \(n, dims\)"),
+        (np.zeros((3, 2)), np.zeros(3), r"point set b must have shape"),
+        (np.zeros((3, 2)), np.zeros((3, 3)), "different dimensions: 2 and 3"),
+        (np.array([[0.0, np.nan]]), np.zeros((3, 2)), "point set a contains NaN"),
+    ],
+)
+def test_hausdorff_rejects_bad_point_sets(a, b, match):
+    with pytest.raises(DataFormatError, match=match):
+        hausdorff_distance(a, b)
+
+
+def test_trajectory_points_scale_time_by_speed():
+    points = trajectory_points([0.1, 0.2, 0.3], 30.0, 0.5)
+    np.testing.assert_allclose(points, [[0, 0.1], [15, 0.2], [30, 0.3]])
+
+
+def test_paper_example_delayed_copy_needs_the_lag():
+    """The issue's example: a 1 s late exact copy of a 0.5 m offset."""
+    leader = raised_cosine_offset(0.5)
+    ego = delayed(leader, 1.0)
+    raw = case_similarity(ego, leader, SPEED, sample_time_s=TS, test=AffectedTest(max_lag_s=0.0))
+    assert raw.h_ego_leader_m == pytest.approx(0.354, abs=0.005)
+    assert raw.h_ego_leader_m > raw.h_reference_leader_m
+    assert not raw.affected
+    compensated = case_similarity(ego, leader, SPEED, sample_time_s=TS)
+    assert compensated.affected
+    assert compensated.h_ego_leader_m == pytest.approx(0.0, abs=1e-12)
+    assert compensated.lag_s == pytest.approx(1.0)
+    assert compensated.h_ego_leader_no_lag_m == pytest.approx(raw.h_ego_leader_m)
+    assert compensated.h_reference_leader_m == pytest.approx(raw.h_reference_leader_m)
+
+
+@pytest.mark.parametrize("magnitude_m", [0.2, 0.4, 0.6])
+@pytest.mark.parametrize("delay_s", [0.0, 0.5, 1.3, 2.0])
+def test_delayed_scaled_copies_are_affected(magnitude_m, delay_s):
+    rng = np.random.default_rng(int(100 * magnitude_m + 10 * delay_s))
+    leader = raised_cosine_offset(magnitude_m)
+    ego = delayed(leader, delay_s, gain=0.9) + ou_noise(leader.size, 0.01, 4.0, rng)
+    result = case_similarity(ego, leader, SPEED, sample_time_s=TS)
+    assert result.affected
+    assert result.lag_s == pytest.approx(delay_s, abs=0.31)
+    assert result.h_ego_leader_m <= result.h_ego_leader_no_lag_m
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_driver_ignoring_the_leader_is_unaffected(seed):
+    rng = np.random.default_rng(seed)
+    leader = raised_cosine_offset(0.4)
+    ego = ou_noise(leader.size, 0.03, 4.0, rng)
+    raw = case_similarity(ego, leader, SPEED, sample_time_s=TS, test=AffectedTest(align="none"))
+    assert not raw.affected
+    assert raw.h_ego_leader_m > 1.5 * raw.h_reference_leader_m
+    # Mean-aligned, a non-responder sits on the decision boundary: only noise moves it.
+    aligned = case_similarity(ego, leader, SPEED, sample_time_s=TS)
+    assert aligned.h_ego_leader_m == pytest.approx(aligned.h_reference_leader_m, abs=0.1)
+
+
+def test_reference_distance_is_that_of_the_straight_line_at_the_mean():
+    leader = raised_cosine_offset(0.5)
+    result = case_similarity(np.zeros_like(leader), leader, SPEED, sample_time_s=TS)
+    # 0.5 m offset, mean 2.5 m s / 12 s: the line is 0.5 - 0.208 m from the hold.
+    assert result.h_reference_leader_m == pytest.approx(0.5 - 2.5 / 12 * 0.5 / 0.5, abs=2e-3)
+
+
+def test_direction_farther_inverts_the_verdict():
+    leader = raised_cosine_offset(0.5)
+    ego = delayed(leader, 0.8)
+    closer = case_similarity(ego, leader, SPEED, sample_time_s=TS)
+    farther = case_similarity(ego, leader, SPEED, sample_time_s=TS,
+                              test=AffectedTest(direction="farther"))
+    assert closer.affected and not farther.affected
+    assert closer.h_ego_leader_m == farther.h_ego_leader_m
+
+
+def test_point_rate_only_thins_the_points():
+    leader = raised_cosine_offset(0.5)
+    ego = delayed(leader, 0.7, gain=0.6)
+    coarse = case_similarity(ego, leader, SPEED, sample_time_s=TS)
+    dense = case_similarity(ego, leader, SPEED, sample_time_s=TS,
+                            test=AffectedTest(point_rate_hz=50.0))
+    assert coarse.affected == dense.affected
+    assert coarse.h_ego_leader_m == pytest.approx(dense.h_ego_leader_m, abs=0.01)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"direction": "greater"}, r"direction = 'greater' is not one of \('closer', 'farther'\)"),
+        ({"align": "median"}, r"align = .median. is not one of \(.mean., .none.\)"),
+        ({"max_lag_s": -1.0}, r"max_lag_s = -1.0 is out of range \[0.0, 5.0\] s"),
+        ({"lag_step_s": 0.0}, r"lag_step_s = 0.0 is out of range \(0, inf\) s"),
+        ({"point_rate_hz": float("nan")}, r"point_rate_hz = nan is out of range"),
+    ],
+)
+def test_affected_test_rejects_bad_parameters(kwargs, match):
+    with pytest.raises(ConfigError, match=match):
+        AffectedTest(**kwargs)
+
+
+@pytest.mark.parametrize(
+    ("ego", "leader", "error", "match"),
+    [
+        (np.zeros(10), np.zeros(9), DataFormatError, "1-D arrays of equal length"),
+        (np.zeros(1), np.zeros(1), DataFormatError, "at least 2 samples, got 1"),
+        (np.r_[0.0, np.nan, 0.0], np.zeros(3), DataFormatError, "contain NaN or inf"),
+    ],
+)
+def test_case_similarity_rejects_bad_cases(ego, leader, error, match):
+    with pytest.raises(error, match=match):
+        case_similarity(ego, leader, SPEED, sample_time_s=TS)
+
+
+def test_case_similarity_rejects_bad_speed_and_sample_time():
+    with pytest.raises(DataFormatError, match="mean_speed_mps = -1.0 must be finite and >= 0"):
+        case_similarity(np.zeros(5), np.zeros(5), -1.0, sample_time_s=TS)
+    with pytest.raises(ConfigError, match=r"sample_time_s = 0.0 is out of range \(0, inf\) s"):
+        case_similarity(np.zeros(5), np.zeros(5), SPEED, sample_time_s=0.0)
+
+
+def brute_force_similarity(ego, leader, speed, test=AffectedTest()):
+    """min over lags of hausdorff_distance on the point sets, without the shortcut."""
+    kept = np.arange(0, ego.size, 5)
+    x = speed * TS * kept
+    best = np.inf
+    for lag in np.arange(0, 21) * test.lag_step_s:
+        shifted = leader[np.maximum(kept - int(round(lag / TS)), 0)]
+        y = ego[kept] - ego[kept].mean() + shifted.mean()
+        best = min(best, hausdorff_distance(np.c_[x, y], np.c_[x, shifted]))
+    return best
+
+
+@pytest.mark.parametrize("speed", [25.0, 2.0, 0.3])
+def test_the_matching_time_shortcut_equals_directed_hausdorff(speed):
+    """At 2 and 0.3 m/s the point spacing is below the lateral gaps: no shortcut there."""
+    rng = np.random.default_rng(int(speed * 10))
+    leader = raised_cosine_offset(0.6)
+    ego = delayed(leader, 1.1, gain=0.7) + 0.3 + ou_noise(leader.size, 0.1, 4.0, rng)
+    result = case_similarity(ego, leader, speed, sample_time_s=TS)
+    assert result.h_ego_leader_m == pytest.approx(brute_force_similarity(ego, leader, speed), abs=1e-12)
+
+
+def test_mean_alignment_ignores_a_lane_bias():
+    leader = raised_cosine_offset(0.4)
+    ego = delayed(leader, 0.9) - 0.3  # an exact copy, 0.3 m right of the lane centre
+    aligned = case_similarity(ego, leader, SPEED, sample_time_s=TS)
+    raw = case_similarity(ego, leader, SPEED, sample_time_s=TS, test=AffectedTest(align="none"))
+    assert aligned.affected and aligned.h_ego_leader_m == pytest.approx(0.0, abs=1e-12)
+    assert not raw.affected and raw.h_ego_leader_m == pytest.approx(0.3)
+
+
+@pytest.mark.parametrize("alpha", [0.1, 0.5, 0.9])
+def test_aligned_scaled_copy_is_closer_by_one_minus_alpha(alpha):
+    leader = raised_cosine_offset(0.5)
+    result = case_similarity(delayed(leader, 0.6, gain=alpha), leader, SPEED, sample_time_s=TS)
+    assert result.affected
+    assert result.h_ego_leader_m == pytest.approx((1 - alpha) * result.h_reference_leader_m, rel=0.02)
