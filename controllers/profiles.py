@@ -33,7 +33,6 @@ import json
 import math
 import numbers
 import os
-import tempfile
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -42,6 +41,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from controllers.idm import PersonalHeadway
+from hwp_env.io import atomic_write_json
 from hwp_env.errors import ConfigError, DataFormatError
 
 PROFILES_SCHEMA = "hwp.profiles/1"
@@ -378,21 +378,7 @@ def save_profiles(profiles: Iterable[DriverProfile], path: str | os.PathLike[str
         "schema": PROFILES_SCHEMA,
         "drivers": [profile.to_json_dict() for profile in profiles],
     }
-    path = Path(path)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            json.dump(document, handle, indent=2, allow_nan=False)
-            handle.write("\n")
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp_name, path)
-    except BaseException:
-        try:
-            os.unlink(tmp_name)
-        except FileNotFoundError:
-            pass
-        raise
+    atomic_write_json(path, document)
 
 
 def get_profile(profiles: Iterable[DriverProfile], driver_id: str) -> DriverProfile:

@@ -11,23 +11,21 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
+
+from hwp_env.io import atomic_path  # noqa: E402
 
 __all__ = ["save_figure", "plot_episode_trajectory"]
 
 
 def save_figure(fig: plt.Figure, path: str | os.PathLike[str], dpi: int = 120) -> Path:
     """Save ``fig`` to ``path`` via a temporary file and a rename; close the figure."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}.png")
     try:
-        fig.savefig(tmp, dpi=dpi, bbox_inches="tight")
-        os.replace(tmp, path)
+        with atomic_path(path, suffix=Path(path).suffix) as tmp:
+            fig.savefig(tmp, dpi=dpi, bbox_inches="tight")
     finally:
         plt.close(fig)
-        tmp.unlink(missing_ok=True)
-    return path
+    return Path(path)
 
 
 def plot_episode_trajectory(data: pd.DataFrame, cases: Sequence[Mapping[str, Any]],

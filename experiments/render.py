@@ -16,6 +16,7 @@ import gymnasium as gym
 import numpy as np
 
 from hwp_env.errors import ConfigError
+from hwp_env.io import atomic_path
 
 __all__ = ["register", "render_episode"]
 
@@ -61,12 +62,8 @@ def render_episode(out: str | os.PathLike[str], *, env_id: str = "hwp/FollowingD
     env.close()
     if not frames:
         raise ConfigError(f"--start-s {start_s} is after the end of the episode")
-    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}.gif")
-    try:
+    with atomic_path(out, suffix=".gif") as tmp:
         imageio.mimsave(tmp, frames, duration=1000.0 / fps, loop=0)
-        os.replace(tmp, out)
-    finally:
-        tmp.unlink(missing_ok=True)
     return out
 
 

@@ -40,7 +40,6 @@ import json
 import multiprocessing
 import os
 import re
-import tempfile
 import traceback
 import zlib
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -51,6 +50,7 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
+from hwp_env.io import atomic_write_json
 from hwp_env.errors import ConfigError, HwpError, LogFormatError
 
 __all__ = [
@@ -155,20 +155,7 @@ def _sha256(path: Path) -> str:
 
 
 def _write_json_atomic(document: Mapping[str, Any], path: Path) -> None:
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            json.dump(document, handle, indent=1, sort_keys=False, allow_nan=False)
-            handle.write("\n")
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp_name, path)
-    except BaseException:
-        try:
-            os.unlink(tmp_name)
-        except FileNotFoundError:
-            pass
-        raise
+    atomic_write_json(path, document, indent=1)
 
 
 def load_manifest(path: str | os.PathLike[str]) -> dict[str, Any]:

@@ -33,6 +33,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from hwp_env.io import atomic_path
 from hwp_env.errors import ConfigError, LogFormatError
 
 __all__ = [
@@ -335,31 +336,10 @@ def write_table(
     arrays = [pa.array(df[c.name].to_numpy(), type=c.arrow_type) for c in schema.columns]
     table = pa.Table.from_arrays(arrays, schema=schema.arrow_schema.with_metadata({_METADATA_KEY: encoded}))
 
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        with open(tmp, "wb") as f:
-            # Page checksums let the loader detect corrupted data pages, not only a bad footer.
-            pq.write_table(table, f, write_page_checksum=True)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        # After a successful replace tmp no longer exists; after any failure (including
-        # KeyboardInterrupt) it is removed so no partial file is left behind.
-        tmp.unlink(missing_ok=True)
-    _fsync_directory(path.parent)
+    with atomic_path(path) as tmp:
+        # Page checksums let the loader detect corrupted data pages, not only a bad footer.
+        pq.write_table(table, tmp, write_page_checksum=True)
     return path
-
-
-def _fsync_directory(directory: Path) -> None:
-    # Makes the rename itself durable on POSIX; directories cannot be opened on Windows.
-    if os.name != "posix":
-        return
-    fd = os.open(directory, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 # --------------------------------------------------------------------------- loader

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import re
 from pathlib import Path
 from typing import Any
@@ -334,7 +335,7 @@ def test_crash_mid_write_leaves_no_partial_or_temporary_file(tmp_path: Path, mon
 
     def crashing_write(table, where, **kwargs):
         real_write(table, where, **kwargs)
-        where.truncate(100)  # half-written file, then the "crash"
+        os.truncate(where, 100)  # half-written file, then the "crash"
         raise OSError("No space left on device")
 
     monkeypatch.setattr(recording.pq, "write_table", crashing_write)
