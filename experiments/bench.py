@@ -3,6 +3,9 @@
 Timings on shared 2-core machines are noisy, so every benchmark measures against a
 baseline run in the same process, alternating the two, and reports the ratio.
 
+``hwp bench calibration`` runs ``hwp calibrate-idm`` on the FHWA car-following pairs and
+prints the issue-6 figures (see :func:`experiments.calibrate_idm.bench_calibration`).
+
 ``hwp bench env`` compares ``hwp/FollowingDriving-v0`` with stock highway-env
 (``highway-v0``) with the same number of vehicles, 50 Hz simulation and policy,
 ``ContinuousAction`` and the ``Kinematics`` observation, in the default scenario and in a
@@ -86,14 +89,30 @@ def bench_env(rounds: int = 3, seconds: float = 2.0, seed: int = 0,
     return results
 
 
+def _bench_calibration(args: argparse.Namespace) -> dict[str, Any]:
+    # Imported here so that ``hwp bench env`` does not load the calibration stack.
+    from experiments.calibrate_idm import bench_calibration, default_data_dir
+
+    return bench_calibration(args.data if args.data is not None else default_data_dir(), workers=args.workers)
+
+
 BENCHMARKS: dict[str, Callable[[argparse.Namespace], Any]] = {
     "env": lambda args: bench_env(rounds=args.rounds, seconds=args.seconds),
+    "calibration": _bench_calibration,
 }
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("bench", help="run a benchmark and print its figures")
     parser.add_argument("name", choices=sorted(BENCHMARKS), help="which benchmark")
-    parser.add_argument("--rounds", type=int, default=3, help="alternating rounds (default 3)")
-    parser.add_argument("--seconds", type=float, default=2.0, help="seconds per round and env")
+    parser.add_argument("--rounds", type=int, default=3, help="env: alternating rounds (default 3)")
+    parser.add_argument("--seconds", type=float, default=2.0, help="env: seconds per round and env")
+    parser.add_argument(
+        "--data",
+        default=None,
+        metavar="DIR",
+        help="calibration: folder of car-following CSV files "
+        "(default: ../shared/data/fhwa-car-following/HV beside the repository)",
+    )
+    parser.add_argument("--workers", type=int, default=2, metavar="N", help="calibration: processes (default 2)")
     parser.set_defaults(func=lambda args: BENCHMARKS[args.name](args) and 0)

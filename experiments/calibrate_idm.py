@@ -23,7 +23,7 @@ import tempfile
 import time
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -36,7 +36,9 @@ from hwp_env.errors import ConfigError
 from personalization.car_following import CarFollowingPair, load_pairs
 from personalization.headway import SteadyFollowingRule, personal_time_headway
 from personalization.idm_calibration import (
+    PHYSICAL_BOUNDS,
     IDMCalibrator,
+    ParameterPrior,
     ValidationResult,
     fit_time_headway_only,
     group_by_driver,
@@ -46,6 +48,17 @@ from personalization.idm_calibration import (
     simulate_gap,
     validate,
 )
+
+#: Bounds of the validation fits: name -> replacements of ``DEFAULT_BOUNDS`` (None: none).
+BOUND_SETS: dict[str, dict[str, tuple[float, float]] | None] = {
+    "default": None,
+    "physical": PHYSICAL_BOUNDS,
+}
+#: Validation hyperparameters, fixed before validation (see the docs for how they were
+#: chosen without the held-out pairs).
+VALIDATION_BOUNDS = "physical"
+VALIDATION_PRIOR_WEIGHT = 0.0
+VALIDATION_PRIOR_LOG_SPACE = True
 
 #: Speed bands of the real-data time headways [km/h]: every 10 km/h, each +-5 km/h wide,
 #: so that every highway speed falls in one band (the paper's 90..120 are among them).
@@ -63,11 +76,38 @@ class CalibrateIdmArgs:
     out: str = "idm-profiles.json"
     workers: int = 1
     seed: int = 0
-    fit_exponent: bool = False
+    fit_exponent: bool = True
+    fit_reaction_time: bool = True
     validate: bool = False
     min_validation_s: float = 15.0
-    prior_weight: float = 1e-3
+    prior_weight: float = VALIDATION_PRIOR_WEIGHT
+    prior_log_space: bool = VALIDATION_PRIOR_LOG_SPACE
+    validation_bounds: str = VALIDATION_BOUNDS
     figure_pairs: int = 4
+
+    def settings(self) -> FitSettings:
+        """The optimiser settings shared by every fit of the command."""
+        return FitSettings(self.seed, self.fit_exponent, self.fit_reaction_time)
+
+
+@dataclass(frozen=True)
+class FitSettings:
+    """What every calibration of a run shares (sent to the worker processes)."""
+
+    seed: int = 0
+    fit_exponent: bool = True
+    fit_reaction_time: bool = True
+
+    def calibrator(
+        self, prior: ParameterPrior | None = None, bounds: dict[str, tuple[float, float]] | None = None
+    ) -> IDMCalibrator:
+        return IDMCalibrator(
+            fit_exponent=self.fit_exponent,
+            fit_reaction_time=self.fit_reaction_time,
+            bounds=bounds,
+            prior=prior,
+            random_state=self.seed,
+        )
 
 
 @dataclass(frozen=True)
@@ -81,6 +121,7 @@ class PairFit:
     params: IDMParams
     tp_only_rmspe: float
     tp_only_time_headway_s: float
+    reaction_time_s: float = 0.0
 
 
 def parallel_map(func: Callable[[T], R], items: Sequence[T], workers: int) -> list[R]:
@@ -111,13 +152,9 @@ def _cost(job: Any) -> int:
     return total
 
 
-def _calibrator(seed: int, fit_exponent: bool, prior: Any = None) -> IDMCalibrator:
-    return IDMCalibrator(fit_exponent=fit_exponent, prior=prior, random_state=seed)
-
-
-def _fit_pair_task(job: tuple[CarFollowingPair, int, bool]) -> PairFit:
-    pair, seed, fit_exponent = job
-    calibrator = _calibrator(seed, fit_exponent).fit(pair)
+def _fit_pair_task(job: tuple[CarFollowingPair, FitSettings]) -> PairFit:
+    pair, settings = job
+    calibrator = settings.calibrator().fit(pair)
     tp_params, tp_rmspe = fit_time_headway_only(pair)
     return PairFit(
         pair_id=pair.pair_id,
@@ -127,35 +164,36 @@ def _fit_pair_task(job: tuple[CarFollowingPair, int, bool]) -> PairFit:
         params=calibrator.params_,
         tp_only_rmspe=tp_rmspe,
         tp_only_time_headway_s=tp_params.time_headway_s,
+        reaction_time_s=calibrator.reaction_time_s_,
     )
 
 
-def _fit_driver_task(job: tuple[list[CarFollowingPair], int, bool]) -> tuple[IDMParams, float]:
-    pairs, seed, fit_exponent = job
-    calibrator = _calibrator(seed, fit_exponent).fit(pairs)
-    return calibrator.params_, calibrator.rmspe_
+def _fit_driver_task(job: tuple[list[CarFollowingPair], FitSettings]) -> tuple[IDMParams, float, float]:
+    pairs, settings = job
+    calibrator = settings.calibrator().fit(pairs)
+    return calibrator.params_, calibrator.reaction_time_s_, calibrator.rmspe_
 
 
-def _validate_task(job: tuple[CarFollowingPair, list[CarFollowingPair], Any, int, bool]) -> ValidationResult:
-    held, others, prior, seed, fit_exponent = job
-    return validate(held, others, _calibrator(seed, fit_exponent, prior))
+def _validate_task(
+    job: tuple[CarFollowingPair, list[CarFollowingPair], ParameterPrior | None, dict[str, tuple[float, float]] | None, FitSettings],
+) -> ValidationResult:
+    held, others, prior, bounds, settings = job
+    return validate(held, others, settings.calibrator(prior, bounds))
 
 
 def calibrate_pairs(
-    pairs: Sequence[CarFollowingPair], *, workers: int = 1, seed: int = 0, fit_exponent: bool = False
+    pairs: Sequence[CarFollowingPair], *, workers: int = 1, settings: FitSettings = FitSettings()
 ) -> list[PairFit]:
     """Full IDM calibration and the T_p-only baseline for every pair."""
-    return parallel_map(_fit_pair_task, [(p, seed, fit_exponent) for p in pairs], workers)
+    return parallel_map(_fit_pair_task, [(p, settings) for p in pairs], workers)
 
 
 def calibrate_drivers(
-    pairs: Sequence[CarFollowingPair], *, workers: int = 1, seed: int = 0, fit_exponent: bool = False
-) -> dict[str, tuple[IDMParams, float]]:
-    """Joint calibration on all pairs of each driver: driver id -> (params, RMSPE)."""
+    pairs: Sequence[CarFollowingPair], *, workers: int = 1, settings: FitSettings = FitSettings()
+) -> dict[str, tuple[IDMParams, float, float]]:
+    """Joint calibration on all pairs of each driver: id -> (params, reaction time, RMSPE)."""
     groups = group_by_driver(pairs)
-    results = parallel_map(
-        _fit_driver_task, [(g, seed, fit_exponent) for g in groups.values()], workers
-    )
+    results = parallel_map(_fit_driver_task, [(g, settings) for g in groups.values()], workers)
     return dict(zip(groups, results))
 
 
@@ -163,36 +201,43 @@ def validate_drivers(
     pairs: Sequence[CarFollowingPair],
     pair_fits: Sequence[PairFit],
     *,
-    prior_weight: float,
+    prior_weight: float = VALIDATION_PRIOR_WEIGHT,
+    prior_log_space: bool = VALIDATION_PRIOR_LOG_SPACE,
+    bounds: str = VALIDATION_BOUNDS,
     min_duration_s: float = 15.0,
     workers: int = 1,
-    seed: int = 0,
-    fit_exponent: bool = False,
+    settings: FitSettings = FitSettings(),
 ) -> list[ValidationResult]:
     """Leave one pair out within each driver; calibrate jointly on the driver's others.
 
     With ``prior_weight > 0`` the fit is regularised by :func:`pooled_prior` of the
     per-pair fits (pairs of at least ``min_duration_s``) of the other drivers only, so
-    nothing of the held-out pair or its driver enters the prior.
+    nothing of the held-out pair or its driver enters the prior. ``bounds`` is
+    ``"physical"`` (:data:`PHYSICAL_BOUNDS`) or ``"default"``; every hyperparameter here
+    is fixed before validation (see ``docs/car-following-calibration.md``).
     """
+    if bounds not in BOUND_SETS:
+        raise ConfigError(f"validation bounds {bounds!r} unknown; use one of {sorted(BOUND_SETS)}")
     jobs = []
     for held, others in leave_one_out_tasks(pairs, min_duration_s=min_duration_s):
         prior = None
         if prior_weight > 0.0:
             pool = [
-                f.params
+                {**asdict(f.params), "reaction_time_s": f.reaction_time_s}
                 for f in pair_fits
                 if f.driver_id != held.driver_id and f.duration_s >= min_duration_s - 1e-9
             ]
-            prior = pooled_prior(pool, weight=prior_weight) if pool else None
-        jobs.append((held, others, prior, seed, fit_exponent))
+            prior = pooled_prior(pool, weight=prior_weight, log_space=prior_log_space) if pool else None
+        # Validation fits hold delta at 4: with tighter bounds and few pairs it is not
+        # identified (the measured variants all fixed it).
+        jobs.append((held, others, prior, BOUND_SETS[bounds], replace(settings, fit_exponent=False)))
     return parallel_map(_validate_task, jobs, workers)
 
 
 def driver_profiles(
     pairs: Sequence[CarFollowingPair],
     pair_fits: Sequence[PairFit],
-    driver_fits: dict[str, tuple[IDMParams, float]],
+    driver_fits: dict[str, tuple[IDMParams, float, float]],
     rule: SteadyFollowingRule = SteadyFollowingRule(),
 ) -> list[DriverProfile]:
     """One ``hwp.profiles/1`` profile per driver.
@@ -222,7 +267,7 @@ def driver_profiles(
         headways = personal_time_headway(
             t, gap, v, v_lead, bands_kmh=REAL_DATA_BANDS_KMH, half_width_kmh=5.0, rule=rule
         )
-        params, rmspe = driver_fits[driver]
+        params, reaction_time_s, rmspe = driver_fits[driver]
         if headways.time_headway_s:
             time_headway = dict(headways.time_headway_s)
             source = "steady_following_rule"
@@ -241,9 +286,14 @@ def driver_profiles(
                 alpha=0.0,
                 tau_s=0.0,
                 extra={
-                    "idm": {**asdict(params), "rmspe": rmspe, "pairs": [p.pair_id for p in group]},
+                    "idm": {
+                        **asdict(params),
+                        "reaction_time_s": reaction_time_s,
+                        "rmspe": rmspe,
+                        "pairs": [p.pair_id for p in group],
+                    },
                     "idm_per_pair": {
-                        f.pair_id: {**asdict(f.params), "rmspe": f.rmspe}
+                        f.pair_id: {**asdict(f.params), "reaction_time_s": f.reaction_time_s, "rmspe": f.rmspe}
                         for f in fits_by_driver.get(driver, [])
                     },
                     "time_headway_source": source,
@@ -280,7 +330,12 @@ def spacing_figure(pairs: Sequence[CarFollowingPair], fits: dict[str, PairFit], 
         fit = fits[pair.pair_id]
         t = pair.time_s - pair.time_s[0]
         ax.plot(t, pair.gap_m, "k-", lw=1.5, label="observed")
-        ax.plot(t, simulate_gap(pair, fit.params), "C0--", label=f"IDM, RMSPE {fit.rmspe:.1%}")
+        ax.plot(
+            t,
+            simulate_gap(pair, fit.params, fit.reaction_time_s),
+            "C0--",
+            label=f"IDM, tau {fit.reaction_time_s:.2f} s, RMSPE {fit.rmspe:.1%}",
+        )
         ax.plot(
             t,
             simulate_gap(pair, table1_params(fit.tp_only_time_headway_s)),
@@ -307,7 +362,7 @@ def _stats(values: Iterable[float]) -> str:
 def summary_markdown(
     args: CalibrateIdmArgs,
     pair_fits: Sequence[PairFit],
-    driver_fits: dict[str, tuple[IDMParams, float]],
+    driver_fits: dict[str, tuple[IDMParams, float, float]],
     validation: Sequence[ValidationResult] | None,
     figure_name: str,
     elapsed_s: float,
@@ -318,7 +373,8 @@ def summary_markdown(
         "# IDM calibration on recorded car following",
         "",
         f"{len(pair_fits)} pairs of {len(driver_fits)} drivers; delta "
-        f"{'fitted' if args.fit_exponent else 'fixed at 4'}; seed {args.seed}; "
+        f"{'fitted' if args.fit_exponent else 'fixed at 4'}; reaction time "
+        f"{'fitted' if args.fit_reaction_time else 'fixed at 0'}; seed {args.seed}; "
         f"{elapsed_s:.1f} s with {args.workers} worker(s).",
         "",
         "Spacing RMSPE, sqrt(sum((s_sim - s_obs)^2) / sum(s_obs^2)):",
@@ -334,20 +390,25 @@ def summary_markdown(
             f"| joint fit on driver's other pairs, held-out pair | >= {args.min_validation_s:g} s | "
             f"{_stats(r.validation_rmspe for r in validation)} |"
         )
+        lines += [
+            "",
+            f"Validation fits: {args.validation_bounds} bounds, pooled prior weight "
+            f"{args.prior_weight:g}{' (log space)' if args.prior_log_space else ''}.",
+        ]
     lines += [
         "",
         f"![observed vs simulated spacing]({figure_name})",
         "",
         "## Drivers (joint fit on all their pairs)",
         "",
-        "| driver | v0 [m/s] | T [s] | a [m/s2] | b [m/s2] | s0 [m] | s1 [m] | delta | RMSPE |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| driver | v0 [m/s] | T [s] | a [m/s2] | b [m/s2] | s0 [m] | s1 [m] | delta | tau [s] | RMSPE |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for driver, (p, rmspe) in driver_fits.items():
+    for driver, (p, tau, rmspe) in driver_fits.items():
         lines.append(
             f"| {driver} | {p.desired_speed_mps:.1f} | {p.time_headway_s:.2f} | "
             f"{p.max_accel_mps2:.2f} | {p.comfort_decel_mps2:.2f} | {p.jam_distance_m:.2f} | "
-            f"{p.jam_distance_nonlinear_m:.2f} | {p.accel_exponent:.2f} | {rmspe:.1%} |"
+            f"{p.jam_distance_nonlinear_m:.2f} | {p.accel_exponent:.2f} | {tau:.2f} | {rmspe:.1%} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -363,20 +424,25 @@ def run(args: CalibrateIdmArgs) -> dict[str, Any]:
     if not pairs:
         raise ConfigError("no car-following pair given; pass CSV files or directories")
     start = time.perf_counter()
-    pair_fits = calibrate_pairs(pairs, workers=args.workers, seed=args.seed, fit_exponent=args.fit_exponent)
+    settings = args.settings()
+    pair_fits = calibrate_pairs(pairs, workers=args.workers, settings=settings)
     pair_time = time.perf_counter() - start
-    driver_fits = calibrate_drivers(pairs, workers=args.workers, seed=args.seed, fit_exponent=args.fit_exponent)
+    driver_fits = calibrate_drivers(pairs, workers=args.workers, settings=settings)
     validation = None
+    validation_time = 0.0
     if args.validate:
+        started = time.perf_counter()
         validation = validate_drivers(
             pairs,
             pair_fits,
             prior_weight=args.prior_weight,
+            prior_log_space=args.prior_log_space,
+            bounds=args.validation_bounds,
             min_duration_s=args.min_validation_s,
             workers=args.workers,
-            seed=args.seed,
-            fit_exponent=args.fit_exponent,
+            settings=settings,
         )
+        validation_time = time.perf_counter() - started
     elapsed = time.perf_counter() - start
 
     save_profiles(driver_profiles(pairs, pair_fits, driver_fits), out)
@@ -388,6 +454,7 @@ def run(args: CalibrateIdmArgs) -> dict[str, Any]:
                 "driver_id": f.driver_id,
                 "duration_s": f.duration_s,
                 **asdict(f.params),
+                "reaction_time_s": f.reaction_time_s,
                 "rmspe": f.rmspe,
                 "tp_only_time_headway_s": f.tp_only_time_headway_s,
                 "tp_only_rmspe": f.tp_only_rmspe,
@@ -410,9 +477,77 @@ def run(args: CalibrateIdmArgs) -> dict[str, Any]:
         "driver_fits": driver_fits,
         "validation": validation,
         "pair_time_s": pair_time,
+        "validation_time_s": validation_time,
         "elapsed_s": elapsed,
         "outputs": [out, md_path, csv_path, figure],
     }
+
+
+def default_data_dir() -> Path:
+    """The FHWA pairs beside the repository (``../shared/data/fhwa-car-following/HV``).
+
+    Raises:
+        ConfigError: If that folder does not exist.
+    """
+    path = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "fhwa-car-following" / "HV"
+    if not path.is_dir():
+        raise ConfigError(
+            f"no car-following data at {path}; pass --data DIR (a folder of pair CSV files)"
+        )
+    return path
+
+
+def bench_calibration(
+    data_dir: str | Path, workers: int = 2, *, out: Callable[[str], None] = print
+) -> dict[str, Any]:
+    """The issue-6 figures: ``hwp calibrate-idm DATA --validate`` timed and summarised.
+
+    Prints the runtime of the per-pair calibration of every pair, the median calibration
+    RMSPE (pairs of at least 15 s and all pairs), the T_p-only (Table 1) median, and the
+    leave-one-out validation distribution with the default validation settings.
+
+    Returns:
+        The figures printed, by name (fractions, not percent; times in s).
+    """
+    data = Path(data_dir)
+    if not data.exists():
+        raise ConfigError(f"--data {data}: no such file or folder")
+    with tempfile.TemporaryDirectory() as tmp:
+        args = CalibrateIdmArgs(
+            paths=[str(data)], out=str(Path(tmp) / "profiles.json"), workers=workers, validate=True
+        )
+        result = run(args)
+    fits = result["pair_fits"]
+    long = [f for f in fits if f.duration_s >= args.min_validation_s - 1e-9]
+    val = result["validation"]
+    v = np.array([r.validation_rmspe for r in val])
+    figures = {
+        "pairs": len(fits),
+        "long_pairs": len(long),
+        "per_pair_time_s": result["pair_time_s"],
+        "validation_time_s": result["validation_time_s"],
+        "calibration_median_long": float(np.median([f.rmspe for f in long])),
+        "calibration_median_all": float(np.median([f.rmspe for f in fits])),
+        "tp_only_median_long": float(np.median([f.tp_only_rmspe for f in long])),
+        "reaction_time_median_long_s": float(np.median([f.reaction_time_s for f in long])),
+        "validation_n": len(val),
+        "validation_median": float(np.median(v)),
+        "validation_q25": float(np.percentile(v, 25)),
+        "validation_q75": float(np.percentile(v, 75)),
+        "validation_calibration_median": float(np.median([r.calibration_rmspe for r in val])),
+    }
+    f = figures
+    out(f"pairs: {f['pairs']} ({f['long_pairs']} of at least {args.min_validation_s:g} s), drivers: {len(result['driver_fits'])}")
+    out(f"per-pair calibration of all pairs, {workers} workers: {f['per_pair_time_s']:.1f} s (target <= 120 s)")
+    out(f"median calibration RMSPE (>= 15 s): {f['calibration_median_long']:.2%} (target <= 3%); all pairs: {f['calibration_median_all']:.2%}")
+    out(f"T_p-only (Table 1) median RMSPE (>= 15 s): {f['tp_only_median_long']:.2%}; "
+        f"the full calibration is {f['tp_only_median_long'] / f['calibration_median_long']:.1f}x lower")
+    out(f"median fitted reaction time (>= 15 s): {f['reaction_time_median_long_s']:.2f} s")
+    out(f"leave-one-out validation ({args.validation_bounds} bounds, prior weight {args.prior_weight:g}"
+        f"{', log space' if args.prior_log_space else ''}): {f['validation_n']} held-out pairs, median "
+        f"{f['validation_median']:.2%} (IQR {f['validation_q25']:.2%} to {f['validation_q75']:.2%}; target <= 20%), "
+        f"median calibration {f['validation_calibration_median']:.2%}, {f['validation_time_s']:.1f} s")
+    return figures
 
 
 def _main(ns: argparse.Namespace) -> int:
@@ -421,9 +556,12 @@ def _main(ns: argparse.Namespace) -> int:
         out=ns.out,
         workers=ns.workers,
         seed=ns.seed,
-        fit_exponent=ns.fit_exponent,
+        fit_exponent=not ns.fixed_exponent,
+        fit_reaction_time=not ns.no_reaction_time,
         validate=ns.validate,
         prior_weight=ns.prior_weight,
+        prior_log_space=not ns.linear_prior,
+        validation_bounds=ns.validation_bounds,
     )
     result = run(args)
     for path in result["outputs"]:
@@ -442,7 +580,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     parser.add_argument("--out", required=True, metavar="FILE", help="profiles file to write (JSON)")
     parser.add_argument("--workers", type=int, default=1, metavar="N", help="processes (default 1)")
     parser.add_argument("--seed", type=int, default=0, help="optimiser seed (default 0)")
-    parser.add_argument("--fit-exponent", action="store_true", help="also fit delta (default: fixed at 4)")
+    parser.add_argument(
+        "--fixed-exponent", action="store_true", help="hold delta at 4 (default: fitted)"
+    )
+    parser.add_argument(
+        "--no-reaction-time", action="store_true", help="no reaction time (default: fitted, 0 .. 2 s)"
+    )
     parser.add_argument(
         "--validate", action="store_true", help="also leave-one-pair-out validation per driver"
     )
@@ -450,6 +593,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         "--prior-weight",
         type=float,
         default=CalibrateIdmArgs.prior_weight,
-        help="weight of the pooled prior in validation fits (0 disables it)",
+        help=f"weight of the pooled prior in validation fits (default {VALIDATION_PRIOR_WEIGHT:g}; 0 disables it)",
+    )
+    parser.add_argument(
+        "--linear-prior",
+        action="store_true",
+        default=not VALIDATION_PRIOR_LOG_SPACE,
+        help="pooled prior on the parameters themselves (default: on log(1 + p))",
+    )
+    parser.add_argument(
+        "--validation-bounds",
+        choices=sorted(BOUND_SETS),
+        default=VALIDATION_BOUNDS,
+        help=f"bounds of the validation fits (default {VALIDATION_BOUNDS})",
     )
     parser.set_defaults(func=_main)

@@ -49,6 +49,8 @@ from personalization.headway import SteadyFollowingRule, steady_following_mask
 __all__ = [
     "DEFAULT_BOUNDS",
     "PARAM_NAMES",
+    "PHYSICAL_BOUNDS",
+    "SIM_NAMES",
     "IDMCalibrator",
     "ParameterPrior",
     "ValidationResult",
@@ -75,6 +77,9 @@ PARAM_NAMES: tuple[str, ...] = (
     "accel_exponent",
 )
 
+#: Rows of a simulation parameter array: the IDM parameters, then the reaction time.
+SIM_NAMES: tuple[str, ...] = (*PARAM_NAMES, "reaction_time_s")
+
 #: Search bounds of the calibration (see the module docstring for the reasons).
 DEFAULT_BOUNDS: dict[str, tuple[float, float]] = {
     "desired_speed_mps": (5.0, 50.0),
@@ -84,6 +89,7 @@ DEFAULT_BOUNDS: dict[str, tuple[float, float]] = {
     "jam_distance_m": (0.0, 10.0),
     "jam_distance_nonlinear_m": (0.0, 15.0),
     "accel_exponent": (1.0, 8.0),
+    "reaction_time_s": (0.0, 2.0),
 }
 
 #: The exponent the paper and most calibrations use; fixed unless ``fit_exponent=True``.
@@ -130,6 +136,8 @@ class _Batch:
     x0_m: np.ndarray  # (P, 1)
     v0_mps: np.ndarray  # (P, 1)
     obs_sq: np.ndarray  # (P,) sum of squared observed gaps
+    time_s: np.ndarray  # (n, P) time since each pair's start, padded strictly increasing
+    uniform_dt_s: np.ndarray | None  # (P,) each pair's constant step, None if any varies
 
     @classmethod
     def of(cls, pairs: Sequence[CarFollowingPair]) -> _Batch:
@@ -137,6 +145,7 @@ class _Batch:
         size = (n, len(pairs), 1)
         rear, lead_v, offset = np.zeros(size), np.zeros(size), np.zeros(size)
         valid, dt = np.zeros(size), np.zeros((n - 1, len(pairs), 1))
+        time = np.zeros((n, len(pairs)))
         for j, p in enumerate(pairs):
             m = p.n_samples
             rear[:m, j, 0] = p.leader_position_m - p.vehicle_length_m
@@ -146,6 +155,14 @@ class _Batch:
             offset[:m, j, 0] = p.leader_position_m - p.vehicle_length_m - p.gap_m
             valid[:m, j, 0] = 1.0
             dt[: m - 1, j, 0] = np.diff(p.time_s)
+            time[:m, j] = p.time_s - p.time_s[0]
+            time[m:, j] = time[m - 1, j] + np.arange(1, n - m + 1)
+        steps = [np.diff(p.time_s) for p in pairs]
+        uniform = (
+            np.array([float(np.mean(d)) for d in steps])
+            if all(np.ptp(d) <= 1e-6 * np.mean(d) for d in steps)
+            else None
+        )
         return cls(
             lead_rear_m=rear,
             leader_speed_mps=lead_v,
@@ -156,15 +173,23 @@ class _Batch:
             x0_m=np.array([[p.follower_position_m[0]] for p in pairs]),
             v0_mps=np.array([[p.follower_speed_mps[0]] for p in pairs]),
             obs_sq=np.array([float(np.sum(p.gap_m**2)) for p in pairs]),
+            time_s=time,
+            uniform_dt_s=uniform,
         )
 
 
 def _run(batch: _Batch, theta: np.ndarray, keep: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Closed-loop simulation of every pair for every parameter column of ``theta``.
 
+    With a reaction time tau > 0 the follower applies at time t the IDM acceleration of
+    its state at t - tau (gap, own speed and approach rate all tau old; Treiber's reaction
+    time), linearly interpolated between samples. Before t0 + tau the acceleration of the
+    initial state is applied: nothing of the recording before t0 is used.
+
     Args:
         batch: Stacked pairs.
-        theta: Parameters, shape (7, S), rows in :data:`PARAM_NAMES` order.
+        theta: Parameters, shape (7, S) or (8, S), rows in :data:`SIM_NAMES` order (7
+            rows: no reaction time).
         keep: Also return the simulated gaps.
 
     Returns:
@@ -172,7 +197,32 @@ def _run(batch: _Batch, theta: np.ndarray, keep: bool = False) -> tuple[np.ndarr
     """
     n, n_pairs, _ = batch.valid.shape
     n_sets = theta.shape[1]
-    v0, t_h, a, b, s0, s1, delta = (row[None, :] for row in theta)
+    v0, t_h, a, b, s0, s1, delta = (row[None, :] for row in theta[:7])
+    tau = theta[7] if theta.shape[0] > 7 else np.zeros(n_sets)
+    delayed = bool(tau.max() > 0.0)
+    if delayed:
+        if tau.min() < 0.0:
+            raise ValueError(f"reaction_time_s must be >= 0, got {tau.min()!r}")
+        history = np.empty((n, n_pairs, n_sets))
+        history_flat = history.reshape(-1)
+        step = n_pairs * n_sets
+        flat_js = np.arange(step).reshape(n_pairs, n_sets)
+        if batch.uniform_dt_s is not None:
+            # Constant steps: t - tau is k - L samples back, L = tau / dt, so the
+            # interpolation weight is the same at every step and the index moves by one.
+            lag = tau[None, :] / batch.uniform_dt_s[:, None]
+            back = np.floor(-lag)
+            weight = -lag - back
+            offset = back.astype(np.intp) * step + flat_js
+        else:
+            # Pairs laid end to end on one increasing time axis, so that one np.interp
+            # maps t - tau of every (pair, set) to a fractional index of its own pair.
+            span = float(batch.time_s[-1].max()) + float(tau.max()) + 1.0
+            shift = span * np.arange(n_pairs)
+            axis_t = (batch.time_s + shift).T.ravel()
+            axis_i = np.arange(n * n_pairs, dtype=float)
+            base_i = (n * np.arange(n_pairs))[:, None]
+            wanted = shift[:, None] - tau[None, :]
     x = np.repeat(batch.x0_m, n_sets, axis=1)
     v = np.repeat(batch.v0_mps, n_sets, axis=1)
     sse = np.zeros((n_pairs, n_sets))
@@ -185,6 +235,22 @@ def _run(batch: _Batch, theta: np.ndarray, keep: bool = False) -> tuple[np.ndarr
         accel = idm_acceleration_array(
             v, batch.lead_rear_m[k] - x, v - batch.leader_speed_mps[k], v0, t_h, a, b, delta, s0, s1
         )
+        if delayed:
+            history[k] = accel
+            if batch.uniform_dt_s is not None:
+                now = k * step + flat_js
+                i0 = offset + k * step
+                i1 = np.maximum(np.minimum(i0 + step, now), flat_js)
+                i0 = np.maximum(i0, flat_js)
+                w = weight
+            else:
+                q = np.interp(batch.time_s[k][:, None] + wanted, axis_t, axis_i) - base_i
+                np.clip(q, 0.0, k, out=q)
+                i0 = q.astype(np.intp)
+                w = q - i0
+                i1 = np.minimum(i0 + 1, k) * step + flat_js
+                i0 = i0 * step + flat_js
+            accel = history_flat[i0] * (1.0 - w) + history_flat[i1] * w
         dt = batch.dt_s[k]
         dv = accel * dt
         v_next = v + dv
@@ -220,7 +286,8 @@ def simulate_gaps(pair: CarFollowingPair, theta: np.ndarray) -> np.ndarray:
 
     Args:
         pair: Recorded pair (leader trajectory and follower initial state are used).
-        theta: Shape (7, S) or (7,), rows in :data:`PARAM_NAMES` order.
+        theta: Shape (7, S) or (7,) in :data:`PARAM_NAMES` order, or (8, S) or (8,) in
+            :data:`SIM_NAMES` order (the last row the reaction time [s]).
 
     Returns:
         Shape (n_samples, S), or (n_samples,) for a 1-D ``theta``.
@@ -232,9 +299,19 @@ def simulate_gaps(pair: CarFollowingPair, theta: np.ndarray) -> np.ndarray:
     return gaps[:, 0] if flat else gaps
 
 
-def simulate_gap(pair: CarFollowingPair, params: IDMParams) -> np.ndarray:
-    """Simulated net gap [m] of the follower of ``pair`` driven by ``params``."""
-    return simulate_gaps(pair, params_to_vector(params))
+def simulate_gap(pair: CarFollowingPair, params: IDMParams, reaction_time_s: float = 0.0) -> np.ndarray:
+    """Simulated net gap [m] of the follower of ``pair`` driven by ``params``.
+
+    Args:
+        pair: Recorded pair.
+        params: IDM parameters.
+        reaction_time_s: The follower applies the acceleration of its state this long ago.
+    """
+    return simulate_gaps(pair, _sim_vector(params, reaction_time_s))
+
+
+def _sim_vector(params: IDMParams, reaction_time_s: float = 0.0) -> np.ndarray:
+    return np.append(params_to_vector(params), float(reaction_time_s))
 
 
 def spacing_rmspe(
@@ -254,23 +331,27 @@ def spacing_rmspe(
 
 @dataclass(frozen=True)
 class ParameterPrior:
-    """A Gaussian prior on IDM parameters, as a penalty added to the squared RMSPE.
+    """A Gaussian prior on the calibrated parameters, as a penalty added to the objective.
 
-    The calibration minimises ``RMSPE^2 + weight * mean_i(((p_i - centre_i) / scale_i)^2)``
-    over the fitted parameters ``i``.
+    The calibration minimises ``objective + weight * mean_i(z_i^2)`` over the fitted
+    parameters ``i`` that the prior names, with ``z_i = (p_i - centre_i) / scale_i``, or,
+    with ``log_space=True``, ``z_i = (log(p_i + 1) - log(centre_i + 1)) / scale_i``
+    (``scale`` then in units of log(1 + p), so that relative deviations count).
 
     Attributes:
-        centre: Parameter name -> prior centre (same units as ``IDMParams``).
+        centre: Parameter name (:data:`SIM_NAMES`) -> prior centre (``IDMParams`` units).
         scale: Parameter name -> prior spread (> 0).
         weight: Penalty weight (>= 0); 0 disables the prior.
+        log_space: Whether ``z`` is measured on log(1 + p).
     """
 
     centre: Mapping[str, float]
     scale: Mapping[str, float]
     weight: float = 1e-3
+    log_space: bool = False
 
     def __post_init__(self) -> None:
-        unknown = (set(self.centre) | set(self.scale)) - set(PARAM_NAMES)
+        unknown = (set(self.centre) | set(self.scale)) - set(SIM_NAMES)
         if unknown:
             raise ValueError(f"ParameterPrior: unknown parameter(s) {sorted(unknown)}")
         if set(self.centre) != set(self.scale):
@@ -280,28 +361,66 @@ class ParameterPrior:
         if not (self.weight >= 0.0):
             raise ValueError(f"ParameterPrior.weight={self.weight!r}; must be >= 0")
 
+    def transform(self, values: np.ndarray) -> np.ndarray:
+        """The prior's coordinate of parameter values (identity or log(1 + p))."""
+        return np.log1p(values) if self.log_space else values
+
 
 def pooled_prior(
-    fitted: Sequence[IDMParams], *, weight: float = 1e-3, min_scale_fraction: float = 0.05
+    fitted: Sequence[IDMParams | Mapping[str, float]],
+    *,
+    weight: float = 1e-3,
+    min_scale_fraction: float = 0.05,
+    log_space: bool = False,
 ) -> ParameterPrior:
     """A prior pooled over other calibrations: robust centre and spread per parameter.
 
     Centre: the median; scale: 1.4826 * median absolute deviation, at least
     ``min_scale_fraction`` of the parameter's bound width (so that a parameter every fit
-    puts on one bound does not get an infinitely sharp prior).
+    puts on one bound does not get an infinitely sharp prior). With ``log_space`` both
+    are taken on log(1 + p).
+
+    Args:
+        fitted: ``IDMParams`` (no reaction time) or mappings name -> value over
+            :data:`SIM_NAMES` (e.g. ``IDMCalibrator.calibrated_``).
     """
     if not fitted:
         raise ValueError("pooled_prior needs at least one calibrated parameter set")
-    values = np.array([params_to_vector(p) for p in fitted])
+    rows = [
+        {**{n: getattr(f, n) for n in PARAM_NAMES}, "reaction_time_s": 0.0}
+        if isinstance(f, IDMParams)
+        else dict(f)
+        for f in fitted
+    ]
+    names = [n for n in SIM_NAMES if all(n in r for r in rows)]
+    values = np.array([[r[n] for n in names] for r in rows], dtype=float)
+    lo = np.array([DEFAULT_BOUNDS[n][0] for n in names])
+    hi = np.array([DEFAULT_BOUNDS[n][1] for n in names])
+    if log_space:
+        values, lo, hi = np.log1p(values), np.log1p(lo), np.log1p(hi)
     centre = np.median(values, axis=0)
     mad = 1.4826 * np.median(np.abs(values - centre), axis=0)
-    widths = np.array([DEFAULT_BOUNDS[n][1] - DEFAULT_BOUNDS[n][0] for n in PARAM_NAMES])
-    scale = np.maximum(mad, min_scale_fraction * widths)
+    scale = np.maximum(mad, min_scale_fraction * (hi - lo))
+    if log_space:
+        centre = np.expm1(centre)
     return ParameterPrior(
-        centre=dict(zip(PARAM_NAMES, centre.tolist())),
-        scale=dict(zip(PARAM_NAMES, scale.tolist())),
+        centre=dict(zip(names, centre.tolist())),
+        scale=dict(zip(names, scale.tolist())),
         weight=weight,
+        log_space=log_space,
     )
+
+
+#: Bounds known a priori from published IDM calibrations and vehicle physics, tighter
+#: than :data:`DEFAULT_BOUNDS` where one pair cannot tell the parameters apart (T against
+#: s0 and s1): T 0.5 .. 3 s, a 0.3 .. 3 m/s^2, b 0.3 .. 4 m/s^2, s0 0.5 .. 6 m, s1 0 .. 5 m.
+PHYSICAL_BOUNDS: dict[str, tuple[float, float]] = {
+    "time_headway_s": (0.5, 3.0),
+    "max_accel_mps2": (0.3, 3.0),
+    "comfort_decel_mps2": (0.3, 4.0),
+    "jam_distance_m": (0.5, 6.0),
+    "jam_distance_nonlinear_m": (0.0, 5.0),
+}
 
 
 class IDMCalibrator:
@@ -312,9 +431,13 @@ class IDMCalibrator:
 
     Args:
         fit_exponent: Also fit delta; when False (default) delta is fixed at 4.
-        fixed: Parameter name -> value held fixed (overrides ``fit_exponent`` for delta).
+        fit_reaction_time: Also fit the reaction time tau (0 .. 2 s); when False tau = 0.
+        fixed: Parameter name (:data:`SIM_NAMES`) -> value held fixed (overrides
+            ``fit_exponent`` and ``fit_reaction_time``).
         bounds: Parameter name -> (low, high) replacing :data:`DEFAULT_BOUNDS` entries.
         prior: Optional :class:`ParameterPrior` (regularises fits to short pairs).
+        pair_weighting: ``"samples"``: one pooled RMSPE over all samples of all pairs
+            (long pairs weigh more); ``"equal"``: the mean of the pairs' squared RMSPEs.
         popsize: Population per fitted parameter (scipy's ``popsize``).
         maxiter: Maximum number of generations.
         tol: Relative convergence tolerance of the population's objective spread.
@@ -323,8 +446,10 @@ class IDMCalibrator:
 
     Attributes:
         params_: Fitted :class:`~controllers.idm.IDMParams`.
-        rmspe_: Spacing RMSPE of the fit on the calibration pairs.
-        objective_: Final objective (``rmspe_**2`` plus the prior penalty).
+        reaction_time_s_: Fitted (or fixed) reaction time [s].
+        calibrated_: Every parameter (:data:`SIM_NAMES`) -> value, fitted or fixed.
+        rmspe_: Pooled spacing RMSPE of the fit on the calibration pairs.
+        objective_: Final objective (squared error measure plus the prior penalty).
         fitted_names_: Names of the fitted parameters.
         n_generations_: Differential-evolution generations used.
         pair_ids_: Ids of the calibration pairs.
@@ -334,9 +459,11 @@ class IDMCalibrator:
         self,
         *,
         fit_exponent: bool = False,
+        fit_reaction_time: bool = True,
         fixed: Mapping[str, float] | None = None,
         bounds: Mapping[str, tuple[float, float]] | None = None,
         prior: ParameterPrior | None = None,
+        pair_weighting: str = "samples",
         popsize: int = 12,
         maxiter: int = 60,
         tol: float = 1e-4,
@@ -344,9 +471,11 @@ class IDMCalibrator:
         random_state: int = 0,
     ) -> None:
         self.fit_exponent = fit_exponent
+        self.fit_reaction_time = fit_reaction_time
         self.fixed = fixed
         self.bounds = bounds
         self.prior = prior
+        self.pair_weighting = pair_weighting
         self.popsize = popsize
         self.maxiter = maxiter
         self.tol = tol
@@ -355,13 +484,19 @@ class IDMCalibrator:
 
     def _space(self) -> tuple[list[str], np.ndarray, dict[str, float]]:
         fixed = {} if self.fit_exponent else {"accel_exponent": FIXED_EXPONENT}
+        if not self.fit_reaction_time:
+            fixed["reaction_time_s"] = 0.0
         fixed.update(self.fixed or {})
         bounds = dict(DEFAULT_BOUNDS)
         bounds.update(self.bounds or {})
-        unknown = (set(fixed) | set(bounds)) - set(PARAM_NAMES)
+        unknown = (set(fixed) | set(bounds)) - set(SIM_NAMES)
         if unknown:
             raise ValueError(f"IDMCalibrator: unknown parameter(s) {sorted(unknown)}")
-        names = [n for n in PARAM_NAMES if n not in fixed]
+        if self.pair_weighting not in ("samples", "equal"):
+            raise ValueError(
+                f"IDMCalibrator.pair_weighting={self.pair_weighting!r}; use 'samples' or 'equal'"
+            )
+        names = [n for n in SIM_NAMES if n not in fixed]
         if not names:
             raise ValueError("IDMCalibrator: every parameter is fixed; nothing to fit")
         limits = np.array([bounds[n] for n in names], dtype=float)
@@ -375,14 +510,20 @@ class IDMCalibrator:
         names, limits, fixed = self._space()
         batch = _Batch.of(pairs)
         total_obs_sq = float(batch.obs_sq.sum())
-        index = [PARAM_NAMES.index(n) for n in names]
-        base = np.array([fixed.get(n, 0.0) for n in PARAM_NAMES])
-        if self.prior is not None and self.prior.weight > 0.0:
-            named = [n for n in names if n in self.prior.centre]
+        # Row weights of the per-pair squared errors: pooled RMSPE^2 or mean of RMSPE^2.
+        if self.pair_weighting == "equal":
+            pair_w = (1.0 / (len(pairs) * batch.obs_sq))[:, None]
+        else:
+            pair_w = np.full((len(pairs), 1), 1.0 / total_obs_sq)
+        index = [SIM_NAMES.index(n) for n in names]
+        base = np.array([fixed.get(n, 0.0) for n in SIM_NAMES])
+        prior = self.prior
+        if prior is not None and prior.weight > 0.0:
+            named = [n for n in names if n in prior.centre]
             p_idx = [names.index(n) for n in named]
-            p_centre = np.array([self.prior.centre[n] for n in named])[:, None]
-            p_scale = np.array([self.prior.scale[n] for n in named])[:, None]
-            p_weight = self.prior.weight
+            p_centre = prior.transform(np.array([prior.centre[n] for n in named]))[:, None]
+            p_scale = np.array([prior.scale[n] for n in named])[:, None]
+            p_weight = prior.weight
         else:
             p_idx, p_weight = [], 0.0
 
@@ -393,9 +534,9 @@ class IDMCalibrator:
             theta = np.repeat(base[:, None], x.shape[1], axis=1)
             theta[index] = x
             sse, _ = _run(batch, theta)
-            value = sse.sum(axis=0) / total_obs_sq
+            value = (sse * pair_w).sum(axis=0)
             if p_idx:
-                z = (x[p_idx] - p_centre) / p_scale
+                z = (prior.transform(x[p_idx]) - p_centre) / p_scale  # type: ignore[union-attr]
                 value = value + p_weight * np.mean(z * z, axis=0)
             return value[0] if flat else value
 
@@ -413,7 +554,9 @@ class IDMCalibrator:
         )
         theta = base.copy()
         theta[index] = np.clip(result.x, limits[:, 0], limits[:, 1])
-        self.params_ = params_from_vector(theta)
+        self.params_ = params_from_vector(theta[:7])
+        self.reaction_time_s_ = float(theta[7])
+        self.calibrated_ = dict(zip(SIM_NAMES, theta.tolist()))
         sse, _ = _run(batch, theta[:, None])
         self.rmspe_ = float(np.sqrt(sse.sum() / total_obs_sq))
         self.objective_ = float(result.fun)
@@ -431,13 +574,13 @@ class IDMCalibrator:
     def predict(self, pair: CarFollowingPair) -> np.ndarray:
         """Simulated net gap [m] of ``pair`` under the fitted parameters."""
         self._check_fitted()
-        return simulate_gap(pair, self.params_)
+        return simulate_gap(pair, self.params_, self.reaction_time_s_)
 
     def rmspe(self, pairs: CarFollowingPair | Sequence[CarFollowingPair]) -> float:
         """Pooled spacing RMSPE of the fitted parameters on ``pairs`` (lower is better)."""
         self._check_fitted()
         pairs = _as_pairs(pairs)
-        sse, _ = _run(_Batch.of(pairs), params_to_vector(self.params_)[:, None])
+        sse, _ = _run(_Batch.of(pairs), _sim_vector(self.params_, self.reaction_time_s_)[:, None])
         return float(np.sqrt(sse.sum() / sum(float(np.sum(p.gap_m**2)) for p in pairs)))
 
 
@@ -540,6 +683,7 @@ class ValidationResult:
         calibration_rmspe: RMSPE on the calibration pairs.
         validation_rmspe: RMSPE on the held-out pair.
         params: Fitted parameters.
+        reaction_time_s: Fitted reaction time [s].
     """
 
     pair_id: str
@@ -549,6 +693,7 @@ class ValidationResult:
     calibration_rmspe: float
     validation_rmspe: float
     params: IDMParams = field(repr=False)
+    reaction_time_s: float = 0.0
 
 
 def group_by_driver(pairs: Sequence[CarFollowingPair]) -> dict[str, list[CarFollowingPair]]:
@@ -586,6 +731,7 @@ def validate(
         calibration_rmspe=calibrator.rmspe_,
         validation_rmspe=calibrator.rmspe(held_out),
         params=calibrator.params_,
+        reaction_time_s=calibrator.reaction_time_s_,
     )
 
 

@@ -34,7 +34,8 @@ def test_command_writes_profiles_summary_table_and_figure(tmp_path: Path) -> Non
     driver = profiles["run-20-veh-30"]
     assert driver.style == "unaffected" and driver.alpha == 0.0 and driver.tau_s == 0.0
     idm = driver.extra["idm"]
-    assert idm["accel_exponent"] == 4.0 and 0.0 < idm["rmspe"] < 0.2
+    assert 1.0 <= idm["accel_exponent"] <= 8.0 and 0.0 < idm["rmspe"] < 0.2
+    assert 0.0 <= idm["reaction_time_s"] <= 2.0
     assert set(driver.extra["idm_per_pair"]) == {"run-20-veh-30-pair-2030", "run-20-veh-30-pair-2082"}
     assert driver.extra["time_headway_source"] == "steady_following_rule"
     # The 1 s pair has no steady following: one band from the calibrated IDM.

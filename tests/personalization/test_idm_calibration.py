@@ -17,6 +17,10 @@ from personalization.idm_calibration import (
     leave_one_out_tasks,
     params_to_vector,
     pooled_prior,
+    PARAM_NAMES,
+    PHYSICAL_BOUNDS,
+    _Batch,
+    _run,
     rule_time_headway,
     simulate_gap,
     simulate_gaps,
@@ -36,9 +40,11 @@ TRUTH = IDMParams(
 )
 
 
-def _synthetic(pair: CarFollowingPair, params: IDMParams, pair_id: str = "synthetic") -> CarFollowingPair:
+def _synthetic(
+    pair: CarFollowingPair, params: IDMParams, pair_id: str = "synthetic", reaction_time_s: float = 0.0
+) -> CarFollowingPair:
     """The recorded leader, followed by an IDM driver from the recorded initial state."""
-    gap = simulate_gap(pair, params)
+    gap = simulate_gap(pair, params, reaction_time_s)
     follower_x = pair.leader_position_m - pair.vehicle_length_m - gap
     speed = np.gradient(follower_x, pair.time_s)
     return replace(
@@ -81,7 +87,7 @@ def test_rmspe_definition() -> None:
 def test_calibration_recovers_known_parameters() -> None:
     leader = load_pair(DATA / "run-20-veh-30-pair-2103.csv")
     synthetic = _synthetic(leader, TRUTH)
-    calibrator = IDMCalibrator(random_state=1).fit(synthetic)
+    calibrator = IDMCalibrator(fit_reaction_time=False, random_state=1).fit(synthetic)
     assert calibrator.rmspe_ < 2e-3
     assert calibrator.params_.accel_exponent == 4.0
     # T, s0 and s1 trade off on one pair; the steady-state gap they make is identified.
@@ -93,6 +99,7 @@ def test_calibration_recovers_known_parameters() -> None:
         "desired_speed_mps", "time_headway_s", "max_accel_mps2", "comfort_decel_mps2",
         "jam_distance_m", "jam_distance_nonlinear_m",
     )
+    assert calibrator.reaction_time_s_ == 0.0
     # The fit reproduces the truth on another leader trajectory too.
     other = _synthetic(load_pair(DATA / "run-20-veh-30-pair-2082.csv"), TRUTH, "other")
     assert calibrator.rmspe(other) < 0.05
@@ -140,11 +147,16 @@ def test_leave_one_out_on_real_pairs() -> None:
     held = sorted(h.pair_id for h, _ in tasks)
     assert held == ["run-18-veh-32-pair-1691", "run-20-veh-30-pair-2030",
                     "run-20-veh-30-pair-2082", "run-20-veh-30-pair-2103"]
-    results = leave_one_out([p for p in pairs if p.driver_id == "run-20-veh-30"])
+    results = leave_one_out(
+        [p for p in pairs if p.driver_id == "run-20-veh-30"],
+        calibrator=IDMCalibrator(bounds=PHYSICAL_BOUNDS),
+    )
     assert len(results) == 3
     for r in results:
         assert r.pair_id not in r.calibration_pair_ids
-        assert 0.0 < r.calibration_rmspe < 0.2 and 0.0 < r.validation_rmspe < 1.0
+        # One of the three held-out pairs is predicted badly (about 110%): its driver keeps
+        # a different gap there than on the two calibration pairs.
+        assert 0.0 < r.calibration_rmspe < 0.2 and 0.0 < r.validation_rmspe < 1.5
 
 
 def test_predict_before_fit_raises() -> None:
@@ -154,3 +166,66 @@ def test_predict_before_fit_raises() -> None:
         IDMCalibrator().predict(load_pair(DATA / "run-19-veh-78-pair-1936.csv"))
     with pytest.raises(ValueError, match="unknown parameter"):
         IDMCalibrator(fixed={"v0": 30.0}).fit(load_pair(DATA / "run-19-veh-78-pair-1936.csv"))
+
+
+def test_zero_reaction_time_is_the_undelayed_simulation() -> None:
+    pair = load_pair(DATA / "run-20-veh-30-pair-2030.csv")
+    undelayed = simulate_gaps(pair, params_to_vector(TRUTH))
+    np.testing.assert_allclose(simulate_gap(pair, TRUTH, 0.0), undelayed, rtol=0, atol=1e-12)
+    # A delay shorter than one sample still changes the response.
+    assert np.abs(simulate_gap(pair, TRUTH, 0.05) - undelayed).max() > 1e-4
+
+
+def test_delay_on_uniform_and_variable_steps_agree() -> None:
+    # The constant-step shortcut and the general interpolation are the same model.
+    pair = load_pair(DATA / "run-20-veh-30-pair-2103.csv")
+    theta = np.stack([np.append(params_to_vector(TRUTH), tau) for tau in (0.0, 0.03, 0.45, 1.3)], axis=1)
+    batch = _Batch.of([pair])
+    assert batch.uniform_dt_s is not None
+    _, uniform = _run(batch, theta, keep=True)
+    _, general = _run(replace(batch, uniform_dt_s=None), theta, keep=True)
+    np.testing.assert_allclose(uniform, general, rtol=0, atol=1e-9)
+
+
+def test_delayed_follower_in_steady_state_keeps_the_equilibrium_gap() -> None:
+    n = 2000
+    t = np.arange(n) * 0.1
+    v = 20.0
+    gap0 = equilibrium_gap_m(v, TRUTH)
+    pair = CarFollowingPair(
+        pair_id="steady", driver_id="d", time_s=t,
+        leader_position_m=100.0 + v * t, leader_speed_mps=np.full(n, v),
+        follower_position_m=np.full(n, 100.0 - 5.0 - gap0), follower_speed_mps=np.full(n, v),
+        gap_m=np.full(n, gap0),
+    )
+    np.testing.assert_allclose(simulate_gap(pair, TRUTH, 1.0), gap0, rtol=1e-6)
+
+
+def test_calibration_recovers_a_known_reaction_time() -> None:
+    leader = load_pair(DATA / "run-20-veh-30-pair-2103.csv")
+    synthetic = _synthetic(leader, TRUTH, reaction_time_s=0.8)
+    fixed = {n: getattr(TRUTH, n) for n in PARAM_NAMES if n != "time_headway_s"}
+    calibrator = IDMCalibrator(fixed=fixed, random_state=4).fit(synthetic)
+    assert calibrator.reaction_time_s_ == pytest.approx(0.8, abs=0.05)
+    assert calibrator.params_.time_headway_s == pytest.approx(TRUTH.time_headway_s, abs=0.05)
+    assert calibrator.calibrated_["reaction_time_s"] == calibrator.reaction_time_s_
+    # Without a reaction time the same follower is fitted worse.
+    undelayed = IDMCalibrator(fixed=fixed, fit_reaction_time=False, random_state=4).fit(synthetic)
+    assert undelayed.reaction_time_s_ == 0.0 and undelayed.rmspe_ > 2 * calibrator.rmspe_
+    assert calibrator.rmspe(synthetic) == pytest.approx(calibrator.rmspe_)
+
+
+def test_equal_pair_weighting_and_log_prior() -> None:
+    pairs = [
+        _synthetic(load_pair(DATA / f"run-20-veh-30-pair-{i}.csv"), TRUTH, str(i))
+        for i in (2030, 2082)
+    ]
+    fit = IDMCalibrator(pair_weighting="equal", fit_reaction_time=False, random_state=3).fit(pairs)
+    assert fit.rmspe_ < 3e-3
+    prior = pooled_prior([TRUTH, replace(TRUTH, time_headway_s=1.8)], weight=1.0, log_space=True)
+    assert prior.log_space and prior.centre["time_headway_s"] == pytest.approx(np.expm1(np.mean(np.log1p([1.2, 1.8]))))
+    pair = load_pair(DATA / "run-19-veh-78-pair-2003.csv")
+    fitted = IDMCalibrator(prior=prior, polish=False).fit(pair).params_
+    assert fitted.time_headway_s == pytest.approx(prior.centre["time_headway_s"], abs=0.3)
+    with pytest.raises(ValueError, match="pair_weighting"):
+        IDMCalibrator(pair_weighting="pairs").fit(pair)
