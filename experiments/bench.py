@@ -6,6 +6,9 @@ baseline run in the same process, alternating the two, and reports the ratio.
 ``hwp bench calibration`` runs ``hwp calibrate-idm`` on the FHWA car-following pairs and
 prints the issue-6 figures (see :func:`experiments.calibrate_idm.bench_calibration`).
 
+``hwp bench highd`` loads, extracts and analyses a synthesised highD-size recording
+(about 350,000 track rows, 1,000 vehicles; see :func:`experiments.highd.bench_highd`).
+
 ``hwp bench env`` compares ``hwp/FollowingDriving-v0`` with stock highway-env
 (``highway-v0``) with the same number of vehicles, 50 Hz simulation and policy,
 ``ContinuousAction`` and the ``Kinematics`` observation, in the default scenario and in a
@@ -96,16 +99,23 @@ def _bench_calibration(args: argparse.Namespace) -> dict[str, Any]:
     return bench_calibration(args.data if args.data is not None else default_data_dir(), workers=args.workers)
 
 
+def _bench_highd(args: argparse.Namespace) -> dict[str, float]:
+    from experiments.highd import bench_highd
+
+    return bench_highd(rounds=args.rounds)
+
+
 BENCHMARKS: dict[str, Callable[[argparse.Namespace], Any]] = {
     "env": lambda args: bench_env(rounds=args.rounds, seconds=args.seconds),
     "calibration": _bench_calibration,
+    "highd": _bench_highd,
 }
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("bench", help="run a benchmark and print its figures")
     parser.add_argument("name", choices=sorted(BENCHMARKS), help="which benchmark")
-    parser.add_argument("--rounds", type=int, default=3, help="env: alternating rounds (default 3)")
+    parser.add_argument("--rounds", type=int, default=3, help="env, highd: rounds (default 3)")
     parser.add_argument("--seconds", type=float, default=2.0, help="env: seconds per round and env")
     parser.add_argument(
         "--data",
