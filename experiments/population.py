@@ -63,7 +63,7 @@ DISTRIBUTIONS: dict[str, tuple[str, float, float]] = {
     "relative_speed_error_per_s": ("uniform", 0.0002, 0.0008),
     "max_accel_mps2": ("uniform", 0.9, 1.3),
     "lane_bias_m": ("normal", 0.0, 0.1),
-    "wander_sd_m": ("uniform", 0.13, 0.23),
+    "wander_sd_m": ("uniform", 0.11, 0.16),
     "wander_correlation_s": ("uniform", 3.0, 6.0),
     # random:N only
     "alpha": ("uniform", 0.3, 1.0),
@@ -74,9 +74,11 @@ DISTRIBUTIONS: dict[str, tuple[str, float, float]] = {
 }
 #: Probability that a random driver is affected.
 AFFECTED_PROBABILITY = 0.5
-#: Concentration of the Dirichlet around the group's gaze proportions (per-driver SD of
-#: the front share about 5 points).
-GAZE_CONCENTRATION = 100.0
+#: Concentration of the Dirichlet around the group's gaze proportions: a per-driver SD of
+#: the front share of about 3.5 points, which with the sampling noise of an episode gives
+#: the spread behind the paper's front-share ANOVA (F = 31.6 for 8 + 8 drivers implies a
+#: within-group SD of about 3.8 points for the 10.5-point difference of the means).
+GAZE_CONCENTRATION = 200.0
 #: Range of random headways [s].
 TIME_HEADWAY_RANGE_S = (0.8, 4.5)
 
