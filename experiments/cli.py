@@ -20,6 +20,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "experiments.reproduce",
     "experiments.manual",
     "experiments.personalize",
+    "experiments.validate",
     "experiments.calibrate_idm",
     "experiments.highd",
     "experiments.export_highd",

@@ -187,7 +187,8 @@ def _check_configs(configs: Mapping[str, Mapping[str, Any]] | None) -> dict[str,
 
 def run_manual_experiment(out_dir: str | os.PathLike[str], population: str = "table2", seed: int = 0, *,
                           workers: int = 1, progress: bool = True,
-                          scenario_configs: Mapping[str, Mapping[str, Any]] | None = None) -> ManualRunReport:
+                          scenario_configs: Mapping[str, Mapping[str, Any]] | None = None,
+                          max_drivers: int | None = None) -> ManualRunReport:
     """Runs (or resumes) the simulated manual-driving experiment.
 
     Args:
@@ -198,6 +199,7 @@ def run_manual_experiment(out_dir: str | os.PathLike[str], population: str = "ta
         progress: Show a progress bar (on a terminal).
         scenario_configs: Optional ``{"free" | "following": {ScenarioConfig field: value}}``
             overrides (e.g. a shorter FreeDriving ``duration_s``).
+        max_drivers: Only the first this many drivers of the population (quick runs).
 
     Returns:
         A :class:`ManualRunReport`.
@@ -208,6 +210,10 @@ def run_manual_experiment(out_dir: str | os.PathLike[str], population: str = "ta
     parse_population(population)
     configs = _check_configs(scenario_configs)
     profiles = make_population(population, seed)
+    if max_drivers is not None:
+        if isinstance(max_drivers, bool) or not isinstance(max_drivers, int) or max_drivers < 2:
+            raise ConfigError(f"max_drivers = {max_drivers!r} must be an integer >= 2 (or None)")
+        profiles = profiles[:max_drivers]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     truth_path = out / TRUTH_FILE
@@ -222,6 +228,8 @@ def run_manual_experiment(out_dir: str | os.PathLike[str], population: str = "ta
     save_profiles(profiles, truth_path)
     run_info = {"experiment": "manual", "population": population, "seed": seed,
                 "scenario_configs": configs, "algorithm": ALGORITHM}
+    if max_drivers is not None:
+        run_info["max_drivers"] = max_drivers
     execute = functools.partial(execute_manual_unit, truth={p.driver_id: p for p in profiles}, configs=configs)
     report = run_units(manual_units(profiles, seed), execute, out, run_info=run_info, workers=workers,
                        verify=verify_manual_unit, progress=progress, description="hwp manual",

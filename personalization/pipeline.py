@@ -539,9 +539,16 @@ def personalize(
     for analysis, style in zip(analyses, styles):
         chosen = analysis.fit(config.method)
         alpha, tau = (chosen.alpha, chosen.tau_s) if style == "affected" else (0.0, 0.0)
+        profile_style, style_note = style, None
+        if style == "affected" and alpha <= 0.0:
+            # A Following pilot needs alpha > 0: a driver clustered affected whose fit finds
+            # no lateral response is profiled as unaffected, and the profile says why.
+            profile_style, alpha, tau = "unaffected", 0.0, 0.0
+            style_note = (f"clustered affected, but the {config.method} fit found no lateral response "
+                          "(alpha = 0); profiled as unaffected")
         profiles.append(DriverProfile(
             driver_id=analysis.driver_id,
-            style=style,
+            style=profile_style,
             time_headway_s=analysis.time_headway_s,
             alpha=alpha,
             tau_s=tau,
@@ -556,6 +563,8 @@ def personalize(
                 "pooled": _fit_dict(analysis.pooled),
                 "headway_samples": {str(b): n for b, n in analysis.headway_samples.items()},
                 "filled_bands": list(analysis.filled_bands),
+                "cluster_style": style,
+                **({"style_note": style_note} if style_note else {}),
             }},
         ))
     anova = None

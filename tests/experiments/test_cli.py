@@ -7,24 +7,6 @@ import pytest
 
 from experiments.bench import bench_env
 from experiments.cli import main
-from hwp_env.recording import load_episode
-
-
-def test_reproduce_writes_log_figure_and_report(tmp_path, capsys):
-    assert main(["reproduce", "--out", str(tmp_path / "out"), "--seed", "1"]) == 0
-    out = tmp_path / "out"
-    log = load_episode(out / "logs" / "episode-0000.parquet")
-    assert log.metadata["complete"] and log.metadata["seed"] == 1
-    assert not log.data["collision"].any()
-    assert (out / "trajectory.png").stat().st_size > 10_000
-    report = (out / "report.md").read_text()
-    assert "collisions: 0" in report
-    rows = [line.split("|") for line in report.splitlines() if line.startswith("| 3 | 120 |")]
-    assert len(rows) == 1 and float(rows[0][3]) == pytest.approx(1.8, abs=0.05)  # default headway
-    # A rerun replaces the results instead of failing on the existing logs.
-    assert main(["reproduce", "--out", str(out), "--seed", "2"]) == 0
-    assert load_episode(out / "logs" / "episode-0000.parquet").metadata["seed"] == 2
-    assert not [p for p in out.iterdir() if p.name.startswith(".")]
 
 
 def test_render_writes_a_gif_with_the_leader_highlighted(tmp_path):

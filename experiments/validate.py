@@ -1,0 +1,310 @@
+"""``hwp validate``: the paper's automated-driving experiment (section 4.1), simulated.
+
+For every driver with a fitted profile, the three algorithms of
+:func:`controllers.algorithms.comparison_algorithms` (P, C1, C2) each drive one
+FollowingDriving episode, in a seeded random order per driver as in the paper. All three
+runs of a driver see the same scenario seed (the same traffic), so they differ only in
+the algorithm. Each run is scored against the driver's **true** preferences
+(:mod:`experiments.metrics`: lateral and headway preference errors, safety, comfort and
+the preference mismatch index, a simulation proxy for the workload the paper measures
+with ECG), and the algorithms are compared with the paper's one-way ANOVA and, because
+every driver tries all three, a repeated-measures ANOVA and a Friedman test with Holm-
+corrected Wilcoxon post-hoc tests (:func:`experiments.statistics.compare_conditions`).
+
+Output folder::
+
+    DIR/manifest.json                    hwp.manifest/1, one unit per driver and algorithm,
+                                         the metrics of each run in its summary
+    DIR/runs/driver-<id>/<P|C1|C2>.parquet  the episode logs (hwp.episode/1)
+    DIR/metrics.csv                      one row per driver and algorithm
+    DIR/statistics.csv                   means, ANOVA, repeated-measures ANOVA, Friedman
+    DIR/validation.md                    a Markdown summary
+
+A rerun into the same folder with the same inputs resumes (completed runs are kept).
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import os
+import shutil
+import tempfile
+import zlib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pandas as pd
+
+import hwp_env
+from controllers import HighwayPilot, comparison_algorithms
+from controllers.profiles import DriverProfile, load_profiles
+from experiments.metrics import RunMetrics, run_metrics
+from experiments.rollout import drive_episode
+from experiments.runner import RunReport, UnitResult, WorkUnit, load_manifest, run_units
+from experiments.statistics import ConditionComparison, compare_conditions
+from hwp_env.config import make_config
+from hwp_env.errors import ConfigError, DataFormatError
+from hwp_env.io import atomic_write_text
+from hwp_env.recording import EpisodeRecorder, load_episode
+
+__all__ = ["ALGORITHMS", "MEASURES", "algorithm_order", "run_paths", "validation_units",
+           "run_validation", "ValidationResult", "register"]
+
+ALGORITHMS = ("P", "C1", "C2")
+#: Measures compared across algorithms (columns of metrics.csv).
+MEASURES = ("preference_mismatch", "lateral_error_m", "mean_headway_error_s", "rms_jerk_mps3",
+            "peak_lateral_accel_mps2")
+RUNS_DIR = "runs"
+MANIFEST_FILE = "manifest.json"
+SCENARIO = "following"
+
+
+def _stable(text: str) -> int:
+    return zlib.crc32(text.encode("utf-8"))
+
+
+def algorithm_order(seed: int, driver_index: int) -> tuple[str, ...]:
+    """The seeded random order in which one driver tries P, C1 and C2."""
+    rng = np.random.default_rng(np.random.SeedSequence((seed, driver_index, _stable("validation-order"))))
+    return tuple(ALGORITHMS[i] for i in rng.permutation(len(ALGORITHMS)))
+
+
+def scenario_seed(seed: int, driver_index: int) -> int:
+    """The env seed of all three runs of a driver (same traffic for every algorithm)."""
+    sequence = np.random.SeedSequence((seed, driver_index, _stable("validation-scenario")))
+    return int(sequence.generate_state(1)[0])
+
+
+def run_paths(out_dir: str | os.PathLike[str], driver_id: str) -> dict[str, Path]:
+    """``{algorithm: episode log path}`` of one driver."""
+    folder = Path(out_dir) / RUNS_DIR / f"driver-{driver_id}"
+    return {name: folder / f"{name}.parquet" for name in ALGORITHMS}
+
+
+def validation_units(profiles: Sequence[DriverProfile], seed: int) -> list[WorkUnit]:
+    """One unit per driver and algorithm, each driver's algorithms in their seeded order."""
+    return [WorkUnit(p.driver_id, i, SCENARIO, name, seed)
+            for i, p in enumerate(profiles) for name in algorithm_order(seed, i)]
+
+
+def true_preferences(truth: DriverProfile) -> dict[str, Any]:
+    """The preferences a run is scored against: T_p, alpha, tau and the lane-centre bias.
+
+    A truth profile written by ``hwp manual`` carries the human model under
+    ``extra["truth"]["human"]``; its lane bias is used. Any other profile counts as having
+    no bias.
+    """
+    human = (truth.extra.get("truth") or {}).get("human") or {}
+    return {"time_headway_s": dict(truth.time_headway_s), "alpha": float(truth.alpha),
+            "tau_s": float(truth.tau_s), "bias_m": float(human.get("lane_bias_m", 0.0))}
+
+
+def execute_validation_unit(unit: WorkUnit, out_dir: Path, *, fitted: Mapping[str, DriverProfile],
+                            truth: Mapping[str, DriverProfile], config: Mapping[str, Any]) -> UnitResult:
+    """Drive one algorithm for one driver, write its log, score it (the runner's ``execute``)."""
+    path = run_paths(out_dir, unit.driver_id)[unit.algorithm]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    for stale in path.parent.glob(f".tmp-{unit.algorithm}-*"):
+        shutil.rmtree(stale, ignore_errors=True)
+    spec = comparison_algorithms(fitted[unit.driver_id])[unit.algorithm]
+    order = algorithm_order(unit.seed, unit.driver_index)
+    env_seed = scenario_seed(unit.seed, unit.driver_index)
+    tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{unit.algorithm}-", dir=path.parent))
+    try:
+        env = EpisodeRecorder(
+            gym.make(hwp_env.FOLLOWING_DRIVING_ID, config=dict(config)), tmp, name_prefix=unit.algorithm,
+            extra_metadata={"driver_id": unit.driver_id, "algorithm": unit.algorithm,
+                            "order_position": order.index(unit.algorithm)})
+        cfg = env.unwrapped.scenario_config
+        outcome = drive_episode(env, HighwayPilot.from_spec(spec, cfg), seed=env_seed)
+        env.close()
+        os.replace(env.written_paths[0], path)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    log = load_episode(path)
+    wanted = true_preferences(truth[unit.driver_id])
+    metrics = run_metrics(log.data, log.metadata["cases"], wanted["time_headway_s"], wanted["alpha"],
+                          wanted["tau_s"], bias_m=wanted["bias_m"], stage_speeds_kmh=cfg.stage_speeds_kmh,
+                          lane_width_m=cfg.lane_width_m, ego_width_m=cfg.ego_width_m)
+    summary = {"env_seed": env_seed, "order_position": order.index(unit.algorithm),
+               "terminated": outcome.terminated,
+               "metrics": {k: (None if isinstance(v, float) and not np.isfinite(v) else v)
+                           for k, v in metrics.as_dict().items()}}
+    return UnitResult(files=(path.relative_to(out_dir).as_posix(),), summary=summary)
+
+
+def verify_validation_unit(unit: WorkUnit, out_dir: Path, files: Sequence[str]) -> bool:
+    log = load_episode(run_paths(out_dir, unit.driver_id)[unit.algorithm])
+    return bool(log.metadata.get("complete")) and log.metadata.get("algorithm") == unit.algorithm
+
+
+@dataclass(frozen=True)
+class ValidationResult:
+    """Outcome of :func:`run_validation`.
+
+    Attributes:
+        out_dir: the output folder.
+        metrics: one row per driver and algorithm (driver_id, style, algorithm,
+            order_position and every :class:`~experiments.metrics.RunMetrics` field).
+        comparisons: measure -> :class:`~experiments.statistics.ConditionComparison`.
+        run: the runner's report.
+    """
+
+    out_dir: Path
+    metrics: pd.DataFrame
+    comparisons: dict[str, ConditionComparison]
+    run: RunReport
+
+
+def _check_drivers(fitted: Sequence[DriverProfile], truth: Sequence[DriverProfile]) -> None:
+    truth_ids = {p.driver_id for p in truth}
+    missing = [p.driver_id for p in fitted if p.driver_id not in truth_ids]
+    if missing:
+        raise DataFormatError(f"driver {missing[0]!r} has a fitted profile but no truth profile; "
+                              "pass the truth.json of the same population")
+    if not fitted:
+        raise DataFormatError("the profiles file lists no driver")
+
+
+def run_validation(out_dir: str | os.PathLike[str], fitted: Sequence[DriverProfile],
+                   truth: Sequence[DriverProfile], *, seed: int = 0, workers: int = 1,
+                   progress: bool = True, config: Mapping[str, Any] | None = None) -> ValidationResult:
+    """Run (or resume) the validation experiment and write its tables.
+
+    Args:
+        out_dir: output folder.
+        fitted: the profiles the pilots are built from (e.g. ``hwp personalize`` output).
+        truth: the drivers' true preferences (``truth.json``).
+        seed: base seed (algorithm order and scenario seeds derive from it).
+        workers: worker processes.
+        progress: show a progress bar.
+        config: FollowingDriving config overrides (validated).
+    """
+    fitted, truth = list(fitted), list(truth)
+    _check_drivers(fitted, truth)
+    config = dict(config or {})
+    make_config(config)  # names a bad key or value before anything runs
+    out = Path(out_dir)
+    run_info = {"experiment": "validation", "seed": seed, "config": config,
+                "profiles": [p.to_json_dict() for p in fitted]}
+    execute = functools.partial(execute_validation_unit, fitted={p.driver_id: p for p in fitted},
+                                truth={p.driver_id: p for p in truth}, config=config)
+    report = run_units(validation_units(fitted, seed), execute, out, run_info=run_info, workers=workers,
+                       verify=verify_validation_unit, progress=progress, description="hwp validate",
+                       manifest_name=MANIFEST_FILE)
+    if not report.ok:
+        first = next(iter(report.failed.items()))
+        raise DataFormatError(f"{len(report.failed)} validation run(s) failed, first {first[0]}: {first[1]}; "
+                              "fix the cause and rerun to redo only those")
+    styles = {p.driver_id: p.style for p in fitted}
+    rows = []
+    for entry in load_manifest(out / MANIFEST_FILE)["units"]:
+        rows.append({"driver_id": entry["driver_id"], "style": styles[entry["driver_id"]],
+                     "algorithm": entry["algorithm"], "order_position": entry["summary"]["order_position"],
+                     **{k: (np.nan if v is None else v) for k, v in entry["summary"]["metrics"].items()}})
+    table = pd.DataFrame(rows)
+    comparisons = {m: compare_conditions(table, subject="driver_id", condition="algorithm", value=m)
+                   for m in MEASURES} if table["driver_id"].nunique() >= 2 else {}
+    result = ValidationResult(out, table, comparisons, report)
+    _write_outputs(result)
+    return result
+
+
+def statistics_table(comparisons: Mapping[str, ConditionComparison]) -> pd.DataFrame:
+    """One row per measure: means per algorithm, one-way ANOVA, repeated-measures ANOVA, Friedman."""
+    rows = []
+    for measure, c in comparisons.items():
+        row: dict[str, Any] = {"measure": measure}
+        row.update({f"mean_{k}": v for k, v in c.means.items()})
+        row.update(anova_F=c.one_way.f, anova_p=c.one_way.p, rm_anova_F=c.repeated.f, rm_anova_p=c.repeated.p)
+        if c.friedman is not None:
+            row.update(friedman_chi2=c.friedman.chi2, friedman_p=c.friedman.p)
+            for test in c.friedman.posthoc:
+                row[f"wilcoxon_{test.a}_{test.b}_p_holm"] = test.p_holm
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def p_lowest_share(metrics: pd.DataFrame, measure: str = "preference_mismatch") -> float:
+    """Share of drivers for whom P has the lowest value of ``measure``."""
+    wide = metrics.pivot(index="driver_id", columns="algorithm", values=measure)
+    return float((wide.idxmin(axis=1) == "P").mean())
+
+
+def _fmt(value: float) -> str:
+    return "n/a" if value is None or not np.isfinite(value) else f"{value:.3g}"
+
+
+def summary_markdown(result: ValidationResult) -> str:
+    table = result.metrics
+    lines = ["# Validation experiment (simulated)", "",
+             "Every driver's pilots P, C1 and C2 (paper section 4.1) drove one FollowingDriving episode "
+             "each, in a seeded random order, on the same scenario seed; each run is scored against the "
+             "driver's true preferences. The preference mismatch index is a simulation proxy for "
+             "workload, not a physiological measure.", "",
+             f"- drivers: {table['driver_id'].nunique()}; runs: {len(table)}; collisions: "
+             f"{int(table['collision'].sum())}; runs with safe-boundary crossings: "
+             f"{int((table['boundary_crossing_samples'] > 0).sum())}",
+             f"- P has the lowest preference mismatch for {p_lowest_share(table):.0%} of the drivers", "",
+             "| measure | P | C1 | C2 | ANOVA F | p | RM-ANOVA F | p | Friedman chi2 | p |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for measure, c in result.comparisons.items():
+        fr = c.friedman
+        lines.append(f"| {measure} | " + " | ".join(_fmt(c.means.get(a, np.nan)) for a in ALGORITHMS)
+                     + f" | {_fmt(c.one_way.f)} | {_fmt(c.one_way.p)} | {_fmt(c.repeated.f)} | "
+                       f"{_fmt(c.repeated.p)} | {_fmt(fr.chi2 if fr else np.nan)} | {_fmt(fr.p if fr else np.nan)} |")
+    lines += ["", "## Safety", "", "| algorithm | collisions | runs crossing the safe boundary | min gap [m] | "
+              "min TTC [s] | peak lateral acceleration [m/s^2] |", "|---|---|---|---|---|---|"]
+    for name in ALGORITHMS:
+        rows = table[table["algorithm"] == name]
+        lines.append(f"| {name} | {int(rows['collision'].sum())} | {int((rows['boundary_crossing_samples'] > 0).sum())} "
+                     f"| {_fmt(rows['min_gap_m'].min())} | {_fmt(rows['min_ttc_s'].min())} | "
+                     f"{_fmt(rows['peak_lateral_accel_mps2'].max())} |")
+    return "\n".join(lines) + "\n"
+
+
+def _write_outputs(result: ValidationResult) -> None:
+    out = result.out_dir
+    atomic_write_text(out / "metrics.csv", result.metrics.to_csv(index=False, float_format="%.6g"))
+    if result.comparisons:
+        atomic_write_text(out / "statistics.csv",
+                          statistics_table(result.comparisons).to_csv(index=False, float_format="%.6g"))
+        atomic_write_text(out / "validation.md", summary_markdown(result))
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} must be >= 1")
+    return value
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "validate", help="simulate the automated-driving experiment (P vs C1 vs C2 per driver)",
+        description="Drive P, C1 and C2 of every fitted profile in FollowingDriving, score each run "
+                    "against the true preferences and compare the algorithms statistically.")
+    parser.add_argument("--profiles", required=True, help="fitted profiles (hwp.profiles/1)")
+    parser.add_argument("--truth", required=True, help="true profiles (hwp.profiles/1, e.g. truth.json)")
+    parser.add_argument("--out", required=True, help="output folder")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--workers", type=_positive_int, default=1)
+    parser.add_argument("--no-progress", action="store_true")
+
+    def run(args: argparse.Namespace) -> int:
+        if args.seed < 0:
+            raise ConfigError(f"--seed {args.seed} must be >= 0")
+        result = run_validation(args.out, load_profiles(args.profiles), load_profiles(args.truth),
+                                seed=args.seed, workers=args.workers, progress=not args.no_progress)
+        print(summary_markdown(result) if result.comparisons else result.metrics.to_string())
+        return 0
+
+    parser.set_defaults(func=run)
