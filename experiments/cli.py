@@ -12,6 +12,7 @@ import argparse
 import importlib
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from hwp_env.errors import HwpError
 
@@ -29,8 +30,15 @@ COMMAND_MODULES: tuple[str, ...] = (
 )
 
 
+class HwpArgumentParser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are one line, like every other hwp error."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = HwpArgumentParser(
         prog="hwp", description="Personalized highway pilot assist toolkit."
     )
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
@@ -41,7 +49,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exit_:  # --help, or a usage error already printed in one line
+        return int(exit_.code or 0)
     try:
         return int(args.func(args) or 0)
     except HwpError as err:

@@ -23,6 +23,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from controllers.profiles import load_profiles, save_profiles
+from hwp_env.io import atomic_write_json, atomic_write_text
 from hwp_env.errors import ConfigError
 from personalization.pipeline import (
     METHODS,
@@ -93,27 +94,26 @@ def run(args: PersonalizeArgs) -> tuple[PersonalizationResult, RecoveryReport | 
         on_bad_case="skip" if args.skip_bad_cases else "error",
         random_state=args.seed,
     )
-    drivers = discover_driver_logs(args.log_dir)
-    result = personalize(drivers, config)
-    seconds = time.perf_counter() - start
-
     out = Path(args.out)
     if not out.parent.is_dir():
         raise ConfigError(f"--out {out}: folder {out.parent} does not exist; create it first")
-    stem = out.with_suffix("")
-    save_profiles(result.profiles, out)
-    result.case_table.to_csv(f"{stem}-cases.csv", index=False, float_format="%.6g")
-    result.driver_table.to_csv(f"{stem}-drivers.csv", index=False, float_format="%.6g")
-    Path(f"{stem}.md").write_text(_summary_markdown(result, args, seconds), encoding="utf-8")
-
+    drivers = discover_driver_logs(args.log_dir)
+    result = personalize(drivers, config)
+    seconds = time.perf_counter() - start
     report = None
     truth_path = Path(args.log_dir) / TRUTH_FILE
     if truth_path.is_file():
         report = recovery_report(result, load_profiles(truth_path))
-        Path(f"{stem}-recovery.md").write_text(report.to_markdown(), encoding="utf-8")
-        Path(f"{stem}-recovery.json").write_text(
-            json.dumps(report.to_dict(), indent=2, sort_keys=True) + "\n", encoding="utf-8"
-        )
+
+    # Everything is computed before anything is written; each file is written atomically.
+    stem = out.with_suffix("")
+    save_profiles(result.profiles, out)
+    atomic_write_text(f"{stem}-cases.csv", result.case_table.to_csv(index=False, float_format="%.6g"))
+    atomic_write_text(f"{stem}-drivers.csv", result.driver_table.to_csv(index=False, float_format="%.6g"))
+    atomic_write_text(f"{stem}.md", _summary_markdown(result, args, seconds))
+    if report is not None:
+        atomic_write_text(f"{stem}-recovery.md", report.to_markdown())
+        atomic_write_json(f"{stem}-recovery.json", report.to_dict(), sort_keys=True)
     return result, report
 
 

@@ -623,7 +623,7 @@ class RecoveryReport:
             "tau_mae_s": clean(self.tau_mae_s),
             "affected_alpha_mae": clean(self.affected_alpha_mae),
             "affected_tau_mae_s": clean(self.affected_tau_mae_s),
-            "time_headway_mae_s": self.time_headway_mae_s,
+            "time_headway_mae_s": _finite_or_none(self.time_headway_mae_s),
         }
 
     def to_markdown(self) -> str:
