@@ -9,6 +9,10 @@ prints the issue-6 figures (see :func:`experiments.calibrate_idm.bench_calibrati
 ``hwp bench highd`` loads, extracts and analyses a synthesised highD-size recording
 (about 350,000 track rows, 1,000 vehicles; see :func:`experiments.highd.bench_highd`).
 
+``hwp bench rl`` trains PPO with the personalised reward in the reference action mode for
+the documented budget (about 15 minutes on 2 cores) and compares it with P, C1 and C2
+(see :func:`experiments.train.bench_rl` and docs/rl-baselines.md).
+
 ``hwp bench env`` compares ``hwp/FollowingDriving-v0`` with stock highway-env
 (``highway-v0``) with the same number of vehicles, 50 Hz simulation and policy,
 ``ContinuousAction`` and the ``Kinematics`` observation, in the default scenario and in a
@@ -105,10 +109,17 @@ def _bench_highd(args: argparse.Namespace) -> dict[str, float]:
     return bench_highd(rounds=args.rounds)
 
 
+def _bench_rl(args: argparse.Namespace) -> Any:
+    from experiments.train import bench_rl
+
+    return bench_rl()
+
+
 BENCHMARKS: dict[str, Callable[[argparse.Namespace], Any]] = {
     "env": lambda args: bench_env(rounds=args.rounds, seconds=args.seconds),
     "calibration": _bench_calibration,
     "highd": _bench_highd,
+    "rl": _bench_rl,
 }
 
 

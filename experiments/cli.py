@@ -27,6 +27,8 @@ COMMAND_MODULES: tuple[str, ...] = (
     "experiments.export_highd",
     "experiments.render",
     "experiments.bench",
+    "experiments.train",
+    "experiments.compare",
 )
 
 
