@@ -68,10 +68,11 @@ from controllers.idm import (
 )
 from controllers.lateral import LateralReference, safe_lateral_bound_m
 from controllers.profiles import MAX_TIME_HEADWAY_S, STYLES, FrozenMapping
+from controllers.policy import PerEnvPolicy
 from controllers.steering import LateralTrackingGains, lateral_tracking_steering
 from hwp_env.config import KMH, SAFE_BOUNDARY_MARGIN_M, ScenarioConfig, make_config
 from hwp_env.errors import ConfigError
-from hwp_env.observation import OBS, OBSERVATION_FIELDS
+from hwp_env.observation import OBS
 
 __all__ = [
     "HumanDriverParams",
@@ -99,7 +100,6 @@ _CENTRED_M = 0.05
 _TRIAL_STILL_S = 1.0
 #: Noise samples generated at a time (per process).
 _BLOCK = 1024
-_N_OBS = len(OBSERVATION_FIELDS)
 
 
 def _real(name: str, value: Any, low: float, high: float, unit: str, *, low_open: bool = False) -> float:
@@ -290,7 +290,7 @@ class _EnvState:
     trials: list[dict[str, float]] = field(default_factory=list)
 
 
-class HumanDriver:
+class HumanDriver(PerEnvPolicy):
     """A simulated human driver with the ``predict`` protocol of stable-baselines3.
 
     Args:
@@ -439,36 +439,6 @@ class HumanDriver:
         u_accel = accel / cfg.accel_range_mps2
         u_steer = steering / cfg.steering_range_rad
         return np.array([min(max(u_accel, -1.0), 1.0), min(max(u_steer, -1.0), 1.0)], dtype=np.float32)
-
-    def predict(self, observation: np.ndarray, state=None, episode_start=None, deterministic: bool = True):
-        """Action for an observation (or a batch ``(n_envs, n_obs)``), stable-baselines3 style.
-
-        Args:
-            observation: One observation or a batch of them.
-            state: Unused (the driver keeps its per-env history itself); returned as ``None``.
-            episode_start: Bool or array of bools; ``True`` starts a new episode for that
-                env (fresh history and noise). Pass it at the first step of every episode.
-            deterministic: Ignored: a human is a stochastic process; runs are reproducible
-                through ``random_state``.
-
-        Returns:
-            ``(action, None)`` with ``action`` of shape ``(2,)`` or ``(n_envs, 2)``.
-        """
-        obs = np.asarray(observation, dtype=np.float32)
-        single = obs.ndim == 1
-        batch = obs.reshape(1, -1) if single else obs
-        if batch.ndim != 2 or batch.shape[1] != _N_OBS:
-            raise ValueError(f"observation must have shape ({_N_OBS},) or (n_envs, {_N_OBS}), got {obs.shape}")
-        n = batch.shape[0]
-        fresh = len(self._states) != n
-        if fresh:
-            self._states = [self._new_state() for _ in range(n)]
-        if episode_start is not None and not fresh:
-            starts = np.broadcast_to(np.asarray(episode_start, dtype=bool), (n,))
-            for i in np.flatnonzero(starts):
-                self._states[i] = self._new_state()
-        actions = np.stack([self._act(batch[i], self._states[i]) for i in range(n)])
-        return (actions[0] if single else actions), None
 
     def __repr__(self) -> str:
         p = self.params

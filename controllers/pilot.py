@@ -45,10 +45,11 @@ from controllers.idm import (
     idm_time_headway_for,
 )
 from controllers.lateral import LateralReference, safe_lateral_bound_m
+from controllers.policy import PerEnvPolicy
 from controllers.steering import lateral_tracking_steering
 from hwp_env.config import KMH, SAFE_BOUNDARY_MARGIN_M, ScenarioConfig, make_config
 from hwp_env.errors import ConfigError
-from hwp_env.observation import OBS, OBSERVATION_FIELDS
+from hwp_env.observation import OBS
 
 __all__ = ["HighwayPilot", "DEFAULT_TIME_HEADWAY_S", "DEFAULT_CRUISE_SPEED_MPS"]
 
@@ -59,7 +60,6 @@ DEFAULT_CRUISE_SPEED_MPS = 130.0 * KMH
 _CRUISE_GAIN_PER_S = 0.5
 #: Bound of the lateral-acceleration feed-forward of the reference [m/s^2].
 _MAX_FF_ACCEL_MPS2 = 1.0
-_N_OBS = len(OBSERVATION_FIELDS)
 
 
 @dataclass
@@ -68,7 +68,7 @@ class _EnvState:
     rate_mps: float = 0.0
 
 
-class HighwayPilot:
+class HighwayPilot(PerEnvPolicy):
     """Rule-based highway pilot with the ``predict`` protocol of stable-baselines3.
 
     Args:
@@ -132,10 +132,6 @@ class HighwayPilot:
     def _new_state(self) -> _EnvState:
         return _EnvState(self.lateral.make_reference(self._dt, bound_m=self.bound_m))
 
-    def reset(self) -> None:
-        """Forget all per-episode state (call at the start of every episode)."""
-        self._states = []
-
     @property
     def lateral_reference_m(self) -> tuple[float, ...]:
         """The desired lateral offset of the last :meth:`predict`, one per env [m]."""
@@ -191,36 +187,6 @@ class HighwayPilot:
                 length_m=cfg.vehicle_length_m)
             lateral = steering / cfg.steering_range_rad
         return np.array([min(max(accel, -1.0), 1.0), min(max(lateral, -1.0), 1.0)], dtype=np.float32)
-
-    def predict(self, observation: np.ndarray, state=None, episode_start=None,
-                deterministic: bool = True):
-        """Action for an observation (or a batch ``(n_envs, n_obs)``), stable-baselines3 style.
-
-        Args:
-            observation: one observation or a batch of them.
-            state: unused (the pilot keeps its per-env history itself); returned as ``None``.
-            episode_start: bool or array of bools; ``True`` resets that env's history. Pass
-                it at the first step of every episode (or call :meth:`reset`).
-            deterministic: ignored; the pilot is deterministic.
-
-        Returns:
-            ``(action, None)`` with ``action`` of shape ``(2,)`` or ``(n_envs, 2)``.
-        """
-        obs = np.asarray(observation, dtype=np.float32)
-        single = obs.ndim == 1
-        batch = obs.reshape(1, -1) if single else obs
-        if batch.ndim != 2 or batch.shape[1] != _N_OBS:
-            raise ValueError(f"observation must have shape ({_N_OBS},) or (n_envs, {_N_OBS}), "
-                             f"got {obs.shape}")
-        n = batch.shape[0]
-        if len(self._states) != n:
-            self._states = [self._new_state() for _ in range(n)]
-        if episode_start is not None:
-            starts = np.broadcast_to(np.asarray(episode_start, dtype=bool), (n,))
-            for i in np.flatnonzero(starts):
-                self._states[i] = self._new_state()
-        actions = np.stack([self._act(batch[i], self._states[i]) for i in range(n)])
-        return (actions[0] if single else actions), None
 
     def __repr__(self) -> str:
         return (f"HighwayPilot(name={self.name!r}, lateral={self.lateral}, "

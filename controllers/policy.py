@@ -1,0 +1,66 @@
+"""The ``predict`` protocol of stable-baselines3 for rule-based policies with per-env state.
+
+:class:`PerEnvPolicy` is the one implementation of that protocol for the pilot and the
+human-driver model: it accepts one observation or a batch ``(n_envs, n_obs)``, keeps one
+state object per env (created by ``_new_state``), starts a fresh state where
+``episode_start`` is true, and calls ``_act(obs, state)`` per env.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from hwp_env.observation import OBSERVATION_FIELDS
+
+__all__ = ["PerEnvPolicy"]
+
+_N_OBS = len(OBSERVATION_FIELDS)
+
+
+class PerEnvPolicy:
+    """Mixin: subclasses define ``_new_state()`` and ``_act(obs, state) -> action``."""
+
+    _states: list[Any]
+
+    def _new_state(self) -> Any:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _act(self, obs: np.ndarray, state: Any) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def reset(self) -> None:
+        """Forget all per-episode state (a new state is made at the next ``predict``)."""
+        self._states = []
+
+    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, None]:
+        """Action for an observation (or a batch ``(n_envs, n_obs)``), stable-baselines3 style.
+
+        Args:
+            observation: one observation or a batch of them.
+            state: unused (the policy keeps its per-env history itself); returned as ``None``.
+            episode_start: bool or array of bools; ``True`` starts a fresh history for that
+                env. Pass it at the first step of every episode (or call :meth:`reset`).
+            deterministic: accepted for the protocol; see the subclass.
+
+        Returns:
+            ``(action, None)`` with ``action`` of shape ``(2,)`` or ``(n_envs, 2)``.
+        """
+        obs = np.asarray(observation, dtype=np.float32)
+        single = obs.ndim == 1
+        batch = obs.reshape(1, -1) if single else obs
+        if batch.ndim != 2 or batch.shape[1] != _N_OBS:
+            raise ValueError(f"observation must have shape ({_N_OBS},) or (n_envs, {_N_OBS}), got {obs.shape}")
+        n = batch.shape[0]
+        fresh = len(self._states) != n
+        if fresh:
+            self._states = [self._new_state() for _ in range(n)]
+        elif episode_start is not None:
+            starts = np.broadcast_to(np.asarray(episode_start, dtype=bool), (n,))
+            for i in np.flatnonzero(starts):
+                self._states[i] = self._new_state()
+        if single:
+            return self._act(batch[0], self._states[0]), None
+        return np.stack([self._act(batch[i], self._states[i]) for i in range(n)]), None
