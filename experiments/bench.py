@@ -13,6 +13,11 @@ prints the issue-6 figures (see :func:`experiments.calibrate_idm.bench_calibrati
 the documented budget (about 15 minutes on 2 cores) and compares it with P, C1 and C2
 (see :func:`experiments.train.bench_rl` and docs/rl-baselines.md).
 
+``hwp bench runner`` runs the same 24 short FollowingDriving validation units (8 drivers x
+P/C1/C2) through the experiment runner with 1 and 2 local workers and, if Ray is
+installed, 2 Ray workers on a local Ray, and prints episodes per minute, the scaling
+efficiency and the Ray overhead per unit (see :func:`bench_runner`, docs/runner.md).
+
 ``hwp bench env`` compares ``hwp/FollowingDriving-v0`` with stock highway-env
 (``highway-v0``) with the same number of vehicles, 50 Hz simulation and policy,
 ``ContinuousAction`` and the ``Kinematics`` observation, in the default scenario and in a
@@ -22,6 +27,7 @@ sparse one (3 to 5 vehicles, the setting in which stock highway-env is fastest).
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 import warnings
@@ -96,6 +102,83 @@ def bench_env(rounds: int = 3, seconds: float = 2.0, seed: int = 0,
     return results
 
 
+#: The work of ``hwp bench runner``: a two-stage FollowingDriving (about 60 s simulated).
+RUNNER_BENCH_CONFIG: dict[str, Any] = {"stage_speeds_kmh": (90.0, 120.0), "offset_magnitudes_m": (0.3, 0.6),
+                                       "settle_s": 5.0, "offset_hold_s": 1.0, "offset_pause_s": 3.0,
+                                       "leaderless_s": 4.0}
+
+
+def bench_runner(drivers: int = 8, workers: int = 2, out: Callable[[str], None] = print) -> dict[str, float]:
+    """Episodes per minute of one fixed set of validation units on each backend.
+
+    Every configuration runs the same units into a fresh folder (checked byte-identical
+    afterwards). Times include the start of the worker processes (``spawn``: each imports
+    the stack); the Ray figure excludes ``ray.init`` (reported separately), so the Ray
+    overhead per unit is the extra wall time per unit of Ray over the local pool with the
+    same number of workers.
+    """
+    import functools
+    import hashlib
+    import tempfile
+    from pathlib import Path
+
+    from controllers.profiles import table2_profiles
+    from experiments.runner import run_units
+    from experiments.validate import execute_validation_unit, validation_units
+
+    profiles = table2_profiles()[:drivers]
+    units = validation_units(profiles, 0)
+    execute = functools.partial(execute_validation_unit, fitted={p.driver_id: p for p in profiles},
+                                truth={p.driver_id: p for p in profiles}, config=RUNNER_BENCH_CONFIG)
+
+    def digest(folder: Path) -> str:
+        h = hashlib.sha256()
+        for path in sorted(folder.rglob("*.parquet")):
+            h.update(path.read_bytes())
+        return h.hexdigest()
+
+    def timed(backend: str, n: int) -> tuple[float, str]:
+        with tempfile.TemporaryDirectory() as tmp:
+            start = time.perf_counter()
+            report = run_units(units, execute, tmp, backend=backend, workers=n, progress=False)
+            elapsed = time.perf_counter() - start
+            if not report.ok:
+                raise RuntimeError(f"benchmark unit failed: {report.failed}")
+            return elapsed, digest(Path(tmp))
+
+    results: dict[str, float] = {"units": len(units)}
+    t1, d1 = timed("local", 1)
+    tn, dn = timed("local", workers)
+    results.update(local_1_s=t1, local_n_s=tn, local_1_epm=len(units) / t1 * 60, local_n_epm=len(units) / tn * 60)
+    results["scaling_efficiency"] = t1 / tn / workers
+    out(f"{len(units)} FollowingDriving validation units (~60 s simulated each), {os.cpu_count()} CPUs")
+    out(f"local, 1 worker : {t1:6.1f} s  {results['local_1_epm']:6.1f} episodes/min")
+    out(f"local, {workers} workers: {tn:6.1f} s  {results['local_n_epm']:6.1f} episodes/min  "
+        f"speed-up {t1 / tn:.2f}, scaling efficiency {results['scaling_efficiency']:.0%}")
+    try:
+        import ray
+    except ImportError:
+        out("ray: not installed (pip install 'hwp[cluster]'); skipped")
+    else:
+        start = time.perf_counter()
+        ray.init(num_cpus=workers, include_dashboard=False, logging_level="WARNING")
+        results["ray_init_s"] = time.perf_counter() - start
+        try:
+            tr, dr = timed("ray", workers)
+        finally:
+            ray.shutdown()
+        results.update(ray_n_s=tr, ray_n_epm=len(units) / tr * 60, ray_overhead_per_unit_s=(tr - tn) / len(units))
+        out(f"ray,   {workers} workers: {tr:6.1f} s  {results['ray_n_epm']:6.1f} episodes/min  "
+            f"(ray.init {results['ray_init_s']:.1f} s not included); overhead per unit vs local "
+            f"{results['ray_overhead_per_unit_s'] * 1000:+.0f} ms")
+        if dr != d1:
+            raise RuntimeError("the ray backend wrote other bytes than the local one")
+    if dn != d1:
+        raise RuntimeError("two local workers wrote other bytes than one")
+    out("identical episode logs on every backend: yes")
+    return results
+
+
 def _bench_calibration(args: argparse.Namespace) -> dict[str, Any]:
     # Imported here so that ``hwp bench env`` does not load the calibration stack.
     from experiments.calibrate_idm import bench_calibration, default_data_dir
@@ -120,6 +203,7 @@ BENCHMARKS: dict[str, Callable[[argparse.Namespace], Any]] = {
     "calibration": _bench_calibration,
     "highd": _bench_highd,
     "rl": _bench_rl,
+    "runner": lambda args: bench_runner(workers=args.workers),
 }
 
 
@@ -135,5 +219,5 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="calibration: folder of car-following CSV files "
         "(default: ../shared/data/fhwa-car-following/HV beside the repository)",
     )
-    parser.add_argument("--workers", type=int, default=2, metavar="N", help="calibration: processes (default 2)")
+    parser.add_argument("--workers", type=int, default=2, metavar="N", help="calibration, runner: processes (default 2)")
     parser.set_defaults(func=lambda args: BENCHMARKS[args.name](args) and 0)

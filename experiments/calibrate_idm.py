@@ -12,27 +12,45 @@ Outputs (all written atomically, next to ``--out``):
 * ``FILE``: the profiles (``hwp.profiles/1``),
 * ``FILE`` with suffix ``.md``: a Markdown summary,
 * ``<stem>-pairs.csv``: one row of fitted parameters and errors per pair,
-* ``<stem>-spacing.png``: observed versus simulated spacing for a few pairs.
+* ``<stem>-spacing.png``: observed versus simulated spacing for a few pairs,
+* ``<stem>-work/``: the experiment runner's folder (:mod:`experiments.runner`): one small
+  JSON result per calibration unit (``units/pair/<pair>.json``, ``units/driver/<driver>.json``,
+  ``units/loo/<held-out pair>.json``, schema ``hwp.calibration-unit/1``) and one manifest
+  per stage (``pair-manifest.json``, ``driver-manifest.json``, ``loo-manifest.json``).
+  A rerun with the same data and settings reuses every finished calibration; the folder
+  is locked while a run writes into it.
+
+A unit is one calibration (one pair, one driver's joint fit, or one held-out pair); the
+units run on the runner's backends (``--backend local|ray``, ``--workers N``), longest
+pairs first, with the same results on every backend and worker count.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
+import hashlib
+import json
 import os
+import re
 import tempfile
 import time
-from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from contextlib import ExitStack
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from controllers.idm import IDMParams, realised_time_headway_s
 from controllers.profiles import DriverProfile, save_profiles
-from hwp_env.errors import ConfigError
+from experiments.backends import RunnerOptions, make_backend
+from experiments.cli_options import add_runner_options, runner_options
+from experiments.runner import UnitResult, WorkUnit, output_lock, run_units
+from hwp_env.errors import ConfigError, DataFormatError, LogFormatError
+from hwp_env.io import atomic_write_text
 from personalization.car_following import CarFollowingPair, load_pairs
 from personalization.headway import SteadyFollowingRule, personal_time_headway
 from personalization.idm_calibration import (
@@ -64,8 +82,9 @@ VALIDATION_PRIOR_LOG_SPACE = True
 #: so that every highway speed falls in one band (the paper's 90..120 are among them).
 REAL_DATA_BANDS_KMH: tuple[int, ...] = tuple(range(20, 140, 10))
 
-T = TypeVar("T")
-R = TypeVar("R")
+#: Schema of the per-unit result files in the work folder.
+UNIT_SCHEMA = "hwp.calibration-unit/1"
+UNITS_DIR = "units"
 
 
 @dataclass
@@ -84,6 +103,17 @@ class CalibrateIdmArgs:
     prior_log_space: bool = VALIDATION_PRIOR_LOG_SPACE
     validation_bounds: str = VALIDATION_BOUNDS
     figure_pairs: int = 4
+    backend: str = "local"
+    ray_address: str | None = None
+    progress: bool = False
+
+    def runner_options(self) -> RunnerOptions:
+        """Backend, workers and Ray address of the run (validated)."""
+        return RunnerOptions(self.backend, self.workers, self.ray_address)
+
+    def work_dir(self) -> Path:
+        """The runner's folder beside ``out``: ``<stem>-work``."""
+        return Path(f"{Path(self.out).with_suffix('')}-work")
 
     def settings(self) -> FitSettings:
         """The optimiser settings shared by every fit of the command."""
@@ -124,20 +154,24 @@ class PairFit:
     reaction_time_s: float = 0.0
 
 
-def parallel_map(func: Callable[[T], R], items: Sequence[T], workers: int) -> list[R]:
-    """``map`` over a process pool of ``workers`` (serial for 1), preserving order."""
-    if workers < 1:
-        raise ConfigError(f"--workers {workers} is invalid; give a number of processes >= 1")
-    if workers == 1 or len(items) <= 1:
-        return [func(item) for item in items]
-    # Longest jobs first so that the last job does not leave a worker idle.
-    order = sorted(range(len(items)), key=lambda i: -_cost(items[i]))
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        results = list(pool.map(func, [items[i] for i in order]))
-    out: list[Any] = [None] * len(items)
-    for i, result in zip(order, results):
-        out[i] = result
-    return out
+_UNSAFE = re.compile(r"[^A-Za-z0-9_.-]")
+
+
+def _unit_names(ids: Sequence[str]) -> list[str]:
+    """File-name safe, unique unit names for pair or driver ids (in order)."""
+    names: list[str] = []
+    for i, text in enumerate(ids):
+        name = _UNSAFE.sub("_", text) or "x"
+        names.append(f"{name}-dup{i}" if name in names else name)
+    return names
+
+
+def _pair_digest(pair: CarFollowingPair) -> str:
+    """SHA-256 of a pair's samples: a rerun on changed data is not mistaken for a resume."""
+    digest = hashlib.sha256(pair.pair_id.encode("utf-8"))
+    for array in (pair.time_s, pair.gap_m, pair.follower_speed_mps, pair.leader_speed_mps):
+        digest.update(np.ascontiguousarray(array, dtype=np.float64).tobytes())
+    return digest.hexdigest()[:16]
 
 
 def _cost(job: Any) -> int:
@@ -150,6 +184,92 @@ def _cost(job: Any) -> int:
         elif isinstance(part, list):
             total += sum(p.n_samples for p in part if isinstance(p, CarFollowingPair))
     return total
+
+
+def _result_to_json(kind: str, result: Any) -> dict[str, Any]:
+    if kind == "pair":
+        return asdict(result)
+    if kind == "driver":
+        params, reaction_time_s, rmspe = result
+        return {"params": asdict(params), "reaction_time_s": reaction_time_s, "rmspe": rmspe}
+    document = asdict(result)
+    document["calibration_pair_ids"] = list(result.calibration_pair_ids)
+    return document
+
+
+def _result_from_json(kind: str, document: Mapping[str, Any]) -> Any:
+    params = IDMParams(**document["params"])
+    if kind == "pair":
+        return PairFit(**{**document, "params": params})
+    if kind == "driver":
+        return params, float(document["reaction_time_s"]), float(document["rmspe"])
+    return ValidationResult(**{**document, "params": params,
+                               "calibration_pair_ids": tuple(document["calibration_pair_ids"])})
+
+
+def _unit_path(out_dir: Path, unit: WorkUnit) -> Path:
+    return out_dir / UNITS_DIR / unit.scenario / f"{unit.driver_id}.json"
+
+
+_TASKS: dict[str, Callable[[Any], Any]] = {}
+
+
+def execute_calibration_unit(unit: WorkUnit, out_dir: Path, *, jobs: Mapping[str, Any]) -> UnitResult:
+    """Run one calibration and write its result file (the runner's ``execute``).
+
+    ``unit.scenario`` is the stage (``pair``, ``driver`` or ``loo``), ``jobs`` maps unit
+    keys to the job tuples of that stage. The optimiser seed comes from the job's
+    settings, identical for every unit, as before the runner (so results do not change).
+    """
+    result = _TASKS[unit.scenario](jobs[unit.key])
+    path = _unit_path(out_dir, unit)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    # Python's JSON keeps floats exact (repr round trip); inf/NaN errors are allowed here.
+    document = {"schema": UNIT_SCHEMA, "kind": unit.scenario, "result": _result_to_json(unit.scenario, result)}
+    atomic_write_text(path, json.dumps(document, indent=1) + "\n")
+    return UnitResult(files=(path.relative_to(out_dir).as_posix(),), summary={"kind": unit.scenario})
+
+
+def _load_unit_result(out_dir: Path, unit: WorkUnit) -> Any:
+    path = _unit_path(out_dir, unit)
+    try:
+        document = json.loads(path.read_text(encoding="utf-8"))
+        if document.get("schema") != UNIT_SCHEMA or document.get("kind") != unit.scenario:
+            raise ValueError(f"not a {UNIT_SCHEMA} {unit.scenario} result")
+        return _result_from_json(unit.scenario, document["result"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise LogFormatError(f"{path}: unreadable calibration result ({exc}); delete it to redo the unit") from None
+
+
+def verify_calibration_unit(unit: WorkUnit, out_dir: Path, files: Sequence[str]) -> bool:
+    """Whether a finished unit's result file loads (the runner's ``verify``)."""
+    _load_unit_result(out_dir, unit)
+    return True
+
+
+def _run_stage(kind: str, names: Sequence[str], jobs: Sequence[Any], *, work_dir: Path | None,
+               options: RunnerOptions, settings: FitSettings, run_info: Mapping[str, Any],
+               progress: bool = False) -> list[Any]:
+    """One unit per job on the runner; returns the results in job order."""
+    units = [WorkUnit(name, i, kind, "idm", settings.seed) for i, name in enumerate(names)]
+    by_key = {u.key: job for u, job in zip(units, jobs)}
+    costs = {u.key: _cost(job) for u, job in zip(units, jobs)}
+    with ExitStack() as stack:
+        folder = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="hwp-calibrate-"))) \
+            if work_dir is None else work_dir
+        report = run_units(units, functools.partial(execute_calibration_unit, jobs=by_key), folder,
+                           run_info={"experiment": "calibrate-idm", "stage": kind, **run_info}, options=options,
+                           verify=verify_calibration_unit, priority=lambda u: costs[u.key], progress=progress,
+                           description=f"hwp calibrate-idm ({kind})", manifest_name=f"{kind}-manifest.json")
+        if not report.ok:
+            first = next(iter(report.failed.items()))
+            raise DataFormatError(f"{len(report.failed)} {kind} calibration(s) failed, first {first[0]}: "
+                                  f"{first[1]}; fix the cause and rerun to redo only those")
+        return [_load_unit_result(folder, u) for u in units]
+
+
+def _data_info(pairs: Sequence[CarFollowingPair], settings: FitSettings) -> dict[str, Any]:
+    return {"settings": asdict(settings), "pairs": [[p.pair_id, _pair_digest(p)] for p in pairs]}
 
 
 def _fit_pair_task(job: tuple[CarFollowingPair, FitSettings]) -> PairFit:
@@ -181,19 +301,43 @@ def _validate_task(
     return validate(held, others, settings.calibrator(prior, bounds))
 
 
+_TASKS.update(pair=_fit_pair_task, driver=_fit_driver_task, loo=_validate_task)
+
+
+def _options(workers: int, options: RunnerOptions | None) -> RunnerOptions:
+    if options is not None:
+        return options
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ConfigError(f"--workers {workers} is invalid; give a number of processes >= 1")
+    return RunnerOptions(workers=workers)
+
+
 def calibrate_pairs(
-    pairs: Sequence[CarFollowingPair], *, workers: int = 1, settings: FitSettings = FitSettings()
+    pairs: Sequence[CarFollowingPair], *, workers: int = 1, settings: FitSettings = FitSettings(),
+    options: RunnerOptions | None = None, work_dir: Path | None = None, progress: bool = False,
 ) -> list[PairFit]:
-    """Full IDM calibration and the T_p-only baseline for every pair."""
-    return parallel_map(_fit_pair_task, [(p, settings) for p in pairs], workers)
+    """Full IDM calibration and the T_p-only baseline for every pair (one unit per pair).
+
+    Args:
+        workers: Local worker processes (ignored when ``options`` is given).
+        options: Backend, workers and Ray address of the runner.
+        work_dir: The runner's folder (results kept for resuming); ``None``: a temporary one.
+    """
+    names = _unit_names([p.pair_id for p in pairs])
+    return _run_stage("pair", names, [(p, settings) for p in pairs], work_dir=work_dir,
+                      options=_options(workers, options), settings=settings,
+                      run_info=_data_info(pairs, settings), progress=progress)
 
 
 def calibrate_drivers(
-    pairs: Sequence[CarFollowingPair], *, workers: int = 1, settings: FitSettings = FitSettings()
+    pairs: Sequence[CarFollowingPair], *, workers: int = 1, settings: FitSettings = FitSettings(),
+    options: RunnerOptions | None = None, work_dir: Path | None = None, progress: bool = False,
 ) -> dict[str, tuple[IDMParams, float, float]]:
     """Joint calibration on all pairs of each driver: id -> (params, reaction time, RMSPE)."""
     groups = group_by_driver(pairs)
-    results = parallel_map(_fit_driver_task, [(g, settings) for g in groups.values()], workers)
+    results = _run_stage("driver", _unit_names(list(groups)), [(g, settings) for g in groups.values()],
+                         work_dir=work_dir, options=_options(workers, options), settings=settings,
+                         run_info=_data_info(pairs, settings), progress=progress)
     return dict(zip(groups, results))
 
 
@@ -207,6 +351,9 @@ def validate_drivers(
     min_duration_s: float = 15.0,
     workers: int = 1,
     settings: FitSettings = FitSettings(),
+    options: RunnerOptions | None = None,
+    work_dir: Path | None = None,
+    progress: bool = False,
 ) -> list[ValidationResult]:
     """Leave one pair out within each driver; calibrate jointly on the driver's others.
 
@@ -218,8 +365,9 @@ def validate_drivers(
     """
     if bounds not in BOUND_SETS:
         raise ConfigError(f"validation bounds {bounds!r} unknown; use one of {sorted(BOUND_SETS)}")
-    jobs = []
+    jobs, held_ids = [], []
     for held, others in leave_one_out_tasks(pairs, min_duration_s=min_duration_s):
+        held_ids.append(held.pair_id)
         prior = None
         if prior_weight > 0.0:
             pool = [
@@ -231,7 +379,10 @@ def validate_drivers(
         # Validation fits hold delta at 4: with tighter bounds and few pairs it is not
         # identified (the measured variants all fixed it).
         jobs.append((held, others, prior, BOUND_SETS[bounds], replace(settings, fit_exponent=False)))
-    return parallel_map(_validate_task, jobs, workers)
+    info = {**_data_info(pairs, settings), "prior_weight": prior_weight, "prior_log_space": prior_log_space,
+            "bounds": bounds, "min_duration_s": min_duration_s}
+    return _run_stage("loo", _unit_names(held_ids), jobs, work_dir=work_dir, options=_options(workers, options),
+                      settings=settings, run_info=info, progress=progress)
 
 
 def driver_profiles(
@@ -418,16 +569,27 @@ def run(args: CalibrateIdmArgs) -> dict[str, Any]:
     out = Path(args.out)
     if not out.parent.is_dir():
         raise ConfigError(f"--out {out}: directory {out.parent} does not exist; create it first")
-    if args.workers < 1:
+    if isinstance(args.workers, bool) or not isinstance(args.workers, int) or args.workers < 1:
         raise ConfigError(f"--workers {args.workers} is invalid; give a number of processes >= 1")
+    options = args.runner_options()
+    make_backend(options)
+    if args.validate and args.validation_bounds not in BOUND_SETS:
+        raise ConfigError(f"validation bounds {args.validation_bounds!r} unknown; use one of {sorted(BOUND_SETS)}")
     pairs = load_pairs(args.paths)
     if not pairs:
         raise ConfigError("no car-following pair given; pass CSV files or directories")
+    with output_lock(args.work_dir()) as work:
+        return _run_locked(args, out, pairs, options, work)
+
+
+def _run_locked(args: CalibrateIdmArgs, out: Path, pairs: list[CarFollowingPair], options: RunnerOptions,
+                work: Path) -> dict[str, Any]:
     start = time.perf_counter()
     settings = args.settings()
-    pair_fits = calibrate_pairs(pairs, workers=args.workers, settings=settings)
+    common = {"settings": settings, "options": options, "work_dir": work, "progress": args.progress}
+    pair_fits = calibrate_pairs(pairs, **common)
     pair_time = time.perf_counter() - start
-    driver_fits = calibrate_drivers(pairs, workers=args.workers, settings=settings)
+    driver_fits = calibrate_drivers(pairs, **common)
     validation = None
     validation_time = 0.0
     if args.validate:
@@ -439,8 +601,7 @@ def run(args: CalibrateIdmArgs) -> dict[str, Any]:
             prior_log_space=args.prior_log_space,
             bounds=args.validation_bounds,
             min_duration_s=args.min_validation_s,
-            workers=args.workers,
-            settings=settings,
+            **common,
         )
         validation_time = time.perf_counter() - started
     elapsed = time.perf_counter() - start
@@ -480,6 +641,7 @@ def run(args: CalibrateIdmArgs) -> dict[str, Any]:
         "validation_time_s": validation_time,
         "elapsed_s": elapsed,
         "outputs": [out, md_path, csv_path, figure],
+        "work_dir": work,
     }
 
 
@@ -551,10 +713,14 @@ def bench_calibration(
 
 
 def _main(ns: argparse.Namespace) -> int:
+    options = runner_options(ns)
     args = CalibrateIdmArgs(
         paths=list(ns.paths),
         out=ns.out,
-        workers=ns.workers,
+        workers=options.workers,
+        backend=options.backend,
+        ray_address=options.ray_address,
+        progress=not ns.no_progress,
         seed=ns.seed,
         fit_exponent=not ns.fixed_exponent,
         fit_reaction_time=not ns.no_reaction_time,
@@ -578,7 +744,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     )
     parser.add_argument("paths", nargs="+", metavar="PATH", help="CSV files or directories of them")
     parser.add_argument("--out", required=True, metavar="FILE", help="profiles file to write (JSON)")
-    parser.add_argument("--workers", type=int, default=1, metavar="N", help="processes (default 1)")
+    add_runner_options(parser)
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     parser.add_argument("--seed", type=int, default=0, help="optimiser seed (default 0)")
     parser.add_argument(
         "--fixed-exponent", action="store_true", help="hold delta at 4 (default: fitted)"

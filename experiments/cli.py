@@ -22,6 +22,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "experiments.manual",
     "experiments.personalize",
     "experiments.validate",
+    "experiments.sweep",
     "experiments.calibrate_idm",
     "experiments.highd",
     "experiments.export_highd",

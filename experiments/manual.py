@@ -24,6 +24,7 @@ import argparse
 import functools
 import os
 import shutil
+import sys
 import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -39,7 +40,9 @@ from controllers.gaze import GAZE_SAMPLE_RATE_HZ, gaze_sequence
 from controllers.human import HumanDriver
 from controllers.profiles import DriverProfile, load_profiles, save_profiles
 from experiments.population import gaze_params, human_params, make_population, parse_population
-from experiments.runner import RunReport, UnitResult, WorkUnit, run_units
+from experiments.backends import RunnerOptions, make_backend
+from experiments.cli_options import add_runner_options, runner_options
+from experiments.runner import RunReport, UnitResult, WorkUnit, output_lock, run_units
 from hwp_env.config import make_config
 from hwp_env.errors import ConfigError, HwpError
 from hwp_env.recording import GAZE_SCHEMA, EpisodeRecorder, load_episode, load_table, write_table
@@ -188,34 +191,44 @@ def _check_configs(configs: Mapping[str, Mapping[str, Any]] | None) -> dict[str,
 def run_manual_experiment(out_dir: str | os.PathLike[str], population: str = "table2", seed: int = 0, *,
                           workers: int = 1, progress: bool = True,
                           scenario_configs: Mapping[str, Mapping[str, Any]] | None = None,
-                          max_drivers: int | None = None) -> ManualRunReport:
+                          max_drivers: int | None = None,
+                          options: RunnerOptions | None = None) -> ManualRunReport:
     """Runs (or resumes) the simulated manual-driving experiment.
 
     Args:
         out_dir: Output folder (layout in the module docstring).
         population: ``"table2"`` or ``"random:N"``.
         seed: Base seed (drivers, traffic, noise and gaze all derive from it).
-        workers: Worker processes.
+        workers: Worker processes (local backend; ignored when ``options`` is given).
         progress: Show a progress bar (on a terminal).
         scenario_configs: Optional ``{"free" | "following": {ScenarioConfig field: value}}``
             overrides (e.g. a shorter FreeDriving ``duration_s``).
         max_drivers: Only the first this many drivers of the population (quick runs).
+        options: Backend, workers and Ray address (:class:`~experiments.backends.RunnerOptions`).
 
     Returns:
         A :class:`ManualRunReport`.
 
     Raises:
         ConfigError: Bad population, seed or config, or ``out_dir`` holds another run.
+        OutputLockedError: Another run is writing into ``out_dir``.
     """
     parse_population(population)
     configs = _check_configs(scenario_configs)
+    options = options if options is not None else RunnerOptions(workers=workers)
+    make_backend(options)  # a missing Ray is reported before anything is written
     profiles = make_population(population, seed)
     if max_drivers is not None:
         if isinstance(max_drivers, bool) or not isinstance(max_drivers, int) or max_drivers < 2:
             raise ConfigError(f"max_drivers = {max_drivers!r} must be an integer >= 2 (or None)")
         profiles = profiles[:max_drivers]
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    with output_lock(out_dir) as out:
+        return _run_locked(out, population, seed, configs, profiles, max_drivers, options, progress)
+
+
+def _run_locked(out: Path, population: str, seed: int, configs: dict[str, dict[str, Any]],
+                profiles: list[DriverProfile], max_drivers: int | None, options: RunnerOptions,
+                progress: bool) -> ManualRunReport:
     truth_path = out / TRUTH_FILE
     if truth_path.exists():
         try:
@@ -231,7 +244,7 @@ def run_manual_experiment(out_dir: str | os.PathLike[str], population: str = "ta
     if max_drivers is not None:
         run_info["max_drivers"] = max_drivers
     execute = functools.partial(execute_manual_unit, truth={p.driver_id: p for p in profiles}, configs=configs)
-    report = run_units(manual_units(profiles, seed), execute, out, run_info=run_info, workers=workers,
+    report = run_units(manual_units(profiles, seed), execute, out, run_info=run_info, options=options,
                        verify=verify_manual_unit, progress=progress, description="hwp manual",
                        manifest_name=MANIFEST_FILE)
     return ManualRunReport(out_dir=out, truth_path=truth_path, profiles=profiles, run=report)
@@ -247,21 +260,15 @@ def _non_negative_int(text: str) -> int:
     return value
 
 
-def _positive_int(text: str) -> int:
-    value = _non_negative_int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value} must be >= 1")
-    return value
-
-
 def _main(args: argparse.Namespace) -> int:
-    report = run_manual_experiment(args.out, args.population, args.seed, workers=args.workers,
+    report = run_manual_experiment(args.out, args.population, args.seed, options=runner_options(args),
                                    progress=not args.no_progress)
     run = report.run
     print(f"hwp manual: {len(report.profiles)} drivers, {len(run.executed)} episodes run, "
           f"{len(run.skipped)} already complete; truth {report.truth_path}, manifest {run.manifest_path}")
+    print(f"hwp manual: {run.summary_line()}")
     for key, error in run.failed.items():
-        print(f"hwp manual: unit {key} failed: {error}")
+        print(f"hwp manual: unit {key} failed: {error}", file=sys.stderr)
     return 0 if run.ok else 1
 
 
@@ -274,7 +281,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--population", default="table2", help="'table2' (the paper's 16 drivers) or 'random:N'")
     parser.add_argument("--seed", type=_non_negative_int, default=0, help="base seed (default 0)")
     parser.add_argument("--out", required=True, help="output folder")
-    parser.add_argument("--workers", type=_positive_int, default=1, help="worker processes (default 1)")
+    add_runner_options(parser)
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     parser.set_defaults(func=_main)
 

@@ -37,6 +37,8 @@ from typing import Any
 
 import pandas as pd
 
+from experiments.backends import RunnerOptions
+from experiments.cli_options import add_runner_options, runner_options
 from hwp_env.errors import ConfigError
 
 __all__ = ["QUICK_CONFIGS", "QUICK_DRIVERS", "reproduce", "register"]
@@ -59,6 +61,11 @@ class ReproduceArgs:
     workers: int = 1
     quick: bool = False
     progress: bool = True
+    backend: str = "local"
+    ray_address: str | None = None
+
+    def runner_options(self) -> RunnerOptions:
+        return RunnerOptions(self.backend, self.workers, self.ray_address)
 
 
 def _log(message: str) -> None:
@@ -67,6 +74,23 @@ def _log(message: str) -> None:
 
 def reproduce(args: ReproduceArgs) -> Path:
     """Run the main job; returns the path of ``report.md``."""
+    from experiments.backends import make_backend
+    from experiments.population import parse_population
+    from experiments.runner import output_lock
+
+    if args.seed < 0:
+        raise ConfigError(f"--seed {args.seed} must be >= 0")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out} exists and is not a folder")
+    parse_population(args.population)  # bad input fails before anything is written
+    options = args.runner_options()
+    make_backend(options)
+    with output_lock(out):
+        return _reproduce_locked(args, out, options)
+
+
+def _reproduce_locked(args: ReproduceArgs, out: Path, options: RunnerOptions) -> Path:
     from controllers.profiles import load_profiles, save_profiles
     from experiments import paper_figures
     from experiments.manual import driver_log_paths, run_manual_experiment
@@ -77,18 +101,13 @@ def reproduce(args: ReproduceArgs) -> Path:
                                           recovery_report)
     from personalization.styles import STYLE_NAMES
 
-    if args.seed < 0:
-        raise ConfigError(f"--seed {args.seed} must be >= 0")
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out {out} exists and is not a folder")
     for name in ("tables", "figures"):
         (out / name).mkdir(parents=True, exist_ok=True)
     configs = QUICK_CONFIGS if args.quick else {}
     started = time.perf_counter()
 
     _log(f"1/4 manual-driving experiment ({args.population}, seed {args.seed})")
-    manual = run_manual_experiment(out / "manual", args.population, args.seed, workers=args.workers,
+    manual = run_manual_experiment(out / "manual", args.population, args.seed, options=options,
                                    progress=args.progress, scenario_configs=configs,
                                    max_drivers=QUICK_DRIVERS if args.quick else None)
     if not manual.run.ok:
@@ -112,7 +131,7 @@ def reproduce(args: ReproduceArgs) -> Path:
 
     _log("3/4 validation: P, C1 and C2 for every driver")
     validation = run_validation(out / "validation", list(result.profiles), truth, seed=args.seed,
-                                workers=args.workers, progress=args.progress,
+                                options=options, progress=args.progress,
                                 config=configs.get("following", {}))
     atomic_write_text(tables / "metrics.csv", validation.metrics.to_csv(index=False, float_format="%.6g"))
     stats = statistics_table(validation.comparisons)
@@ -230,17 +249,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", default="results", help="output folder (default: results)")
     parser.add_argument("--population", default="table2", help="'table2' (default) or 'random:N'")
     parser.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
-    parser.add_argument("--workers", type=int, default=None,
-                        help="worker processes (default: the number of CPUs, at most 4)")
+    add_runner_options(parser, workers=None)
     parser.add_argument("--quick", action="store_true", help=f"{QUICK_DRIVERS} drivers, shortened scenario")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bars")
 
     def run(args: argparse.Namespace) -> int:
-        workers = args.workers if args.workers is not None else max(1, min(os.cpu_count() or 1, 4))
-        if workers < 1:
-            raise ConfigError(f"--workers {workers} must be >= 1")
+        options = runner_options(args)
         report = reproduce(ReproduceArgs(out=args.out, population=args.population, seed=args.seed,
-                                         workers=workers, quick=args.quick, progress=not args.no_progress))
+                                         workers=options.workers, quick=args.quick, progress=not args.no_progress,
+                                         backend=options.backend, ray_address=options.ray_address))
         print(f"wrote {report}")
         return 0
 

@@ -27,22 +27,37 @@ counts, because a unit is complete only once the manifest says so.
 
 Seeds come from the unit (:meth:`WorkUnit.seed_sequence`: ``SeedSequence`` of the base
 seed, the driver index and stable ids of scenario and algorithm), never from the order of
-execution. The local backend is a ``concurrent.futures.ProcessPoolExecutor`` (``spawn``
-start method: safe with threads and identical on every platform); ``execute`` and
-``verify`` must be picklable (module-level functions or ``functools.partial`` of them).
+execution, so every backend and worker count writes the same bytes. Backends
+(:mod:`experiments.backends`): ``local`` (worker processes on this machine, the default)
+and ``ray`` (a Ray cluster, or a local Ray); ``execute`` and ``verify`` must be picklable
+(module-level functions or ``functools.partial`` of them).
+
+Lock: a run holds an exclusive ``fcntl.flock`` on ``<out_dir>/.hwp.lock`` (holding its
+pid) from start to end, so a second run into the same folder refuses with
+:class:`OutputLockedError` instead of interleaving files. The kernel releases the lock
+when a run dies, so a killed run never blocks its restart; a finished run removes the
+file. :func:`output_lock` lets a command hold the lock around its own outputs too (it is
+re-entrant within a process).
+
+Progress: a tqdm bar per run (units done of total, failed count, rate and time remaining)
+on a terminal, for every backend; :meth:`RunReport.summary_line` says the same in one
+line at the end.
 """
 
 from __future__ import annotations
 
-import concurrent.futures
+import errno
+import fcntl
+import functools
 import hashlib
 import json
-import multiprocessing
 import os
 import re
+import time
 import traceback
 import zlib
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -50,19 +65,24 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
-from hwp_env.io import atomic_write_json
+from experiments.backends import Backend, RunnerOptions, make_backend
 from hwp_env.errors import ConfigError, HwpError, LogFormatError
+from hwp_env.io import atomic_write_json
 
 __all__ = [
     "MANIFEST_SCHEMA",
     "WorkUnit",
     "UnitResult",
     "RunReport",
+    "RunnerOptions",
+    "OutputLockedError",
+    "output_lock",
     "run_units",
     "load_manifest",
 ]
 
 MANIFEST_SCHEMA = "hwp.manifest/1"
+LOCK_FILE = ".hwp.lock"
 _KEY_PART = re.compile(r"[A-Za-z0-9_.-]+")
 
 
@@ -134,16 +154,92 @@ class RunReport:
         executed: Keys of the units run now, in the given order.
         skipped: Keys of the units found complete and not rerun.
         failed: Key -> one-line error of the units that raised.
+        backend: Name of the backend that ran them.
+        elapsed_s: Wall time of the run [s] (not in the manifest: reruns stay identical).
     """
 
     manifest_path: Path
     executed: list[str] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
     failed: dict[str, str] = field(default_factory=dict)
+    backend: str = "local"
+    elapsed_s: float = 0.0
 
     @property
     def ok(self) -> bool:
         return not self.failed
+
+    def summary_line(self) -> str:
+        """``"12 units: 9 run now (1 failed), 3 already complete, 0 remaining; 41.2 units/min (local)"``."""
+        total = len(self.executed) + len(self.skipped)
+        rate = len(self.executed) / self.elapsed_s * 60.0 if self.elapsed_s > 0 else 0.0
+        return (f"{total} units: {len(self.executed)} run now ({len(self.failed)} failed), "
+                f"{len(self.skipped)} already complete, {len(self.failed)} remaining; "
+                f"{rate:.1f} units/min ({self.backend})")
+
+
+class OutputLockedError(ConfigError):
+    """Another hwp run holds the output folder."""
+
+
+#: Locks this process holds: resolved folder -> [file descriptor, depth].
+_HELD_LOCKS: dict[Path, list[int]] = {}
+
+
+@contextmanager
+def output_lock(out_dir: str | os.PathLike[str]) -> Iterator[Path]:
+    """Hold the exclusive lock of ``out_dir`` (created if missing) for the ``with`` block.
+
+    Re-entrant within one process (a command may lock its folder around
+    :func:`run_units`, which locks it again).
+
+    Raises:
+        OutputLockedError: Another process holds it.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    key = out.resolve()
+    if key in _HELD_LOCKS:
+        _HELD_LOCKS[key][1] += 1
+        try:
+            yield out
+        finally:
+            _HELD_LOCKS[key][1] -= 1
+        return
+    path = out / LOCK_FILE
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            os.close(fd)
+            if exc.errno not in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
+                raise ConfigError(f"cannot lock {out} ({exc.strerror}); choose another --out") from None
+            try:
+                pid = path.read_text(encoding="ascii").strip() or "unknown"
+            except OSError:
+                pid = "unknown"
+            raise OutputLockedError(f"{out} is in use by another hwp run (pid {pid}); "
+                                    "wait for it or choose another --out") from None
+        # The holder before us may have removed the file between our open and our lock:
+        # then we locked an orphaned inode and must retry on the new file.
+        try:
+            same = os.fstat(fd).st_ino == os.stat(path).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)
+    os.ftruncate(fd, 0)
+    os.write(fd, f"{os.getpid()}\n".encode("ascii"))
+    _HELD_LOCKS[key] = [fd, 1]
+    try:
+        yield out
+    finally:
+        del _HELD_LOCKS[key]
+        # Unlink while still holding the lock, then release (see the retry above).
+        path.unlink(missing_ok=True)
+        os.close(fd)
 
 
 def _sha256(path: Path) -> str:
@@ -230,7 +326,11 @@ def run_units(
     *,
     run_info: Mapping[str, Any] | None = None,
     workers: int = 1,
+    backend: str = "local",
+    ray_address: str | None = None,
+    options: RunnerOptions | None = None,
     verify: Callable[[WorkUnit, Path, Sequence[str]], bool] | None = None,
+    priority: Callable[[WorkUnit], float] | None = None,
     progress: bool = True,
     description: str = "units",
     manifest_name: str = "manifest.json",
@@ -241,12 +341,17 @@ def run_units(
         units: The units, in manifest order; keys must be unique.
         execute: ``execute(unit, out_dir) -> UnitResult``; writes the unit's files
             atomically and derives all randomness from ``unit.seed_sequence()``.
-        out_dir: Output folder (created if missing).
+        out_dir: Output folder (created if missing), locked for the run.
         run_info: JSON-serialisable description of the run (population, configs, ...). A
             rerun into a folder whose manifest has another ``run`` is refused.
-        workers: Worker processes; 1 runs in this process.
+        workers: Parallel units; 1 runs in this process (local backend).
+        backend: ``"local"`` or ``"ray"`` (:mod:`experiments.backends`).
+        ray_address: Existing Ray cluster (``ray`` backend); ``None`` starts a local Ray.
+        options: The three above in one object (from the command line); overrides them.
         verify: Optional ``verify(unit, out_dir, files) -> bool`` deciding whether existing
             files load as complete (on top of the size and SHA-256 check).
+        priority: Optional cost estimate per unit; pending units start in decreasing
+            order of it (long units first keep workers busy). Output order is unaffected.
         progress: Show a tqdm progress bar (on a terminal).
         description: Label of the progress bar.
         manifest_name: File name of the manifest in ``out_dir``.
@@ -255,7 +360,9 @@ def run_units(
         A :class:`RunReport`; failed units are recorded in the manifest with their error.
 
     Raises:
-        ConfigError: Duplicate unit keys, ``workers < 1``, or ``out_dir`` holds another run.
+        ConfigError: Duplicate unit keys, bad runner options, or ``out_dir`` holds another run.
+        OutputLockedError: Another run holds ``out_dir``.
+        BackendError: The backend is unavailable or a worker process died.
         LogFormatError: An existing manifest is unreadable.
     """
     units = list(units)
@@ -263,12 +370,24 @@ def run_units(
     if len(set(keys)) != len(keys):
         duplicate = next(k for k in keys if keys.count(k) > 1)
         raise ConfigError(f"duplicate work unit {duplicate!r}; every (driver, scenario, algorithm, seed) once")
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ConfigError(f"workers = {workers!r} must be a positive integer")
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    manifest_path = out / manifest_name
+    if options is None:
+        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+            raise ConfigError(f"workers = {workers!r} must be a positive integer")
+        options = RunnerOptions(backend, workers, ray_address)
+    runner = make_backend(options)  # a missing Ray fails here, before anything is written
     run = json.loads(json.dumps(dict(run_info or {})))  # normalise (tuples -> lists) and check
+    with output_lock(out_dir) as out:
+        return _run_locked(units, keys, execute, out, run, runner, verify, priority, progress, description,
+                           manifest_name)
+
+
+def _run_locked(units: list[WorkUnit], keys: list[str], execute: Callable[[WorkUnit, Path], UnitResult],
+                out: Path, run: dict[str, Any], runner: Backend,
+                verify: Callable[[WorkUnit, Path, Sequence[str]], bool] | None,
+                priority: Callable[[WorkUnit], float] | None, progress: bool, description: str,
+                manifest_name: str) -> RunReport:
+    started = time.perf_counter()
+    manifest_path = out / manifest_name
     old_entries: dict[str, Mapping[str, Any]] = {}
     if manifest_path.exists():
         old = load_manifest(manifest_path)
@@ -277,7 +396,7 @@ def run_units(
                               "rerun with the same arguments to resume, or choose another output folder")
         old_entries = {e.get("key"): e for e in old["units"] if isinstance(e, dict)}
 
-    report = RunReport(manifest_path=manifest_path)
+    report = RunReport(manifest_path=manifest_path, backend=runner.name)
     entries: dict[str, dict[str, Any]] = {}
     pending: list[WorkUnit] = []
     for unit in units:
@@ -288,6 +407,8 @@ def run_units(
         else:
             entries[unit.key] = _entry(unit)
             pending.append(unit)
+    if priority is not None:
+        pending.sort(key=lambda u: -float(priority(u)))  # stable: ties keep unit order
 
     def save() -> None:
         _write_json_atomic({"schema": MANIFEST_SCHEMA, "run": run,
@@ -310,29 +431,16 @@ def run_units(
     bar = tqdm(total=len(units), initial=len(units) - len(pending), desc=description, unit="unit",
                disable=None if progress else True, dynamic_ncols=True)
     executed: set[str] = set()
+    task = functools.partial(_execute_one, execute, out_dir=out)
     try:
-        if workers == 1 or len(pending) <= 1:
-            for unit in pending:
-                result, error = _execute_one(execute, unit, out)
-                record(unit, result, error)
-                executed.add(unit.key)
-                bar.update()
-        else:
-            context = multiprocessing.get_context("spawn")
-            with concurrent.futures.ProcessPoolExecutor(max_workers=min(workers, len(pending)),
-                                                        mp_context=context) as pool:
-                futures = {pool.submit(_execute_one, execute, unit, out): unit for unit in pending}
-                try:
-                    for future in concurrent.futures.as_completed(futures):
-                        unit = futures[future]
-                        result, error = future.result()
-                        record(unit, result, error)
-                        executed.add(unit.key)
-                        bar.update()
-                except BaseException:
-                    pool.shutdown(wait=False, cancel_futures=True)
-                    raise
+        for unit, (result, error) in runner.run(task, pending):
+            record(unit, result, error)
+            executed.add(unit.key)
+            bar.update()
+            if report.failed:
+                bar.set_postfix(failed=len(report.failed), refresh=False)
     finally:
         bar.close()
-    report.executed = [k for k in keys if k in executed]
+        report.executed = [k for k in keys if k in executed]
+        report.elapsed_s = time.perf_counter() - started
     return report

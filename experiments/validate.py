@@ -42,10 +42,13 @@ import pandas as pd
 
 import hwp_env
 from controllers import HighwayPilot, comparison_algorithms
+from controllers.algorithms import PilotSpec
 from controllers.profiles import DriverProfile, load_profiles
 from experiments.metrics import RunMetrics, run_metrics
 from experiments.rollout import drive_episode
-from experiments.runner import RunReport, UnitResult, WorkUnit, load_manifest, run_units
+from experiments.backends import RunnerOptions, make_backend
+from experiments.cli_options import add_runner_options, runner_options
+from experiments.runner import RunReport, UnitResult, WorkUnit, load_manifest, output_lock, run_units
 from experiments.statistics import ConditionComparison, compare_conditions
 from hwp_env.config import make_config
 from hwp_env.errors import ConfigError, DataFormatError
@@ -104,22 +107,24 @@ def true_preferences(truth: DriverProfile) -> dict[str, Any]:
             "tau_s": float(truth.tau_s), "bias_m": float(human.get("lane_bias_m", 0.0))}
 
 
-def execute_validation_unit(unit: WorkUnit, out_dir: Path, *, fitted: Mapping[str, DriverProfile],
-                            truth: Mapping[str, DriverProfile], config: Mapping[str, Any]) -> UnitResult:
-    """Drive one algorithm for one driver, write its log, score it (the runner's ``execute``)."""
-    path = run_paths(out_dir, unit.driver_id)[unit.algorithm]
+def drive_scored_run(path: Path, spec: PilotSpec, config: Mapping[str, Any], env_seed: int,
+                     truth: DriverProfile, metadata: Mapping[str, Any]) -> tuple[Any, RunMetrics]:
+    """Drive ``spec`` through one FollowingDriving episode, log it atomically to ``path``, score it.
+
+    The log is written into a fresh hidden folder beside ``path`` and renamed into place,
+    so a killed run leaves only a ``.tmp-*`` folder (removed by the next attempt).
+
+    Returns:
+        The :class:`~experiments.rollout.EpisodeOutcome` and the run's metrics against
+        ``truth``'s preferences.
+    """
     path.parent.mkdir(parents=True, exist_ok=True)
-    for stale in path.parent.glob(f".tmp-{unit.algorithm}-*"):
+    for stale in path.parent.glob(f".tmp-{path.stem}-*"):
         shutil.rmtree(stale, ignore_errors=True)
-    spec = comparison_algorithms(fitted[unit.driver_id])[unit.algorithm]
-    order = algorithm_order(unit.seed, unit.driver_index)
-    env_seed = scenario_seed(unit.seed, unit.driver_index)
-    tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{unit.algorithm}-", dir=path.parent))
+    tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{path.stem}-", dir=path.parent))
     try:
-        env = EpisodeRecorder(
-            gym.make(hwp_env.FOLLOWING_DRIVING_ID, config=dict(config)), tmp, name_prefix=unit.algorithm,
-            extra_metadata={"driver_id": unit.driver_id, "algorithm": unit.algorithm,
-                            "order_position": order.index(unit.algorithm)})
+        env = EpisodeRecorder(gym.make(hwp_env.FOLLOWING_DRIVING_ID, config=dict(config)), tmp,
+                              name_prefix=path.stem, extra_metadata=dict(metadata))
         cfg = env.unwrapped.scenario_config
         outcome = drive_episode(env, HighwayPilot.from_spec(spec, cfg), seed=env_seed)
         env.close()
@@ -127,14 +132,30 @@ def execute_validation_unit(unit: WorkUnit, out_dir: Path, *, fitted: Mapping[st
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     log = load_episode(path)
-    wanted = true_preferences(truth[unit.driver_id])
+    wanted = true_preferences(truth)
     metrics = run_metrics(log.data, log.metadata["cases"], wanted["time_headway_s"], wanted["alpha"],
                           wanted["tau_s"], bias_m=wanted["bias_m"], stage_speeds_kmh=cfg.stage_speeds_kmh,
                           lane_width_m=cfg.lane_width_m, ego_width_m=cfg.ego_width_m)
+    return outcome, metrics
+
+
+def json_metrics(metrics: RunMetrics) -> dict[str, Any]:
+    """The metrics for a manifest summary (non-finite values become ``None``)."""
+    return {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in metrics.as_dict().items()}
+
+
+def execute_validation_unit(unit: WorkUnit, out_dir: Path, *, fitted: Mapping[str, DriverProfile],
+                            truth: Mapping[str, DriverProfile], config: Mapping[str, Any]) -> UnitResult:
+    """Drive one algorithm for one driver, write its log, score it (the runner's ``execute``)."""
+    path = run_paths(out_dir, unit.driver_id)[unit.algorithm]
+    spec = comparison_algorithms(fitted[unit.driver_id])[unit.algorithm]
+    order = algorithm_order(unit.seed, unit.driver_index)
+    env_seed = scenario_seed(unit.seed, unit.driver_index)
+    outcome, metrics = drive_scored_run(
+        path, spec, config, env_seed, truth[unit.driver_id],
+        {"driver_id": unit.driver_id, "algorithm": unit.algorithm, "order_position": order.index(unit.algorithm)})
     summary = {"env_seed": env_seed, "order_position": order.index(unit.algorithm),
-               "terminated": outcome.terminated,
-               "metrics": {k: (None if isinstance(v, float) and not np.isfinite(v) else v)
-                           for k, v in metrics.as_dict().items()}}
+               "terminated": outcome.terminated, "metrics": json_metrics(metrics)}
     return UnitResult(files=(path.relative_to(out_dir).as_posix(),), summary=summary)
 
 
@@ -173,7 +194,8 @@ def _check_drivers(fitted: Sequence[DriverProfile], truth: Sequence[DriverProfil
 
 def run_validation(out_dir: str | os.PathLike[str], fitted: Sequence[DriverProfile],
                    truth: Sequence[DriverProfile], *, seed: int = 0, workers: int = 1,
-                   progress: bool = True, config: Mapping[str, Any] | None = None) -> ValidationResult:
+                   progress: bool = True, config: Mapping[str, Any] | None = None,
+                   options: RunnerOptions | None = None) -> ValidationResult:
     """Run (or resume) the validation experiment and write its tables.
 
     Args:
@@ -181,20 +203,32 @@ def run_validation(out_dir: str | os.PathLike[str], fitted: Sequence[DriverProfi
         fitted: the profiles the pilots are built from (e.g. ``hwp personalize`` output).
         truth: the drivers' true preferences (``truth.json``).
         seed: base seed (algorithm order and scenario seeds derive from it).
-        workers: worker processes.
+        workers: worker processes (local backend; ignored when ``options`` is given).
         progress: show a progress bar.
         config: FollowingDriving config overrides (validated).
+        options: backend, workers and Ray address.
     """
     fitted, truth = list(fitted), list(truth)
     _check_drivers(fitted, truth)
+    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
+        raise ConfigError(f"--seed {seed!r} must be an integer >= 0")
     config = dict(config or {})
     make_config(config)  # names a bad key or value before anything runs
-    out = Path(out_dir)
+    for profile in fitted:
+        comparison_algorithms(profile)  # an unusable profile fails here, not in every unit
+    options = options if options is not None else RunnerOptions(workers=workers)
+    make_backend(options)
+    with output_lock(out_dir) as out:
+        return _run_locked(out, fitted, truth, seed, config, options, progress)
+
+
+def _run_locked(out: Path, fitted: list[DriverProfile], truth: list[DriverProfile], seed: int,
+                config: dict[str, Any], options: RunnerOptions, progress: bool) -> ValidationResult:
     run_info = {"experiment": "validation", "seed": seed, "config": config,
                 "profiles": [p.to_json_dict() for p in fitted]}
     execute = functools.partial(execute_validation_unit, fitted={p.driver_id: p for p in fitted},
                                 truth={p.driver_id: p for p in truth}, config=config)
-    report = run_units(validation_units(fitted, seed), execute, out, run_info=run_info, workers=workers,
+    report = run_units(validation_units(fitted, seed), execute, out, run_info=run_info, options=options,
                        verify=verify_validation_unit, progress=progress, description="hwp validate",
                        manifest_name=MANIFEST_FILE)
     if not report.ok:
@@ -277,16 +311,6 @@ def _write_outputs(result: ValidationResult) -> None:
         atomic_write_text(out / "validation.md", summary_markdown(result))
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value} must be >= 1")
-    return value
-
-
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "validate", help="simulate the automated-driving experiment (P vs C1 vs C2 per driver)",
@@ -296,15 +320,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--truth", required=True, help="true profiles (hwp.profiles/1, e.g. truth.json)")
     parser.add_argument("--out", required=True, help="output folder")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--workers", type=_positive_int, default=1)
+    add_runner_options(parser)
     parser.add_argument("--no-progress", action="store_true")
 
     def run(args: argparse.Namespace) -> int:
         if args.seed < 0:
             raise ConfigError(f"--seed {args.seed} must be >= 0")
+        options = runner_options(args)
         result = run_validation(args.out, load_profiles(args.profiles), load_profiles(args.truth),
-                                seed=args.seed, workers=args.workers, progress=not args.no_progress)
+                                seed=args.seed, options=options, progress=not args.no_progress)
         print(summary_markdown(result) if result.comparisons else result.metrics.to_string())
+        print(f"hwp validate: {result.run.summary_line()}")
         return 0
 
     parser.set_defaults(func=run)
