@@ -6,6 +6,7 @@ import itertools
 
 import numpy as np
 import pytest
+from synthetic_trajectories import ou_noise, raised_cosine_offset
 
 from controllers.lateral import delay_samples, lateral_reference_trajectory
 from hwp_env.errors import ConfigError, DataFormatError
@@ -24,27 +25,6 @@ from personalization.similarity import AffectedTest, case_similarity
 TS = 0.02
 BOUND = 0.625
 MAGNITUDES = (0.2, 0.3, 0.4, 0.5, 0.6)
-
-
-def raised_cosine_offset(magnitude_m, ramp_s=2.0, hold_s=3.0, pause_s=5.0, ts=TS):
-    t = np.arange(0.0, 2 * ramp_s + hold_s + pause_s, ts)
-    y = np.zeros_like(t)
-    up = t < ramp_s
-    y[up] = 0.5 * (1 - np.cos(np.pi * t[up] / ramp_s))
-    y[(t >= ramp_s) & (t < ramp_s + hold_s)] = 1.0
-    down = (t >= ramp_s + hold_s) & (t < 2 * ramp_s + hold_s)
-    y[down] = 0.5 * (1 + np.cos(np.pi * (t[down] - ramp_s - hold_s) / ramp_s))
-    return magnitude_m * y
-
-
-def ou_noise(n, sd_m, correlation_s, rng, ts=TS):
-    k = np.exp(-ts / correlation_s)
-    x = np.empty(n)
-    x[0] = rng.normal(0.0, sd_m)
-    shocks = rng.normal(0.0, sd_m * np.sqrt(1 - k * k), n)
-    for i in range(1, n):
-        x[i] = k * x[i - 1] + shocks[i]
-    return x
 
 
 def driver_cases(alpha, tau_s, wander_sd_m, rng, start_m=0.0, bound_m=BOUND):
