@@ -43,6 +43,7 @@ from controllers.profiles import (
     table2_profiles,
 )
 from experiments.metrics import RunMetrics, preference_mismatch_index, run_metrics
+from experiments.rollout import drive_episode
 from hwp_env.config import ACTION_MODES, ScenarioConfig, make_config
 from hwp_env.errors import ConfigError, DataFormatError
 from hwp_env.recording import EpisodeRecorder, load_episode
@@ -73,13 +74,7 @@ def run_episode(policy: Any, config: ScenarioConfig, seed: int, log_dir: Path, n
     env = EpisodeRecorder(gym.make(hwp_env.FOLLOWING_DRIVING_ID, config=config.to_dict()), log_dir,
                           name_prefix=name, extra_metadata={"policy": name})
     try:
-        obs, _ = env.reset(seed=seed)
-        start, done = True, False
-        while not done:
-            action, _ = policy.predict(obs, episode_start=start, deterministic=True)
-            start = False
-            obs, _, terminated, truncated, _ = env.step(action)
-            done = terminated or truncated
+        drive_episode(env, policy, seed=seed)
     finally:
         env.close()
     return load_episode(env.written_paths[-1])

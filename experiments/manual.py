@@ -39,13 +39,25 @@ import hwp_env  # noqa: F401  (registers the hwp envs)
 from controllers.gaze import GAZE_SAMPLE_RATE_HZ, gaze_sequence
 from controllers.human import HumanDriver
 from controllers.profiles import DriverProfile, load_profiles, save_profiles
-from experiments.population import gaze_params, human_params, make_population, parse_population
 from experiments.backends import RunnerOptions, make_backend
 from experiments.cli_options import add_runner_options, runner_options
+from experiments.population import (
+    gaze_params,
+    human_params,
+    make_population,
+    parse_population,
+)
+from experiments.rollout import drive_episode
 from experiments.runner import RunReport, UnitResult, WorkUnit, output_lock, run_units
 from hwp_env.config import make_config
 from hwp_env.errors import ConfigError, HwpError
-from hwp_env.recording import GAZE_SCHEMA, EpisodeRecorder, load_episode, load_table, write_table
+from hwp_env.recording import (
+    GAZE_SCHEMA,
+    EpisodeRecorder,
+    load_episode,
+    load_table,
+    write_table,
+)
 
 __all__ = [
     "SCENARIO_ENV_IDS",
@@ -116,16 +128,15 @@ def execute_manual_unit(unit: WorkUnit, out_dir: Path, *, truth: Mapping[str, Dr
     cfg = env.unwrapped.scenario_config
     driver = HumanDriver(human_params(profile), cfg, random_state=np.random.default_rng(driver_seq))
     try:
-        obs, _ = recorder.reset(seed=env_seed)
-        start, done, steps, crossed, collision = True, False, 0, 0, False
-        while not done:
-            action, _ = driver.predict(obs, episode_start=start)
-            start = False
-            obs, _, terminated, truncated, info = recorder.step(action)
-            steps += 1
-            crossed += bool(info["safe_boundary_crossed"])
-            collision = collision or bool(info["collision"])
-            done = terminated or truncated
+        flags = {"crossed": 0, "collision": False}
+
+        def count(info: Mapping[str, Any]) -> None:
+            flags["crossed"] += bool(info["safe_boundary_crossed"])
+            flags["collision"] = flags["collision"] or bool(info["collision"])
+
+        outcome = drive_episode(recorder, driver, seed=env_seed, on_step=count)
+        steps, terminated = outcome.n_steps, outcome.terminated
+        crossed, collision = flags["crossed"], flags["collision"]
         trials = driver.trial_log()
     finally:
         recorder.close()

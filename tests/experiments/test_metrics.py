@@ -9,7 +9,12 @@ import pytest
 
 import hwp_env
 from controllers import HighwayPilot, comparison_algorithms, table2_profiles
-from experiments.metrics import preference_mismatch_index, preferred_lateral_path, run_metrics
+from experiments.metrics import (
+    preference_mismatch_index,
+    preferred_lateral_path,
+    run_metrics,
+)
+from experiments.rollout import drive_episode
 from hwp_env.errors import DataFormatError
 from hwp_env.recording import EpisodeRecorder, load_episode
 
@@ -20,13 +25,7 @@ SHORT = {"stage_speeds_kmh": (90.0, 120.0), "settle_s": 5.0, "offset_hold_s": 1.
 def record(spec, tmp_path, name):
     env = EpisodeRecorder(gym.make(hwp_env.FOLLOWING_DRIVING_ID, config=SHORT), tmp_path / name)
     pilot = HighwayPilot.from_spec(spec, env.unwrapped.scenario_config)
-    obs, _ = env.reset(seed=0)
-    done, start = False, True
-    while not done:
-        action, _ = pilot.predict(obs, episode_start=start)
-        start = False
-        obs, _, terminated, truncated, _ = env.step(action)
-        done = terminated or truncated
+    drive_episode(env, pilot, seed=0)
     env.close()
     return load_episode(env.written_paths[0])
 
