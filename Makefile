@@ -4,7 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.hwp-installed
 
-.PHONY: install test reproduce bench clean
+.PHONY: install test reproduce bench mutation clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -25,5 +25,11 @@ reproduce: $(STAMP)
 bench: $(STAMP)
 	$(VENV)/bin/hwp bench env
 
+# Mutation testing of the core modules (pyproject [tool.mutmut]); about an hour on 2 cores.
+mutation: $(STAMP)
+	$(PY) -m pip install -q "mutmut>=3.3,<4"
+	$(VENV)/bin/mutmut run
+	$(VENV)/bin/mutmut results
+
 clean:
-	rm -rf $(VENV) results
+	rm -rf $(VENV) results mutants

@@ -21,7 +21,7 @@ from controllers.idm import (
 from controllers.lateral import LateralReference, lateral_reference_trajectory, safe_lateral_bound_m
 from controllers.pilot import HighwayPilot
 from controllers.profiles import DriverProfile, load_profiles, save_profiles, table2_profiles
-from controllers.steering import LateralTrackingGains, lateral_tracking_steering
+from hwp_env.dynamics import LateralTrackingGains, lateral_tracking_steering
 
 __all__ = [
     "IDMParams",

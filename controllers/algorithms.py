@@ -1,40 +1,28 @@
 """The proposed pilot P and the comparison algorithms C1 and C2 (paper section 4.1).
 
-All three share one lane-keeping implementation (:class:`~controllers.lateral.LateralReference`)
-and differ only in its parameters:
-
-- Typical (lane centring): ``alpha = 0``, ``tau = 0``; the reference stays on the centre-line.
-- Following: ``alpha > 0``; the ego moves in the same direction as the leader.
-- Opposite: ``alpha < 0``; the ego mirrors the leader.
-
-Assignment per driver style (section 4.1):
-
-=============  ======================  ==============  ==========================
-style          P                       C1              C2
-=============  ======================  ==============  ==========================
-affected       Following(tau, alpha)   Typical         Opposite(tau, -alpha)
-unaffected     Typical                 Following(1, 1) Opposite(1, -1)
-=============  ======================  ==============  ==========================
-
-Every algorithm keeps the driver's own time headways: the comparison is about the lateral
-behaviour only.
+All three share one lane keeping (:class:`~controllers.lateral.LateralReference`) and
+differ only in its parameters: Typical (lane centring), Following (``alpha > 0``) and
+Opposite (``alpha < 0``). :func:`comparison_algorithms` assigns them by the driver's style
+as the paper does; every algorithm keeps the driver's own headways. Table: ``docs/pilot.md``.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+import re
 from typing import Literal
 
 from controllers.lateral import ALPHA_RANGE, TAU_RANGE_S, LateralReference
 from controllers.profiles import DriverProfile, FrozenMapping
+from hwp_env.checks import check_scalar
 from hwp_env.errors import ConfigError
 
 BEHAVIOUR_KINDS = ("typical", "following", "opposite")
 """Lane-keeping behaviours compared in the paper."""
 
 PILOT_NAMES = ("P", "C1", "C2")
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 """Names of the proposed algorithm and the two comparisons."""
 
 UNAFFECTED_COMPARISON_TAU_S = 1.0
@@ -67,34 +55,27 @@ class LateralBehaviour:
     def __post_init__(self) -> None:
         if self.kind not in BEHAVIOUR_KINDS:
             raise ConfigError(f"kind = {self.kind!r} is not one of {BEHAVIOUR_KINDS}")
-        for name in ("alpha", "tau_s"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ConfigError(f"{self.kind} behaviour: {name} = {value!r} must be a number")
-            if not math.isfinite(value):
-                raise ConfigError(f"{self.kind} behaviour: {name} = {value} must be finite")
-            object.__setattr__(self, name, float(value))
-        low_tau, high_tau = TAU_RANGE_S
-        if not low_tau <= self.tau_s <= high_tau:
-            raise ConfigError(
-                f"{self.kind} behaviour: tau_s = {self.tau_s} is out of range "
-                f"[{low_tau:g}, {high_tau:g}] s"
-            )
+        who = f"{self.kind} behaviour: "
+        object.__setattr__(self, "tau_s", check_scalar(self.tau_s, who + "tau_s", min_val=TAU_RANGE_S[0],
+                                                       max_val=TAU_RANGE_S[1], unit="s"))
         low, high = ALPHA_RANGE
+        alpha = {"typical": (None, None, "both", ""), "following": (0.0, high, "right", ""),
+                 "opposite": (low, 0.0, "left", "(pass the negative gain, e.g. -profile.alpha)")}[self.kind]
+        object.__setattr__(self, "alpha", check_scalar(self.alpha, who + "alpha", min_val=alpha[0],
+                                                       max_val=alpha[1], include_boundaries=alpha[2],
+                                                       unit=alpha[3]))
         if self.kind == "typical" and (self.alpha != 0.0 or self.tau_s != 0.0):
             raise ConfigError(
                 f"typical behaviour: alpha = {self.alpha}, tau_s = {self.tau_s} must both be 0 "
                 "(lane centring ignores the leader)"
             )
-        if self.kind == "following" and not 0.0 < self.alpha <= high:
-            raise ConfigError(
-                f"following behaviour: alpha = {self.alpha} is out of range (0, {high:g}]"
-            )
-        if self.kind == "opposite" and not low <= self.alpha < 0.0:
-            raise ConfigError(
-                f"opposite behaviour: alpha = {self.alpha} is out of range [{low:g}, 0); "
-                "pass the negative gain, e.g. -profile.alpha"
-            )
+
+    @property
+    def label(self) -> str:
+        """A file-name safe name of the behaviour: ``typical``, ``following-a0.913-t1.03``."""
+        if self.kind == "typical":
+            return "typical"
+        return f"{self.kind}-a{abs(self.alpha):.6g}-t{self.tau_s:.6g}"
 
     @classmethod
     def typical(cls) -> LateralBehaviour:
@@ -133,7 +114,7 @@ class PilotSpec:
     """One algorithm of the comparison: its name, lateral behaviour and headways.
 
     Attributes:
-        name: ``"P"``, ``"C1"`` or ``"C2"``.
+        name: the algorithm's name (the paper's ``"P"``, ``"C1"``, ``"C2"``, or a comparator's).
         lateral: Lane-keeping parameters.
         time_headway_s: Time headway T_p [s] per band speed [km/h] (read-only mapping).
 
@@ -141,13 +122,14 @@ class PilotSpec:
         ConfigError: Unknown name or a lateral spec that is not a LateralBehaviour.
     """
 
-    name: Literal["P", "C1", "C2"]
+    name: str
     lateral: LateralBehaviour
     time_headway_s: Mapping[int, float]
 
     def __post_init__(self) -> None:
-        if self.name not in PILOT_NAMES:
-            raise ConfigError(f"name = {self.name!r} is not one of {PILOT_NAMES}")
+        if not isinstance(self.name, str) or not _NAME.fullmatch(self.name):
+            raise ConfigError(f"name = {self.name!r} must be a name of letters, digits, '_', '.' or '-' "
+                              f"(the paper's are {', '.join(PILOT_NAMES)})")
         if not isinstance(self.lateral, LateralBehaviour):
             raise ConfigError(f"lateral = {self.lateral!r} must be a LateralBehaviour")
         if not isinstance(self.time_headway_s, Mapping) or not self.time_headway_s:

@@ -1,25 +1,11 @@
 """Eye-gaze model of a human driver: a semi-Markov process over areas of interest (AOIs).
 
-The driver's gaze moves between the AOIs of the paper's Fig. 3 plus ``other``
-(:data:`hwp_env.recording.GAZE_AOIS`: panel, front, lane_markers, other). A *glance* is a
-stay in one AOI; it lasts a log-normal dwell time with an AOI-specific mean, then the
-gaze jumps to another AOI (never to the same one: consecutive glances at one AOI are one
-glance). The jump targets follow the embedded Markov chain
-
-    P[i, j] = w_j / (1 - w_i)   for j != i,   P[i, i] = 0,
-
-which is reversible with stationary distribution ``pi_i ∝ w_i (1 - w_i)``. The long-run
-share of *time* in AOI ``i`` of a semi-Markov process is ``pi_i m_i / sum_j pi_j m_j``
-(``m_i`` the mean dwell), so for a driver's target time proportions ``p`` the chain must
-visit AOI ``i`` with ``pi_i ∝ p_i / m_i``; :func:`transition_matrix` solves for the
-weights ``w`` (a one-dimensional root, by bisection). Since every visit is followed by a
-visit elsewhere, ``pi_i < 1/2`` is required: an AOI that takes most of the time needs
-long glances (:class:`GazeParams` says so when this fails).
-
-The sequence is sampled at the eye tracker's rate (25 Hz in the paper, SMI ETG) over an
-episode: sample ``k`` at ``t = k / rate`` holds the AOI of the glance covering ``t``.
-Everything here is pure numpy and seeded by the caller's ``numpy.random.Generator``.
-See ``docs/human-driver-model.md`` for the sources of the default values.
+The gaze moves between the AOIs of the paper's Fig. 3 plus ``other``
+(:data:`hwp_env.logs.GAZE_AOIS`); each glance lasts a log-normal dwell time and jumps to
+another AOI by a Markov chain solved (:func:`transition_matrix`) so that the long-run time
+shares equal the driver's proportions. :func:`gaze_sequence` samples it at the eye
+tracker's rate (25 Hz). Pure numpy, seeded by the caller's generator. Construction and
+sources: ``docs/human-driver-model.md``.
 """
 
 from __future__ import annotations
@@ -31,8 +17,9 @@ from typing import Any
 
 import numpy as np
 
+from hwp_env.checks import check_known_keys, check_scalar
 from hwp_env.errors import ConfigError
-from hwp_env.recording import GAZE_AOIS
+from hwp_env.logs import GAZE_AOIS
 
 __all__ = [
     "GAZE_AOIS",
@@ -75,9 +62,7 @@ def _check_vector(name: str, value: Any, *, positive: bool) -> tuple[float, ...]
         raise ConfigError(f"{name} = {value!r} must have {len(GAZE_AOIS)} entries, one per AOI "
                           f"{GAZE_AOIS}")
     for aoi, v in zip(GAZE_AOIS, values):
-        if not math.isfinite(v) or (v <= 0.0 if positive else v < 0.0):
-            raise ConfigError(f"{name}[{aoi!r}] = {v!r} is out of range "
-                              f"{'(0' if positive else '[0'}, inf)")
+        check_scalar(v, f"{name}[{aoi!r}]", min_val=0.0, include_boundaries="right" if positive else "both")
     return values
 
 
@@ -125,10 +110,8 @@ class GazeParams:
             object.__setattr__(self, name, _check_proportions(name, getattr(self, name)))
         object.__setattr__(self, "mean_dwell_s",
                            _check_vector("mean_dwell_s", self.mean_dwell_s, positive=True))
-        cv = self.dwell_cv
-        if isinstance(cv, bool) or not isinstance(cv, (int, float)) or not 0.0 < cv <= 2.0:
-            raise ConfigError(f"dwell_cv = {cv!r} is out of range (0, 2]")
-        object.__setattr__(self, "dwell_cv", float(cv))
+        object.__setattr__(self, "dwell_cv", check_scalar(self.dwell_cv, "dwell_cv", min_val=0.0, max_val=2.0,
+                                                          include_boundaries="right"))
         for scenario in GAZE_SCENARIOS:
             shares = visit_shares(self.proportions(scenario), self.mean_dwell_s)
             i = int(np.argmax(shares))
@@ -152,10 +135,7 @@ class GazeParams:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> GazeParams:
         """Inverse of :meth:`to_dict`; unknown keys are an error."""
-        names = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - names)
-        if unknown:
-            raise ConfigError(f"unknown gaze parameter {unknown[0]!r}; known: {', '.join(sorted(names))}")
+        check_known_keys(data, [f.name for f in fields(cls)], "gaze parameter")
         return cls(**{k: tuple(v) if isinstance(v, (list, tuple)) else v for k, v in data.items()})
 
 
@@ -224,10 +204,9 @@ def gaze_sequence(params: GazeParams, scenario: str, duration_s: float,
         ConfigError: Unknown scenario, negative duration or non-positive rate.
     """
     proportions = np.asarray(params.proportions(scenario))
-    if not (math.isfinite(duration_s) and duration_s >= 0.0):
-        raise ConfigError(f"duration_s = {duration_s!r} is out of range [0, inf) s")
-    if not (math.isfinite(sample_rate_hz) and sample_rate_hz > 0.0):
-        raise ConfigError(f"sample_rate_hz = {sample_rate_hz!r} is out of range (0, inf) Hz")
+    duration_s = check_scalar(duration_s, "duration_s", min_val=0.0, unit="s")
+    sample_rate_hz = check_scalar(sample_rate_hz, "sample_rate_hz", min_val=0.0, include_boundaries="neither",
+                                  unit="Hz")
     n_samples = int(math.floor(duration_s * sample_rate_hz + 1e-9)) + 1
     time_s = np.arange(n_samples, dtype=np.float64) / sample_rate_hz
     means = np.asarray(params.mean_dwell_s)

@@ -1,51 +1,16 @@
-"""A stochastic human driver for the hwp scenarios (the manual-driving experiment, simulated).
+"""Stochastic human drivers for the hwp scenarios (the manual-driving experiment, simulated).
 
-:class:`HumanDriver` drives from the observation alone with stable-baselines3's
-``predict`` protocol, like :class:`controllers.pilot.HighwayPilot`, and shares the pilot's
-building blocks; what makes it human is in :class:`HumanDriverParams`. Every model choice
-and its source is in ``docs/human-driver-model.md``.
-
-Longitudinal: the Human Driver Model (Treiber, Kesting and Helbing 2006)
-    The IDM (:func:`controllers.idm.idm_acceleration_array`) with the driver's own time
-    headway T_p per speed band, interpolated on the leader's perceived speed and mapped to
-    the IDM ``T`` that realises it (:func:`controllers.idm.idm_time_headway_for`), exactly
-    as the pilot does, plus three imperfections of the HDM:
-
-    * reaction time ``T'``: the driver acts on what it saw ``T'`` ago (a ring buffer of
-      observations), extrapolated to now at constant speeds (HDM's "temporal
-      anticipation": ``s = s(t-T') + T' dv(t-T')``, ``v = v(t-T') + T' a(t-T')``);
-    * gap estimation error: ``s_est = s exp(V_s w_s + V_s^2 / 2)``; the ``V_s^2 / 2`` makes
-      the kept gap unbiased in the mean (``E[s] = s_desired``; HDM's plain
-      ``exp(V_s w_s)`` keeps it ``exp(V_s^2 / 2)`` too long on average);
-    * relative-speed error: ``dv_est = dv + s r_c w_a`` (an error in the inverse
-      time-to-collision ``dv / s``),
-
-    ``w_s`` and ``w_a`` being independent unit-variance Ornstein-Uhlenbeck processes (the
-    HDM's "Wiener processes" with correlation time ``perception_correlation_s``). Without a
-    targeted leader (free driving, between stages) the driver holds a personal cruise speed
-    (at most 120 km/h) that fluctuates as another OU process; behind a leader the speed is
-    capped at ``following_max_speed_mps`` only (the instruction is to follow).
-
-Lateral: personal lane centre, wander and the leader response (paper Eq. 5)
-    The desired lateral offset is ``lane_bias_m`` (the driver's own "lane centre", paper
-    ref. [15]) plus a slow OU wander (``wander_sd_m``, ``wander_correlation_s``) plus, for
-    affected drivers, the Eq. 5 response to the leader's in-lane offset computed by
-    :class:`controllers.lateral.LateralReference` (the pilot's model, so the truth is
-    exactly what the personalization fits). Each leader manoeuvre (out and back) is one
-    *trial*: once the leader is back at its lane centre and has been laterally still there
-    for ``tau + 1 s`` after a move, the next trial's gain
-    ``alpha (1 + alpha_case_cv N(0, 1))`` and delay ``tau + tau_case_sd_s N(0, 1)`` are
-    drawn and a new reference continues from the current one. The body tracks the desired
-    offset with :func:`controllers.steering.lateral_tracking_steering` with softer gains
-    than the pilot's (feed-forward of the leader response only: the wander is the driver's
-    imprecision, not a path it means to follow). The desired offset is kept inside the lane
-    markings less ``HUMAN_EDGE_MARGIN_M`` on either side, not inside the pilot's safe
-    boundaries: a human may cross those.
-
-Randomness
-    All draws come from the ``random_state`` generator passed in (one child generator per
-    env of a batch, so a batch of one equals the single-env call). Noise is generated in
-    blocks of ``_BLOCK`` samples, so an episode's noise does not depend on its length.
+:class:`HumanDriverBase` is what every simulated human shares: it drives from the
+observation alone with stable-baselines3's ``predict`` protocol, like
+:class:`controllers.pilot.HighwayPilot`, with the pilot's building blocks. Longitudinally
+the IDM with the driver's T_p plus the Human Driver Model's imperfections (reaction time
+with anticipation, gap and relative-speed estimation errors as OU processes); laterally a
+personal lane centre and an OU wander, tracked with the human steering gains.
+:class:`HumanDriver` adds the paper-analog response, Eq. 5 for affected drivers with
+trial-to-trial variation; the models that are not Eq. 5 are in
+:mod:`controllers.lateral_models`. :class:`HumanDriverParams` holds what makes a driver
+human. All draws come from the ``random_state`` generator (one child per env of a batch).
+Every choice and its source: ``docs/human-driver-model.md``.
 """
 
 from __future__ import annotations
@@ -66,16 +31,20 @@ from controllers.idm import (
     idm_acceleration_array,
     idm_time_headway_for,
 )
-from controllers.lateral import LateralReference, safe_lateral_bound_m
+from controllers.lateral import ALPHA_RANGE, TAU_RANGE_S, LateralReference, safe_lateral_bound_m
 from controllers.profiles import MAX_TIME_HEADWAY_S, STYLES, FrozenMapping
 from controllers.policy import PerEnvPolicy
-from controllers.steering import LateralTrackingGains, lateral_tracking_steering
-from hwp_env.config import KMH, SAFE_BOUNDARY_MARGIN_M, ScenarioConfig, make_config
+from hwp_env.dynamics import LateralTrackingGains, lateral_tracking_steering
+from hwp_env.units import KMH
+from hwp_env.config import SAFE_BOUNDARY_MARGIN_M, ScenarioConfig, make_config
+from hwp_env.checks import check_known_keys, check_scalar
 from hwp_env.errors import ConfigError
 from hwp_env.observation import OBS
 
 __all__ = [
     "HumanDriverParams",
+    "HumanState",
+    "HumanDriverBase",
     "HumanDriver",
     "MAX_CRUISE_SPEED_MPS",
     "HUMAN_EDGE_MARGIN_M",
@@ -103,13 +72,8 @@ _BLOCK = 1024
 
 
 def _real(name: str, value: Any, low: float, high: float, unit: str, *, low_open: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
-        raise ConfigError(f"{name} = {value!r} must be a finite number")
-    value = float(value)
-    if (value <= low if low_open else value < low) or value > high:
-        bracket = "(" if low_open else "["
-        raise ConfigError(f"{name} = {value!r} is out of range {bracket}{low:g}, {high:g}] {unit}".rstrip())
-    return value
+    return check_scalar(value, name, min_val=low, max_val=high, include_boundaries="right" if low_open else "both",
+                        unit=unit)
 
 
 @dataclass(frozen=True)
@@ -182,14 +146,14 @@ class HumanDriverParams:
         if self.style not in STYLES:
             raise ConfigError(f"style = {self.style!r} is not one of {STYLES}")
         if self.style == "affected":
-            _real("alpha", self.alpha, 0.0, 1.0, "for an affected driver", low_open=True)
-            _real("tau_s", self.tau_s, 0.0, 2.0, "s")
+            _real("alpha", self.alpha, 0.0, ALPHA_RANGE[1], "for an affected driver", low_open=True)
+            _real("tau_s", self.tau_s, *TAU_RANGE_S, "s")
         elif self.alpha != 0.0 or self.tau_s != 0.0:
             raise ConfigError(f"an unaffected driver has alpha = tau_s = 0, got alpha = {self.alpha!r}, "
                               f"tau_s = {self.tau_s!r}; set style='affected' or zero them")
         ranges = {
-            "alpha": (0.0, 1.0, "", False),
-            "tau_s": (0.0, 2.0, "s", False),
+            "alpha": (0.0, ALPHA_RANGE[1], "", False),
+            "tau_s": (*TAU_RANGE_S, "s", False),
             "cruise_speed_mps": (0.0, MAX_CRUISE_SPEED_MPS, "m/s (120 km/h at most)", True),
             "cruise_speed_sd_mps": (0.0, 3.0, "m/s", False),
             "cruise_speed_correlation_s": (0.0, 600.0, "s", True),
@@ -236,10 +200,7 @@ class HumanDriverParams:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> HumanDriverParams:
         """Inverse of :meth:`to_dict`; unknown keys are an error naming the key."""
-        names = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - names)
-        if unknown:
-            raise ConfigError(f"unknown human-driver parameter {unknown[0]!r}; known: {', '.join(sorted(names))}")
+        check_known_keys(data, [f.name for f in fields(cls)], "human-driver parameter")
         values = dict(data)
         if isinstance(values.get("time_headway_s"), Mapping):
             try:
@@ -276,32 +237,54 @@ class _NoiseBlocks:
 
 
 @dataclass
-class _EnvState:
-    """Per-env episode state of the driver."""
+class HumanState:
+    """Per-env episode state shared by every human-driver model.
+
+    Attributes:
+        noise: The four OU processes (gap error, relative-speed error, wander, cruise).
+        rng: The model's own generator (eq5: the per-trial draws).
+        history: Ring buffer of what the driver saw, for the HDM reaction time.
+        count: Samples seen so far.
+        response_rate_mps: Rate of the leader response of the last sample [m/s].
+    """
 
     noise: _NoiseBlocks
-    trial_rng: np.random.Generator
+    rng: np.random.Generator
     history: list[tuple[float, ...]]
     count: int = 0
-    reference: LateralReference | None = None
     response_rate_mps: float = 0.0
+
+
+@dataclass
+class _Eq5State(HumanState):
+    reference: LateralReference | None = None
     leader_moved: bool = False
     leader_still_s: float = 0.0
     trials: list[dict[str, float]] = field(default_factory=list)
 
 
-class HumanDriver(PerEnvPolicy):
-    """A simulated human driver with the ``predict`` protocol of stable-baselines3.
+class HumanDriverBase(PerEnvPolicy):
+    """What every simulated human driver shares; subclasses add a lateral model.
+
+    Longitudinally the IDM with the driver's T_p and the Human Driver Model's
+    imperfections (reaction time with anticipation, gap and relative-speed errors);
+    laterally the driver's own path, ``lane_bias_m`` plus an OU wander of SD
+    ``wander_sd_m``, and :meth:`_track` to follow a desired offset with the human steering
+    gains. A subclass implements :meth:`_steering` (front-wheel angle of one sample) and,
+    if it needs more per-env state, :meth:`_make_state`.
 
     Args:
-        params: The driver's true parameters.
+        params: The driver's true longitudinal and lane-keeping parameters.
         scenario: The env's scenario config (lane width, ego size, rates, action scaling);
             only ``action_mode="control"`` is supported: a human steers.
         random_state: Generator all of the driver's randomness comes from.
 
     Raises:
-        ConfigError: The scenario is not in control mode.
+        ConfigError: Bad arguments, or the scenario is not in control mode.
     """
+
+    #: Name of the lateral model (``--human-model``).
+    model_name = "base"
 
     def __init__(self, params: HumanDriverParams, scenario: ScenarioConfig | Mapping | None = None, *,
                  random_state: np.random.Generator) -> None:
@@ -313,7 +296,7 @@ class HumanDriver(PerEnvPolicy):
         self.scenario = make_config(scenario)
         cfg = self.scenario
         if cfg.action_mode != "control":
-            raise ConfigError(f"HumanDriver steers: use action_mode='control', not {cfg.action_mode!r}")
+            raise ConfigError(f"{type(self).__name__} steers: use action_mode='control', not {cfg.action_mode!r}")
         self.random_state = random_state
         self.headway = PersonalHeadway.from_kph(params.time_headway_s)
         self.idm_params = params.idm_params
@@ -330,29 +313,35 @@ class HumanDriver(PerEnvPolicy):
         self._idm_fixed = (p.max_accel_mps2, p.comfort_decel_mps2, p.accel_exponent,
                            p.jam_distance_m, p.jam_distance_nonlinear_m)
         self._v_leader_max = 0.95 * p.desired_speed_mps
-        self._states: list[_EnvState] = []
+        self._states: list[HumanState] = []
 
     # -- state -----------------------------------------------------------------------------
-    def _new_state(self) -> _EnvState:
+    def _make_state(self, **common: Any) -> HumanState:
+        """The per-env state; override to return a subclass of :class:`HumanState`."""
+        return HumanState(**common)
+
+    def _new_state(self) -> HumanState:
         p = self.params
-        noise_rng, trial_rng = (np.random.default_rng(s) for s in self.random_state.integers(0, 2**63, size=2))
+        noise_rng, model_rng = (np.random.default_rng(s) for s in self.random_state.integers(0, 2**63, size=2))
         noise = _NoiseBlocks((p.perception_correlation_s, p.perception_correlation_s,
                               p.wander_correlation_s, p.cruise_speed_correlation_s), self._dt, noise_rng)
-        return _EnvState(noise=noise, trial_rng=trial_rng, history=[()] * (self._delay + 1))
+        return self._make_state(noise=noise, rng=model_rng, history=[()] * (self._delay + 1))
 
     def reset(self) -> None:
         """Forget all per-episode state; the random stream continues (a new episode differs)."""
         self._states = []
 
     def trial_log(self, env_index: int = 0) -> list[dict[str, float]]:
-        """The per-trial gain and delay drawn so far in the current episode of one env.
+        """Per-trial draws of the current episode of one env (Eq. 5 only; empty otherwise).
 
         Each entry: ``time_s`` (episode time of the draw), ``alpha`` and ``tau_s``.
         """
-        return list(self._states[env_index].trials) if env_index < len(self._states) else []
+        if env_index >= len(self._states):
+            return []
+        return list(getattr(self._states[env_index], "trials", ()))
 
     # -- longitudinal ------------------------------------------------------------------------
-    def _acceleration(self, obs: np.ndarray, state: _EnvState, noise: tuple[float, ...]) -> float:
+    def _acceleration(self, obs: np.ndarray, state: HumanState, noise: tuple[float, ...]) -> float:
         p = self.params
         v_now = float(obs[OBS.ego_speed_mps])
         targeted = bool(obs[OBS.leader_present] > 0.5
@@ -387,11 +376,66 @@ class HumanDriver(PerEnvPolicy):
         return min(a_idm, a_set)
 
     # -- lateral -----------------------------------------------------------------------------
-    def _new_trial(self, state: _EnvState) -> None:
+    def _path_offset(self, noise: tuple[float, ...]) -> float:
+        """The offset the driver keeps without a leader response: own lane centre plus wander [m]."""
         p = self.params
-        z_alpha, z_tau = state.trial_rng.standard_normal(2)
-        alpha = min(max(p.alpha * (1.0 + p.alpha_case_cv * z_alpha), 0.0), 1.0)
-        tau = min(max(p.tau_s + p.tau_case_sd_s * z_tau, 0.0), 2.0)
+        return p.lane_bias_m + p.wander_sd_m * noise[2]
+
+    def _track(self, obs: np.ndarray, state: HumanState, path_m: float, response_m: float,
+               rate_mps: float) -> float:
+        """Front-wheel angle [rad] tracking ``path + response`` with the response rate as feed-forward."""
+        rate_change = (rate_mps - state.response_rate_mps) / self._dt
+        state.response_rate_mps = rate_mps
+        desired = path_m + response_m + rate_mps * self._dt
+        bound = self.desired_bound_m
+        desired = min(max(desired, -bound), bound)
+        return lateral_tracking_steering(
+            float(obs[OBS.ego_lateral_offset_m]), float(obs[OBS.ego_heading_rad]),
+            float(obs[OBS.ego_speed_mps]), desired, rate_mps, rate_change,
+            length_m=self.scenario.vehicle_length_m, gains=self._gains)
+
+    def _steering(self, obs: np.ndarray, state: HumanState, noise: tuple[float, ...], step: int) -> float:
+        """Front-wheel angle [rad] of sample ``step`` (0 at the episode's first observation)."""
+        raise NotImplementedError  # pragma: no cover - abstract
+
+    def _act(self, obs: np.ndarray, state: HumanState) -> np.ndarray:
+        cfg = self.scenario
+        step = state.count
+        noise = state.noise.next()
+        accel = self._acceleration(obs, state, noise)
+        steering = self._steering(obs, state, noise, step)
+        u_accel = accel / cfg.accel_range_mps2
+        u_steer = steering / cfg.steering_range_rad
+        return np.array([min(max(u_accel, -1.0), 1.0), min(max(u_steer, -1.0), 1.0)], dtype=np.float32)
+
+
+class HumanDriver(HumanDriverBase):
+    """The paper-analog driver: Eq. 5 response (affected drivers) with trial-to-trial variation.
+
+    The ``predict`` protocol of stable-baselines3; longitudinal model and lane keeping as
+    in :class:`HumanDriverBase`. An affected driver's desired offset adds the Eq. 5
+    response to the leader (computed by :class:`controllers.lateral.LateralReference`,
+    the pilot's own model), with a new gain and delay drawn per leader manoeuvre.
+
+    Args:
+        params: The driver's true parameters.
+        scenario: The env's scenario config; only ``action_mode="control"``.
+        random_state: Generator all of the driver's randomness comes from.
+
+    Raises:
+        ConfigError: Bad arguments, or the scenario is not in control mode.
+    """
+
+    model_name = "eq5"
+
+    def _make_state(self, **common: Any) -> _Eq5State:
+        return _Eq5State(**common)
+
+    def _new_trial(self, state: _Eq5State) -> None:
+        p = self.params
+        z_alpha, z_tau = state.rng.standard_normal(2)
+        alpha = min(max(p.alpha * (1.0 + p.alpha_case_cv * z_alpha), 0.0), ALPHA_RANGE[1])
+        tau = min(max(p.tau_s + p.tau_case_sd_s * z_tau, TAU_RANGE_S[0]), TAU_RANGE_S[1])
         start = state.reference.offset_m if state.reference is not None else 0.0
         state.reference = LateralReference(alpha, tau, self._dt, bound_m=self.response_bound_m,
                                            initial_offset_m=start)
@@ -399,7 +443,7 @@ class HumanDriver(PerEnvPolicy):
         state.leader_still_s = 0.0
         state.trials.append({"time_s": (state.count - 1) * self._dt, "alpha": alpha, "tau_s": tau})
 
-    def _response(self, obs: np.ndarray, state: _EnvState) -> tuple[float, float]:
+    def _response(self, obs: np.ndarray, state: _Eq5State) -> tuple[float, float]:
         """The Eq. 5 part of the desired offset [m] and its rate [m/s]."""
         if self.params.style != "affected":
             return 0.0, 0.0
@@ -422,23 +466,9 @@ class HumanDriver(PerEnvPolicy):
         offset = ref.update(float(obs[OBS.leader_lateral_offset_m]) if present else None, settled)
         return offset, ref.lateral_speed_mps
 
-    def _act(self, obs: np.ndarray, state: _EnvState) -> np.ndarray:
-        cfg, p = self.scenario, self.params
-        noise = state.noise.next()
-        accel = self._acceleration(obs, state, noise)
+    def _steering(self, obs: np.ndarray, state: _Eq5State, noise: tuple[float, ...], step: int) -> float:
         response, rate = self._response(obs, state)
-        rate_change = (rate - state.response_rate_mps) / self._dt
-        state.response_rate_mps = rate
-        desired = p.lane_bias_m + p.wander_sd_m * noise[2] + response + rate * self._dt
-        bound = self.desired_bound_m
-        desired = min(max(desired, -bound), bound)
-        steering = lateral_tracking_steering(
-            float(obs[OBS.ego_lateral_offset_m]), float(obs[OBS.ego_heading_rad]),
-            float(obs[OBS.ego_speed_mps]), desired, rate, rate_change,
-            length_m=cfg.vehicle_length_m, gains=self._gains)
-        u_accel = accel / cfg.accel_range_mps2
-        u_steer = steering / cfg.steering_range_rad
-        return np.array([min(max(u_accel, -1.0), 1.0), min(max(u_steer, -1.0), 1.0)], dtype=np.float32)
+        return self._track(obs, state, self._path_offset(noise), response, rate)
 
     def __repr__(self) -> str:
         p = self.params

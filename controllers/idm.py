@@ -1,41 +1,10 @@
-"""Intelligent Driver Model (paper Eq. 3 and 4, Table 1) and the personal headway mapping.
+"""Personal IDM parameters (paper Table 1) and the mapping of a driver's headway T_p to the IDM T.
 
-The IDM acceleration is
-
-    dv/dt = a [1 - (v/v0)^delta - (s*(v, dv) / s)^2]
-    s*(v, dv) = s0 + s1 sqrt(v/v0) + max(0, v T + v dv / (2 sqrt(a b)))
-
-with ``s`` the net (bumper-to-bumper) gap and ``dv = v - v_leader`` the approach rate. The
-dynamic part of ``s*`` is clipped at zero as in Treiber's formulation, so a fast-receding
-leader never produces a negative desired gap.
-
-Realised versus IDM time headway
---------------------------------
-The free-road term ``(v/v0)^delta`` also acts in car-following, so the steady-state gap is
-``(s0 + s1 sqrt(v/v0) + v T) / sqrt(1 - (v/v0)^delta)``, not ``s0 + v T``. Setting
-``T = T_p`` as the paper does therefore realises a longer headway than the driver kept, and
-behind a leader at ``v >= v0`` no equilibrium exists at all. The pilot instead maps the
-driver's headway ``T_p`` (what they actually kept) to the IDM ``T`` that realises it at the
-current speed (:func:`idm_time_headway_for`, mode ``"realised"``, the default), with the
-desired speed ``v0 = PILOT_DESIRED_SPEED_MPS`` (150 km/h) set a margin above the fastest
-120 km/h stage. The paper's literal ``T = T_p`` stays available as mode ``"literal"``.
-
-Realised time headway gap_eq(v) / v for ``T_p = 1.5 s`` and the other Table 1 parameters
-(a = 0.73 m/s2, b = 1.67 m/s2, delta = 4, s0 = 2 m, s1 = 0 m):
-
-    ======  =====================  =====================  ==========================
-    speed   literal T = T_p        literal T = T_p        mapped (default)
-    [km/h]  v0 = 120 km/h [s]      v0 = 150 km/h [s]      v0 = 150 km/h: IDM T -> [s]
-    ======  =====================  =====================  ==========================
-    90      1.911 (1.27 T_p)       1.694 (1.13 T_p)       1.319 -> 1.500
-    100     2.185 (1.46 T_p)       1.755 (1.17 T_p)       1.272 -> 1.500
-    110     2.887 (1.92 T_p)       1.857 (1.24 T_p)       1.199 -> 1.500
-    120     no equilibrium (inf)   2.030 (1.35 T_p)       1.093 -> 1.500
-    ======  =====================  =====================  ==========================
-
-Without the jam distance the literal factor is ``1 / sqrt(1 - (v/v0)^4)``: 1.21 at 90 km/h
-and 1.85 at 110 km/h for v0 = 120 km/h (the ratios quoted in the issue); the ``s0 / v``
-term adds about 0.1 s on top.
+The IDM law itself is :func:`hwp_env.dynamics.idm_acceleration_array` (re-exported here);
+this module holds what is personal: :class:`IDMParams` (validated), the steady-state gap,
+:func:`idm_time_headway_for` (the T that *realises* T_p, since the free-road term
+lengthens the IDM's gap) and :class:`PersonalHeadway` (T_p per speed band). Derivation and
+the realised-headway table: ``docs/dynamics.md``.
 """
 
 from __future__ import annotations
@@ -47,22 +16,16 @@ from typing import Mapping
 import numpy as np
 from numpy.typing import ArrayLike
 
+from hwp_env.units import KMH
+from hwp_env.dynamics import idm_acceleration_array
+from hwp_env.checks import check_scalar
 from hwp_env.errors import ConfigError
 
-KPH_TO_MPS = 1.0 / 3.6
+__all__ = ["IDMParams", "idm_acceleration", "idm_acceleration_array", "equilibrium_gap_m",
+           "realised_time_headway_s", "idm_time_headway_for", "interpolate_headway", "PersonalHeadway",
+           "HEADWAY_MODES", "IDM_MIN_TIME_HEADWAY_S", "PILOT_DESIRED_SPEED_MPS"]
 
-IDM_EMERGENCY_DECEL_MPS2 = 9.0
-"""Largest deceleration the model returns [m/s2] (about 0.92 g, a dry-road full brake).
-
-The IDM interaction term grows without bound as the gap closes; a real vehicle cannot
-brake harder than tyre friction allows, so :func:`idm_acceleration_array` clips its output
-at ``-IDM_EMERGENCY_DECEL_MPS2`` and returns exactly that for a gap ``<= 0`` (overlap or
-contact). The clip keeps the output finite and monotone in the gap.
-"""
-
-_MIN_DIVISOR_GAP_M = 1e-9
-
-PILOT_DESIRED_SPEED_MPS = 150.0 * KPH_TO_MPS
+PILOT_DESIRED_SPEED_MPS = 150.0 * KMH
 """IDM desired speed v0 used by the pilot [m/s] (150 km/h).
 
 It sits 30 km/h above the fastest experiment stage (120 km/h) so that an equilibrium gap
@@ -87,27 +50,8 @@ the current speed. ``"literal"``: ``T = T_p`` as in the paper's Table 1.
 """
 
 
-def _check_finite(name: str, value: float) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ConfigError(f"{name} = {value!r} must be a real number")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ConfigError(f"{name} = {value} must be finite")
-    return value
-
-
-def _check_positive(name: str, value: float, unit: str) -> float:
-    value = _check_finite(name, value)
-    if value <= 0.0:
-        raise ConfigError(f"{name} = {value} is out of range (0, inf) {unit}")
-    return value
-
-
-def _check_non_negative(name: str, value: float, unit: str) -> float:
-    value = _check_finite(name, value)
-    if value < 0.0:
-        raise ConfigError(f"{name} = {value} is out of range [0, inf) {unit}")
-    return value
+def _positive(name: str, value: float, unit: str) -> float:
+    return check_scalar(value, name, min_val=0.0, include_boundaries="neither", unit=unit)
 
 
 @dataclass(frozen=True)
@@ -128,7 +72,7 @@ class IDMParams:
             is not positive, or a jam distance is negative.
     """
 
-    desired_speed_mps: float = 120.0 * KPH_TO_MPS
+    desired_speed_mps: float = 120.0 * KMH
     time_headway_s: float = 1.5
     max_accel_mps2: float = 0.73
     comfort_decel_mps2: float = 1.67
@@ -145,61 +89,13 @@ class IDMParams:
             "accel_exponent": "(dimensionless)",
         }
         for name, unit in units.items():
-            object.__setattr__(self, name, _check_positive(name, getattr(self, name), unit))
+            object.__setattr__(self, name, _positive(name, getattr(self, name), unit))
         for name in ("jam_distance_m", "jam_distance_nonlinear_m"):
-            object.__setattr__(self, name, _check_non_negative(name, getattr(self, name), "m"))
+            object.__setattr__(self, name, check_scalar(getattr(self, name), name, min_val=0.0, unit="m"))
 
     def with_time_headway(self, time_headway_s: float) -> IDMParams:
         """Returns a copy with another time headway T [s] (validated)."""
         return replace(self, time_headway_s=time_headway_s)
-
-
-def idm_acceleration_array(
-    speed_mps: ArrayLike,
-    gap_m: ArrayLike,
-    approach_rate_mps: ArrayLike,
-    desired_speed_mps: ArrayLike,
-    time_headway_s: ArrayLike,
-    max_accel_mps2: ArrayLike,
-    comfort_decel_mps2: ArrayLike,
-    accel_exponent: ArrayLike,
-    jam_distance_m: ArrayLike,
-    jam_distance_nonlinear_m: ArrayLike,
-) -> np.ndarray:
-    """IDM acceleration (Eq. 3 and 4), broadcast over every argument.
-
-    The hot path of the simulator: no validation, the parameters are assumed valid (see
-    :class:`IDMParams`).
-
-    Args:
-        speed_mps: Ego speed v [m/s]; negative values count as 0.
-        gap_m: Net gap s to the leader, bumper to bumper [m]; ``np.inf`` means free road.
-            A gap ``<= 0`` returns ``-IDM_EMERGENCY_DECEL_MPS2``.
-        approach_rate_mps: ``v - v_leader`` [m/s], positive when closing in.
-        desired_speed_mps: v0 [m/s].
-        time_headway_s: T [s].
-        max_accel_mps2: a [m/s2].
-        comfort_decel_mps2: b [m/s2].
-        accel_exponent: delta [-].
-        jam_distance_m: s0 [m].
-        jam_distance_nonlinear_m: s1 [m].
-
-    Returns:
-        Acceleration [m/s2] in ``[-IDM_EMERGENCY_DECEL_MPS2, a]``, float64, broadcast shape.
-    """
-    gap = np.asarray(gap_m, dtype=float)
-    v = np.maximum(speed_mps, 0.0)
-    rel = v / desired_speed_mps
-    dynamic = v * time_headway_s + v * approach_rate_mps / (
-        2.0 * np.sqrt(np.multiply(max_accel_mps2, comfort_decel_mps2))
-    )
-    s_star = jam_distance_m + jam_distance_nonlinear_m * np.sqrt(rel) + np.maximum(dynamic, 0.0)
-    # A floor on the divisor avoids overflow for vanishing gaps (such entries end at the
-    # emergency clip anyway); gap <= 0 entries are overwritten below.
-    safe_gap = np.maximum(gap, _MIN_DIVISOR_GAP_M)
-    accel = max_accel_mps2 * (1.0 - rel**accel_exponent - (s_star / safe_gap) ** 2)
-    accel = np.where(gap > 0.0, accel, -IDM_EMERGENCY_DECEL_MPS2)
-    return np.maximum(accel, -IDM_EMERGENCY_DECEL_MPS2)
 
 
 def idm_acceleration(
@@ -264,7 +160,7 @@ def equilibrium_gap_m(speed_mps: ArrayLike, params: IDMParams) -> float | np.nda
 
 
 def _check_speed_below_v0(speed_mps: float, params: IDMParams) -> float:
-    speed = _check_positive("speed_mps", speed_mps, "m/s")
+    speed = _positive("speed_mps", speed_mps, "m/s")
     if speed >= params.desired_speed_mps:
         raise ConfigError(
             f"speed_mps = {speed} is out of range (0, {params.desired_speed_mps}) m/s: no IDM "
@@ -288,7 +184,7 @@ def realised_time_headway_s(time_headway_s: float, speed_mps: float, params: IDM
     Raises:
         ConfigError: ``speed_mps`` is not positive and finite.
     """
-    speed = _check_positive("speed_mps", speed_mps, "m/s")
+    speed = _positive("speed_mps", speed_mps, "m/s")
     return float(equilibrium_gap_m(speed, params.with_time_headway(time_headway_s))) / speed
 
 
@@ -322,10 +218,10 @@ def idm_time_headway_for(
     """
     if mode not in HEADWAY_MODES:
         raise ConfigError(f"mode = {mode!r} is not one of {HEADWAY_MODES}")
-    desired = _check_positive("desired_headway_s", desired_headway_s, "s")
+    desired = _positive("desired_headway_s", desired_headway_s, "s")
     if mode == "literal":
         return desired
-    speed = _check_finite("speed_mps", speed_mps)
+    speed = check_scalar(speed_mps, "speed_mps")
     if speed <= 0.0:
         # Limit v -> 0+: the jam distance alone exceeds any gap v * T_des.
         return IDM_MIN_TIME_HEADWAY_S
@@ -403,7 +299,7 @@ class PersonalHeadway:
         """Builds it from ``{band speed [km/h]: T_p [s]}`` (the profile format)."""
         bands = sorted(headway_by_band_kph)
         return cls(
-            tuple(b * KPH_TO_MPS for b in bands), tuple(headway_by_band_kph[b] for b in bands)
+            tuple(b * KMH for b in bands), tuple(headway_by_band_kph[b] for b in bands)
         )
 
     def at(self, speed_mps: ArrayLike) -> float | np.ndarray:

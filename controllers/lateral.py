@@ -1,21 +1,10 @@
 """Leader-aware lane-keeping reference (paper Eq. 5 and 6, Fig. 8).
 
-The desired lateral offset of the ego in its lane follows the leader's lateral motion:
-
-    y_e(k) = y_e(k-1) + alpha * dy_l(k - d),    d = round(tau / Ts)      (Eq. 5, 6)
-
-with ``dy_l(k) = y_l(k) - y_l(k-1)`` for ``k >= 1`` and 0 before (no history exists before
-the first sample). Summed up, the unclipped state is
-
-    y_u(k) = y_e(0) + alpha * (y_l[max(k - d, 0)] - y_l[0]).
-
-The safe boundaries of Fig. 8 clip the OUTPUT, ``y_e(k) = clip(y_u(k), -bound, bound)``,
-while the accumulator itself stays unclipped. That is what gives "no wind-up": once the
-leader comes back, the reference comes back, instead of staying offset by whatever the
-clip cut off. ``alpha < 0`` mirrors the leader (the paper's "Opposite" comparison).
-
-Offsets are in metres, positive to the left of the lane centre-line (any consistent sign
-convention works; the recursion is linear).
+``y_e(k) = y_e(k-1) + alpha * dy_l(k - d)``, ``d = round(tau / Ts)``, clipped at the safe
+boundaries without wind-up: :func:`lateral_reference_trajectory` (closed form, many
+(alpha, tau) at once, for the fits) and :class:`LateralReference` (online, for the pilot
+and the human model). :data:`ALPHA_RANGE` and :data:`TAU_RANGE_S` are the one definition
+of the parameters' ranges. Derivation: ``docs/pilot.md``.
 """
 
 from __future__ import annotations
@@ -25,6 +14,7 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike
 
+from hwp_env.checks import check_scalar, check_scalars
 from hwp_env.errors import ConfigError, DataFormatError
 
 ALPHA_RANGE = (-1.0, 1.0)
@@ -54,15 +44,9 @@ def safe_lateral_bound_m(
         ConfigError: An input is out of range or the vehicle does not fit between the safe
             boundaries.
     """
-    lane = _finite("lane_width_m", lane_width_m)
-    width = _finite("vehicle_width_m", vehicle_width_m)
-    margin = _finite("margin_m", margin_m)
-    if lane <= 0.0:
-        raise ConfigError(f"lane_width_m = {lane} is out of range (0, inf) m")
-    if width <= 0.0:
-        raise ConfigError(f"vehicle_width_m = {width} is out of range (0, inf) m")
-    if margin < 0.0:
-        raise ConfigError(f"margin_m = {margin} is out of range [0, inf) m")
+    lane = check_scalar(lane_width_m, "lane_width_m", min_val=0.0, include_boundaries="neither", unit="m")
+    width = check_scalar(vehicle_width_m, "vehicle_width_m", min_val=0.0, include_boundaries="neither", unit="m")
+    margin = check_scalar(margin_m, "margin_m", min_val=0.0, unit="m")
     bound = lane / 2.0 - margin - width / 2.0
     if bound <= 0.0:
         raise ConfigError(
@@ -89,28 +73,13 @@ def delay_samples(tau_s: ArrayLike, sample_time_s: float) -> np.ndarray:
     return np.floor(np.asarray(tau_s, dtype=float) / sample_time_s + 0.5 + 1e-9).astype(np.int64)
 
 
-def _finite(name: str, value: float) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ConfigError(f"{name} = {value!r} must be a real number")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ConfigError(f"{name} = {value} must be finite")
-    return value
+def _check_alpha_tau(alpha: ArrayLike, tau_s: ArrayLike) -> None:
+    check_scalars(alpha, "alpha", min_val=ALPHA_RANGE[0], max_val=ALPHA_RANGE[1], unit="(dimensionless)")
+    check_scalars(tau_s, "tau_s", min_val=TAU_RANGE_S[0], max_val=TAU_RANGE_S[1], unit="s")
 
 
-def _check_range(name: str, values: np.ndarray, bounds: tuple[float, float], unit: str) -> None:
-    low, high = bounds
-    bad = ~np.isfinite(values) | (values < low) | (values > high)
-    if np.any(bad):
-        first = float(values[bad].flat[0])
-        raise ConfigError(f"{name} = {first} is out of range [{low}, {high}] {unit}")
-
-
-def _check_sample_time(sample_time_s: float) -> float:
-    sample_time = _finite("sample_time_s", sample_time_s)
-    if sample_time <= 0.0:
-        raise ConfigError(f"sample_time_s = {sample_time} is out of range (0, inf) s")
-    return sample_time
+def _positive(value: float, name: str, unit: str) -> float:
+    return check_scalar(value, name, min_val=0.0, include_boundaries="neither", unit=unit)
 
 
 def lateral_reference_trajectory(
@@ -149,8 +118,8 @@ def lateral_reference_trajectory(
         )
     if not np.all(np.isfinite(leader)):
         raise DataFormatError("leader_offset_m contains NaN or inf values")
-    sample_time = _check_sample_time(sample_time_s)
-    initial = _finite("initial_offset_m", initial_offset_m)
+    sample_time = _positive(sample_time_s, "sample_time_s", "s")
+    initial = check_scalar(initial_offset_m, "initial_offset_m")
     alphas = np.asarray(alpha, dtype=float)
     taus = np.asarray(tau_s, dtype=float)
     scalar = alphas.ndim == 0 and taus.ndim == 0
@@ -165,12 +134,9 @@ def lateral_reference_trajectory(
         raise ConfigError(
             f"alpha and tau_s must be scalars or 1-D arrays, got shape {alphas.shape}"
         )
-    _check_range("alpha", alphas, ALPHA_RANGE, "(dimensionless)")
-    _check_range("tau_s", taus, TAU_RANGE_S, "s")
+    _check_alpha_tau(alphas, taus)
     if bound_m is not None:
-        bound = _finite("bound_m", bound_m)
-        if bound <= 0.0:
-            raise ConfigError(f"bound_m = {bound} is out of range (0, inf) m")
+        bound = _positive(bound_m, "bound_m", "m")
 
     n = leader.shape[0]
     delays = delay_samples(taus, sample_time)
@@ -227,27 +193,16 @@ class LateralReference:
         return_accel_mps2: float | None = 0.5,
         initial_offset_m: float = 0.0,
     ) -> None:
-        self._alpha = _finite("alpha", alpha)
-        self._tau_s = _finite("tau_s", tau_s)
-        _check_range("alpha", np.asarray(self._alpha), ALPHA_RANGE, "(dimensionless)")
-        _check_range("tau_s", np.asarray(self._tau_s), TAU_RANGE_S, "s")
-        self._sample_time_s = _check_sample_time(sample_time_s)
-        self._bound_m = _finite("bound_m", bound_m)
-        if self._bound_m <= 0.0:
-            raise ConfigError(f"bound_m = {self._bound_m} is out of range (0, inf) m")
-        self._return_speed_mps = _finite("return_speed_mps", return_speed_mps)
-        if self._return_speed_mps <= 0.0:
-            raise ConfigError(
-                f"return_speed_mps = {self._return_speed_mps} is out of range (0, inf) m/s"
-            )
+        self._alpha = check_scalar(alpha, "alpha", min_val=ALPHA_RANGE[0], max_val=ALPHA_RANGE[1],
+                                   unit="(dimensionless)")
+        self._tau_s = check_scalar(tau_s, "tau_s", min_val=TAU_RANGE_S[0], max_val=TAU_RANGE_S[1], unit="s")
+        self._sample_time_s = _positive(sample_time_s, "sample_time_s", "s")
+        self._bound_m = _positive(bound_m, "bound_m", "m")
+        self._return_speed_mps = _positive(return_speed_mps, "return_speed_mps", "m/s")
         if return_accel_mps2 is not None:
-            return_accel_mps2 = _finite("return_accel_mps2", return_accel_mps2)
-            if return_accel_mps2 <= 0.0:
-                raise ConfigError(
-                    f"return_accel_mps2 = {return_accel_mps2} is out of range (0, inf) m/s^2 (or None)"
-                )
+            return_accel_mps2 = _positive(return_accel_mps2, "return_accel_mps2", "m/s^2 (or None)")
         self._return_accel_mps2 = return_accel_mps2
-        self._initial_offset_m = _finite("initial_offset_m", initial_offset_m)
+        self._initial_offset_m = check_scalar(initial_offset_m, "initial_offset_m")
         self._delay = int(delay_samples(self._tau_s, self._sample_time_s))
         self._buffer = np.zeros(self._delay + 1)
         self.reset()

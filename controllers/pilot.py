@@ -1,30 +1,11 @@
 """The highway pilot: personal IDM speed control plus leader-aware lane keeping (paper Fig. 7).
 
 :class:`HighwayPilot` drives an hwp scenario from its observation alone and speaks
-stable-baselines3's ``predict`` protocol, so the pilot, the human-driver models and RL
-agents are all evaluated through one code path.
-
-Speed control
-    The IDM (:func:`controllers.idm.idm_acceleration_array`) with Table 1's parameters and
-    desired speed ``PILOT_DESIRED_SPEED_MPS`` (150 km/h). The driver's headway T_p is
-    interpolated on the **leader's** speed (the stage speed; the ego's own speed when no
-    leader is targeted) and, by default (``headway_mode="realised"``), mapped to the IDM
-    ``T`` whose equilibrium realises exactly T_p at that speed
-    (:func:`controllers.idm.idm_time_headway_for`); ``headway_mode="literal"`` uses the
-    paper's ``T = T_p``. A cruise set speed (130 km/h by default, above the fastest stage so
-    the pilot can close a gap behind a 120 km/h leader) caps the free-road speed:
-    ``a = min(a_IDM, clip(k (v_set - v), -b, a))``. The leader is the IDM target once its
-    body overlaps the ego lane (from the middle of its merge to the middle of its exit).
-
-Lane keeping
-    :class:`controllers.lateral.LateralReference` (Eq. 5 with the safe-boundary bound)
-    gives the desired offset, fed with the leader's in-lane offset while the leader is
-    settled in the ego lane. The bound is the safe bound of Fig. 8 (from lane width, ego
-    width and the 0.2 m margin) less ``tracking_margin_m`` (0.05 m), so the tracking error
-    cannot carry the body over the safe boundary. In ``action_mode="control"`` the pilot
-    steers with :func:`controllers.steering.lateral_tracking_steering` (the reference's
-    rate and its change as feed-forward, one sample of look-ahead); in
-    ``action_mode="reference"`` it outputs the offset and lets the env track it.
+stable-baselines3's ``predict`` protocol (:class:`~controllers.policy.PerEnvPolicy`), so
+the pilot, the human-driver models and RL agents go through one evaluation path. Speed:
+the IDM with the driver's T_p at the leader's speed, mapped to the IDM T that realises it,
+under a cruise cap. Lane keeping: Eq. 5 bounded inside the safe boundaries, tracked by
+:func:`hwp_env.dynamics.lateral_tracking_steering`. Design: ``docs/pilot.md``.
 """
 
 from __future__ import annotations
@@ -46,15 +27,18 @@ from controllers.idm import (
 )
 from controllers.lateral import LateralReference, safe_lateral_bound_m
 from controllers.policy import PerEnvPolicy
-from controllers.steering import lateral_tracking_steering
-from hwp_env.config import KMH, SAFE_BOUNDARY_MARGIN_M, ScenarioConfig, make_config
+from hwp_env.dynamics import lateral_tracking_steering
+from hwp_env.units import KMH, PAPER_SPEED_BANDS_KMH
+from hwp_env.config import SAFE_BOUNDARY_MARGIN_M, ScenarioConfig, make_config
+from hwp_env.checks import check_scalar
+from hwp_env.dynamics import MAX_SPEED_MPS
 from hwp_env.errors import ConfigError
 from hwp_env.observation import OBS
 
 __all__ = ["HighwayPilot", "DEFAULT_TIME_HEADWAY_S", "DEFAULT_CRUISE_SPEED_MPS"]
 
 #: Headway of an un-personalised pilot in every band [s].
-DEFAULT_TIME_HEADWAY_S = {90: 1.8, 100: 1.8, 110: 1.8, 120: 1.8}
+DEFAULT_TIME_HEADWAY_S = {band: 1.8 for band in PAPER_SPEED_BANDS_KMH}
 #: Cruise set speed on a free road [m/s] (130 km/h).
 DEFAULT_CRUISE_SPEED_MPS = 130.0 * KMH
 _CRUISE_GAIN_PER_S = 0.5
@@ -96,8 +80,8 @@ class HighwayPilot(PerEnvPolicy):
     ) -> None:
         if headway_mode not in HEADWAY_MODES:
             raise ConfigError(f"headway_mode = {headway_mode!r} must be one of {HEADWAY_MODES}")
-        if not (math.isfinite(cruise_speed_mps) and 0.0 < cruise_speed_mps <= 40.0):
-            raise ConfigError(f"cruise_speed_mps = {cruise_speed_mps!r} is out of range (0, 40] m/s")
+        check_scalar(cruise_speed_mps, "cruise_speed_mps", min_val=0.0, max_val=MAX_SPEED_MPS,
+                     include_boundaries="right", unit="m/s")
         self.lateral = lateral if lateral is not None else LateralBehaviour.typical()
         self.headway = PersonalHeadway.from_kph(time_headway_s or DEFAULT_TIME_HEADWAY_S)
         self.scenario = make_config(scenario)
@@ -111,8 +95,8 @@ class HighwayPilot(PerEnvPolicy):
         self.name = name
         cfg = self.scenario
         safe = safe_lateral_bound_m(cfg.lane_width_m, cfg.ego_width_m, SAFE_BOUNDARY_MARGIN_M)
-        if not 0.0 <= tracking_margin_m < safe:
-            raise ConfigError(f"tracking_margin_m = {tracking_margin_m!r} is out of range [0, {safe:g}) m")
+        check_scalar(tracking_margin_m, "tracking_margin_m", min_val=0.0, max_val=safe, include_boundaries="left",
+                     unit="m")
         self.bound_m = safe - tracking_margin_m
         self._dt = cfg.policy_dt_s
         self._target_lane_half_width = 0.5 * cfg.lane_width_m

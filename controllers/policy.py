@@ -1,9 +1,10 @@
-"""The ``predict`` protocol of stable-baselines3 for rule-based policies with per-env state.
+"""The ``predict`` protocol of stable-baselines3 for policies with per-env state.
 
-:class:`PerEnvPolicy` is the one implementation of that protocol for the pilot and the
-human-driver model: it accepts one observation or a batch ``(n_envs, n_obs)``, keeps one
-state object per env (created by ``_new_state``), starts a fresh state where
-``episode_start`` is true, and calls ``_act(obs, state)`` per env.
+:class:`PerEnvPolicy` is the one implementation of that protocol for the pilot, the
+human-driver model and trained RL agents: it accepts one observation or a batch
+``(n_envs, n_obs)``, keeps one state object per env (created by ``_new_state``), starts a
+fresh state where ``episode_start`` is true, and calls ``_act_batch(batch, states)``
+(by default ``_act(obs, state)`` per env).
 """
 
 from __future__ import annotations
@@ -29,6 +30,10 @@ class PerEnvPolicy:
 
     def _act(self, obs: np.ndarray, state: Any) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
+
+    def _act_batch(self, batch: np.ndarray, states: list[Any]) -> np.ndarray:
+        """Actions ``(n_envs, 2)`` for a batch; override to act on the whole batch at once."""
+        return np.stack([self._act(obs, state) for obs, state in zip(batch, states)])
 
     def reset(self) -> None:
         """Forget all per-episode state (a new state is made at the next ``predict``)."""
@@ -61,6 +66,5 @@ class PerEnvPolicy:
             starts = np.broadcast_to(np.asarray(episode_start, dtype=bool), (n,))
             for i in np.flatnonzero(starts):
                 self._states[i] = self._new_state()
-        if single:
-            return self._act(batch[0], self._states[0]), None
-        return np.stack([self._act(batch[i], self._states[i]) for i in range(n)]), None
+        actions = self._act_batch(batch, self._states)
+        return (actions[0] if single else actions), None

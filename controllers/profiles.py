@@ -1,30 +1,9 @@
-"""Driver personalization profiles (paper Table 2) and their JSON file format.
+"""Driver personalization profiles (paper Table 2) and their JSON format ``hwp.profiles/1``.
 
-File format, schema id ``hwp.profiles/1``::
-
-    {
-      "schema": "hwp.profiles/1",
-      "drivers": [
-        {
-          "driver_id": "0",
-          "style": "unaffected",
-          "time_headway_s": {"90": 2.23, "100": 2.80, "110": 3.50, "120": 3.46},
-          "alpha": 0.0,
-          "tau_s": 0.0,
-          "extra": {}
-        }
-      ]
-    }
-
-- ``driver_id``: non-empty string, unique in the file.
-- ``style``: ``"affected"`` (the paper's C_a) or ``"unaffected"`` (C_u).
-- ``time_headway_s``: the driver's kept time headway T_p [s] per speed band; keys are the
-  band speeds in km/h written as integer strings, values in (0, 10] s.
-- ``alpha``: lateral sensitivity [-] in [-1, 1]; ``tau_s``: response delay [s] in [0, 2].
-- ``extra`` (optional): a JSON object carried through unchanged, for additional per-driver
-  data (e.g. fitted IDM parameters or the true parameters of a synthetic driver).
-
-Any other key, at the top level or in a driver, is an error naming the key.
+:class:`DriverProfile` is one driver (style, T_p per speed band, alpha, tau, free-form
+``extra``), validated on construction with messages naming the driver and the field;
+:func:`load_profiles` / :func:`save_profiles` read and write the format (atomically);
+:func:`table2_profiles` is the paper's Table 2. Format: ``docs/pilot.md``.
 """
 
 from __future__ import annotations
@@ -41,6 +20,8 @@ from pathlib import Path
 from typing import Any, Literal
 
 from controllers.idm import PersonalHeadway
+from controllers.lateral import ALPHA_RANGE, TAU_RANGE_S
+from hwp_env.checks import check_known_keys, check_scalar
 from hwp_env.io import atomic_write_json
 from hwp_env.errors import ConfigError, DataFormatError
 
@@ -50,8 +31,6 @@ PROFILES_SCHEMA = "hwp.profiles/1"
 STYLES = ("affected", "unaffected")
 """Driver styles: affected (C_a) or unaffected (C_u) by the leader's lateral motion."""
 
-TABLE2_BAND_SPEEDS_KPH = (90, 100, 110, 120)
-"""Speed bands of the paper's experiment stages [km/h]."""
 
 MAX_TIME_HEADWAY_S = 10.0
 """Largest accepted personal time headway [s]; beyond it the driver is not following."""
@@ -133,10 +112,6 @@ def _thaw_json(value: Any) -> Any:
     return value
 
 
-def _is_real(value: Any) -> bool:
-    return isinstance(value, numbers.Real) and not isinstance(value, bool)
-
-
 @dataclass(frozen=True)
 class DriverProfile:
     """Personalization parameters of one driver (a row of the paper's Table 2).
@@ -183,31 +158,15 @@ class DriverProfile:
                     f"{who}: time_headway_s band {band} km/h is out of range "
                     f"(0, {MAX_BAND_SPEED_KPH}] km/h"
                 )
-            if not _is_real(headway) or not math.isfinite(headway):
-                raise ConfigError(
-                    f"{who}: time_headway_s['{band}'] = {headway!r} must be a finite number"
-                )
-            if not 0.0 < headway <= MAX_TIME_HEADWAY_S:
-                raise ConfigError(
-                    f"{who}: time_headway_s['{band}'] = {float(headway)} is out of range "
-                    f"(0, {MAX_TIME_HEADWAY_S:g}] s"
-                )
-            headways[int(band)] = float(headway)
+            headways[int(band)] = check_scalar(headway, f"{who}: time_headway_s['{band}']", min_val=0.0,
+                                               max_val=MAX_TIME_HEADWAY_S, include_boundaries="right",
+                                               unit="s")
         object.__setattr__(
             self, "time_headway_s", FrozenMapping(sorted(headways.items()))
         )
-        for name, (low, high), unit in (
-            ("alpha", (-1.0, 1.0), ""),
-            ("tau_s", (0.0, 2.0), " s"),
-        ):
-            value = getattr(self, name)
-            if not _is_real(value) or not math.isfinite(value):
-                raise ConfigError(f"{who}: {name} = {value!r} must be a finite number")
-            if not low <= value <= high:
-                raise ConfigError(
-                    f"{who}: {name} = {float(value)} is out of range [{low:g}, {high:g}]{unit}"
-                )
-            object.__setattr__(self, name, float(value))
+        for name, (low, high), unit in (("alpha", ALPHA_RANGE, ""), ("tau_s", TAU_RANGE_S, "s")):
+            object.__setattr__(self, name, check_scalar(getattr(self, name), f"{who}: {name}", min_val=low,
+                                                        max_val=high, unit=unit))
         if not isinstance(self.extra, Mapping):
             raise ConfigError(f"{who}: extra = {self.extra!r} must be a mapping")
         object.__setattr__(self, "extra", _freeze_json(self.extra, f"{who}: extra"))
@@ -238,12 +197,11 @@ def _parse_driver(entry: Any, position: int) -> DriverProfile:
     driver_id = entry.get("driver_id")
     if isinstance(driver_id, str) and driver_id:
         where = f"driver {driver_id!r}"
-    unknown = sorted(set(entry) - set(_DRIVER_KEYS) - set(_OPTIONAL_DRIVER_KEYS))
-    if unknown:
-        raise DataFormatError(
-            f"{where}: unknown key {unknown[0]!r}; allowed keys are "
-            f"{', '.join(_DRIVER_KEYS + _OPTIONAL_DRIVER_KEYS)} (put additional data under 'extra')"
-        )
+    try:
+        check_known_keys(entry, _DRIVER_KEYS + _OPTIONAL_DRIVER_KEYS, "key",
+                         suffix=" (put additional data under 'extra')", error=DataFormatError)
+    except DataFormatError as exc:
+        raise DataFormatError(f"{where}: {exc}") from None
     for key in _DRIVER_KEYS:
         if key not in entry:
             raise DataFormatError(f"{where}: missing field {key!r}")
@@ -301,12 +259,10 @@ def _parse_document(text: str, source: str) -> list[DriverProfile]:
         raise DataFormatError(
             f"{source}: unknown profile schema: found {found}, expected {PROFILES_SCHEMA!r}"
         )
-    unknown = sorted(set(document) - set(_TOP_KEYS))
-    if unknown:
-        raise DataFormatError(
-            f"{source}: unknown top-level key {unknown[0]!r}; allowed keys are "
-            f"{', '.join(_TOP_KEYS)}"
-        )
+    try:
+        check_known_keys(document, _TOP_KEYS, "top-level key", error=DataFormatError)
+    except DataFormatError as exc:
+        raise DataFormatError(f"{source}: {exc}") from None
     drivers = document.get("drivers")
     if not isinstance(drivers, list):
         raise DataFormatError(f"{source}: missing field 'drivers' (a JSON array of drivers)")

@@ -4,19 +4,21 @@ Timings on shared 2-core machines are noisy, so every benchmark measures against
 baseline run in the same process, alternating the two, and reports the ratio.
 
 ``hwp bench calibration`` runs ``hwp calibrate-idm`` on the FHWA car-following pairs and
-prints the issue-6 figures (see :func:`experiments.calibrate_idm.bench_calibration`).
+prints the issue-6 figures (:func:`bench_calibration`).
 
 ``hwp bench highd`` loads, extracts and analyses a synthesised highD-size recording
-(about 350,000 track rows, 1,000 vehicles; see :func:`experiments.highd.bench_highd`).
+(about 350,000 track rows, 1,000 vehicles; :func:`bench_highd`).
 
 ``hwp bench rl`` trains PPO with the personalised reward in the reference action mode for
 the documented budget (about 15 minutes on 2 cores) and compares it with P, C1 and C2
-(see :func:`experiments.train.bench_rl` and docs/rl-baselines.md).
+(:func:`bench_rl`, docs/rl-baselines.md).
 
 ``hwp bench runner`` runs the same 24 short FollowingDriving validation units (8 drivers x
 P/C1/C2) through the experiment runner with 1 and 2 local workers and, if Ray is
 installed, 2 Ray workers on a local Ray, and prints episodes per minute, the scaling
 efficiency and the Ray overhead per unit (see :func:`bench_runner`, docs/runner.md).
+``hwp bench runner --units 1000 10000`` instead runs that many tiny units (one small JSON
+file each) per configuration and prints units/s (:func:`bench_runner_scale`).
 
 ``hwp bench env`` compares ``hwp/FollowingDriving-v0`` with stock highway-env
 (``highway-v0``) with the same number of vehicles, 50 Hz simulation and policy,
@@ -29,15 +31,24 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
+import tempfile
 import time
 import warnings
 from collections.abc import Callable
-from typing import Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
 
-__all__ = ["register", "bench_env", "steps_per_second"]
+from experiments.cli.options import integer, number
+from hwp_env.errors import ConfigError
+
+if TYPE_CHECKING:
+    from experiments.runner import UnitResult, WorkUnit
+
+__all__ = ["register", "bench_env", "bench_runner", "bench_runner_scale", "tiny_unit", "bench_calibration", "bench_highd", "bench_rl",
+           "steps_per_second", "BENCH_RL_TIMESTEPS"]
 
 
 def steps_per_second(env: gym.Env, action: np.ndarray, seconds: float, seed: int) -> float:
@@ -124,7 +135,7 @@ def bench_runner(drivers: int = 8, workers: int = 2, out: Callable[[str], None] 
 
     from controllers.profiles import table2_profiles
     from experiments.runner import run_units
-    from experiments.validate import execute_validation_unit, validation_units
+    from experiments.studies.validate import execute_validation_unit, validation_units
 
     profiles = table2_profiles()[:drivers]
     units = validation_units(profiles, 0)
@@ -179,22 +190,215 @@ def bench_runner(drivers: int = 8, workers: int = 2, out: Callable[[str], None] 
     return results
 
 
-def _bench_calibration(args: argparse.Namespace) -> dict[str, Any]:
-    # Imported here so that ``hwp bench env`` does not load the calibration stack.
-    from experiments.calibrate_idm import bench_calibration, default_data_dir
+def tiny_unit(unit: WorkUnit, out_dir: Path) -> UnitResult:
+    """The unit of :func:`bench_runner_scale`: one small JSON file, written atomically
+    (module level, so worker processes and Ray can unpickle it)."""
+    from experiments.runner import UnitResult
+    from hwp_env.io import atomic_write_json
 
+    name = f"units/{unit.driver_id}.json"
+    atomic_write_json(Path(out_dir) / name, {"key": unit.key})
+    return UnitResult(files=(name,), summary={"n": unit.driver_index})
+
+
+def bench_runner_scale(sizes: tuple[int, ...] = (1000, 10000), workers: int = 2,
+                       out: Callable[[str], None] = print) -> dict[str, float]:
+    """Units per second of the runner itself: ``n`` tiny units (:func:`tiny_unit`) per size.
+
+    Configurations: 1 and ``workers`` local workers and, if Ray is installed, ``workers``
+    Ray workers on a local Ray (``ray.init`` once, not timed). Each run goes into a fresh
+    folder; the compacted manifests must be byte-identical across the configurations and
+    no journal may remain.
+
+    Returns:
+        ``"<backend>_<workers>_<n>_units_per_s"`` -> units/s.
+    """
+    import hashlib
+
+    from experiments.runner import WorkUnit, journal_path, run_units
+
+    configurations = [("local", 1), ("local", workers)]
+    try:
+        import ray
+    except ImportError:
+        ray = None
+        out("ray: not installed (pip install 'hwp[cluster]'); skipped")
+    else:
+        start = time.perf_counter()
+        ray.init(num_cpus=workers, include_dashboard=False, logging_level="WARNING")
+        out(f"ray.init: {time.perf_counter() - start:.1f} s (not included)")
+        configurations.append(("ray", workers))
+    results: dict[str, float] = {}
+    out(f"tiny units (one small JSON file each), {os.cpu_count()} CPUs")
+    try:
+        for n in sizes:
+            units = [WorkUnit(f"u{i}", i, "tiny", "x", 0) for i in range(n)]
+            digests = set()
+            for backend, count in configurations:
+                with tempfile.TemporaryDirectory(prefix="hwp-bench-runner-") as tmp:
+                    start = time.perf_counter()
+                    report = run_units(units, tiny_unit, tmp, backend=backend, workers=count, progress=False)
+                    elapsed = time.perf_counter() - start
+                    manifest = Path(tmp) / "manifest.json"
+                    if not report.ok or journal_path(manifest).exists():
+                        raise RuntimeError(f"benchmark run failed or left its journal: {report.failed}")
+                    digests.add(hashlib.sha256(manifest.read_bytes()).hexdigest())
+                results[f"{backend}_{count}_{n}_units_per_s"] = n / elapsed
+                label = f"{backend}, {count} worker{'s' if count > 1 else ''}"
+                out(f"{n:7d} units  {label:17s} {elapsed:8.1f} s  {n / elapsed:7.0f} units/s")
+            if len(digests) != 1:
+                raise RuntimeError(f"the manifests of {n} units differ across the configurations")
+    finally:
+        if ray is not None:
+            ray.shutdown()
+    out("identical compacted manifests on every configuration: yes")
+    return results
+
+
+def default_data_dir() -> Path:
+    """The FHWA pairs beside the repository (``../shared/data/fhwa-car-following/HV``).
+
+    Raises:
+        ConfigError: If that folder does not exist.
+    """
+    path = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "fhwa-car-following" / "HV"
+    if not path.is_dir():
+        raise ConfigError(
+            f"no car-following data at {path}; pass --data DIR (a folder of pair CSV files)"
+        )
+    return path
+
+
+def bench_calibration(
+    data_dir: str | Path, workers: int = 2, *, out: Callable[[str], None] = print
+) -> dict[str, Any]:
+    """The issue-6 figures: ``hwp calibrate-idm DATA --validate`` timed and summarised.
+
+    Prints the runtime of the per-pair calibration of every pair, the median calibration
+    RMSPE (pairs of at least 15 s and all pairs), the T_p-only (Table 1) median, and the
+    leave-one-out validation distribution with the default validation settings.
+
+    Returns:
+        The figures printed, by name (fractions, not percent; times in s).
+    """
+    from experiments.data.calibrate_idm import CalibrateIdmArgs, run
+
+    data = Path(data_dir)
+    if not data.exists():
+        raise ConfigError(f"--data {data}: no such file or folder")
+    with tempfile.TemporaryDirectory() as tmp:
+        args = CalibrateIdmArgs(
+            paths=[str(data)], out=str(Path(tmp) / "profiles.json"), workers=workers, validate=True
+        )
+        result = run(args)
+    fits = result["pair_fits"]
+    long = [f for f in fits if f.duration_s >= args.min_validation_s - 1e-9]
+    val = result["validation"]
+    v = np.array([r.validation_rmspe for r in val])
+    figures = {
+        "pairs": len(fits),
+        "long_pairs": len(long),
+        "per_pair_time_s": result["pair_time_s"],
+        "validation_time_s": result["validation_time_s"],
+        "calibration_median_long": float(np.median([f.rmspe for f in long])),
+        "calibration_median_all": float(np.median([f.rmspe for f in fits])),
+        "tp_only_median_long": float(np.median([f.tp_only_rmspe for f in long])),
+        "reaction_time_median_long_s": float(np.median([f.reaction_time_s for f in long])),
+        "validation_n": len(val),
+        "validation_median": float(np.median(v)),
+        "validation_q25": float(np.percentile(v, 25)),
+        "validation_q75": float(np.percentile(v, 75)),
+        "validation_calibration_median": float(np.median([r.calibration_rmspe for r in val])),
+    }
+    f = figures
+    out(f"pairs: {f['pairs']} ({f['long_pairs']} of at least {args.min_validation_s:g} s), drivers: {len(result['driver_fits'])}")
+    out(f"per-pair calibration of all pairs, {workers} workers: {f['per_pair_time_s']:.1f} s (target <= 120 s)")
+    out(f"median calibration RMSPE (>= 15 s): {f['calibration_median_long']:.2%} (target <= 3%); all pairs: {f['calibration_median_all']:.2%}")
+    out(f"T_p-only (Table 1) median RMSPE (>= 15 s): {f['tp_only_median_long']:.2%}; "
+        f"the full calibration is {f['tp_only_median_long'] / f['calibration_median_long']:.1f}x lower")
+    out(f"median fitted reaction time (>= 15 s): {f['reaction_time_median_long_s']:.2f} s")
+    out(f"leave-one-out validation ({args.validation_bounds} bounds, prior weight {args.prior_weight:g}"
+        f"{', log space' if args.prior_log_space else ''}): {f['validation_n']} held-out pairs, median "
+        f"{f['validation_median']:.2%} (IQR {f['validation_q25']:.2%} to {f['validation_q75']:.2%}; target <= 20%), "
+        f"median calibration {f['validation_calibration_median']:.2%}, {f['validation_time_s']:.1f} s")
+    return figures
+
+
+def bench_highd(rounds: int = 3, n_vehicles: int = 1000, seed: int = 0,
+                out: Callable[[str], None] = print) -> dict[str, float]:
+    """Time load + extract + analyse of a synthesised highD-size recording.
+
+    The recording is written once to a temporary folder (not timed); each round loads
+    it from disk, extracts the pairs and analyses them. Prints and returns the median.
+    """
+    from experiments.data.synthetic_highd import synthesise_recording
+    from personalization.highd import load_recording
+    from personalization.naturalistic import analyse_recording
+
+    with tempfile.TemporaryDirectory(prefix="hwp-bench-highd-") as tmp:
+        truth = synthesise_recording(tmp, "01", n_vehicles=n_vehicles, seed=seed)
+        times, load_times = [], []
+        result = None
+        for _ in range(rounds):
+            start = time.perf_counter()
+            recording = load_recording(tmp, "01")
+            loaded = time.perf_counter()
+            result = analyse_recording(recording)
+            times.append(time.perf_counter() - start)
+            load_times.append(loaded - start)
+    assert result is not None
+    figures = {
+        "track_rows": float(truth.n_rows), "vehicles": float(n_vehicles),
+        "pairs": float(result.summary["n_pairs"]),
+        "seconds_median": float(np.median(times)), "load_seconds_median": float(np.median(load_times)),
+        "affected_share": float(result.summary["affected_share"]),
+    }
+    out(f"highd   rows={truth.n_rows}  vehicles={n_vehicles}  pairs={result.summary['n_pairs']}  "
+        f"load+extract+analyse {figures['seconds_median']:.2f} s (load {figures['load_seconds_median']:.2f} s; "
+        f"median of {rounds})  affected share {figures['affected_share']:.2f}")
+    return figures
+
+
+#: The benchmark's budget [agent steps]: about 15 minutes of PPO with 2 envs on 2 cores.
+BENCH_RL_TIMESTEPS = 500_000
+
+
+def bench_rl(out: str | os.PathLike[str] = "results/bench-rl", *, timesteps: int = BENCH_RL_TIMESTEPS,
+             n_envs: int = 2, driver: str = "1", episodes: int = 3, seed: int = 0,
+             out_fn: Callable[[str], None] = print) -> dict[str, Any]:
+    """The documented RL benchmark: PPO, personalised reward, reference actions, then the comparison.
+
+    Trains into ``out/model`` (resuming if a checkpoint is there), then compares the model
+    with P, C1 and C2 for the same driver on ``episodes`` full FollowingDriving episodes
+    with identical seeds (:func:`experiments.rl.compare.compare`), printing the training
+    throughput and the metrics table. Returns the throughput and the comparison summary.
+    """
+    from experiments.rl.compare import compare
+    from experiments.rl.train import CHECKPOINT_DIR, TrainArgs, _summary, train
+
+    out = Path(out)
+    model_dir = out / "model"
+    resume = (model_dir / CHECKPOINT_DIR / "latest.json").is_file()
+    args = TrainArgs(out=str(model_dir), algo="ppo", reward="personalized", action_mode="reference",
+                     timesteps=timesteps, n_envs=n_envs, driver=driver, seed=seed, resume=resume)
+    result = train(args)
+    out_fn(f"trained {result.timesteps} agent steps ({result.steps_this_run} in this run) in "
+           f"{result.seconds:.0f} s: {result.steps_per_s:.0f} agent steps/s, "
+           f"{result.frames_per_s:.0f} simulated 50 Hz frames/s (n_envs = {n_envs}, {os.cpu_count()} cores)")
+    report = compare([model_dir], drivers=None, episodes=episodes, seed=seed, out=out / "compare")
+    out_fn(report.markdown)
+    return {"train": _summary(result), "compare": report.summary}
+
+
+def _bench_calibration(args: argparse.Namespace) -> dict[str, Any]:
     return bench_calibration(args.data if args.data is not None else default_data_dir(), workers=args.workers)
 
 
 def _bench_highd(args: argparse.Namespace) -> dict[str, float]:
-    from experiments.highd import bench_highd
-
     return bench_highd(rounds=args.rounds)
 
 
 def _bench_rl(args: argparse.Namespace) -> Any:
-    from experiments.train import bench_rl
-
     return bench_rl()
 
 
@@ -203,15 +407,16 @@ BENCHMARKS: dict[str, Callable[[argparse.Namespace], Any]] = {
     "calibration": _bench_calibration,
     "highd": _bench_highd,
     "rl": _bench_rl,
-    "runner": lambda args: bench_runner(workers=args.workers),
+    "runner": lambda args: (bench_runner_scale(tuple(args.units), workers=args.workers) if args.units
+                            else bench_runner(workers=args.workers)),
 }
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("bench", help="run a benchmark and print its figures")
     parser.add_argument("name", choices=sorted(BENCHMARKS), help="which benchmark")
-    parser.add_argument("--rounds", type=int, default=3, help="env, highd: rounds (default 3)")
-    parser.add_argument("--seconds", type=float, default=2.0, help="env: seconds per round and env")
+    parser.add_argument("--rounds", type=integer(1), default=3, help="env, highd: rounds (default 3)")
+    parser.add_argument("--seconds", type=number(positive=True), default=2.0, help="env: seconds per round and env")
     parser.add_argument(
         "--data",
         default=None,
@@ -219,5 +424,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="calibration: folder of car-following CSV files "
         "(default: ../shared/data/fhwa-car-following/HV beside the repository)",
     )
-    parser.add_argument("--workers", type=int, default=2, metavar="N", help="calibration, runner: processes (default 2)")
+    parser.add_argument("--workers", type=integer(1), default=2, metavar="N", help="calibration, runner: processes (default 2)")
+    parser.add_argument("--units", type=integer(1), nargs="+", default=None, metavar="N",
+                        help="runner: time the runner on N tiny units per configuration instead "
+                        "(e.g. --units 1000 10000)")
     parser.set_defaults(func=lambda args: BENCHMARKS[args.name](args) and 0)

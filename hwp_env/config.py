@@ -10,19 +10,17 @@ passes a plain ``config`` dict; :func:`make_config` turns it into a validated
 from __future__ import annotations
 
 import dataclasses
-import difflib
-import math
 import numbers
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from hwp_env.checks import check_known_keys, check_scalar
 from hwp_env.errors import ConfigError
+from hwp_env.units import PAPER_SPEED_BANDS_KMH
 
-__all__ = ["ScenarioConfig", "make_config", "KMH", "SAFE_BOUNDARY_MARGIN_M"]
+__all__ = ["ScenarioConfig", "make_config", "SAFE_BOUNDARY_MARGIN_M"]
 
-#: One km/h in m/s.
-KMH = 1.0 / 3.6
 #: The safe boundaries lie this far inside the ego lane's markings (paper Fig. 8) [m].
 SAFE_BOUNDARY_MARGIN_M = 0.2
 
@@ -30,18 +28,10 @@ ACTION_MODES = ("control", "reference")
 DIRECTIONS = ("left", "right")
 
 
-def _is_integer(value: Any) -> bool:
-    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
-
-
 def _check_range(name: str, value: Any, low: float, high: float, unit: str = "",
                  low_open: bool = False) -> None:
-    ok = isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
-    ok = ok and (value > low if low_open else value >= low) and value <= high
-    if not ok:
-        bracket = "(" if low_open else "["
-        suffix = f" {unit}" if unit else ""
-        raise ConfigError(f"{name} = {value!r} is out of range {bracket}{low:g}, {high:g}]{suffix}")
+    check_scalar(value, name, min_val=low, max_val=high, include_boundaries="right" if low_open else "both",
+                 unit=unit)
 
 
 @dataclass(frozen=True)
@@ -116,7 +106,7 @@ class ScenarioConfig:
     steering_range_rad: float = 0.05
     reference_range_m: float = 1.0
 
-    stage_speeds_kmh: tuple[float, ...] = (90.0, 100.0, 110.0, 120.0)
+    stage_speeds_kmh: tuple[float, ...] = tuple(float(v) for v in PAPER_SPEED_BANDS_KMH)
     offset_magnitudes_m: tuple[float, ...] = (0.2, 0.3, 0.4, 0.5, 0.6)
     first_offset_direction: str = "left"
     offset_ramp_s: float = 2.0
@@ -153,8 +143,7 @@ class ScenarioConfig:
         self._validate()
 
     def _validate(self) -> None:
-        if not _is_integer(self.lanes_count) or not 2 <= self.lanes_count <= 4:
-            raise ConfigError(f"lanes_count = {self.lanes_count!r} is out of range [2, 4] (an integer)")
+        check_scalar(self.lanes_count, "lanes_count", min_val=2, max_val=4, integer=True)
         _check_range("lane_width_m", self.lane_width_m, 3.0, 4.5, "m")
         _check_range("traffic_density_veh_per_km", self.traffic_density_veh_per_km, 0.0, 60.0, "veh/km")
         speeds = self.traffic_speed_range_kmh
@@ -171,8 +160,7 @@ class ScenarioConfig:
         _check_range("ego_initial_speed_kmh", self.ego_initial_speed_kmh, 0.0, 140.0, "km/h")
         for name in ("simulation_frequency_hz", "policy_frequency_hz"):
             value = getattr(self, name)
-            if not _is_integer(value) or not 1 <= value <= 1000:
-                raise ConfigError(f"{name} = {value!r} is out of range [1, 1000] Hz (an integer)")
+            check_scalar(value, name, min_val=1, max_val=1000, integer=True, unit="Hz")
         if self.simulation_frequency_hz % self.policy_frequency_hz:
             raise ConfigError(
                 f"policy_frequency_hz = {self.policy_frequency_hz} must divide "
@@ -252,12 +240,7 @@ def make_config(config: ScenarioConfig | Mapping[str, Any] | None = None, **over
     else:
         raise ConfigError(f"config must be a ScenarioConfig or a dict, not {type(config).__name__}")
     base.update(overrides)
-    valid = ScenarioConfig.field_names()
-    for key in base:
-        if key not in valid:
-            close = difflib.get_close_matches(str(key), valid, n=1)
-            hint = f"; did you mean {close[0]!r}?" if close else f"; valid keys: {', '.join(valid)}"
-            raise ConfigError(f"unknown scenario config key {key!r}{hint}")
+    check_known_keys(base, ScenarioConfig.field_names(), "scenario config key")
     try:
         return ScenarioConfig(**base)
     except TypeError as err:  # pragma: no cover - guarded by the key check above

@@ -15,7 +15,6 @@ highway-env ``Vehicle`` objects and lanes are built only when a frame is rendere
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import gymnasium as gym
@@ -23,17 +22,17 @@ import numpy as np
 from gymnasium import spaces
 from highway_env.envs.common.abstract import AbstractEnv
 
-from controllers.steering import lateral_tracking_steering
-from hwp_env.config import KMH, SAFE_BOUNDARY_MARGIN_M, ScenarioConfig, make_config
+from hwp_env.dynamics import KinematicBicycle, lateral_tracking_steering
+from hwp_env.units import KMH
+from hwp_env.config import SAFE_BOUNDARY_MARGIN_M, ScenarioConfig, make_config
 from hwp_env.errors import ConfigError
 from hwp_env.observation import OBSERVATION_FIELDS, SENSOR_RANGE_M, observation_bounds, observation_table
 from hwp_env.scenario import CaseLabel, LeaderScript
+from hwp_env.scene import RampLayout, SceneState, VehiclePose
 from hwp_env.traffic import AdjacentTraffic
 
 __all__ = ["HighwayScenarioEnv", "FollowingDrivingEnv", "FreeDrivingEnv", "SAFE_BOUNDARY_MARGIN_M"]
 
-#: Speeds are clipped to [0, MAX_SPEED_MPS]: highway-env's 40 m/s cap, no reversing.
-MAX_SPEED_MPS = 40.0
 #: In reference mode the feed-forward lateral speed of the commanded offset is capped [m/s].
 MAX_REFERENCE_RATE_MPS = 1.5
 
@@ -48,32 +47,6 @@ _RENDER_CONFIG = {
     "manual_control": False,
     "real_time_rendering": False,
 }
-
-
-class _Body:
-    """Kinematic-bicycle state in the road frame (x along the road, y + left, psi + CCW)."""
-
-    __slots__ = ("x", "y", "psi", "v", "a", "steering", "beta")
-
-    def __init__(self, x: float = 0.0, y: float = 0.0, v: float = 0.0) -> None:
-        self.x, self.y, self.psi, self.v = x, y, 0.0, v
-        self.a = self.steering = self.beta = 0.0
-
-    def step(self, accel: float, steering: float, dt: float, length: float) -> None:
-        # highway-env Vehicle.step, with the speed kept in [0, MAX_SPEED_MPS].
-        beta = math.atan(0.5 * math.tan(steering))
-        course = self.psi + beta
-        self.x += self.v * math.cos(course) * dt
-        self.y += self.v * math.sin(course) * dt
-        self.psi += self.v * math.sin(beta) / (0.5 * length) * dt
-        v_new = min(max(self.v + accel * dt, 0.0), MAX_SPEED_MPS)
-        self.a = (v_new - self.v) / dt
-        self.v = v_new
-        self.steering, self.beta = steering, beta
-
-    @property
-    def lateral_speed(self) -> float:
-        return self.v * math.sin(self.psi + self.beta)
 
 
 class HighwayScenarioEnv(AbstractEnv):
@@ -94,6 +67,9 @@ class HighwayScenarioEnv(AbstractEnv):
         self._seed: int | None = None
         super().__init__(config=dict(_RENDER_CONFIG), render_mode=render_mode)
         self.metadata = dict(self.metadata, render_fps=self.scenario_config.policy_frequency_hz)
+        # highway-env's __init__ calls reset() itself; the user's first reset() starts the
+        # first episode, and step() before it is an error, not an unseeded episode.
+        self._episode_started = False
 
     # -- configuration -------------------------------------------------------------------
     def _set_scenario_config(self, config: ScenarioConfig) -> None:
@@ -132,12 +108,32 @@ class HighwayScenarioEnv(AbstractEnv):
             ``accel_mps2``, ``lane`` (1 = the lane left of the ego lane, 2 = next, ...),
             and the scalars ``length_m`` and ``width_m``.
         """
-        if self._traffic is None:
-            raise RuntimeError("call reset() before traffic_snapshot()")
+        if not getattr(self, "_episode_started", False):
+            raise gym.error.ResetNeeded("call reset() before traffic_snapshot()")
         t = self._traffic
         return {"vehicle_id": t.vehicle_id.copy(), "x_m": t.x.copy(), "lateral_m": t.y.astype(float),
                 "speed_mps": t.v.copy(), "accel_mps2": t.accel.copy(), "lane": t.lane.copy(),
                 "length_m": t.length_m, "width_m": t.width_m}
+
+    def scene(self) -> SceneState:
+        """The world now, read-only: what every view draws (see :mod:`hwp_env.scene`)."""
+        if not getattr(self, "_episode_started", False):
+            raise gym.error.ResetNeeded("call reset() before scene()")
+        cfg, ego, leader = self.scenario_config, self._ego, self._leader
+        length = cfg.vehicle_length_m
+        return SceneState(
+            time_s=self.steps * self._dt,
+            ego=VehiclePose(ego.x, ego.y, ego.psi, ego.v, length, cfg.ego_width_m),
+            leader=None if leader is None else VehiclePose(leader.x, leader.y, leader.psi, leader.v, length,
+                                                           cfg.leader_width_m),
+            leader_stage=self._leader_stage if leader is not None else -1,
+            leader_settled=leader is not None and self._phase == "settled",
+            traffic=self.traffic_snapshot(),
+            ramps=tuple(self._ramps),
+            collision=self._collision,
+            lanes_count=cfg.lanes_count,
+            lane_width_m=cfg.lane_width_m,
+        )
 
     def default_config(self) -> dict:  # type: ignore[override]
         # highway-env's own config dict holds only viewer settings here; the scenario is
@@ -167,8 +163,8 @@ class HighwayScenarioEnv(AbstractEnv):
         self.steps = 0
         self.time = 0.0
         self.done = False
-        self._ego = _Body(0.0, 0.0, cfg.ego_initial_speed_kmh * KMH)
-        self._leader: _Body | None = None
+        self._ego = KinematicBicycle(0.0, 0.0, cfg.ego_initial_speed_kmh * KMH)
+        self._leader: KinematicBicycle | None = None
         self._leader_stage = -1
         self._segment = 0
         self._leader_ref = (0.0, 0.0, 0.0)
@@ -178,16 +174,18 @@ class HighwayScenarioEnv(AbstractEnv):
         self._collision = False
         self._traffic = AdjacentTraffic(cfg, self.np_random)
         self._traffic.reset(self._ego.x)
+        self._ramps: list[RampLayout] = []
         self._render_scene = None
         self.road = None
         self.controlled_vehicles = []
         self._update_leader(0.0)
         obs = self._observe()
+        self._episode_started = True
         return obs, self._info()
 
     def step(self, action):
-        if self._traffic is None:
-            raise RuntimeError("call reset() before step()")
+        if not getattr(self, "_episode_started", False):
+            raise gym.error.ResetNeeded("call reset() before step()")
         act = np.asarray(action, dtype=np.float64).reshape(-1)
         if act.shape != (2,):
             raise ValueError(f"action must have shape (2,), got {np.shape(action)}")
@@ -257,7 +255,7 @@ class HighwayScenarioEnv(AbstractEnv):
                 cfg = self.scenario_config
                 speed = self._script.stages[seg.stage_index].speed_kmh * KMH
                 x = self._ego.x + cfg.vehicle_length_m + speed * cfg.leader_entry_headway_s
-                self._leader = _Body(x, seg.y_start_m, speed)
+                self._leader = KinematicBicycle(x, seg.y_start_m, speed)
                 self._on_leader_spawn(seg.stage_index)
         if seg.phase == "absent":
             self._leader = None
@@ -265,8 +263,12 @@ class HighwayScenarioEnv(AbstractEnv):
         self._leader_ref = seg.evaluate(t + self._dt)
 
     def _on_leader_spawn(self, stage_index: int) -> None:
-        if self._render_scene is not None:
-            self._render_scene.add_ramps(stage_index, self._leader.x)
+        """Lay out the stage's ramps where its leader appears (a simulator trigger)."""
+        stage = self._script.stages[stage_index]
+        x, speed = self._leader.x, self._leader.v
+        self._ramps.append(RampLayout(stage_index, x, x + speed * (stage.merge_end_s - stage.start_s),
+                                      x + speed * (stage.exit_start_s - stage.start_s),
+                                      x + speed * (stage.removal_s - stage.start_s)))
 
     def _check_collision(self) -> bool:
         cfg, ego = self.scenario_config, self._ego
@@ -372,8 +374,9 @@ class HighwayScenarioEnv(AbstractEnv):
         from hwp_env.rendering import RenderScene  # pygame is only needed for frames
 
         if self._render_scene is None:
-            self._render_scene = RenderScene(self)
-        self._render_scene.sync()
+            self._render_scene = RenderScene(self.scenario_config, self.episode_duration_s, self.np_random)
+        self.road, ego = self._render_scene.sync(self.scene())
+        self.controlled_vehicles = [ego]
         return super().render()
 
 
@@ -394,7 +397,7 @@ _DOC_SECTIONS = """
     ``+-steering_range_rad`` (0.05 rad). ``action_mode="reference"``: [acceleration,
     desired lateral offset in the ego lane], the offset scaled to ``+-reference_range_m``
     (1 m) and tracked by the env's lateral controller
-    (:func:`controllers.steering.lateral_tracking_steering`, feed-forward of the offset's
+    (:func:`hwp_env.dynamics.lateral_tracking_steering`, feed-forward of the offset's
     rate of change, capped at 1.5 m/s). Actions are clipped to [-1, 1]; speed stays in
     [0, 40] m/s (no reversing).
 

@@ -1,23 +1,126 @@
-"""Atomic file writes: the one implementation every hwp writer uses.
+"""File writes: the one implementation every hwp writer uses (atomic, umask-respecting).
 
-A file is written to a hidden temporary file in its target directory, flushed and fsynced,
-then renamed over the target (``os.replace``, atomic on POSIX and Windows) and the
-directory is fsynced, so a reader or a crash never sees a half-written file. On any
-failure (including ``KeyboardInterrupt``) the temporary file is removed and the previous
-file, if any, is left untouched.
+A file is written to a hidden temporary file in its target folder (created if missing),
+flushed and fsynced, given the mode a plain ``open()`` would give it (``0666 & ~umask``
+for a new file, the old file's mode for a rewrite), then renamed over the target
+(``os.replace``) and the folder is fsynced: a reader or a crash never sees a half-written
+file, and on any failure the previous file is left untouched. A file system error becomes
+an :class:`OutputError` with one line that says what is wrong.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
+import stat
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-__all__ = ["atomic_path", "atomic_write_text", "atomic_write_json"]
+from hwp_env.errors import HwpError
+
+__all__ = ["OutputError", "atomic_path", "atomic_write_text", "atomic_write_json", "atomic_write_bytes",
+           "atomic_move", "ensure_folder", "check_output_folder", "check_output_file", "json_ready",
+           "new_file_mode"]
+
+
+class OutputError(HwpError, OSError):
+    """An output file or folder cannot be written (permissions, a file in the way, ...)."""
+
+
+def new_file_mode() -> int:
+    """The mode ``open(path, "w")`` gives a new file: ``0o666`` less the process umask."""
+    try:  # Linux >= 4.7 reports the umask without changing it (thread-safe).
+        with open("/proc/self/status", encoding="ascii") as status:
+            for line in status:
+                if line.startswith("Umask:"):
+                    return 0o666 & ~int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+def output_error(path: Path, exc: OSError, what: str = "write") -> OutputError:
+    """A one-line :class:`OutputError` for a failed write of ``path``."""
+    if what == "write" and (isinstance(exc, IsADirectoryError) or path.is_dir()):
+        return OutputError(f"cannot {what} {path}: it is a folder; give a file name")
+    candidates = (path, *path.parents) if what == "create" else path.parents
+    blocker = next((p for p in candidates if p.exists() and not p.is_dir()), None)
+    if isinstance(exc, (NotADirectoryError, FileExistsError)) or blocker is not None:
+        where = (("it is" if blocker == path else f"{blocker} is") + " a file, not a folder") \
+            if blocker is not None else "a parent is not a folder"
+        return OutputError(f"cannot {what} {path}: {where}; choose another path")
+    if isinstance(exc, PermissionError):
+        return OutputError(f"cannot {what} {path}: permission denied; choose a folder you can write to")
+    reason = exc.strerror or str(exc) or type(exc).__name__
+    return OutputError(f"cannot {what} {path}: {reason}")
+
+
+def ensure_folder(folder: str | os.PathLike[str]) -> Path:
+    """Create ``folder`` (and its parents) if missing; returns it.
+
+    Raises:
+        OutputError: it cannot be created (a file in the way, no permission).
+    """
+    folder = Path(folder)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise output_error(folder, exc, "create") from None
+    if not folder.is_dir():
+        raise OutputError(f"cannot create {folder}: it is a file, not a folder; choose another path")
+    return folder
+
+
+def _probe(folder: Path, target: Path, what: str) -> None:
+    """Create and remove a file in ``folder``: the one check that sees read-only mounts and
+    immutable folders (``os.access`` does not)."""
+    try:
+        fd, name = tempfile.mkstemp(prefix=".hwp-probe-", dir=folder)
+        os.close(fd)
+        os.unlink(name)
+    except OSError as exc:
+        raise output_error(target, exc, what) from None
+
+
+def _check_writable(folder: Path, target: Path, what: str) -> None:
+    existing = next(p for p in (folder, *folder.parents) if p.exists() or p == Path(p.anchor))
+    if not existing.is_dir():
+        where = "it is" if existing == target else f"{existing} is"
+        raise OutputError(f"cannot {what} {target}: {where} a file, not a folder; choose another path")
+    _probe(existing, target, what)
+
+
+def check_output_folder(folder: str | os.PathLike[str]) -> Path:
+    """Check, before any work and without creating anything, that ``folder`` can hold outputs.
+
+    A missing folder is fine if it can be created: its nearest existing ancestor must be a
+    folder that can be written to.
+
+    Raises:
+        OutputError: ``folder`` or an ancestor is a file, or the folder cannot be written.
+    """
+    folder = Path(folder)
+    _check_writable(folder, folder, "write into" if folder.is_dir() else "create")
+    return folder
+
+
+def check_output_file(path: str | os.PathLike[str]) -> Path:
+    """Check, before any work and without creating anything, that ``path`` can be written.
+
+    Raises:
+        OutputError: ``path`` is a folder, or its folder cannot be created or written to.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise OutputError(f"cannot write {path}: it is a folder; give a file name")
+    _check_writable(path.parent, path, "write")
+    return path
 
 
 @contextmanager
@@ -25,36 +128,92 @@ def atomic_path(path: str | os.PathLike[str], suffix: str = "") -> Iterator[Path
     """Yield a temporary path to write; on success it replaces ``path`` atomically.
 
     Args:
-        path: the final file.
+        path: the final file (its folder is created if missing).
         suffix: suffix of the temporary file (some writers pick the format from it,
             e.g. ``".png"`` for matplotlib, ``".gif"`` for imageio).
+
+    Raises:
+        OutputError: the folder or the file cannot be written.
     """
     path = Path(path)
-    fd, name = tempfile.mkstemp(prefix=f".{path.name}.tmp-", suffix=suffix, dir=path.parent)
-    os.close(fd)
+    if path.is_dir():
+        raise OutputError(f"cannot write {path}: it is a folder; give a file name")
+    ensure_folder(path.parent)
+    try:
+        mode = stat.S_IMODE(path.stat().st_mode) if path.is_file() else new_file_mode()
+        fd, name = tempfile.mkstemp(prefix=f".{path.name}.tmp-", suffix=suffix, dir=path.parent)
+        os.close(fd)
+    except OSError as exc:
+        raise output_error(path, exc) from None
     tmp = Path(name)
     try:
-        yield tmp
-        with open(tmp, "rb+") as handle:
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
+        try:
+            yield tmp
+            with open(tmp, "rb+") as handle:
+                os.fsync(handle.fileno())
+            os.chmod(tmp, mode)
+            os.replace(tmp, path)
+        except OutputError:
+            raise
+        except OSError as exc:  # the disk is full, the folder vanished, ...
+            raise output_error(path, exc) from None
     finally:
         tmp.unlink(missing_ok=True)
     _fsync_directory(path.parent)
 
 
-def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
-    """Write ``text`` (UTF-8) to ``path`` atomically; returns the path."""
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically; returns the path."""
     with atomic_path(path) as tmp:
-        tmp.write_text(text, encoding="utf-8")
+        tmp.write_bytes(data)
     return Path(path)
 
 
-def atomic_write_json(path: str | os.PathLike[str], document: Any, *, indent: int = 2,
+def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
+    """Write ``text`` (UTF-8) to ``path`` atomically; returns the path."""
+    return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def json_ready(value: Any) -> Any:
+    """``value`` as plain JSON: numpy scalars and arrays to numbers and lists, tuples to lists,
+    paths to strings, NaN and infinities to ``null``."""
+    if isinstance(value, Mapping):
+        return {str(k): json_ready(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_ready(v) for v in value]
+    if hasattr(value, "tolist") and not isinstance(value, (str, bytes)):  # numpy scalars and arrays
+        return json_ready(value.tolist())
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
+    return value
+
+
+def atomic_write_json(path: str | os.PathLike[str], document: Any, *, indent: int | None = 2,
                       sort_keys: bool = False) -> Path:
-    """Write a JSON document (no NaN/inf allowed) to ``path`` atomically; returns the path."""
+    """Write a JSON document to ``path`` atomically (NaN/inf are refused); returns the path.
+
+    Pass :func:`json_ready` output for documents holding numpy values or missing numbers.
+    """
     text = json.dumps(document, indent=indent, sort_keys=sort_keys, allow_nan=False) + "\n"
     return atomic_write_text(path, text)
+
+
+def atomic_move(source: str | os.PathLike[str], path: str | os.PathLike[str]) -> Path:
+    """Move a complete file (written atomically elsewhere in the same file system) to ``path``.
+
+    Raises:
+        OutputError: ``path``'s folder cannot be written.
+    """
+    path = Path(path)
+    ensure_folder(path.parent)
+    try:
+        os.replace(source, path)
+    except OSError as exc:
+        raise output_error(path, exc) from None
+    _fsync_directory(path.parent)
+    return path
 
 
 def _fsync_directory(directory: Path) -> None:

@@ -1,8 +1,7 @@
-"""highway-env scene for rendering an hwp episode (built only when a frame is drawn).
+"""highway-env's top-down view of an hwp episode (its objects are built only to draw a frame).
 
-The simulation state lives in the env's own arrays; this module mirrors it into
-highway-env ``Road``/``StraightLane``/``Vehicle`` objects so highway-env's ``EnvViewer``
-can draw it. Frames are in highway-env's screen frame: x along the road, y to the
+:class:`RenderScene` mirrors a :class:`~hwp_env.scene.SceneState` into highway-env
+``Road``/``StraightLane``/``Vehicle`` objects so highway-env's ``EnvViewer`` can draw it. Frames are in highway-env's screen frame: x along the road, y to the
 right (lane 0 is the leftmost), so an ISO lateral offset ``y`` (+ left, from the ego-lane
 centre) maps to ``(lanes_count - 1) * lane_width - y``. The leader is drawn in orange,
 the ego in green and the adjacent traffic in blue; the on-ramp and off-ramp of a stage are
@@ -11,17 +10,13 @@ added when its leader appears.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 from highway_env.road.lane import LineType, StraightLane
 from highway_env.road.road import Road, RoadNetwork
 from highway_env.vehicle.kinematics import Vehicle
 
-from hwp_env.config import KMH
-
-if TYPE_CHECKING:
-    from hwp_env.envs import HighwayScenarioEnv
+from hwp_env.config import ScenarioConfig
+from hwp_env.scene import RampLayout, SceneState
 
 __all__ = ["RenderScene", "EGO_COLOR", "LEADER_COLOR", "TRAFFIC_COLOR"]
 
@@ -33,15 +28,13 @@ _RAMP_TAPER_M = 120.0
 
 
 class RenderScene:
-    """Mirror of an env's state as highway-env objects."""
+    """highway-env objects mirroring the scenes of one episode."""
 
-    def __init__(self, env: HighwayScenarioEnv) -> None:
-        self.env = env
-        cfg = env.scenario_config
-        self.width = cfg.lane_width_m
-        self.n = cfg.lanes_count
+    def __init__(self, config: ScenarioConfig, episode_duration_s: float, np_random: np.random.Generator) -> None:
+        self.width = config.lane_width_m
+        self.n = config.lanes_count
         network = RoadNetwork()
-        length = env.episode_duration_s * 45.0 + 2000.0
+        length = episode_duration_s * 45.0 + 2000.0
         c, s, n_ = LineType.CONTINUOUS_LINE, LineType.STRIPED, LineType.NONE
         for i in range(self.n):
             left = c if i == 0 else s
@@ -49,41 +42,33 @@ class RenderScene:
             network.add_lane("a", "b", StraightLane([-1000.0, i * self.width], [length, i * self.width],
                                                     width=self.width, line_types=(left, right),
                                                     speed_limit=100.0))
-        self.road = Road(network=network, np_random=env.np_random, record_history=False)
-        self._ramp_count = 0
+        self.road = Road(network=network, np_random=np_random, record_history=False)
+        self._ramps_drawn = 0
         self._pool: list[Vehicle] = []
-        if env.script is not None and env._leader is not None:
-            self.add_ramps(env._leader_stage, env._leader.x)
 
     def _hw_y(self, y_iso: float) -> float:
         return (self.n - 1) * self.width - y_iso
 
-    def add_ramps(self, stage_index: int, leader_x_m: float) -> None:
-        """Add the on-ramp and off-ramp of a stage whose leader appears at ``leader_x_m``."""
-        script = self.env.script
-        stage = script.stages[stage_index]
-        speed = stage.speed_kmh * KMH
+    def _add_ramps(self, ramp: RampLayout) -> None:
+        """Add the on-ramp and off-ramp lanes of one stage."""
         y_ramp = self.n * self.width
-        merge_end = leader_x_m + speed * (stage.merge_end_s - stage.start_s)
-        exit_start = leader_x_m + speed * (stage.exit_start_s - stage.start_s)
-        removal = leader_x_m + speed * (stage.removal_s - stage.start_s)
         c, s = LineType.CONTINUOUS_LINE, LineType.STRIPED
-        tag = f"r{self._ramp_count}"
-        self._ramp_count += 1
+        tag = f"r{ramp.stage_index}-{self._ramps_drawn}"
         net = self.road.network
-        start = leader_x_m - 40.0
+        start = ramp.spawn_x_m - 40.0
         net.add_lane(f"{tag}on0", f"{tag}on1", StraightLane(
             [start - _RAMP_TAPER_M, y_ramp + _RAMP_ANGLE_OFFSET_M], [start, y_ramp],
             width=self.width, line_types=(c, c), speed_limit=100.0))
         net.add_lane(f"{tag}on1", f"{tag}on2", StraightLane(
-            [start, y_ramp], [merge_end + 30.0, y_ramp], width=self.width, line_types=(s, c),
+            [start, y_ramp], [ramp.merge_end_x_m + 30.0, y_ramp], width=self.width, line_types=(s, c),
             speed_limit=100.0))
         net.add_lane(f"{tag}off0", f"{tag}off1", StraightLane(
-            [exit_start - 30.0, y_ramp], [removal, y_ramp], width=self.width, line_types=(s, c),
-            speed_limit=100.0))
+            [ramp.exit_start_x_m - 30.0, y_ramp], [ramp.removal_x_m, y_ramp], width=self.width,
+            line_types=(s, c), speed_limit=100.0))
         net.add_lane(f"{tag}off1", f"{tag}off2", StraightLane(
-            [removal, y_ramp], [removal + _RAMP_TAPER_M, y_ramp + _RAMP_ANGLE_OFFSET_M],
+            [ramp.removal_x_m, y_ramp], [ramp.removal_x_m + _RAMP_TAPER_M, y_ramp + _RAMP_ANGLE_OFFSET_M],
             width=self.width, line_types=(c, c), speed_limit=100.0))
+        self._ramps_drawn += 1
 
     def _vehicle(self, i: int, x: float, y_iso: float, heading: float, speed: float,
                  length: float, width: float, color: tuple[int, int, int]) -> Vehicle:
@@ -98,25 +83,24 @@ class RenderScene:
         v.crashed = False
         return v
 
-    def sync(self) -> None:
-        """Copy the env's current state into the highway-env objects it renders."""
-        env = self.env
-        cfg = env.scenario_config
-        ego = env._ego
-        vehicles = [self._vehicle(0, ego.x, ego.y, ego.psi, ego.v, cfg.vehicle_length_m,
-                                  cfg.ego_width_m, EGO_COLOR)]
-        vehicles[0].crashed = bool(env._collision)
+    def sync(self, scene: SceneState) -> tuple[Road, Vehicle]:
+        """Mirror ``scene``; returns the road to draw and the ego's vehicle object."""
+        for ramp in scene.ramps[self._ramps_drawn:]:
+            self._add_ramps(ramp)
+        ego = scene.ego
+        vehicles = [self._vehicle(0, ego.x_m, ego.lateral_m, ego.heading_rad, ego.speed_mps, ego.length_m,
+                                  ego.width_m, EGO_COLOR)]
+        vehicles[0].crashed = bool(scene.collision)
         k = 1
-        leader = env._leader
+        leader = scene.leader
         if leader is not None:
-            vehicles.append(self._vehicle(k, leader.x, leader.y, leader.psi, leader.v,
-                                          cfg.vehicle_length_m, cfg.leader_width_m, LEADER_COLOR))
+            vehicles.append(self._vehicle(k, leader.x_m, leader.lateral_m, leader.heading_rad, leader.speed_mps,
+                                          leader.length_m, leader.width_m, LEADER_COLOR))
             k += 1
-        traffic = env._traffic
-        for j in range(traffic.count):
-            vehicles.append(self._vehicle(k + j, float(traffic.x[j]), float(traffic.y[j]), 0.0,
-                                          float(traffic.v[j]), traffic.length_m, traffic.width_m,
+        traffic = scene.traffic
+        for j in range(len(traffic["x_m"])):
+            vehicles.append(self._vehicle(k + j, float(traffic["x_m"][j]), float(traffic["lateral_m"][j]), 0.0,
+                                          float(traffic["speed_mps"][j]), traffic["length_m"], traffic["width_m"],
                                           TRAFFIC_COLOR))
         self.road.vehicles = vehicles
-        env.road = self.road
-        env.controlled_vehicles = [vehicles[0]]
+        return self.road, vehicles[0]

@@ -1,25 +1,10 @@
 """The leader script of FollowingDriving: stages, merges, in-lane offsets, exits, cases.
 
 Pure and simulator-free: from a :class:`~hwp_env.config.ScenarioConfig` it builds the
-time line of every stage and the lateral reference the leader tracks, as a list of
-:class:`Segment` pieces (constant or raised-cosine). All lateral positions here are
-relative to the **ego-lane centre**, ISO 8855 signs (+ left); the on-ramp and off-ramp
-lanes lie one lane width to the right (``-lane_width_m``).
-
-A stage (times relative to its start) runs::
-
-    0                      leader appears on the on-ramp's acceleration lane
-    ramp_run_s             merge starts (raised-cosine lane change into the ego lane)
-    + lane_change_s        merge ends: the leader is *settled* in the ego lane
-    + settle_s             first in-lane offset starts
-    5 x (ramp, hold, ramp back, pause)   the five offsets: one *case* each
-    + exit_hold_s          exit lane change to the off-ramp starts (no longer settled)
-    + lane_change_s        on the deceleration lane
-    + exit_run_s           the leader leaves the road
-    + leaderless_s         the next stage starts
-
-A case window runs from the start of an offset to the end of its settling pause, which
-is at least 2 s, so a follower reacting up to 2 s late finishes its response inside it.
+time line of every stage and the lateral reference the leader tracks, as
+:class:`Segment` pieces (constant or raised-cosine), and the 20 :class:`CaseLabel` s.
+Lateral positions are from the ego-lane centre, + left; the ramps lie one lane width to
+the right. The stage time line and the case windows: ``docs/scenario.md``.
 """
 
 from __future__ import annotations

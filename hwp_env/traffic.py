@@ -1,27 +1,20 @@
-"""Adjacent-lane traffic: random IDM vehicles that never leave their lane.
+"""Adjacent-lane traffic: IDM vehicles as numpy arrays, in a periodic window around the ego.
 
-The traffic of every lane left of the ego lane is simulated as numpy arrays (one row per
-vehicle), not as highway-env ``IDMVehicle`` objects: highway-env searches the closest
-lane and the neighbours of every vehicle in Python every frame, which dominates a 50 Hz
-step. Each lane keeps a fixed number of vehicles, ``round(density * window length)``,
-inside a window around the ego. The window is periodic: a vehicle that falls behind it
-reappears one window length ahead (and one that escapes ahead reappears behind) as a new
-vehicle with a fresh random desired speed, and the frontmost vehicle of a lane follows
-the rearmost one shifted by the window length, so gaps hold across the wrap and the
-density holds exactly over the whole episode.
-
-Longitudinal behaviour is the IDM (:func:`controllers.idm.idm_acceleration_array`, the
-same model the pilot uses) with per-vehicle desired speeds; the leader of a vehicle is
-the next vehicle of its lane, or the ego when the ego's body overlaps that lane. Vehicles
-do not change lanes, so they never enter the ego lane.
+Arrays instead of highway-env ``IDMVehicle`` objects, whose per-vehicle lane and
+neighbour searches in Python dominate a 50 Hz step. Each lane keeps
+``round(density * window)`` vehicles; one that leaves the window reappears at its other
+end as a new vehicle, and the frontmost follows the rearmost shifted by the window, so
+gaps and density hold exactly. Vehicles never change lanes; the ego is an obstacle to
+those behind it in any lane its body overlaps. Details: ``docs/scenario.md``.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from controllers.idm import idm_acceleration_array
-from hwp_env.config import KMH, ScenarioConfig
+from hwp_env.dynamics import idm_acceleration_array
+from hwp_env.units import KMH
+from hwp_env.config import ScenarioConfig
 
 __all__ = ["AdjacentTraffic", "TRAFFIC_IDM"]
 

@@ -24,7 +24,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from hwp_env.checks import check_scalar
 from hwp_env.errors import DataFormatError
+from hwp_env.io import atomic_write_text
 
 __all__ = [
     "DEFAULT_VEHICLE_LENGTH_M",
@@ -191,6 +193,7 @@ def load_pair(
     Raises:
         DataFormatError: if the file cannot be read, misses columns, has non-numeric
             values or NaNs, non-increasing time, negative speed or a negative gap.
+        ConfigError: ``vehicle_length_m`` is negative or not a number (when it is used).
     """
     path = Path(path)
     try:
@@ -210,8 +213,8 @@ def load_pair(
 
 
 def save_generic_csv(pair: CarFollowingPair, path: str | Path) -> None:
-    """Write ``pair`` in the generic format (with ``gap_m`` and ``driver_id``)."""
-    pd.DataFrame(
+    """Write ``pair`` in the generic format (with ``gap_m`` and ``driver_id``), atomically."""
+    frame = pd.DataFrame(
         {
             "time_s": pair.time_s,
             "leader_position_m": pair.leader_position_m,
@@ -221,7 +224,8 @@ def save_generic_csv(pair: CarFollowingPair, path: str | Path) -> None:
             "gap_m": pair.gap_m,
             "driver_id": pair.driver_id,
         }
-    ).to_csv(path, index=False)
+    )
+    atomic_write_text(path, frame.to_csv(index=False))
 
 
 def _require_columns(frame: pd.DataFrame, path: Path, required: Sequence[str], fmt: str) -> None:
@@ -291,10 +295,7 @@ def _from_generic(frame: pd.DataFrame, path: Path, vehicle_length_m: float) -> C
         arrays["gap_m"] = _numeric(frame, "gap_m", path)
         length = None
     else:
-        if not (np.isfinite(vehicle_length_m) and vehicle_length_m >= 0.0):
-            raise DataFormatError(
-                f"vehicle length {vehicle_length_m!r} m is invalid; give a length >= 0 m"
-            )
+        check_scalar(vehicle_length_m, "vehicle_length_m", min_val=0.0, unit="m")
         arrays["gap_m"] = (
             arrays["leader_position_m"] - arrays["follower_position_m"] - vehicle_length_m
         )

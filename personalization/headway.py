@@ -1,33 +1,18 @@
 """The personal time headway T_p: the one rule shared by every hwp pipeline.
 
 The paper (section 3.3.2) takes T_p at each speed as "the average time headway of the
-corresponding experiment stage". This module makes that rule explicit so that simulated
-driving logs and recorded car-following data give T_p the same way:
-
-1. **Select steady car following** (:func:`steady_following_mask`, parameters in
-   :class:`SteadyFollowingRule`). A sample counts when
-
-   * a leader is present and in the follower's lane (masks the caller supplies),
-   * it is at least ``settle_time_s`` after the start of the stretch of following it
-     belongs to (a leader appearing, a cut-in, the start of a recording),
-   * it is not within ``exclusion_margin_s`` of a sample the caller excludes (merges,
-     exits, lane changes of either vehicle),
-   * the follower is faster than ``min_follower_speed_mps``,
-   * ``|leader speed - follower speed| <= max_relative_speed_mps``,
-   * ``|follower acceleration| <= max_abs_accel_mps2`` and
-   * the time headway is at most ``max_time_headway_s`` (beyond it the driver is
-     driving freely, not following).
-
-2. **Assign samples to speed bands** (:func:`assign_speed_bands`): by an explicit band
-   label per sample when the caller knows the experiment stage, otherwise by the nearest
-   band centre within ``half_width_kmh`` of the follower speed.
-
-3. **Average** the time headway, net gap / follower speed, over the selected samples of
-   each band (:func:`time_headway_per_band`). Bands with fewer than ``min_samples``
-   selected samples are left out rather than guessed.
-
-Everything here is pure numpy on per-sample arrays.
+corresponding experiment stage". Simulated driving logs (:mod:`personalization.pipeline`)
+and recorded car-following pairs (``hwp calibrate-idm``) get it the same way: select
+steady car following (:func:`steady_following_mask`, thresholds in
+:class:`SteadyFollowingRule`), assign the samples to speed bands
+(:func:`assign_speed_bands`) and average net gap / follower speed per band
+(:func:`time_headway_per_band`); :func:`personal_time_headway` does all three. A band
+with too few samples is left out rather than guessed; :func:`fill_missing_bands`
+completes a map for a consumer that needs every band. The rule and its thresholds are
+spelled out in ``docs/car-following-calibration.md`` ("The T_p rule"). Pure numpy on
+per-sample arrays.
 """
+
 
 from __future__ import annotations
 
@@ -36,8 +21,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hwp_env.checks import check_scalar
+from hwp_env.units import MPS_TO_KMH, PAPER_SPEED_BANDS_KMH
+
 __all__ = [
-    "PAPER_BANDS_KMH",
     "BandHeadways",
     "SteadyFollowingRule",
     "assign_speed_bands",
@@ -47,15 +34,10 @@ __all__ = [
     "time_headway_per_band",
 ]
 
-#: Speed bands of the paper's following-driving stages [km/h].
-PAPER_BANDS_KMH: tuple[int, ...] = (90, 100, 110, 120)
-
-_KMH_PER_MPS = 3.6
-
 
 @dataclass(frozen=True)
 class SteadyFollowingRule:
-    """Which samples count as steady car following (see the module docstring).
+    """Which samples count as steady car following (``docs/car-following-calibration.md``).
 
     Attributes:
         settle_time_s: Samples this long after the start of a following stretch are
@@ -77,25 +59,17 @@ class SteadyFollowingRule:
     min_samples: int = 10
 
     def __post_init__(self) -> None:
-        for name in (
-            "settle_time_s",
-            "exclusion_margin_s",
-            "min_follower_speed_mps",
-            "max_relative_speed_mps",
-            "max_abs_accel_mps2",
+        for name, unit in (
+            ("settle_time_s", "s"),
+            ("exclusion_margin_s", "s"),
+            ("min_follower_speed_mps", "m/s"),
+            ("max_relative_speed_mps", "m/s"),
+            ("max_abs_accel_mps2", "m/s^2"),
         ):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value >= 0.0):
-                raise ValueError(f"SteadyFollowingRule.{name}={value!r}; must be >= 0")
-        if not (np.isfinite(self.max_time_headway_s) and self.max_time_headway_s > 0.0):
-            raise ValueError(
-                f"SteadyFollowingRule.max_time_headway_s={self.max_time_headway_s!r}; "
-                "must be > 0"
-            )
-        if int(self.min_samples) != self.min_samples or self.min_samples < 1:
-            raise ValueError(
-                f"SteadyFollowingRule.min_samples={self.min_samples!r}; must be an integer >= 1"
-            )
+            check_scalar(getattr(self, name), f"SteadyFollowingRule.{name}", min_val=0.0, unit=unit)
+        check_scalar(self.max_time_headway_s, "SteadyFollowingRule.max_time_headway_s", min_val=0.0,
+                     include_boundaries="neither", unit="s")
+        check_scalar(self.min_samples, "SteadyFollowingRule.min_samples", min_val=1, integer=True)
 
 
 @dataclass(frozen=True)
@@ -211,7 +185,7 @@ def assign_speed_bands(
     *,
     speed_mps: Sequence[float] | np.ndarray | None = None,
     band_labels: Sequence[float] | np.ndarray | None = None,
-    bands_kmh: Sequence[int] = PAPER_BANDS_KMH,
+    bands_kmh: Sequence[int] = PAPER_SPEED_BANDS_KMH,
     half_width_kmh: float = 5.0,
 ) -> np.ndarray:
     """Speed band centre [km/h] of each sample, NaN for samples in no band.
@@ -233,9 +207,8 @@ def assign_speed_bands(
             bad = labels[~known][0]
             raise ValueError(f"band label {bad!r} is not one of bands_kmh {tuple(bands_kmh)}")
         return labels
-    if not (np.isfinite(half_width_kmh) and half_width_kmh > 0.0):
-        raise ValueError(f"half_width_kmh={half_width_kmh!r}; must be > 0")
-    speed_kmh = _as_1d("speed_mps", speed_mps) * _KMH_PER_MPS
+    check_scalar(half_width_kmh, "half_width_kmh", min_val=0.0, include_boundaries="neither", unit="km/h")
+    speed_kmh = _as_1d("speed_mps", speed_mps) * MPS_TO_KMH
     nearest = bands[np.argmin(np.abs(speed_kmh[:, None] - bands[None, :]), axis=1)]
     return np.where(np.abs(speed_kmh - nearest) <= half_width_kmh, nearest, np.nan)
 
@@ -282,12 +255,12 @@ def personal_time_headway(
     leader_speed_mps: Sequence[float] | np.ndarray,
     *,
     band_labels: Sequence[float] | np.ndarray | None = None,
-    bands_kmh: Sequence[int] = PAPER_BANDS_KMH,
+    bands_kmh: Sequence[int] = PAPER_SPEED_BANDS_KMH,
     half_width_kmh: float = 5.0,
     rule: SteadyFollowingRule = SteadyFollowingRule(),
     **mask_kwargs: object,
 ) -> BandHeadways:
-    """T_p per band: steps 1 to 3 of the module docstring in one call.
+    """T_p per band: the three steps of the module docstring in one call.
 
     ``mask_kwargs`` go to :func:`steady_following_mask` (``follower_accel_mps2``,
     ``leader_present``, ``same_lane``, ``exclude``). Bands come from ``band_labels`` when
@@ -308,7 +281,7 @@ def personal_time_headway(
 
 
 def fill_missing_bands(
-    measured: Mapping[int, float], bands_kmh: Sequence[int] = PAPER_BANDS_KMH
+    measured: Mapping[int, float], bands_kmh: Sequence[int] = PAPER_SPEED_BANDS_KMH
 ) -> dict[int, float]:
     """Complete a per-band headway map: a missing band takes the nearest measured band's
     value (the lower band on a tie), i.e. the headway is held constant beyond the

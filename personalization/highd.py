@@ -1,37 +1,20 @@
-"""highD-format recordings: the three CSV files, validated, with lane-relative lateral offsets.
+"""highD-format recordings: reading, validating and writing the three CSV files.
 
-A highD recording ``NN`` is three files in one folder (the dataset's ``data/`` folder):
-``NN_tracks.csv`` (one row per vehicle and frame), ``NN_tracksMeta.csv`` (one row per
-vehicle) and ``NN_recordingMeta.csv`` (one row). The column names are the official ones
-(:data:`TRACKS_COLUMNS`, :data:`TRACKS_META_COLUMNS`, :data:`RECORDING_META_COLUMNS`);
-``docs/highd.md`` documents them and the conventions below.
-
-Coordinates (image frame, metres): ``x`` to the right, ``y`` **downwards**. ``x, y`` is
-the top-left corner of the bounding box, ``width`` its extent along x (the vehicle's
-length) and ``height`` its extent along y (the vehicle's width), so the centre is
-``(x + width / 2, y + height / 2)``. ``drivingDirection`` 1 is the upper carriageway,
-moving towards decreasing x; 2 the lower one, towards increasing x.
-
-Lanes: ``upperLaneMarkings`` and ``lowerLaneMarkings`` are the y of the markings,
-ascending. ``laneId`` numbers the stripes between consecutive markings of both lists
-together, from the top: with markings ``m_1 < ... < m_K`` lane ``k`` lies between
-``m_{k-1}`` and ``m_k`` (with 3 lanes a side: upper 2, 3, 4; the median 5; lower 6, 7, 8).
-:func:`lane_ids` computes it from a y and :func:`lane_centres_m` gives every lane's centre.
-
-**Lateral offset** (:func:`lateral_offsets`): the centre's distance from the centre of its
-``laneId`` lane, **+ to the driver's left** (ISO 8855, as in the hwp episode logs) on both
-carriageways. A driver moving towards +x (direction 2) has its left at smaller y, one
-moving towards -x (direction 1) at larger y::
-
-    lateral_offset = (lane_centre_y - y_centre)   for drivingDirection 2
-    lateral_offset = (y_centre - lane_centre_y)   for drivingDirection 1
-
-Rows whose ``laneId`` is not a lane of the vehicle's carriageway get NaN.
+A recording ``NN`` is ``NN_tracks.csv`` (one row per vehicle and frame),
+``NN_tracksMeta.csv`` (one row per vehicle) and ``NN_recordingMeta.csv`` (one row), with
+the official columns (:data:`TRACKS_COLUMNS`, :data:`TRACKS_META_COLUMNS`,
+:data:`RECORDING_META_COLUMNS`). :func:`load_recording` reads and validates one into a
+:class:`HighDRecording`, with each row's offset from its lane centre, + to the driver's
+left (:func:`lateral_offsets`). :func:`write_tracks_recording` writes vehicle trajectories
+as a complete recording, deriving ``laneId``, the neighbour ids, headways, sight
+distances and both meta files; :func:`write_recording` writes given frames. The image
+frame (y down), the lane numbering and the sign of the lateral offset are described in
+``docs/highd.md``; the analysis of a recording is :mod:`personalization.naturalistic`.
 """
+
 
 from __future__ import annotations
 
-import math
 import os
 import re
 from collections.abc import Mapping, Sequence
@@ -42,7 +25,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from hwp_env.checks import check_scalar
 from hwp_env.errors import ConfigError, DataFormatError
+from hwp_env.io import atomic_write_text
 
 __all__ = [
     "DRIVING_DIRECTIONS",
@@ -50,6 +35,7 @@ __all__ = [
     "RECORDING_META_COLUMNS",
     "TRACKS_COLUMNS",
     "TRACKS_META_COLUMNS",
+    "TRAJECTORY_COLUMNS",
     "HighDRecording",
     "available_recordings",
     "format_lane_markings",
@@ -60,9 +46,11 @@ __all__ = [
     "load_recording",
     "parse_lane_markings",
     "recording_paths",
+    "sight_distances",
     "track_relations",
     "tracks_meta_from_tracks",
     "write_recording",
+    "write_tracks_recording",
 ]
 
 #: Where the format and its conventions are documented (named in error messages).
@@ -335,6 +323,36 @@ class HighDRecording:
         return int(len(self.tracks_meta))
 
 
+def _read_recording_meta(path: Path) -> tuple[dict[str, Any], float, np.ndarray, np.ndarray]:
+    """The ``recordingMeta`` row, its frame rate [Hz] and the upper and lower markings [m]."""
+    meta_df = _read_csv(path, "recordingMeta", RECORDING_META_COLUMNS)
+    if len(meta_df) != 1:
+        raise DataFormatError(f"{path.name}: must hold exactly one row, found {len(meta_df)}")
+    meta = {k: (v.item() if isinstance(v, np.generic) else v) for k, v in meta_df.iloc[0].items()}
+    rate = check_scalar(meta["frameRate"], f"{path.name}: frameRate", min_val=0.0, include_boundaries="neither",
+                        unit="Hz", error=DataFormatError)
+    upper = parse_lane_markings(meta["upperLaneMarkings"], f"{path.name}: upperLaneMarkings")
+    lower = parse_lane_markings(meta["lowerLaneMarkings"], f"{path.name}: lowerLaneMarkings")
+    lane_boundaries_m(upper, lower)
+    return meta, rate, upper, lower
+
+
+def _read_tracks_meta(path: Path) -> pd.DataFrame:
+    """``tracksMeta`` sorted by id, with unique ids >= 1 and a valid drivingDirection."""
+    tmeta = _read_csv(path, "tracksMeta", TRACKS_META_COLUMNS)
+    tmeta = tmeta.sort_values("id", kind="stable").reset_index(drop=True)
+    ids = tmeta["id"].to_numpy()
+    if len(ids) and (ids.min() < 1 or np.any(np.diff(ids) == 0)):
+        raise DataFormatError(f"{path.name}: vehicle ids must be unique integers >= 1 (0 means 'none' in highD)")
+    bad_dir = ~np.isin(tmeta["drivingDirection"].to_numpy(), list(DRIVING_DIRECTIONS))
+    if bad_dir.any():
+        raise DataFormatError(
+            f"{path.name}: drivingDirection of vehicle {int(ids[bad_dir][0])} is "
+            f"{tmeta['drivingDirection'].to_numpy()[bad_dir][0]}, must be 1 (upper) or 2 (lower)"
+        )
+    return tmeta
+
+
 def load_recording(directory: str | os.PathLike[str], recording: str | int = "01") -> HighDRecording:
     """Read and validate recording ``recording`` (``NN_*.csv``) from ``directory``.
 
@@ -354,30 +372,11 @@ def load_recording(directory: str | os.PathLike[str], recording: str | int = "01
         )
     paths = recording_paths(directory, recording)
     label = _recording_label(recording)
-    meta_df = _read_csv(paths["recording_meta"], "recordingMeta", RECORDING_META_COLUMNS)
     name = paths["recording_meta"].name
-    if len(meta_df) != 1:
-        raise DataFormatError(f"{name}: must hold exactly one row, found {len(meta_df)}")
-    meta = {k: (v.item() if isinstance(v, np.generic) else v) for k, v in meta_df.iloc[0].items()}
-    rate = float(meta["frameRate"])
-    if not (math.isfinite(rate) and rate > 0):
-        raise DataFormatError(f"{name}: frameRate = {meta['frameRate']!r} must be a positive number [Hz]")
-    upper = parse_lane_markings(meta["upperLaneMarkings"], f"{name}: upperLaneMarkings")
-    lower = parse_lane_markings(meta["lowerLaneMarkings"], f"{name}: lowerLaneMarkings")
-    lane_boundaries_m(upper, lower)
-
-    tmeta = _read_csv(paths["tracks_meta"], "tracksMeta", TRACKS_META_COLUMNS)
+    meta, rate, upper, lower = _read_recording_meta(paths["recording_meta"])
+    tmeta = _read_tracks_meta(paths["tracks_meta"])
     tname = paths["tracks_meta"].name
-    tmeta = tmeta.sort_values("id", kind="stable").reset_index(drop=True)
     ids = tmeta["id"].to_numpy()
-    if len(ids) and (ids.min() < 1 or np.any(np.diff(ids) == 0)):
-        raise DataFormatError(f"{tname}: vehicle ids must be unique integers >= 1 (0 means 'none' in highD)")
-    bad_dir = ~np.isin(tmeta["drivingDirection"].to_numpy(), list(DRIVING_DIRECTIONS))
-    if bad_dir.any():
-        raise DataFormatError(
-            f"{tname}: drivingDirection of vehicle {int(ids[bad_dir][0])} is "
-            f"{tmeta['drivingDirection'].to_numpy()[bad_dir][0]}, must be 1 (upper) or 2 (lower)"
-        )
 
     tracks = _read_csv(paths["tracks"], "tracks", TRACKS_COLUMNS)
     kname = paths["tracks"].name
@@ -485,13 +484,94 @@ def write_recording(
         for name, kind in _COLUMNS[key].items():
             if kind == "int":
                 frame[name] = np.asarray(frame[name]).astype(np.int64)
-        tmp = paths[key].with_name(f".{paths[key].name}.tmp-{os.getpid()}")
-        try:
-            frame.to_csv(tmp, index=False, float_format="%.2f")
-            os.replace(tmp, paths[key])
-        finally:
-            tmp.unlink(missing_ok=True)
+        atomic_write_text(paths[key], frame.to_csv(index=False, float_format="%.2f"))
     return paths
+
+
+#: ``tracks`` columns of the neighbour ids, as :func:`track_relations` returns them.
+_NEIGHBOUR_COLUMNS = (
+    "precedingId", "followingId", "leftPrecedingId", "leftAlongsideId", "leftFollowingId",
+    "rightPrecedingId", "rightAlongsideId", "rightFollowingId",
+)
+
+
+@dataclass(frozen=True, eq=False)
+class _LaneOrder:
+    """Rows sorted by (frame, lane, position along the driving direction).
+
+    ``key`` of a row is ``frame * n_lane_ids + lane`` plus its position scaled into
+    [0, 1): one sort then puts every lane of every frame in a block, vehicles in driving
+    order, and a ``searchsorted`` finds a position in any other lane of the same frame.
+    """
+
+    group: np.ndarray  # per row: frame * n_lane_ids + lane
+    fraction: np.ndarray  # per row: the position part of its key
+    order: np.ndarray  # row indices in key order
+    sorted_key: np.ndarray
+    sorted_group: np.ndarray
+    n_lane_ids: int
+
+    @classmethod
+    def of(cls, frame: np.ndarray, lane: np.ndarray, s: np.ndarray, n_lane_ids: int) -> _LaneOrder:
+        n = len(frame)
+        group = frame * n_lane_ids + lane
+        span = float(s.max() - s.min()) + 1.0 if n else 1.0
+        fraction = (s - (s.min() if n else 0.0)) / span * 0.999
+        key = group + fraction
+        order = np.argsort(key, kind="stable")
+        return cls(group, fraction, order, key[order], group[order], n_lane_ids)
+
+
+def _same_lane_neighbours(index: _LaneOrder) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(row ahead, has one, row behind, has one) of every row: its neighbours in key order."""
+    order, sgroup, group = index.order, index.sorted_group, index.group
+    n = len(order)
+    pos = np.empty(n, dtype=np.int64)
+    pos[order] = np.arange(n)
+    nxt = pos + 1
+    has_next = nxt < n
+    nxt_c = np.minimum(nxt, n - 1)
+    has_next &= sgroup[nxt_c] == group
+    prv = pos - 1
+    has_prev = prv >= 0
+    prv_c = np.maximum(prv, 0)
+    has_prev &= sgroup[prv_c] == group
+    return order[nxt_c], has_next, order[prv_c], has_prev
+
+
+def _adjacent_lane_neighbours(
+    index: _LaneOrder, frame: np.ndarray, s: np.ndarray, length: np.ndarray, adjacent: np.ndarray,
+    valid: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rows alongside, ahead and behind each row in its ``adjacent`` lane (-1: none).
+
+    Alongside: the nearest vehicle overlapping longitudinally; ahead / behind: the nearest
+    one entirely ahead / behind. ``valid``: whether the adjacent lane exists.
+    """
+    n = len(frame)
+    agroup = frame * index.n_lane_ids + adjacent
+    first = np.searchsorted(index.sorted_key, agroup + index.fraction, side="left")  # at or ahead of s
+    # Walk a few candidates either side; lanes rarely hold more than a few vehicles
+    # within one vehicle length, so 3 either way covers every overlap.
+    best = {kind: np.full(n, -1, dtype=np.int64) for kind in ("along", "ahead", "behind")}
+    best_d = {kind: np.full(n, np.inf) for kind in best}
+    for shift in range(-3, 4):
+        p = first + shift
+        ok = valid & (p >= 0) & (p < n)
+        pc = np.clip(p, 0, max(n - 1, 0))
+        ok &= index.sorted_group[pc] == agroup
+        row = index.order[pc]
+        ds = s[row] - s
+        reach = 0.5 * (length + length[row])
+        for kind, mask, dist in (
+            ("along", ok & (np.abs(ds) < reach), np.abs(ds)),
+            ("ahead", ok & (ds >= reach), ds),
+            ("behind", ok & (ds <= -reach), -ds),
+        ):
+            better = mask & (dist < best_d[kind])
+            best[kind][better] = row[better]
+            best_d[kind][better] = dist[better]
+    return best["along"], best["ahead"], best["behind"]
 
 
 def track_relations(
@@ -515,90 +595,40 @@ def track_relations(
     rear bumper) [m], ``thw = dhw / speed`` [s], ``ttc = dhw / closing speed`` when closing
     [s], ``precedingXVelocity`` the preceding vehicle's xVelocity [m/s]; each 0 without a
     preceding vehicle (ttc also when not closing). ``frontSightDistance`` and
-    ``backSightDistance`` are left to the caller (they depend on the recorded section).
+    ``backSightDistance`` depend on the recorded section: :func:`sight_distances`.
 
     Returns:
         Column name -> array, in row order.
     """
-    n = len(frame)
     frame = np.asarray(frame, dtype=np.int64)
     vid = np.asarray(vehicle_id, dtype=np.int64)
-    xc = np.asarray(x_center_m, dtype=float)
     length = np.asarray(length_m, dtype=float)
     v = np.asarray(speed_mps, dtype=float)
     lane = np.asarray(lane_id, dtype=np.int64)
     direction = np.asarray(driving_direction, dtype=np.int64)
     n_lane_ids = len(upper) + len(lower) + 3
     # Longitudinal coordinate along the driving direction: ahead = larger s.
-    s = np.where(direction == 2, xc, -xc)
-    group = frame * n_lane_ids + lane
-    span = float(s.max() - s.min()) + 1.0 if n else 1.0
-    key = group + (s - (s.min() if n else 0.0)) / span * 0.999
-    order = np.argsort(key, kind="stable")
-    skey, sgroup = key[order], group[order]
-    out = {name: np.zeros(n, dtype=np.int64) for name in (
-        "precedingId", "followingId", "leftPrecedingId", "leftAlongsideId", "leftFollowingId",
-        "rightPrecedingId", "rightAlongsideId", "rightFollowingId")}
+    x = np.asarray(x_center_m, dtype=float)
+    s = np.where(direction == 2, x, -x)
+    index = _LaneOrder.of(frame, lane, s, n_lane_ids)
+    out = {name: np.zeros(len(frame), dtype=np.int64) for name in _NEIGHBOUR_COLUMNS}
 
-    # Same lane: neighbours in the sorted order.
-    pos = np.empty(n, dtype=np.int64)
-    pos[order] = np.arange(n)
-    nxt = pos + 1
-    has_next = nxt < n
-    nxt_c = np.minimum(nxt, n - 1)
-    has_next &= sgroup[nxt_c] == group
-    prv = pos - 1
-    has_prev = prv >= 0
-    prv_c = np.maximum(prv, 0)
-    has_prev &= sgroup[prv_c] == group
-    ahead_row = order[nxt_c]
-    behind_row = order[prv_c]
+    ahead_row, has_next, behind_row, has_prev = _same_lane_neighbours(index)
     out["precedingId"] = np.where(has_next, vid[ahead_row], 0)
     out["followingId"] = np.where(has_prev, vid[behind_row], 0)
 
     # Adjacent lanes: left is towards smaller y for direction 2, larger y for direction 1.
-    left_lane = np.where(direction == 2, lane - 1, lane + 1)
-    right_lane = np.where(direction == 2, lane + 1, lane - 1)
-    centres = lane_centres_m(upper, lower)
     lane_dir = np.zeros(n_lane_ids + 1, dtype=np.int64)
-    for k, (d, _) in centres.items():
+    for k, (d, _) in lane_centres_m(upper, lower).items():
         lane_dir[k] = d
-    for side, adj in (("left", left_lane), ("right", right_lane)):
-        valid = (adj >= 0) & (adj <= n_lane_ids) & (lane_dir[np.clip(adj, 0, n_lane_ids)] == direction)
-        agroup = frame * n_lane_ids + adj
-        qkey = agroup + (s - (s.min() if n else 0.0)) / span * 0.999
-        first = np.searchsorted(skey, qkey, side="left")  # first vehicle at or ahead of s
-        # Walk a few candidates either side; lanes rarely hold more than a few vehicles
-        # within one vehicle length, so 3 either way covers every overlap.
-        best_along = np.full(n, -1, dtype=np.int64)
-        best_along_d = np.full(n, np.inf)
-        best_ahead = np.full(n, -1, dtype=np.int64)
-        best_ahead_d = np.full(n, np.inf)
-        best_behind = np.full(n, -1, dtype=np.int64)
-        best_behind_d = np.full(n, np.inf)
-        for shift in range(-3, 4):
-            p = first + shift
-            ok = valid & (p >= 0) & (p < n)
-            pc = np.clip(p, 0, max(n - 1, 0))
-            ok &= sgroup[pc] == agroup
-            row = order[pc]
-            ds = s[row] - s
-            reach = 0.5 * (length + length[row])
-            along = ok & (np.abs(ds) < reach)
-            ahead = ok & (ds >= reach)
-            behind = ok & (ds <= -reach)
-            for mask, best, best_d, dist in (
-                (along, best_along, best_along_d, np.abs(ds)),
-                (ahead, best_ahead, best_ahead_d, ds),
-                (behind, best_behind, best_behind_d, -ds),
-            ):
-                better = mask & (dist < best_d)
-                best[better] = row[better]
-                best_d[better] = dist[better]
-        out[f"{side}AlongsideId"] = np.where(best_along >= 0, vid[np.maximum(best_along, 0)], 0)
-        # Nearest ahead / behind beyond the 3-candidate window: the next in sorted order.
-        out[f"{side}PrecedingId"] = np.where(best_ahead >= 0, vid[np.maximum(best_ahead, 0)], 0)
-        out[f"{side}FollowingId"] = np.where(best_behind >= 0, vid[np.maximum(best_behind, 0)], 0)
+    for side, adjacent in (("left", np.where(direction == 2, lane - 1, lane + 1)),
+                           ("right", np.where(direction == 2, lane + 1, lane - 1))):
+        valid = (adjacent >= 0) & (adjacent <= n_lane_ids) & \
+            (lane_dir[np.clip(adjacent, 0, n_lane_ids)] == direction)
+        along, ahead, behind = _adjacent_lane_neighbours(index, frame, s, length, adjacent, valid)
+        out[f"{side}AlongsideId"] = np.where(along >= 0, vid[np.maximum(along, 0)], 0)
+        out[f"{side}PrecedingId"] = np.where(ahead >= 0, vid[np.maximum(ahead, 0)], 0)
+        out[f"{side}FollowingId"] = np.where(behind >= 0, vid[np.maximum(behind, 0)], 0)
 
     gap = np.where(has_next, s[ahead_row] - s - 0.5 * (length + length[ahead_row]), 0.0)
     v_ahead = np.where(has_next, v[ahead_row], 0.0)
@@ -607,9 +637,24 @@ def track_relations(
         closing = v - v_ahead
         ttc = np.where(has_next & (closing > 1e-6), gap / closing, 0.0)
     signed_v_ahead = np.where(direction == 2, v_ahead, -v_ahead)
-    out_f = {"dhw": gap, "thw": thw, "ttc": ttc,
-             "precedingXVelocity": np.where(has_next, signed_v_ahead, 0.0)}
-    return {**out, **out_f}
+    return {**out, "dhw": gap, "thw": thw, "ttc": ttc,
+            "precedingXVelocity": np.where(has_next, signed_v_ahead, 0.0)}
+
+
+def sight_distances(
+    x_center_m: np.ndarray, driving_direction: np.ndarray, section_m: tuple[float, float]
+) -> tuple[np.ndarray, np.ndarray]:
+    """``frontSightDistance`` and ``backSightDistance``: the centre's distance to the end of
+    the recorded section ``(x_lo, x_hi)`` ahead of and behind the vehicle [m].
+
+    Ahead is +x on the lower carriageway (drivingDirection 2), -x on the upper one.
+    """
+    x = np.asarray(x_center_m, dtype=float)
+    x_lo, x_hi = section_m
+    towards_x = np.asarray(driving_direction) == 2
+    front = np.where(towards_x, x_hi - x, x - x_lo)
+    back = np.where(towards_x, x - x_lo, x_hi - x)
+    return front, back
 
 
 def tracks_meta_from_tracks(tracks: pd.DataFrame, vehicle_class: Mapping[int, str]) -> pd.DataFrame:
@@ -647,3 +692,82 @@ def tracks_meta_from_tracks(tracks: pd.DataFrame, vehicle_class: Mapping[int, st
     meta = meta.reset_index()
     meta["class"] = [vehicle_class.get(int(i), "Car") for i in meta["id"]]
     return meta[list(TRACKS_META_COLUMNS)]
+
+
+#: Columns :func:`write_tracks_recording` needs: highD's own kinematic columns and the centre.
+TRAJECTORY_COLUMNS: tuple[str, ...] = (
+    "frame", "id", "x", "y", "width", "height", "xVelocity", "yVelocity", "xAcceleration",
+    "yAcceleration", "x_center_m", "y_center_m",
+)
+
+
+def write_tracks_recording(
+    directory: str | os.PathLike[str],
+    recording: str | int,
+    tracks: pd.DataFrame,
+    *,
+    upper: np.ndarray,
+    lower: np.ndarray,
+    frame_rate_hz: int,
+    vehicle_class: Mapping[int, str] | None = None,
+    speed_limit_mps: float = -1.0,
+    section_m: tuple[float, float] | None = None,
+) -> dict[str, Path]:
+    """Write vehicle trajectories as a complete highD recording (simulations, exports).
+
+    Every column highD derives from the positions is derived here: ``laneId``
+    (:func:`lane_ids`), the neighbour ids and headways (:func:`track_relations`), the
+    sight distances (:func:`sight_distances`), ``tracksMeta``
+    (:func:`tracks_meta_from_tracks`) and the ``recordingMeta`` row (``locationId`` 0,
+    ``month`` / ``weekDay`` ``"sim"``); :func:`write_recording` writes the three files.
+    The driving direction is the sign of ``xVelocity`` (negative: drivingDirection 1).
+
+    Args:
+        directory: Output folder (created).
+        recording: Recording number (the ``NN`` of the file names).
+        tracks: One row per vehicle and frame with :data:`TRAJECTORY_COLUMNS` (highD's
+            meaning; ``x_center_m``, ``y_center_m`` the bounding-box centre [m]).
+        upper, lower: The lane markings [m], ascending.
+        frame_rate_hz: ``frameRate`` [Hz] (highD: 25, written as an integer).
+        vehicle_class: ``id`` -> ``"Car"`` or ``"Truck"``; default every vehicle a car.
+        speed_limit_mps: ``speedLimit`` [m/s]; -1 for none (highD's convention).
+        section_m: ``(x_lo, x_hi)`` of the recorded road [m], the ends the sight distances
+            measure to; default the extent of the tracks' bounding boxes.
+
+    Returns:
+        The paths, as :func:`recording_paths`.
+
+    Raises:
+        DataFormatError: ``tracks`` lacks one of :data:`TRAJECTORY_COLUMNS`.
+        ConfigError: ``frame_rate_hz`` is not a positive integer.
+    """
+    check_scalar(frame_rate_hz, "frame_rate_hz", min_val=1, integer=True, unit="Hz")
+    missing = [c for c in TRAJECTORY_COLUMNS if c not in tracks.columns]
+    if missing:
+        raise DataFormatError(f"cannot write recording {recording}: tracks lack column(s) {missing}")
+    tracks = tracks.sort_values(["id", "frame"], kind="stable").reset_index(drop=True)
+    direction = np.where(tracks["xVelocity"].to_numpy() < 0, 1, 2)
+    x_center = tracks["x_center_m"].to_numpy()
+    tracks["laneId"] = lane_ids(tracks["y_center_m"].to_numpy(), upper, lower)
+    relations = track_relations(
+        tracks["frame"].to_numpy(), tracks["id"].to_numpy(), x_center, tracks["width"].to_numpy(),
+        np.abs(tracks["xVelocity"].to_numpy()), tracks["laneId"].to_numpy(), direction, upper, lower)
+    for name, values in relations.items():
+        tracks[name] = values
+    if section_m is None:
+        section_m = (float(tracks["x"].min()), float((tracks["x"] + tracks["width"]).max()))
+    tracks["frontSightDistance"], tracks["backSightDistance"] = sight_distances(x_center, direction, section_m)
+    tracks_meta = tracks_meta_from_tracks(tracks, vehicle_class or {})
+    meta = {
+        "id": int(_recording_label(recording)), "frameRate": frame_rate_hz, "locationId": 0,
+        "speedLimit": round(speed_limit_mps, 2), "month": "sim", "weekDay": "sim",
+        "startTime": "00:00", "duration": float(tracks["frame"].max()) / frame_rate_hz,
+        "totalDrivenDistance": float(tracks_meta["traveledDistance"].sum()),
+        "totalDrivenTime": float(tracks_meta["numFrames"].sum()) / frame_rate_hz,
+        "numVehicles": int(len(tracks_meta)),
+        "numCars": int((tracks_meta["class"] == "Car").sum()),
+        "numTrucks": int((tracks_meta["class"] == "Truck").sum()),
+        "upperLaneMarkings": format_lane_markings(upper),
+        "lowerLaneMarkings": format_lane_markings(lower),
+    }
+    return write_recording(directory, recording, tracks, tracks_meta, meta)

@@ -1,86 +1,55 @@
-"""Calibrating the IDM on recorded car-following pairs.
+"""Calibrating the IDM on recorded car-following pairs: :class:`IDMCalibrator`.
 
-The follower is simulated in closed loop: it starts from its recorded position and speed,
-the recorded leader trajectory drives it, and its acceleration is the pilot's own
-:func:`controllers.idm.idm_acceleration_array`. The simulation is integrated with the
-ballistic scheme (constant acceleration over each sample interval, the speed stopped at 0)
-and vectorised over parameter sets, so a differential-evolution generation costs one pass
-over the samples, whatever the population size.
-
-The objective is the root mean square percentage error of the spacing (net gap),
-
-    RMSPE = sqrt(sum_k (s_sim,k - s_obs,k)^2 / sum_k s_obs,k^2),
-
-summed over every sample of every pair of a joint fit (longer pairs weigh more).
-
-Parameters and bounds (:data:`DEFAULT_BOUNDS`; wide enough for any passenger car, narrow
-enough to exclude unphysical fits):
-
-    ==========================  ==========  ============  ================================
-    parameter                   symbol      bounds        why
-    ==========================  ==========  ============  ================================
-    desired_speed_mps           v0          5 .. 50 m/s   18 .. 180 km/h
-    time_headway_s              T           0.1 .. 4 s    shortest to most cautious
-    max_accel_mps2              a           0.1 .. 4      passenger-car range
-    comfort_decel_mps2          b           0.1 .. 5      below an emergency stop
-    jam_distance_m              s0          0 .. 10 m     standstill gap
-    jam_distance_nonlinear_m    s1          0 .. 15 m     Treiber's s1 term
-    accel_exponent              delta       1 .. 8        fixed at 4 by default
-    ==========================  ==========  ============  ================================
-
-``delta`` is fixed at 4 by default (``fit_exponent=False``): the pairs rarely approach the
-desired speed, so delta is barely identifiable and fitting it does not lower the
-validation error (see ``docs/car-following-calibration.md``).
+A scikit-learn style estimator: differential evolution over the IDM parameters (and a
+reaction time) minimising the spacing RMSPE of the closed-loop simulation
+(:mod:`personalization.idm_simulation`), optionally with a Gaussian prior
+(:class:`ParameterPrior`, :func:`pooled_prior`). Also the paper's T_p-only baseline
+(:func:`fit_time_headway_only`) and the shared headway rule on a pair
+(:func:`rule_time_headway`). The bounds, their reasons and the measured figures are in
+``docs/car-following-calibration.md``; leave-one-out validation is
+:mod:`personalization.idm_validation`.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import partial
 
 import numpy as np
 from scipy.optimize import OptimizeResult, differential_evolution, minimize
 
-from controllers.idm import IDMParams, idm_acceleration_array
+from controllers.idm import IDMParams
+from hwp_env.checks import check_scalar
+from hwp_env.units import KMH
 from personalization.car_following import CarFollowingPair
 from personalization.headway import SteadyFollowingRule, steady_following_mask
+from personalization.idm_simulation import (
+    PARAM_NAMES,
+    SIM_NAMES,
+    _as_pairs,
+    _Batch,
+    _run,
+    _sim_vector,
+    params_from_vector,
+    params_to_vector,
+    simulate_gap,
+)
 
 __all__ = [
     "DEFAULT_BOUNDS",
-    "PARAM_NAMES",
+    "FIXED_EXPONENT",
     "PHYSICAL_BOUNDS",
-    "SIM_NAMES",
     "IDMCalibrator",
     "ParameterPrior",
-    "ValidationResult",
     "fit_time_headway_only",
-    "leave_one_out",
-    "params_from_vector",
-    "params_to_vector",
     "pooled_prior",
     "rule_time_headway",
-    "simulate_gap",
-    "simulate_gaps",
-    "spacing_rmspe",
     "table1_params",
 ]
 
-#: IDM parameters in the order of every parameter vector here (``IDMParams`` field names).
-PARAM_NAMES: tuple[str, ...] = (
-    "desired_speed_mps",
-    "time_headway_s",
-    "max_accel_mps2",
-    "comfort_decel_mps2",
-    "jam_distance_m",
-    "jam_distance_nonlinear_m",
-    "accel_exponent",
-)
-
-#: Rows of a simulation parameter array: the IDM parameters, then the reaction time.
-SIM_NAMES: tuple[str, ...] = (*PARAM_NAMES, "reaction_time_s")
-
-#: Search bounds of the calibration (see the module docstring for the reasons).
+#: Search bounds of the calibration: wide enough for any passenger car, narrow enough to
+#: exclude unphysical fits (the reasons per parameter are in docs/car-following-calibration.md).
 DEFAULT_BOUNDS: dict[str, tuple[float, float]] = {
     "desired_speed_mps": (5.0, 50.0),
     "time_headway_s": (0.1, 4.0),
@@ -99,7 +68,7 @@ FIXED_EXPONENT = 4.0
 def table1_params(time_headway_s: float) -> IDMParams:
     """The paper's Table 1 IDM with the given time headway T_p [s]."""
     return IDMParams(
-        desired_speed_mps=120.0 / 3.6,
+        desired_speed_mps=120.0 * KMH,
         time_headway_s=time_headway_s,
         max_accel_mps2=0.73,
         comfort_decel_mps2=1.67,
@@ -107,226 +76,6 @@ def table1_params(time_headway_s: float) -> IDMParams:
         jam_distance_m=2.0,
         jam_distance_nonlinear_m=0.0,
     )
-
-
-def params_to_vector(params: IDMParams) -> np.ndarray:
-    """``IDMParams`` -> vector in :data:`PARAM_NAMES` order."""
-    return np.array([getattr(params, name) for name in PARAM_NAMES], dtype=float)
-
-
-def params_from_vector(vector: Sequence[float] | np.ndarray) -> IDMParams:
-    """Vector in :data:`PARAM_NAMES` order -> ``IDMParams``."""
-    return IDMParams(**{name: float(value) for name, value in zip(PARAM_NAMES, vector)})
-
-
-# --------------------------------------------------------------------------- simulation
-
-
-@dataclass(frozen=True)
-class _Batch:
-    """Pairs padded to one length: time along axis 0, pair along axis 1, a trailing axis
-    of length 1 that broadcasts against the parameter sets."""
-
-    lead_rear_m: np.ndarray  # (n, P, 1) leader position - vehicle length
-    leader_speed_mps: np.ndarray  # (n, P, 1)
-    dt_s: np.ndarray  # (n - 1, P, 1), 0 past a pair's end so its state freezes
-    offset_m: np.ndarray  # (n, P, 1) leader position - length - observed gap
-    valid: np.ndarray  # (n, P, 1) float 0/1
-    padded: bool  # whether any pair is shorter than the batch
-    x0_m: np.ndarray  # (P, 1)
-    v0_mps: np.ndarray  # (P, 1)
-    obs_sq: np.ndarray  # (P,) sum of squared observed gaps
-    time_s: np.ndarray  # (n, P) time since each pair's start, padded strictly increasing
-    uniform_dt_s: np.ndarray | None  # (P,) each pair's constant step, None if any varies
-
-    @classmethod
-    def of(cls, pairs: Sequence[CarFollowingPair]) -> _Batch:
-        n = max(p.n_samples for p in pairs)
-        size = (n, len(pairs), 1)
-        rear, lead_v, offset = np.zeros(size), np.zeros(size), np.zeros(size)
-        valid, dt = np.zeros(size), np.zeros((n - 1, len(pairs), 1))
-        time = np.zeros((n, len(pairs)))
-        for j, p in enumerate(pairs):
-            m = p.n_samples
-            rear[:m, j, 0] = p.leader_position_m - p.vehicle_length_m
-            rear[m:, j, 0] = rear[m - 1, j, 0]
-            lead_v[:m, j, 0] = p.leader_speed_mps
-            lead_v[m:, j, 0] = p.leader_speed_mps[-1]
-            offset[:m, j, 0] = p.leader_position_m - p.vehicle_length_m - p.gap_m
-            valid[:m, j, 0] = 1.0
-            dt[: m - 1, j, 0] = np.diff(p.time_s)
-            time[:m, j] = p.time_s - p.time_s[0]
-            time[m:, j] = time[m - 1, j] + np.arange(1, n - m + 1)
-        steps = [np.diff(p.time_s) for p in pairs]
-        uniform = (
-            np.array([float(np.mean(d)) for d in steps])
-            if all(np.ptp(d) <= 1e-6 * np.mean(d) for d in steps)
-            else None
-        )
-        return cls(
-            lead_rear_m=rear,
-            leader_speed_mps=lead_v,
-            dt_s=dt,
-            offset_m=offset,
-            valid=valid,
-            padded=len({p.n_samples for p in pairs}) > 1,
-            x0_m=np.array([[p.follower_position_m[0]] for p in pairs]),
-            v0_mps=np.array([[p.follower_speed_mps[0]] for p in pairs]),
-            obs_sq=np.array([float(np.sum(p.gap_m**2)) for p in pairs]),
-            time_s=time,
-            uniform_dt_s=uniform,
-        )
-
-
-def _run(batch: _Batch, theta: np.ndarray, keep: bool = False) -> tuple[np.ndarray, np.ndarray]:
-    """Closed-loop simulation of every pair for every parameter column of ``theta``.
-
-    With a reaction time tau > 0 the follower applies at time t the IDM acceleration of
-    its state at t - tau (gap, own speed and approach rate all tau old; Treiber's reaction
-    time), linearly interpolated between samples. Before t0 + tau the acceleration of the
-    initial state is applied: nothing of the recording before t0 is used.
-
-    Args:
-        batch: Stacked pairs.
-        theta: Parameters, shape (7, S) or (8, S), rows in :data:`SIM_NAMES` order (7
-            rows: no reaction time).
-        keep: Also return the simulated gaps.
-
-    Returns:
-        (squared-error sums of shape (P, S), gaps of shape (n, P, S) or an empty array).
-    """
-    n, n_pairs, _ = batch.valid.shape
-    n_sets = theta.shape[1]
-    v0, t_h, a, b, s0, s1, delta = (row[None, :] for row in theta[:7])
-    tau = theta[7] if theta.shape[0] > 7 else np.zeros(n_sets)
-    delayed = bool(tau.max() > 0.0)
-    if delayed:
-        if tau.min() < 0.0:
-            raise ValueError(f"reaction_time_s must be >= 0, got {tau.min()!r}")
-        history = np.empty((n, n_pairs, n_sets))
-        history_flat = history.reshape(-1)
-        step = n_pairs * n_sets
-        flat_js = np.arange(step).reshape(n_pairs, n_sets)
-        if batch.uniform_dt_s is not None:
-            # Constant steps: t - tau is k - L samples back, L = tau / dt, so the
-            # interpolation weight is the same at every step and the index moves by one.
-            lag = tau[None, :] / batch.uniform_dt_s[:, None]
-            back = np.floor(-lag)
-            weight = -lag - back
-            offset = back.astype(np.intp) * step + flat_js
-        else:
-            # Pairs laid end to end on one increasing time axis, so that one np.interp
-            # maps t - tau of every (pair, set) to a fractional index of its own pair.
-            span = float(batch.time_s[-1].max()) + float(tau.max()) + 1.0
-            shift = span * np.arange(n_pairs)
-            axis_t = (batch.time_s + shift).T.ravel()
-            axis_i = np.arange(n * n_pairs, dtype=float)
-            base_i = (n * np.arange(n_pairs))[:, None]
-            wanted = shift[:, None] - tau[None, :]
-    x = np.repeat(batch.x0_m, n_sets, axis=1)
-    v = np.repeat(batch.v0_mps, n_sets, axis=1)
-    sse = np.zeros((n_pairs, n_sets))
-    gaps = np.empty((n, n_pairs, n_sets)) if keep else np.empty(0)
-    if keep:
-        gaps[0] = batch.lead_rear_m[0] - x
-    # One numpy pass per sample over all pairs and parameter sets; this loop is the whole
-    # cost of a calibration, hence the terse in-place arithmetic.
-    for k in range(n - 1):
-        accel = idm_acceleration_array(
-            v, batch.lead_rear_m[k] - x, v - batch.leader_speed_mps[k], v0, t_h, a, b, delta, s0, s1
-        )
-        if delayed:
-            history[k] = accel
-            if batch.uniform_dt_s is not None:
-                now = k * step + flat_js
-                i0 = offset + k * step
-                i1 = np.maximum(np.minimum(i0 + step, now), flat_js)
-                i0 = np.maximum(i0, flat_js)
-                w = weight
-            else:
-                q = np.interp(batch.time_s[k][:, None] + wanted, axis_t, axis_i) - base_i
-                np.clip(q, 0.0, k, out=q)
-                i0 = q.astype(np.intp)
-                w = q - i0
-                i1 = np.minimum(i0 + 1, k) * step + flat_js
-                i0 = i0 * step + flat_js
-            accel = history_flat[i0] * (1.0 - w) + history_flat[i1] * w
-        dt = batch.dt_s[k]
-        dv = accel * dt
-        v_next = v + dv
-        if v_next.min() < 0.0:
-            # Ballistic update with a stop: a follower that would reverse stops where its
-            # speed reaches 0, after v^2 / (2 |accel|).
-            stops = v_next < 0.0
-            dx = np.where(stops, -v * v / (2.0 * np.where(stops, accel, -1.0)), (v + 0.5 * dv) * dt)
-            v_next[stops] = 0.0
-        else:
-            dx = (v + 0.5 * dv) * dt
-        x += dx
-        v = v_next
-        err = batch.offset_m[k + 1] - x
-        if batch.padded:
-            err *= batch.valid[k + 1]
-        err *= err
-        sse += err
-        if keep:
-            gaps[k + 1] = batch.lead_rear_m[k + 1] - x
-    return sse, gaps
-
-
-def _as_pairs(pairs: CarFollowingPair | Sequence[CarFollowingPair]) -> list[CarFollowingPair]:
-    out = [pairs] if isinstance(pairs, CarFollowingPair) else list(pairs)
-    if not out:
-        raise ValueError("no car-following pair given")
-    return out
-
-
-def simulate_gaps(pair: CarFollowingPair, theta: np.ndarray) -> np.ndarray:
-    """Simulated net gap [m] of ``pair`` for many parameter vectors at once.
-
-    Args:
-        pair: Recorded pair (leader trajectory and follower initial state are used).
-        theta: Shape (7, S) or (7,) in :data:`PARAM_NAMES` order, or (8, S) or (8,) in
-            :data:`SIM_NAMES` order (the last row the reaction time [s]).
-
-    Returns:
-        Shape (n_samples, S), or (n_samples,) for a 1-D ``theta``.
-    """
-    theta = np.asarray(theta, dtype=float)
-    flat = theta.ndim == 1
-    _, gaps = _run(_Batch.of([pair]), theta[:, None] if flat else theta, keep=True)
-    gaps = gaps[: pair.n_samples, 0, :]
-    return gaps[:, 0] if flat else gaps
-
-
-def simulate_gap(pair: CarFollowingPair, params: IDMParams, reaction_time_s: float = 0.0) -> np.ndarray:
-    """Simulated net gap [m] of the follower of ``pair`` driven by ``params``.
-
-    Args:
-        pair: Recorded pair.
-        params: IDM parameters.
-        reaction_time_s: The follower applies the acceleration of its state this long ago.
-    """
-    return simulate_gaps(pair, _sim_vector(params, reaction_time_s))
-
-
-def _sim_vector(params: IDMParams, reaction_time_s: float = 0.0) -> np.ndarray:
-    return np.append(params_to_vector(params), float(reaction_time_s))
-
-
-def spacing_rmspe(
-    simulated_gap_m: np.ndarray | Sequence[np.ndarray],
-    observed_gap_m: np.ndarray | Sequence[np.ndarray],
-) -> float:
-    """RMSPE of spacing, sqrt(sum((s_sim - s_obs)^2) / sum(s_obs^2)), pooled over arrays."""
-    if isinstance(observed_gap_m, np.ndarray) and observed_gap_m.ndim == 1:
-        simulated_gap_m, observed_gap_m = [simulated_gap_m], [observed_gap_m]
-    num = sum(float(np.sum((np.asarray(s) - o) ** 2)) for s, o in zip(simulated_gap_m, observed_gap_m))
-    den = sum(float(np.sum(np.asarray(o) ** 2)) for o in observed_gap_m)
-    return float(np.sqrt(num / den))
-
-
-# --------------------------------------------------------------------------- calibration
 
 
 @dataclass(frozen=True)
@@ -356,10 +105,9 @@ class ParameterPrior:
             raise ValueError(f"ParameterPrior: unknown parameter(s) {sorted(unknown)}")
         if set(self.centre) != set(self.scale):
             raise ValueError("ParameterPrior: centre and scale must name the same parameters")
-        if any(not (s > 0.0) for s in self.scale.values()):
-            raise ValueError("ParameterPrior: every scale must be > 0")
-        if not (self.weight >= 0.0):
-            raise ValueError(f"ParameterPrior.weight={self.weight!r}; must be >= 0")
+        for name, scale in self.scale.items():
+            check_scalar(scale, f"ParameterPrior.scale[{name!r}]", min_val=0.0, include_boundaries="neither")
+        check_scalar(self.weight, "ParameterPrior.weight", min_val=0.0)
 
     def transform(self, values: np.ndarray) -> np.ndarray:
         """The prior's coordinate of parameter values (identity or log(1 + p))."""
@@ -499,9 +247,10 @@ class IDMCalibrator:
         names = [n for n in SIM_NAMES if n not in fixed]
         if not names:
             raise ValueError("IDMCalibrator: every parameter is fixed; nothing to fit")
+        for n in names:
+            low = check_scalar(bounds[n][0], f"IDMCalibrator.bounds[{n!r}][0]")
+            check_scalar(bounds[n][1], f"IDMCalibrator.bounds[{n!r}][1]", min_val=low, include_boundaries="neither")
         limits = np.array([bounds[n] for n in names], dtype=float)
-        if (limits[:, 0] >= limits[:, 1]).any():
-            raise ValueError(f"IDMCalibrator: every bound needs low < high, got {bounds}")
         return names, limits, fixed
 
     def fit(self, pairs: CarFollowingPair | Sequence[CarFollowingPair]) -> IDMCalibrator:
@@ -620,9 +369,6 @@ def _polish_vectorised(
     return result
 
 
-# --------------------------------------------------------------------------- baselines
-
-
 def rule_time_headway(
     pair: CarFollowingPair, rule: SteadyFollowingRule = SteadyFollowingRule()
 ) -> float | None:
@@ -666,84 +412,3 @@ def fit_time_headway_only(
         lo, hi = max(bounds[0], grid[best] - step), min(bounds[1], grid[best] + step)
     params = table1_params(float(grid[best]))
     return params, float(np.sqrt(sse.sum(axis=0)[best] / batch.obs_sq.sum()))
-
-
-# --------------------------------------------------------------------------- validation
-
-
-@dataclass(frozen=True)
-class ValidationResult:
-    """One leave-one-out validation: calibrate on the driver's other pairs, test on one.
-
-    Attributes:
-        pair_id: Held-out pair.
-        driver_id: Its driver.
-        duration_s: Held-out pair duration [s].
-        calibration_pair_ids: Pairs the parameters were fitted on.
-        calibration_rmspe: RMSPE on the calibration pairs.
-        validation_rmspe: RMSPE on the held-out pair.
-        params: Fitted parameters.
-        reaction_time_s: Fitted reaction time [s].
-    """
-
-    pair_id: str
-    driver_id: str
-    duration_s: float
-    calibration_pair_ids: tuple[str, ...]
-    calibration_rmspe: float
-    validation_rmspe: float
-    params: IDMParams = field(repr=False)
-    reaction_time_s: float = 0.0
-
-
-def group_by_driver(pairs: Sequence[CarFollowingPair]) -> dict[str, list[CarFollowingPair]]:
-    """Pairs grouped by driver id, in input order."""
-    groups: dict[str, list[CarFollowingPair]] = {}
-    for pair in pairs:
-        groups.setdefault(pair.driver_id, []).append(pair)
-    return groups
-
-
-def leave_one_out_tasks(
-    pairs: Sequence[CarFollowingPair], *, min_duration_s: float = 15.0
-) -> list[tuple[CarFollowingPair, list[CarFollowingPair]]]:
-    """(held-out pair, calibration pairs) for every pair of at least ``min_duration_s``
-    whose driver has other pairs."""
-    tasks = []
-    for group in group_by_driver(pairs).values():
-        for held in group:
-            others = [p for p in group if p is not held]
-            if others and held.duration_s >= min_duration_s - 1e-9:
-                tasks.append((held, others))
-    return tasks
-
-
-def validate(
-    held_out: CarFollowingPair, calibration: Sequence[CarFollowingPair], calibrator: IDMCalibrator
-) -> ValidationResult:
-    """Fit ``calibrator`` on ``calibration`` and score it on ``held_out``."""
-    calibrator.fit(calibration)
-    return ValidationResult(
-        pair_id=held_out.pair_id,
-        driver_id=held_out.driver_id,
-        duration_s=held_out.duration_s,
-        calibration_pair_ids=tuple(p.pair_id for p in calibration),
-        calibration_rmspe=calibrator.rmspe_,
-        validation_rmspe=calibrator.rmspe(held_out),
-        params=calibrator.params_,
-        reaction_time_s=calibrator.reaction_time_s_,
-    )
-
-
-def leave_one_out(
-    pairs: Sequence[CarFollowingPair],
-    *,
-    min_duration_s: float = 15.0,
-    calibrator: IDMCalibrator | None = None,
-) -> list[ValidationResult]:
-    """Leave-one-pair-out validation within each driver (serial; see the CLI for workers)."""
-    calibrator = calibrator if calibrator is not None else IDMCalibrator()
-    return [
-        validate(held, others, calibrator)
-        for held, others in leave_one_out_tasks(pairs, min_duration_s=min_duration_s)
-    ]

@@ -1,35 +1,20 @@
 """Fitting the lateral sensitivity alpha and response delay tau (paper section 3.3.2).
 
-The model is Eq. 5 as implemented by
-:func:`controllers.lateral.lateral_reference_trajectory`, driven by the observed leader
-offsets of a case and started from the ego's observed offset at the start of the case:
+The model is Eq. 5 (:func:`controllers.lateral.lateral_reference_trajectory`, the
+project's single implementation) driven by the observed leader offsets ``l`` of a case,
+started from the ego's observed offset ``y(0)`` and clipped at the safe bound ``b``:
 
-    yhat(k) = clip(y(0) + alpha * L_d(k), -b, b),   L_d(k) = l[max(k - d, 0)] - l[0],
+    yhat(k) = clip(y(0) + alpha * (l[max(k - d, 0)] - l[0]), -b, b),   d = round(tau / Ts)
 
-``d = round(tau / Ts)`` and ``b`` the safe bound (``None``: no clipping). ``L_d`` is
-``lateral_reference_trajectory(l, 1, tau)`` (the project's single Eq. 5 implementation);
-both fits use that the model is linear in alpha before the clip.
-
-**Paper method** (:func:`fit_cases_grid`, :func:`fit_paper`): for each case the grid point
-``alpha in {0, 0.05, ..., 1}``, ``tau in {0.05, 0.10, ..., 2.0} s`` with the least squared
-error ``sum_k (y(k) - yhat(k))^2``; the driver's alpha and tau are the means over the
-affected cases. The search is exact on the grid and vectorised: without clipping the
-error is the quadratic ``S_rr - 2 alpha S_rL(d) + alpha^2 S_LL(d)`` of three sums per
-delay, and the grid points whose prediction reaches the bound (found exactly from
-``max_k L_d`` and ``min_k L_d``) are evaluated sample by sample with the clip. Ties go to
-the smaller alpha, then the smaller tau (with alpha = 0 every tau ties: tau is the
-smallest grid value).
-
-**Pooled method** (:func:`fit_pooled`, the default of the pipeline): alpha and tau fitted
-jointly over all cases of a driver. For each delay on a fine grid (every whole sample in
-``(0, 2] s``) alpha is the least-squares value over all samples, limited to [0, 1] (the
-error is a 1-D quadratic, so the limit is exact); the delay with the least total error
-wins. Safe-boundary clipping: a clipped sample's prediction does not depend on alpha,
-so the alpha that is stationary for the clipped error is the least-squares alpha over
-the samples left unclipped at that alpha. It is found by fixed-point iteration from the
-unclipped solution (the iterate with the least clipped error is kept), and the delays
-are compared by their clipped error.
+Two estimators on :class:`LateralCase` windows, both exact and vectorised:
+:func:`fit_cases_grid` and :func:`fit_paper` (the paper's: the best grid point per case
+on the offsets above, averaged over the affected cases) and :func:`fit_pooled` (alpha
+and tau jointly over all cases of a driver on Eq. 5's increments, in which the lane bias
+and the slow wander cancel; the pipeline's default). Derivations (a few sums per delay
+instead of Eq. 5 sample by sample) and measured recovery: ``docs/personalization.md``
+("alpha and tau").
 """
+
 
 from __future__ import annotations
 
@@ -40,12 +25,14 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from controllers.lateral import delay_samples, lateral_reference_trajectory
+from controllers.lateral import ALPHA_RANGE, TAU_RANGE_S, delay_samples, lateral_reference_trajectory
+from hwp_env.checks import check_scalar
 from hwp_env.errors import ConfigError, DataFormatError
 
 __all__ = [
     "PAPER_ALPHA_GRID",
     "PAPER_TAU_GRID_S",
+    "POOLED_INCREMENT_S",
     "CaseGridFit",
     "LateralCase",
     "LateralFit",
@@ -60,8 +47,6 @@ __all__ = [
 PAPER_ALPHA_GRID: np.ndarray = np.round(np.arange(21) * 0.05, 10)
 #: The paper's tau grid [s]: 0.05 to 2.0 in steps of 0.05.
 PAPER_TAU_GRID_S: np.ndarray = np.round(np.arange(1, 41) * 0.05, 10)
-
-_MAX_TAU_S = 2.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -142,22 +127,17 @@ class LateralFit:
     rmse_m: float
 
 
-def _check_sample_time(sample_time_s: float) -> float:
-    if not (isinstance(sample_time_s, (int, float)) and math.isfinite(sample_time_s)
-            and sample_time_s > 0.0):
-        raise ConfigError(f"sample_time_s = {sample_time_s!r} is out of range (0, inf) s")
-    return float(sample_time_s)
-
-
-def _check_bound(bound_m: float | None) -> float:
+def _sample_time_and_bound(sample_time_s: float, bound_m: float | None) -> tuple[float, float]:
+    """The fits' ``sample_time_s`` and ``bound_m``, checked; no bound is ``inf``."""
+    ts = check_scalar(sample_time_s, "sample_time_s", min_val=0.0, include_boundaries="neither", unit="s")
     if bound_m is None:
-        return math.inf
-    if not (isinstance(bound_m, (int, float)) and math.isfinite(bound_m) and bound_m > 0.0):
-        raise ConfigError(f"bound_m = {bound_m!r} is out of range (0, inf) m")
-    return float(bound_m)
+        return ts, math.inf
+    return ts, check_scalar(bound_m, "bound_m", min_val=0.0, include_boundaries="neither", unit="m")
 
 
-def _check_grid(name: str, values: ArrayLike, low: float, high: float, unit: str) -> np.ndarray:
+def _check_grid(name: str, values: ArrayLike, limits: tuple[float, float], unit: str) -> np.ndarray:
+    """A non-empty 1-D grid of values inside ``limits`` (an array, so not ``check_scalar``)."""
+    low, high = limits
     grid = np.asarray(values, dtype=float)
     if grid.ndim != 1 or grid.size == 0:
         raise ConfigError(f"{name} must be a non-empty 1-D array, got shape {grid.shape}")
@@ -250,10 +230,9 @@ def grid_squared_errors(
     Returns:
         ``sum_k (y(k) - yhat(k))^2`` [m^2], shape (p, q).
     """
-    ts = _check_sample_time(sample_time_s)
-    bound = _check_bound(bound_m)
-    alphas = _check_grid("alpha_grid", alpha_grid, -1.0, 1.0, "")
-    taus = _check_grid("tau_grid_s", tau_grid_s, 0.0, _MAX_TAU_S, "s")
+    ts, bound = _sample_time_and_bound(sample_time_s, bound_m)
+    alphas = _check_grid("alpha_grid", alpha_grid, ALPHA_RANGE, "")
+    taus = _check_grid("tau_grid_s", tau_grid_s, TAU_RANGE_S, "s")
     return _grid_sse(case, ts, bound, alphas, taus)
 
 
@@ -296,10 +275,9 @@ def fit_cases_grid(
         Best (alpha, tau) and its error per case, in case order.
     """
     cases = _as_cases(cases)
-    ts = _check_sample_time(sample_time_s)
-    bound = _check_bound(bound_m)
-    alphas = _check_grid("alpha_grid", alpha_grid, -1.0, 1.0, "")
-    taus = _check_grid("tau_grid_s", tau_grid_s, 0.0, _MAX_TAU_S, "s")
+    ts, bound = _sample_time_and_bound(sample_time_s, bound_m)
+    alphas = _check_grid("alpha_grid", alpha_grid, ALPHA_RANGE, "")
+    taus = _check_grid("tau_grid_s", tau_grid_s, TAU_RANGE_S, "s")
     n = len(cases)
     best_alpha, best_tau, best_sse, rmse = (np.empty(n) for _ in range(4))
     for i, case in enumerate(cases):
@@ -351,8 +329,7 @@ def fit_paper(
         affected cases.
     """
     cases = _as_cases(cases)
-    ts = _check_sample_time(sample_time_s)
-    bound = _check_bound(bound_m)
+    ts, bound = _sample_time_and_bound(sample_time_s, bound_m)
     flags = np.asarray(affected, dtype=bool)
     if flags.shape != (len(cases),):
         raise ConfigError(f"affected has shape {flags.shape}, expected ({len(cases)},)")
@@ -373,16 +350,64 @@ def fit_paper(
     )
 
 
-def fine_tau_grid_s(sample_time_s: float, max_tau_s: float = _MAX_TAU_S) -> np.ndarray:
+def fine_tau_grid_s(sample_time_s: float, max_tau_s: float = TAU_RANGE_S[1]) -> np.ndarray:
     """Every whole-sample delay in ``(0, max_tau_s]`` [s]: ``Ts, 2 Ts, ...``.
 
     A grid finer than the sample time would only repeat delays (``d = round(tau / Ts)``).
     """
-    ts = _check_sample_time(sample_time_s)
+    ts = check_scalar(sample_time_s, "sample_time_s", min_val=0.0, include_boundaries="neither", unit="s")
     n = int(math.floor(max_tau_s / ts + 1e-9))
     if n < 1:
         raise ConfigError(f"sample_time_s = {ts} s leaves no delay in (0, {max_tau_s}] s")
     return np.arange(1, n + 1) * ts
+
+
+def _least_squares_alpha(num: np.ndarray, den: np.ndarray, low: float, high: float) -> np.ndarray:
+    """Per tau: the least-squares alpha ``num / den`` (0 without leader motion), limited."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        alpha = np.where(den > 0.0, num / den, 0.0)
+    return np.clip(alpha, low, high)
+
+
+#: Step of the increments of the pooled fit [s]: Eq. 5 summed over 0.5 s (a quarter of a
+#: 2 s ramp). Measurement noise in the leader's offsets attenuates alpha like any error in
+#: a regressor, less the larger the leader's increments: with the 1 cm steps of a highD
+#: CSV a 0.1 s step gives 0.85 for alpha = 0.913, 0.5 s gives 0.90; on the simulated logs
+#: (no measurement noise) 0.1, 0.25 and 0.5 s differ by at most 0.005. 0.5 s is still far
+#: below the lane wander's correlation time (3-6 s), whose level must cancel.
+POOLED_INCREMENT_S = 0.5
+
+
+def _increment_sums(case: LateralCase, delays: np.ndarray, step: int, bound: float
+                    ) -> tuple[float, np.ndarray, np.ndarray]:
+    """One case's sums of the increment regression, per delay d.
+
+    With ``r(k) = y(k) - y(k - m)`` and ``g(j) = l'(j) - l'(max(j - m, 0))`` (``l' = l -
+    l(0)``, ``g(j) = 0`` for ``j <= 0``), Eq. 5 says ``r(k) = alpha g(k - d)``. Over the
+    kept samples ``w(k)`` (both ends strictly inside the bound): ``sum w r^2``,
+    ``sum_k w(k) r(k) g(k - d)`` and ``sum_k w(k) g(k - d)^2``, the last two as
+    cross-correlations with ``g`` (one pass for every delay).
+
+    Returns:
+        (``s_rr``, ``s_rg`` per delay, ``s_gg`` per delay).
+    """
+    y = case.ego_offset_m
+    leader = case.leader_offset_m - case.leader_offset_m[0]
+    n = y.shape[0]
+    r = np.zeros(n)
+    w = np.zeros(n)
+    if step < n:
+        r[step:] = y[step:] - y[:-step]
+        w[step:] = 1.0
+        if math.isfinite(bound):
+            w[step:] *= (np.abs(y[step:]) < bound) & (np.abs(y[:-step]) < bound)
+    g = leader - leader[np.maximum(np.arange(n) - step, 0)]
+    clamped = np.minimum(delays, n - 1)
+    pad = np.zeros(int(clamped.max()))
+    s_rg = np.correlate(np.concatenate((w * r, pad)), g, mode="valid")[clamped]
+    s_gg = np.correlate(np.concatenate((w, pad)), g * g, mode="valid")[clamped]
+    inside = delays < n  # a longer delay leaves the leader at l'(0) = 0 throughout
+    return float(np.sum(w * r * r)), np.where(inside, s_rg, 0.0), np.where(inside, s_gg, 0.0)
 
 
 def fit_pooled(
@@ -392,97 +417,57 @@ def fit_pooled(
     bound_m: float | None = None,
     tau_grid_s: ArrayLike | None = None,
     alpha_range: tuple[float, float] = (0.0, 1.0),
-    max_iterations: int = 20,
+    increment_s: float = POOLED_INCREMENT_S,
 ) -> LateralFit:
-    """Joint least-squares alpha and tau over all cases (see the module docstring).
+    """Joint least-squares alpha and tau over all cases of a driver, on Eq. 5's increments.
+
+    Eq. 5 is a statement about increments, ``y(k) - y(k - 1) = alpha dl(k - d)``; summed
+    over ``m = round(increment_s / Ts)`` samples it is ``y(k) - y(k - m) = alpha (l(k - d)
+    - l(k - m - d))``. The fit regresses the ego's m-sample increments on the leader's,
+    over all cases at once: for every delay the least-squares alpha, limited to
+    ``alpha_range`` (the error is a 1-D quadratic, so the limit is exact); the delay with
+    the least error wins. The driver's lane bias and the slow lane wander cancel in the
+    increments (on the offsets themselves they dominate the error); why, and the measured
+    recovery, in ``docs/personalization.md`` ("alpha and tau"). Increments with an end
+    at or beyond the safe bound are left out: the model is not asserted there.
 
     Args:
         cases: All cases of the driver (affected or not).
         sample_time_s: Sample time Ts [s].
-        bound_m: Safe bound [m]; ``None``: no clipping.
+        bound_m: Safe bound [m]; ``None``: no sample is left out.
         tau_grid_s: Candidate taus [s] in [0, 2]; default :func:`fine_tau_grid_s`.
         alpha_range: Limits of alpha [-], within [-1, 1].
-        max_iterations: Most fixed-point iterations for the clipped samples.
+        increment_s: Step of the increments [s], > 0 (at least one sample).
 
     Returns:
-        The fit (``method="pooled"``). When the best alpha is 0 (also with no case, or a
-        leader that never moves) tau is reported as 0, since no delay is identifiable.
+        The fit (``method="pooled"``); ``rmse_m`` is that of Eq. 5 on the offsets from
+        each case's start (as for the paper's fit). When the best alpha is 0 (also with
+        no case, or a leader that never moves) tau is reported as 0: no delay is
+        identifiable.
 
     Raises:
         ConfigError: A parameter is out of range.
     """
     cases = _as_cases(cases)
-    ts = _check_sample_time(sample_time_s)
-    bound = _check_bound(bound_m)
+    ts, bound = _sample_time_and_bound(sample_time_s, bound_m)
     taus = fine_tau_grid_s(ts) if tau_grid_s is None else _check_grid(
-        "tau_grid_s", tau_grid_s, 0.0, _MAX_TAU_S, "s"
+        "tau_grid_s", tau_grid_s, TAU_RANGE_S, "s"
     )
-    low, high = (float(v) for v in alpha_range)
-    if not (-1.0 <= low <= high <= 1.0):
-        raise ConfigError(f"alpha_range = {alpha_range!r} must satisfy -1 <= low <= high <= 1")
-    if isinstance(max_iterations, bool) or not isinstance(max_iterations, int) or max_iterations < 1:
-        raise ConfigError(f"max_iterations = {max_iterations!r} must be an integer >= 1")
+    low = check_scalar(alpha_range[0], "alpha_range[0]", min_val=ALPHA_RANGE[0], max_val=ALPHA_RANGE[1])
+    high = check_scalar(alpha_range[1], "alpha_range[1]", min_val=low, max_val=ALPHA_RANGE[1])
+    check_scalar(increment_s, "increment_s", min_val=0.0, include_boundaries="neither", unit="s")
     if not cases:
         return LateralFit(alpha=0.0, tau_s=0.0, method="pooled", n_cases=0, rmse_m=math.nan)
-
-    stats = [_delay_stats(case, delay_samples(taus, ts)) for case in cases]
-    y0 = np.array([st.y0 for st in stats])
-    s_rl = np.array([st.s_rl for st in stats])  # (cases, taus)
-    s_ll = np.array([st.s_ll for st in stats])
-    s_rr = np.array([st.s_rr for st in stats])
-    lag_max = np.array([st.lag_max for st in stats])
-    lag_min = np.array([st.lag_min for st in stats])
-
-    def solve(num: np.ndarray, den: np.ndarray) -> np.ndarray:
-        with np.errstate(divide="ignore", invalid="ignore"):
-            alpha = np.where(den > 0.0, num / den, 0.0)
-        return np.clip(alpha, low, high)
-
-    def clipped_cases(alpha: np.ndarray) -> np.ndarray:
-        """(cases, taus): whether a case reaches the bound at a tau with that tau's alpha."""
-        a = alpha[None, :]
-        top = y0[:, None] + np.maximum(a * lag_max, a * lag_min)
-        bottom = y0[:, None] + np.minimum(a * lag_max, a * lag_min)
-        return (top > bound) | (bottom < -bound)
-
-    def evaluate(alpha: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Clipped error per tau, and the sums over the samples unclipped at ``alpha``."""
-        a = alpha[None, :]
-        sse_cases = s_rr[:, None] - 2.0 * a * s_rl + a * a * s_ll
-        num, den = s_rl.copy(), s_ll.copy()
-        if not math.isfinite(bound):
-            return np.maximum(sse_cases.sum(axis=0), 0.0), num.sum(axis=0), den.sum(axis=0)
-        clipped = clipped_cases(alpha)
-        for c in np.nonzero(clipped.any(axis=1))[0]:
-            # Only the (case, tau) pairs that reach the bound need Eq. 5 sample by sample.
-            cols = np.nonzero(clipped[c])[0]
-            case = cases[c]
-            lag = _lagged_leader(case, taus[cols], ts)
-            raw = y0[c] + alpha[cols, None] * lag
-            free = np.abs(raw) <= bound  # samples where the clip is not active
-            prediction = np.clip(raw, -bound, bound)
-            sse_cases[c, cols] = np.sum((case.ego_offset_m - prediction) ** 2, axis=1)
-            residual = case.ego_offset_m - y0[c]
-            num[c, cols] = np.sum(np.where(free, lag * residual, 0.0), axis=1)
-            den[c, cols] = np.sum(np.where(free, lag * lag, 0.0), axis=1)
-        return np.maximum(sse_cases.sum(axis=0), 0.0), num.sum(axis=0), den.sum(axis=0)
-
-    alpha = solve(s_rl.sum(axis=0), s_ll.sum(axis=0))
-    best_alpha = alpha
-    best_sse, num, den = evaluate(alpha)
-    if math.isfinite(bound):
-        for _ in range(max_iterations - 1):
-            new_alpha = solve(num, den)
-            if np.array_equal(new_alpha, alpha):
-                break
-            alpha = new_alpha
-            sse, num, den = evaluate(alpha)
-            better = sse < best_sse
-            best_sse = np.where(better, sse, best_sse)
-            best_alpha = np.where(better, alpha, best_alpha)
-    i = int(np.argmin(best_sse))
-    n_samples = sum(case.n_samples for case in cases)
-    fitted_alpha, fitted_tau = float(best_alpha[i]), float(taus[i])
+    step = max(1, int(round(increment_s / ts)))
+    delays = delay_samples(taus, ts)
+    s_rr, s_rg, s_gg = 0.0, np.zeros(taus.shape), np.zeros(taus.shape)
+    for case in cases:
+        rr, rg, gg = _increment_sums(case, delays, step, bound)
+        s_rr, s_rg, s_gg = s_rr + rr, s_rg + rg, s_gg + gg
+    alpha = _least_squares_alpha(s_rg, s_gg, low, high)
+    sse = s_rr - 2.0 * alpha * s_rg + alpha * alpha * s_gg
+    i = int(np.argmin(sse))
+    fitted_alpha, fitted_tau = float(alpha[i]), float(taus[i])
     if fitted_alpha == 0.0:
         # No response: every delay fits equally well, and 0 is the profile's "none".
         fitted_tau = 0.0
@@ -491,5 +476,5 @@ def fit_pooled(
         tau_s=fitted_tau,
         method="pooled",
         n_cases=len(cases),
-        rmse_m=math.sqrt(float(best_sse[i]) / n_samples),
+        rmse_m=_fit_rmse(cases, fitted_alpha, fitted_tau, ts, bound),
     )

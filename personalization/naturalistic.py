@@ -1,41 +1,16 @@
-"""Naturalistic car following: extraction from a highD recording and the leader lateral-influence analysis.
+"""Naturalistic car following: the leader lateral-influence analysis of a highD recording.
 
 Paper section 2.1 (Fig. 1): in one highD recording about 40% of the followers move
-laterally with their leader, about 1 s later. This module reproduces that analysis on
-any :class:`~personalization.highd.HighDRecording`.
-
-**Car-following pairs** (:func:`extract_following_pairs`, :class:`FollowingRule`). A
-follower and its leader form a pair over every stretch of frames in which the
-follower's ``precedingId`` is the leader and both have the same ``laneId``, lasting at
-least ``min_duration_s`` (10 s, section 2.1). Frames within ``lane_change_margin_s`` of a
-lane change of either vehicle are left out: a vehicle that has just changed lanes (or is
-about to) moves laterally towards its new lane for reasons that have nothing to do with
-its partner. The series are the two vehicles' lateral offsets from their lane centre
-(+ left, :func:`personalization.highd.lateral_offsets`) and speeds at the recording's
-frame rate.
-
-**Per pair** (:func:`analyse_pair`):
-
-* the affected test of the personalization pipeline
-  (:func:`personalization.similarity.case_similarity`, the lag-compensated Hausdorff test
-  of section 2.2.2) with the whole pair as the case;
-* the response lag (:func:`response_lag`): the delay maximising the normalised
-  cross-correlation of the two mean-removed offset series (Fig. 1 reports 0.96 s),
-  refined between samples by a parabola through the peak;
-* alpha and tau (:mod:`personalization.lateral_fit`): the pooled least-squares fit and
-  the paper's grid optimum, Eq. 5 driven by the leader's offsets from the follower's first
-  offset, without safe-boundary clipping (a human driver is not bounded by the pilot's
-  safe boundaries).
-
-A pair whose leader moves laterally by less than ``min_leader_motion_m`` (peak to peak)
-offers no stimulus: it is evaluated like any other (and the test cannot call it
-affected), and the summary also reports the share over the pairs with a stimulus.
-
-**Summary** (:func:`summarise`): pairs, followers, the share of affected pairs (the
-paper's "share of affected followers"), the share of followers with at least one
-affected pair, and the distributions (median, quartiles) of lag, alpha and tau over the
-affected pairs.
+laterally with their leader, about 1 s later. :func:`analyse_recording` reproduces that
+on any :class:`~personalization.highd.HighDRecording`: :func:`extract_following_pairs`
+finds every stretch of car following (:class:`FollowingRule`); :func:`analyse_pair` runs
+on each the pipeline's affected test (:func:`personalization.similarity.case_similarity`),
+the cross-correlation lag (:func:`response_lag`) and both alpha/tau fits
+(:mod:`personalization.lateral_fit`, unclipped); :func:`summarise` gives the shares of
+affected pairs and followers and the distributions of lag, alpha and tau. The rules and
+measured figures are in ``docs/highd.md`` ("Car following and the analysis").
 """
+
 
 from __future__ import annotations
 
@@ -46,6 +21,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from hwp_env.checks import check_scalar
 from hwp_env.errors import ConfigError, DataFormatError
 from personalization.highd import HighDRecording
 from personalization.lateral_fit import LateralCase, fit_cases_grid, fit_pooled
@@ -67,14 +43,6 @@ __all__ = [
 ]
 
 
-def _positive(owner: str, name: str, value: Any, *, allow_zero: bool = False, unit: str = "s") -> None:
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-    ok = ok and (value >= 0 if allow_zero else value > 0)
-    if not ok:
-        bracket = "[0" if allow_zero else "(0"
-        raise ConfigError(f"{owner}.{name} = {value!r} is out of range {bracket}, inf) {unit}")
-
-
 @dataclass(frozen=True)
 class FollowingRule:
     """What counts as car following (section 2.1).
@@ -89,8 +57,9 @@ class FollowingRule:
     lane_change_margin_s: float = 3.0
 
     def __post_init__(self) -> None:
-        _positive("FollowingRule", "min_duration_s", self.min_duration_s)
-        _positive("FollowingRule", "lane_change_margin_s", self.lane_change_margin_s, allow_zero=True)
+        check_scalar(self.min_duration_s, "FollowingRule.min_duration_s", min_val=0.0,
+                     include_boundaries="neither", unit="s")
+        check_scalar(self.lane_change_margin_s, "FollowingRule.lane_change_margin_s", min_val=0.0, unit="s")
 
 
 @dataclass(frozen=True, eq=False)
@@ -164,29 +133,16 @@ def _frames_to_lane_change(ids: np.ndarray, lanes: np.ndarray) -> np.ndarray:
     return np.minimum(dist_back, dist_fwd).astype(np.int64)
 
 
-def extract_following_pairs(
-    recording: HighDRecording, rule: FollowingRule = FollowingRule()
-) -> list[FollowingPair]:
-    """Every car-following stretch of the recording (see the module docstring).
-
-    Returns:
-        Pairs sorted by follower id, then start frame.
+def _leader_rows(recording: HighDRecording, ids: np.ndarray, frames: np.ndarray,
+                 preceding: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per row (sorted by id, frame, contiguous): the row of its ``precedingId`` at the same
+    frame (0 where none) and whether there is one.
 
     Raises:
-        DataFormatError: A ``precedingId`` names a vehicle that is not in the recording
-            at that frame.
+        DataFormatError: A ``precedingId`` has no row at that frame.
     """
-    tracks = recording.tracks
-    ids = tracks["id"].to_numpy()
-    frames = tracks["frame"].to_numpy()
-    lanes = tracks["laneId"].to_numpy()
-    preceding = tracks["precedingId"].to_numpy()
-    offset = tracks["lateral_offset_m"].to_numpy()
     n = ids.shape[0]
-    if n == 0:
-        return []
-    meta = recording.tracks_meta
-    size = int(max(ids.max(), meta["id"].max(), preceding.max())) + 1
+    size = int(max(ids.max(), recording.tracks_meta["id"].max(), preceding.max())) + 1
     start_row = np.full(size, -1, dtype=np.int64)
     first = np.ones(n, dtype=bool)
     first[1:] = ids[1:] != ids[:-1]
@@ -207,7 +163,37 @@ def extract_following_pairs(
             f"{recording.recording_id}_tracks.csv: vehicle {int(ids[i])} has precedingId "
             f"{int(preceding[i])} at frame {int(frames[i])}, but that vehicle has no row at that frame"
         )
-    leader_row = np.where(exists, leader_row, 0)
+    return np.where(exists, leader_row, 0), exists
+
+
+def extract_following_pairs(
+    recording: HighDRecording, rule: FollowingRule = FollowingRule()
+) -> list[FollowingPair]:
+    """Every car-following stretch of the recording.
+
+    A follower and its leader form a pair over every stretch of frames in which the
+    follower's ``precedingId`` is the leader and both have the same ``laneId``, lasting at
+    least ``rule.min_duration_s``; frames within ``rule.lane_change_margin_s`` of a lane
+    change of either vehicle are left out. The series are both vehicles' lateral offsets
+    (+ left), speeds and centre x at the recording's frame rate.
+
+    Returns:
+        Pairs sorted by follower id, then start frame.
+
+    Raises:
+        DataFormatError: A ``precedingId`` names a vehicle that is not in the recording
+            at that frame.
+    """
+    tracks = recording.tracks
+    ids = tracks["id"].to_numpy()
+    frames = tracks["frame"].to_numpy()
+    lanes = tracks["laneId"].to_numpy()
+    preceding = tracks["precedingId"].to_numpy()
+    offset = tracks["lateral_offset_m"].to_numpy()
+    n = ids.shape[0]
+    if n == 0:
+        return []
+    leader_row, exists = _leader_rows(recording, ids, frames, preceding)
     margin = int(math.ceil(rule.lane_change_margin_s * recording.frame_rate_hz - 1e-9))
     to_change = _frames_to_lane_change(ids, lanes)
     calm = to_change >= margin
@@ -286,8 +272,8 @@ def response_lag(
         )
     if not (np.all(np.isfinite(leader)) and np.all(np.isfinite(follower))):
         raise DataFormatError("leader or follower offsets contain NaN or inf values")
-    _positive("response_lag", "sample_time_s", sample_time_s)
-    _positive("response_lag", "max_lag_s", max_lag_s)
+    check_scalar(sample_time_s, "response_lag.sample_time_s", min_val=0.0, include_boundaries="neither", unit="s")
+    check_scalar(max_lag_s, "response_lag.max_lag_s", min_val=0.0, include_boundaries="neither", unit="s")
     n = leader.shape[0]
     m = int(round(max_lag_s / sample_time_s))
     if n < 3 * m or m < 1:
@@ -314,7 +300,7 @@ def response_lag(
 
 @dataclass(frozen=True)
 class NaturalisticConfig:
-    """Every choice of the naturalistic analysis (see the module docstring).
+    """Every choice of the naturalistic analysis (``docs/highd.md``).
 
     Attributes:
         rule: What counts as car following.
@@ -338,9 +324,9 @@ class NaturalisticConfig:
             raise ConfigError(
                 f"NaturalisticConfig.affected_test = {self.affected_test!r} must be an AffectedTest"
             )
-        _positive("NaturalisticConfig", "max_lag_s", self.max_lag_s)
-        _positive("NaturalisticConfig", "min_leader_motion_m", self.min_leader_motion_m,
-                  allow_zero=True, unit="m")
+        check_scalar(self.max_lag_s, "NaturalisticConfig.max_lag_s", min_val=0.0,
+                     include_boundaries="neither", unit="s")
+        check_scalar(self.min_leader_motion_m, "NaturalisticConfig.min_leader_motion_m", min_val=0.0, unit="m")
         if self.max_lag_s * 3 > self.rule.min_duration_s:
             raise ConfigError(
                 f"NaturalisticConfig.max_lag_s = {self.max_lag_s} s needs pairs of at least "
@@ -361,7 +347,12 @@ PAIR_COLUMNS: tuple[str, ...] = (
 
 
 def analyse_pair(pair: FollowingPair, config: NaturalisticConfig = NaturalisticConfig()) -> dict[str, Any]:
-    """The per-pair row of :data:`PAIR_COLUMNS` (see the module docstring)."""
+    """The per-pair row of :data:`PAIR_COLUMNS`: affected test, lag and both lateral fits.
+
+    The whole pair is the case of the affected test. The fits are Eq. 5 from the
+    follower's first offset without safe-boundary clipping (a human driver is not bounded
+    by the pilot's safe boundaries).
+    """
     ts = pair.sample_time_s
     ego, lead = pair.follower_offset_m, pair.leader_offset_m
     mean_speed = float(np.mean(pair.follower_speed_mps))
@@ -411,7 +402,7 @@ def _quartiles(values: pd.Series) -> dict[str, float]:
 
 
 def summarise(pairs: pd.DataFrame) -> dict[str, Any]:
-    """Recording summary from the per-pair table (see the module docstring).
+    """Recording summary from the per-pair table.
 
     Returns:
         ``n_pairs``, ``n_followers``, ``n_affected``, ``affected_share`` (of pairs),
@@ -480,7 +471,7 @@ class NaturalisticResult:
 def analyse_recording(
     recording: HighDRecording, config: NaturalisticConfig = NaturalisticConfig()
 ) -> NaturalisticResult:
-    """Extract every pair of ``recording`` and analyse it (see the module docstring)."""
+    """Extract every pair of ``recording`` and analyse it (:func:`analyse_pair`, :func:`summarise`)."""
     pairs = tuple(extract_following_pairs(recording, config.rule))
     rows = [analyse_pair(pair, config) for pair in pairs]
     table = pd.DataFrame(rows, columns=list(PAIR_COLUMNS))

@@ -1,63 +1,36 @@
 """The personalization pipeline: from logged driving to ``hwp.profiles/1`` profiles.
 
-Per driver (:func:`analyse_driver`), from the following-driving episode log and the gaze
-logs (:class:`DriverLogs`):
-
-1. **Cases.** Each case label of the log's ``metadata["cases"]`` selects the rows with
-   that ``case_index``. A case is *bad* when it has fewer than ``min_case_duration_s`` of
-   samples, a NaN/inf in the ego or leader lateral offset or the ego speed, or a sample
-   where the leader is not settled in the ego lane. ``on_bad_case="error"`` (default)
-   raises a :class:`~hwp_env.errors.DataFormatError` naming the driver and the case;
-   ``"skip"`` leaves the case out and lists it in :attr:`DriverAnalysis.skipped_cases`
-   (pc_a is then over the evaluated cases).
-2. **Affected test** (:mod:`personalization.similarity`): the lag-compensated Hausdorff
-   test per case; ``pc_a`` = 100 * affected / evaluated cases [%].
-3. **Gaze.** AOI proportions of the following (required) and free-driving (optional)
-   gaze logs, over the whole episode; ``pc_g`` = the following-driving ``front`` share [%].
-4. **T_p** per speed band (:mod:`personalization.headway`): the mean time headway of the
-   samples that are steady car following by :class:`~personalization.headway.SteadyFollowingRule`
-   (leader settled in the ego lane, at least 3 s into the stretch, |dv| <= 1 m/s,
-   |a| <= 0.5 m/s^2, headway <= 6 s) **and** inside the stage's steady window: its last
-   ``steady_cases`` case windows (:func:`hwp_env.scenario.steady_following_window`; an
-   IDM-type follower needs ~40 s after the merge to reach its own headway), or the whole
-   stage with ``steady_cases=None``. The band of a stage is its speed from the log's
-   ``config["stage_speeds_kmh"]``. A band with too few samples takes the nearest measured
-   band's value (:func:`~personalization.headway.fill_missing_bands`) and is noted.
-5. **alpha, tau** (:mod:`personalization.lateral_fit`): the paper's per-case grid method
-   (means over the affected cases) and the pooled joint fit over all cases, both always
-   computed; ``method`` picks the one written to the profile.
-
-For the population (:func:`personalize`): styles by :class:`~personalization.styles.DrivingStyleClustering`
-on (pc_a, pc_g); unaffected drivers get alpha = tau = 0 in their profile, as in the
-paper; the AOI ANOVA between the styles. :func:`recovery_report` compares the result
-with known truth (e.g. the ``truth.json`` of a simulated population).
+:func:`analyse_driver` measures one driver (:class:`~personalization.discovery.DriverLogs`):
+the affected test per case (:mod:`personalization.similarity`) and pc_a, the gaze shares
+and pc_g (:mod:`personalization.styles`), T_p per speed band
+(:mod:`personalization.headway`), alpha, tau by both lateral fits
+(:mod:`personalization.lateral_fit`) and pc_a's permutation null
+(:mod:`personalization.significance`). :func:`personalize` does that for every driver,
+decides the styles (default: responders after the BH FDR; or the paper's K-means, both
+always reported with the gap statistic of :mod:`personalization.cluster_validity`) and
+builds the profiles (unaffected drivers get alpha = tau = 0, as in the paper). Every
+choice is a field of :class:`PersonalizationConfig`; the steps, the rule for bad cases
+and the outputs are described in ``docs/personalization.md``.
 """
 
 from __future__ import annotations
 
-import json
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 import pandas as pd
-import pyarrow.parquet as pq
 
 from controllers.lateral import safe_lateral_bound_m
 from controllers.profiles import DriverProfile
-from hwp_env.errors import ConfigError, DataFormatError, LogFormatError
-from hwp_env.recording import (
-    EPISODE_SCHEMA,
-    GAZE_SCHEMA,
-    EpisodeLog,
-    TableLog,
-    load_episode,
-    load_table,
-)
+from hwp_env.checks import check_scalar
+from hwp_env.errors import ConfigError, DataFormatError
+from hwp_env.io import json_ready
+from hwp_env.logs import EpisodeLog
 from hwp_env.scenario import STEADY_CASES, steady_following_window
+from personalization.discovery import DriverLogs
 from personalization.headway import (
     SteadyFollowingRule,
     fill_missing_bands,
@@ -72,24 +45,37 @@ from personalization.lateral_fit import (
     fit_paper,
     fit_pooled,
 )
-from personalization.similarity import AffectedTest, case_similarity
+from personalization.cluster_validity import DEFAULT_N_REFERENCES, GapStatistic, gap_statistic
+from personalization.significance import (
+    DEFAULT_FDR_Q,
+    DEFAULT_N_PERMUTATIONS,
+    PermutationTest,
+    benjamini_hochberg,
+    permutation_test,
+)
+from personalization.similarity import (
+    AffectedTest,
+    CaseSimilarity,
+    case_similarity,
+    cross_case_verdicts,
+)
 from personalization.styles import DrivingStyleClustering, aoi_anova, aoi_proportions
 
 __all__ = [
     "METHODS",
+    "STYLE_RULES",
     "DriverAnalysis",
-    "DriverLogs",
     "PersonalizationConfig",
     "PersonalizationResult",
-    "RecoveryReport",
     "analyse_driver",
-    "discover_driver_logs",
     "personalize",
-    "recovery_report",
 ]
 
 #: Lateral fit methods: ``pooled`` (default) or ``paper``.
 METHODS: tuple[str, ...] = ("pooled", "paper")
+#: Style rules: ``permutation`` (default: affected = a responder after the FDR) or
+#: ``kmeans`` (the paper's two K-means clusters on pc_a, pc_g).
+STYLE_RULES: tuple[str, ...] = ("permutation", "kmeans")
 
 #: Safe-boundary defaults (paper Fig. 8) when a log's config does not give the sizes.
 _DEFAULT_LANE_WIDTH_M = 3.75
@@ -98,7 +84,7 @@ _DEFAULT_EGO_WIDTH_M = 2.1
 
 @dataclass(frozen=True)
 class PersonalizationConfig:
-    """Every choice of the pipeline (see the module docstring).
+    """Every choice of the pipeline (the steps are described in ``docs/personalization.md``).
 
     Attributes:
         method: Lateral fit written to the profiles: ``"pooled"`` or ``"paper"``.
@@ -110,8 +96,17 @@ class PersonalizationConfig:
         on_bad_case: ``"error"`` or ``"skip"`` (skipped cases are listed).
         bound_m: Safe bound on the lateral offset [m]; ``None``: from the log's config
             (``lane_width_m``, ``ego_width_m``, 0.2 m margin; paper values if absent).
-        random_state: Seed of the K-means clustering.
+        random_state: Seed of everything random: the K-means clustering, the
+            permutations (the same seeded derangements for every driver) and the gap
+            statistic's reference sets.
         n_init: K-means restarts.
+        styles: Style rule: ``"permutation"`` (affected iff the driver's pc_a is
+            significant against its permutation null after the Benjamini-Hochberg FDR)
+            or ``"kmeans"`` (the paper's clusters). Both are always computed.
+        n_permutations: Derangements of each driver's permutation null, >= 1 (use 500 or
+            more; the default 999 resolves p-values down to 0.001).
+        fdr_q: False discovery rate of the responder decision across the drivers, in (0, 1).
+        n_gap_references: Reference sets of the gap statistic, >= 10.
     """
 
     method: Literal["pooled", "paper"] = "pooled"
@@ -123,48 +118,27 @@ class PersonalizationConfig:
     bound_m: float | None = None
     random_state: int | None = 0
     n_init: int = 10
+    styles: Literal["permutation", "kmeans"] = "permutation"
+    n_permutations: int = DEFAULT_N_PERMUTATIONS
+    fdr_q: float = DEFAULT_FDR_Q
+    n_gap_references: int = DEFAULT_N_REFERENCES
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise ConfigError(f"method = {self.method!r} is not one of {METHODS}")
+        if self.styles not in STYLE_RULES:
+            raise ConfigError(f"styles = {self.styles!r} is not one of {STYLE_RULES}")
+        check_scalar(self.n_permutations, "n_permutations", min_val=1, integer=True)
+        check_scalar(self.fdr_q, "fdr_q", min_val=0.0, max_val=1.0, include_boundaries="neither")
+        check_scalar(self.n_gap_references, "n_gap_references", min_val=10, integer=True)
         if self.on_bad_case not in ("error", "skip"):
             raise ConfigError(f"on_bad_case = {self.on_bad_case!r} is not one of ('error', 'skip')")
-        if self.steady_cases is not None and (
-            isinstance(self.steady_cases, bool) or not isinstance(self.steady_cases, int)
-            or self.steady_cases < 1
-        ):
-            raise ConfigError(
-                f"steady_cases = {self.steady_cases!r} must be an integer >= 1 or None"
-            )
-        if not (isinstance(self.min_case_duration_s, (int, float))
-                and math.isfinite(self.min_case_duration_s) and self.min_case_duration_s > 0):
-            raise ConfigError(
-                f"min_case_duration_s = {self.min_case_duration_s!r} is out of range (0, inf) s"
-            )
-        if self.bound_m is not None and not (
-            isinstance(self.bound_m, (int, float)) and math.isfinite(self.bound_m)
-            and self.bound_m > 0
-        ):
-            raise ConfigError(f"bound_m = {self.bound_m!r} is out of range (0, inf) m")
-
-
-@dataclass(frozen=True)
-class DriverLogs:
-    """The logs of one driver.
-
-    Attributes:
-        driver_id: The driver.
-        following: Following-driving episode log (with case labels).
-        following_gaze: Gaze log of the following episode (``None``: missing, an error).
-        free: Free-driving episode log, if any (not used by the fit).
-        free_gaze: Gaze log of the free-driving episode, if any.
-    """
-
-    driver_id: str
-    following: EpisodeLog
-    following_gaze: TableLog | None
-    free: EpisodeLog | None = None
-    free_gaze: TableLog | None = None
+        if self.steady_cases is not None:
+            check_scalar(self.steady_cases, "steady_cases", min_val=1, integer=True, unit="or None")
+        check_scalar(self.min_case_duration_s, "min_case_duration_s", min_val=0.0,
+                     include_boundaries="neither", unit="s")
+        if self.bound_m is not None:
+            check_scalar(self.bound_m, "bound_m", min_val=0.0, include_boundaries="neither", unit="m")
 
 
 @dataclass(frozen=True, eq=False)
@@ -176,6 +150,9 @@ class DriverAnalysis:
         cases: Per-case table (one row per evaluated case; see :func:`analyse_driver`).
         skipped_cases: ``(case index, reason)`` of the cases left out.
         pc_a: Percentage of affected cases [%].
+        paper_pc_a: Percentage of cases affected by the paper-literal test [%] (raw
+            offsets, no lag, ``H_e > H_ref``).
+        response: pc_a against its permutation null (``None`` with fewer than 2 cases).
         pc_g: Percentage of following-driving gaze time on the front area [%].
         aoi_following: AOI -> percentage of following-driving gaze time [%].
         aoi_free: AOI -> percentage of free-driving gaze time [%] (empty without a log).
@@ -193,6 +170,8 @@ class DriverAnalysis:
     cases: pd.DataFrame
     skipped_cases: tuple[tuple[int, str], ...]
     pc_a: float
+    paper_pc_a: float
+    response: PermutationTest | None
     pc_g: float
     aoi_following: dict[str, float]
     aoi_free: dict[str, float]
@@ -219,20 +198,37 @@ class PersonalizationResult:
     Attributes:
         config: The configuration used.
         drivers: Per-driver analyses, in input order.
-        styles: Style per driver (``"affected"`` / ``"unaffected"``).
-        clustering: The fitted style estimator.
+        styles: Style per driver (``"affected"`` / ``"unaffected"``) by ``config.styles``.
+        clustering: The fitted K-means style estimator (``None`` when the features cannot
+            be clustered: fewer than 2 drivers or identical features).
         profiles: One ``DriverProfile`` per driver (alpha, tau of ``config.method``;
             0 for unaffected drivers; details under ``extra``).
         anova: :func:`~personalization.styles.aoi_anova` of the following-driving AOI
             proportions between the styles (``None`` when only one style was found).
+        q_values: Benjamini-Hochberg q-value of each driver's permutation p-value (NaN
+            for a driver without a test).
+        responders: Whether each driver's q-value is at most ``config.fdr_q``.
+        kmeans_styles: The K-means style per driver (``None`` without ``clustering``).
+        separability: The gap statistic of one vs two clusters on the standardised
+            (pc_a, pc_g) (``None`` with fewer than 3 drivers).
     """
 
     config: PersonalizationConfig
     drivers: tuple[DriverAnalysis, ...]
     styles: tuple[str, ...]
-    clustering: DrivingStyleClustering
+    clustering: DrivingStyleClustering | None
     profiles: tuple[DriverProfile, ...]
     anova: pd.DataFrame | None
+    q_values: tuple[float, ...] = ()
+    responders: tuple[bool, ...] = ()
+    kmeans_styles: tuple[str, ...] | None = None
+    separability: GapStatistic | None = None
+
+    @property
+    def style_agreement(self) -> int | None:
+        """Drivers on whose style the permutation rule and K-means agree (``None``
+        without K-means)."""
+        return _agreement(self.responders, self.kmeans_styles)
 
     @property
     def case_table(self) -> pd.DataFrame:
@@ -241,13 +237,23 @@ class PersonalizationResult:
 
     @property
     def driver_table(self) -> pd.DataFrame:
-        """One row per driver: pc_a, pc_g, style, T_p per band, both lateral fits."""
+        """One row per driver: pc_a (both tests), the permutation test, styles, pc_g, T_p
+        per band, both lateral fits."""
         rows = []
-        for analysis, style in zip(self.drivers, self.styles):
+        for i, (analysis, style) in enumerate(zip(self.drivers, self.styles)):
+            response = analysis.response
             row: dict[str, Any] = {
                 "driver_id": analysis.driver_id,
                 "style": style,
                 "pc_a": analysis.pc_a,
+                "pc_a_paper": analysis.paper_pc_a,
+                "null_pc_a_mean": response.null_mean_pc_a if response else math.nan,
+                "null_pc_a_q95": response.null_q95_pc_a if response else math.nan,
+                "p_value": response.p_value if response else math.nan,
+                "p_floor": response.p_floor if response else math.nan,
+                "q_value": self.q_values[i] if self.q_values else math.nan,
+                "responder": bool(self.responders[i]) if self.responders else False,
+                "kmeans_style": self.kmeans_styles[i] if self.kmeans_styles else "",
                 "pc_g": analysis.pc_g,
                 "n_cases": len(analysis.cases),
                 "n_skipped": len(analysis.skipped_cases),
@@ -378,43 +384,54 @@ def _bad_case_reason(rows: pd.DataFrame, min_samples: int) -> str | None:
     return None
 
 
-def analyse_driver(
-    logs: DriverLogs, config: PersonalizationConfig = PersonalizationConfig()
-) -> DriverAnalysis:
-    """Steps 1 to 5 of the module docstring for one driver.
-
-    The per-case table has the columns ``driver_id``, ``case``, ``stage_index``,
-    ``offset_index``, ``magnitude_m``, ``direction``, ``n_samples``, ``h_ego_leader_m``
-    (lag-compensated), ``h_ego_leader_no_lag_m``, ``h_reference_leader_m``, ``lag_s``,
-    ``affected``, and the case's own grid optimum ``alpha``, ``tau_s``, ``rmse_m``.
-
-    Raises:
-        DataFormatError: The following gaze log is missing, the episode is incomplete,
-            the log has no case labels,
-            is not uniformly sampled, a case is bad (with ``on_bad_case="error"``), every
-            case is bad, or no stage has steady following; the message names the driver.
-    """
-    who = f"driver {logs.driver_id!r}"
+def _check_following_logs(logs: DriverLogs, who: str) -> None:
     if logs.following_gaze is None:
         raise DataFormatError(
             f"{who}: no gaze log for the following-driving episode "
             f"{logs.following.path.name}; pc_g needs the driver's gaze data"
         )
-    log = logs.following
-    if log.metadata.get("complete") is False:
+    if logs.following.metadata.get("complete") is False:
         raise DataFormatError(
-            f"{who}: {log.path.name} is an incomplete episode (metadata complete: false); "
+            f"{who}: {logs.following.path.name} is an incomplete episode (metadata complete: false); "
             "re-run the episode"
         )
-    df = log.data
-    labels = _case_labels(log, who)
-    ts = _sample_time(df["time_s"].to_numpy(float), who)
-    bound = _bound(log, config)
-    min_samples = max(2, int(math.ceil(config.min_case_duration_s / ts - 1e-9)))
 
+
+def _case_row(driver_id: str, label: dict[str, Any], case_rows: pd.DataFrame,
+              similarity: CaseSimilarity) -> dict[str, Any]:
+    """The per-case table's row of one evaluated case (before its grid fit)."""
+    return {
+        "driver_id": driver_id,
+        "case": int(label["index"]),
+        "stage_index": int(label["stage_index"]),
+        "offset_index": int(label["offset_index"]),
+        "magnitude_m": float(label.get("magnitude_m", math.nan)),
+        "direction": int(label.get("direction", 0)),
+        "n_samples": len(case_rows),
+        "mean_speed_mps": float(case_rows["ego_speed_mps"].mean()),
+        "h_ego_leader_m": similarity.h_ego_leader_m,
+        "h_ego_leader_no_lag_m": similarity.h_ego_leader_no_lag_m,
+        "h_reference_leader_m": similarity.h_reference_leader_m,
+        "lag_s": similarity.lag_s,
+        "affected": similarity.affected,
+        "h_ego_leader_raw_m": similarity.h_ego_leader_raw_m,
+        "paper_affected": similarity.paper_affected,
+    }
+
+
+def _evaluate_cases(
+    logs: DriverLogs, labels: list[dict[str, Any]], ts: float, config: PersonalizationConfig,
+    who: str,
+) -> tuple[list[dict[str, Any]], list[LateralCase], list[tuple[int, str]]]:
+    """Steps 1 and 2: the affected test on every good case.
+
+    Returns:
+        (per-case rows, the cases for the lateral fits, ``(case, reason)`` of skipped cases).
+    """
+    df = logs.following.data
+    min_samples = max(2, int(math.ceil(config.min_case_duration_s / ts - 1e-9)))
     case_index = df["case_index"].to_numpy(int)
     rows, lateral_cases, skipped = [], [], []
-    notes: list[str] = []
     for label in labels:
         index = int(label["index"])
         case_rows = df[case_index == index]
@@ -432,24 +449,70 @@ def analyse_driver(
         similarity = case_similarity(
             ego, leader, float(case_rows["ego_speed_mps"].mean()),
             sample_time_s=ts, test=config.affected_test,
-        )
+        )  # the same mean speed as the row's mean_speed_mps
         lateral_cases.append(LateralCase(ego, leader, label=f"{who}, case {index}"))
-        rows.append({
-            "driver_id": logs.driver_id,
-            "case": index,
-            "stage_index": int(label["stage_index"]),
-            "offset_index": int(label["offset_index"]),
-            "magnitude_m": float(label.get("magnitude_m", math.nan)),
-            "direction": int(label.get("direction", 0)),
-            "n_samples": len(case_rows),
-            "h_ego_leader_m": similarity.h_ego_leader_m,
-            "h_ego_leader_no_lag_m": similarity.h_ego_leader_no_lag_m,
-            "h_reference_leader_m": similarity.h_reference_leader_m,
-            "lag_s": similarity.lag_s,
-            "affected": similarity.affected,
-        })
+        rows.append(_case_row(logs.driver_id, label, case_rows, similarity))
     if not lateral_cases:
         raise DataFormatError(f"{who}: every case is bad ({skipped[0][1]} in case {skipped[0][0]}, ...)")
+    return rows, lateral_cases, skipped
+
+
+def _gaze_shares(logs: DriverLogs, notes: list[str]) -> tuple[dict[str, float], dict[str, float]]:
+    """Step 3: AOI shares of the following and (if logged) free-driving gaze [%]."""
+    assert logs.following_gaze is not None  # checked by _check_following_logs
+    aoi_following = aoi_proportions(logs.following_gaze.data["aoi"].to_numpy())
+    if logs.free_gaze is None:
+        notes.append("no free-driving gaze log; its AOI proportions are not reported")
+        return aoi_following, {}
+    return aoi_following, aoi_proportions(logs.free_gaze.data["aoi"].to_numpy())
+
+
+def _response_test(table: pd.DataFrame, cases: list[LateralCase], ts: float,
+                   config: PersonalizationConfig, notes: list[str]) -> PermutationTest | None:
+    """pc_a against its permutation null: every (ego case, leader case) verdict, then
+    seeded derangements of the leader signals."""
+    if len(cases) < 2:
+        notes.append("fewer than 2 evaluated cases: no permutation test, not a responder")
+        return None
+    verdicts = cross_case_verdicts(
+        [c.ego_offset_m for c in cases], [c.leader_offset_m for c in cases],
+        table["mean_speed_mps"].to_numpy(float), sample_time_s=ts, test=config.affected_test,
+    )
+    assert np.array_equal(verdicts.diagonal(), table["affected"].to_numpy(bool))
+    test = permutation_test(verdicts, config.n_permutations, random_state=config.random_state)
+    if test.p_floor > config.fdr_q:
+        notes.append(
+            f"the permutation test cannot find this driver a responder: even affected in all "
+            f"{len(cases)} cases its p-value would be {test.p_floor:.3g} > {config.fdr_q} (too few "
+            "cases, or leader signals too alike)")
+    return test
+
+
+def analyse_driver(
+    logs: DriverLogs, config: PersonalizationConfig = PersonalizationConfig()
+) -> DriverAnalysis:
+    """Everything the pipeline measures on one driver (steps 1 to 5 in ``docs/personalization.md``).
+
+    The per-case table has the columns ``driver_id``, ``case``, ``stage_index``,
+    ``offset_index``, ``magnitude_m``, ``direction``, ``n_samples``, ``mean_speed_mps``,
+    ``h_ego_leader_m`` (lag-compensated), ``h_ego_leader_no_lag_m``,
+    ``h_reference_leader_m``, ``lag_s``, ``affected``, ``h_ego_leader_raw_m``,
+    ``paper_affected`` (the paper-literal test), and the case's own grid optimum
+    ``alpha``, ``tau_s``, ``rmse_m``.
+
+    Raises:
+        DataFormatError: The following gaze log is missing, the episode is incomplete,
+            the log has no case labels,
+            is not uniformly sampled, a case is bad (with ``on_bad_case="error"``), every
+            case is bad, or no stage has steady following; the message names the driver.
+    """
+    who = f"driver {logs.driver_id!r}"
+    _check_following_logs(logs, who)
+    log = logs.following
+    labels = _case_labels(log, who)
+    ts = _sample_time(log.data["time_s"].to_numpy(float), who)
+    bound = _bound(log, config)
+    rows, lateral_cases, skipped = _evaluate_cases(logs, labels, ts, config, who)
 
     grid: CaseGridFit = fit_cases_grid(lateral_cases, sample_time_s=ts, bound_m=bound)
     table = pd.DataFrame(rows)
@@ -460,12 +523,9 @@ def analyse_driver(
     paper = fit_paper(lateral_cases, affected, sample_time_s=ts, bound_m=bound, grid_fit=grid)
     pooled = fit_pooled(lateral_cases, sample_time_s=ts, bound_m=bound)
 
-    aoi_following = aoi_proportions(logs.following_gaze.data["aoi"].to_numpy())
-    if logs.free_gaze is not None:
-        aoi_free = aoi_proportions(logs.free_gaze.data["aoi"].to_numpy())
-    else:
-        aoi_free = {}
-        notes.append("no free-driving gaze log; its AOI proportions are not reported")
+    notes: list[str] = []
+    response = _response_test(table, lateral_cases, ts, config, notes)
+    aoi_following, aoi_free = _gaze_shares(logs, notes)
     headways, counts, filled = _time_headways(log, labels, config, who)
     for band in filled:
         notes.append(
@@ -477,6 +537,8 @@ def analyse_driver(
         cases=table,
         skipped_cases=tuple(skipped),
         pc_a=100.0 * float(affected.mean()),
+        paper_pc_a=100.0 * float(table["paper_affected"].to_numpy(bool).mean()),
+        response=response,
         pc_g=aoi_following["front"],
         aoi_following=aoi_following,
         aoi_free=aoi_free,
@@ -494,30 +556,127 @@ def analyse_driver(
 # --------------------------------------------------------------------------- population
 
 
-def _finite_or_none(value: float) -> float | None:
-    return float(value) if math.isfinite(value) else None
-
-
 def _fit_dict(fit: LateralFit) -> dict[str, Any]:
     return {"alpha": fit.alpha, "tau_s": fit.tau_s, "n_cases": fit.n_cases,
-            "rmse_m": _finite_or_none(fit.rmse_m)}
+            "rmse_m": json_ready(fit.rmse_m)}
+
+
+def _population_extra(result_parts: dict[str, Any], config: PersonalizationConfig) -> dict[str, Any]:
+    """The population-level decisions every profile carries (FDR, cluster validity)."""
+    gap: GapStatistic | None = result_parts["separability"]
+    responders = result_parts["responders"]
+    return {
+        "style_rule": config.styles,
+        "fdr": {"method": "Benjamini-Hochberg", "q": config.fdr_q,
+                "n_tests": int(np.count_nonzero(~np.isnan(result_parts["q_values"]))),
+                "n_responders": int(sum(responders)), "n_permutations": config.n_permutations},
+        "cluster_validity": None if gap is None else json_ready(gap.to_dict()),
+        "style_agreement": result_parts["agreement"],
+    }
+
+
+def _response_dict(analysis: DriverAnalysis, q_value: float, responder: bool) -> dict[str, Any]:
+    test = analysis.response
+    return json_ready({
+        "p_value": test.p_value if test else math.nan,
+        "p_floor": test.p_floor if test else math.nan,
+        "q_value": q_value,
+        "responder": bool(responder),
+        "null_pc_a_mean": test.null_mean_pc_a if test else math.nan,
+        "null_pc_a_q95": test.null_q95_pc_a if test else math.nan,
+        "n_permutations": test.n_permutations if test else 0,
+    })
+
+
+def _profile(analysis: DriverAnalysis, style: str, method: str,
+             details: dict[str, Any]) -> DriverProfile:
+    """The profile of one driver of ``style``; the details go under ``extra``."""
+    chosen = analysis.fit(method)
+    alpha, tau = (chosen.alpha, chosen.tau_s) if style == "affected" else (0.0, 0.0)
+    profile_style, style_note = style, None
+    if style == "affected" and alpha <= 0.0:
+        # A Following pilot needs alpha > 0: a driver found affected whose fit finds
+        # no lateral response is profiled as unaffected, and the profile says why.
+        profile_style, alpha, tau = "unaffected", 0.0, 0.0
+        style_note = (f"styled affected, but the {method} fit found no lateral response "
+                      "(alpha = 0); profiled as unaffected")
+    cases = analysis.cases
+    return DriverProfile(
+        driver_id=analysis.driver_id,
+        style=profile_style,
+        time_headway_s=analysis.time_headway_s,
+        alpha=alpha,
+        tau_s=tau,
+        extra={"personalization": {
+            "method": method,
+            "pc_a": analysis.pc_a,
+            "pc_a_paper": analysis.paper_pc_a,
+            "pc_g": analysis.pc_g,
+            "n_cases": int(len(cases)),
+            "affected_cases": [int(c) for c in cases["case"][cases["affected"]]],
+            "paper_affected_cases": [int(c) for c in cases["case"][cases["paper_affected"]]],
+            "skipped_cases": [{"case": c, "reason": r} for c, r in analysis.skipped_cases],
+            "paper": _fit_dict(analysis.paper),
+            "pooled": _fit_dict(analysis.pooled),
+            "headway_samples": {str(b): n for b, n in analysis.headway_samples.items()},
+            "filled_bands": list(analysis.filled_bands),
+            "rule_style": style,
+            **details,
+            **({"style_note": style_note} if style_note else {}),
+            **({"notes": list(analysis.notes)} if analysis.notes else {}),
+        }},
+    )
+
+
+def _agreement(responders: Sequence[bool], kmeans_styles: Sequence[str] | None) -> int | None:
+    if kmeans_styles is None:
+        return None
+    return sum(("affected" if r else "unaffected") == k for r, k in zip(responders, kmeans_styles))
+
+
+def _responders(analyses: Sequence[DriverAnalysis], config: PersonalizationConfig
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """BH q-values of the drivers' permutation p-values and the responders at ``fdr_q``."""
+    p_values = [a.response.p_value if a.response else math.nan for a in analyses]
+    return benjamini_hochberg(p_values, q=config.fdr_q)
+
+
+def _kmeans(features: np.ndarray, config: PersonalizationConfig
+            ) -> tuple[DrivingStyleClustering | None, tuple[str, ...] | None]:
+    """The paper's K-means styles; ``(None, None)`` when the features cannot be clustered
+    and the K-means styles are only reported (an error when they are the rule)."""
+    clustering = DrivingStyleClustering(n_init=config.n_init, random_state=config.random_state)
+    try:
+        clustering.fit(features)
+    except ConfigError:
+        if config.styles == "kmeans":
+            raise
+        return None, None
+    return clustering, tuple(str(s) for s in clustering.styles_)
 
 
 def personalize(
     drivers: Sequence[DriverLogs], config: PersonalizationConfig = PersonalizationConfig()
 ) -> PersonalizationResult:
-    """Analyses every driver, clusters the styles and builds the profiles.
+    """Analyses every driver, decides the styles and builds the profiles.
+
+    Every driver's pc_a is tested against its permutation null and the p-values of the
+    population go through the Benjamini-Hochberg FDR (``config.fdr_q``); the paper's
+    K-means styles on (pc_a, pc_g) and the gap statistic (are two styles separable?) are
+    computed as well. ``config.styles`` picks the styles of the profiles: responders
+    (``"permutation"``) or the K-means clusters (``"kmeans"``). The AOI ANOVA compares
+    the following-driving gaze shares of the chosen styles.
 
     Args:
-        drivers: The drivers' logs (at least 2 drivers, unique ids).
+        drivers: The drivers' logs (unique ids; at least 2 for ``styles="kmeans"``).
         config: The pipeline's choices.
 
     Returns:
         The result; ``profiles`` are ready for :func:`controllers.profiles.save_profiles`.
 
     Raises:
-        ConfigError: Fewer than 2 drivers, duplicate ids, or features that cannot be
-            clustered.
+        ConfigError: No driver, duplicate ids, or (``styles="kmeans"``) fewer than 2
+            drivers or features that cannot be clustered.
         DataFormatError: See :func:`analyse_driver`.
     """
     drivers = list(drivers)
@@ -525,295 +684,39 @@ def personalize(
     duplicates = sorted({i for i in ids if ids.count(i) > 1})
     if duplicates:
         raise ConfigError(f"duplicate driver_id {duplicates[0]!r} in the population")
-    if len(drivers) < 2:
+    minimum = 2 if config.styles == "kmeans" else 1
+    if len(drivers) < minimum:
         raise ConfigError(
-            f"{len(drivers)} driver(s): the style clustering needs at least 2 drivers"
+            f"{len(drivers)} driver(s): the {config.styles} styles need at least {minimum} "
+            "driver(s)" + (" (the K-means clustering)" if minimum == 2 else "")
         )
     analyses = tuple(analyse_driver(d, config) for d in drivers)
     features = np.array([[a.pc_a, a.pc_g] for a in analyses])
-    clustering = DrivingStyleClustering(n_init=config.n_init, random_state=config.random_state)
-    clustering.fit(features)
-    styles = tuple(str(s) for s in clustering.styles_)
-
-    profiles = []
-    for analysis, style in zip(analyses, styles):
-        chosen = analysis.fit(config.method)
-        alpha, tau = (chosen.alpha, chosen.tau_s) if style == "affected" else (0.0, 0.0)
-        profile_style, style_note = style, None
-        if style == "affected" and alpha <= 0.0:
-            # A Following pilot needs alpha > 0: a driver clustered affected whose fit finds
-            # no lateral response is profiled as unaffected, and the profile says why.
-            profile_style, alpha, tau = "unaffected", 0.0, 0.0
-            style_note = (f"clustered affected, but the {config.method} fit found no lateral response "
-                          "(alpha = 0); profiled as unaffected")
-        profiles.append(DriverProfile(
-            driver_id=analysis.driver_id,
-            style=profile_style,
-            time_headway_s=analysis.time_headway_s,
-            alpha=alpha,
-            tau_s=tau,
-            extra={"personalization": {
-                "method": config.method,
-                "pc_a": analysis.pc_a,
-                "pc_g": analysis.pc_g,
-                "n_cases": int(len(analysis.cases)),
-                "affected_cases": [int(c) for c in analysis.cases["case"][analysis.cases["affected"]]],
-                "skipped_cases": [{"case": c, "reason": r} for c, r in analysis.skipped_cases],
-                "paper": _fit_dict(analysis.paper),
-                "pooled": _fit_dict(analysis.pooled),
-                "headway_samples": {str(b): n for b, n in analysis.headway_samples.items()},
-                "filled_bands": list(analysis.filled_bands),
-                "cluster_style": style,
-                **({"style_note": style_note} if style_note else {}),
-            }},
-        ))
+    q_values, responders = _responders(analyses, config)
+    clustering, kmeans_styles = _kmeans(features, config)
+    separability = None
+    if len(analyses) >= 3:
+        separability = gap_statistic(features, n_references=config.n_gap_references,
+                                     random_state=config.random_state)
+    if config.styles == "kmeans":
+        assert kmeans_styles is not None  # _kmeans raised otherwise
+        styles = kmeans_styles
+    else:
+        styles = tuple("affected" if r else "unaffected" for r in responders)
+    shared = _population_extra({"separability": separability, "responders": responders,
+                                "q_values": q_values,
+                                "agreement": _agreement(responders, kmeans_styles)}, config)
+    profiles = tuple(
+        _profile(a, style, config.method, {
+            **shared, "kmeans_style": None if kmeans_styles is None else kmeans_styles[i],
+            "response_test": _response_dict(a, float(q_values[i]), bool(responders[i]))})
+        for i, (a, style) in enumerate(zip(analyses, styles)))
     anova = None
     if len(set(styles)) == 2:
-        proportions = pd.DataFrame([a.aoi_following for a in analyses])
-        anova = aoi_anova(proportions, styles)
+        anova = aoi_anova(pd.DataFrame([a.aoi_following for a in analyses]), styles)
     return PersonalizationResult(
-        config=config,
-        drivers=analyses,
-        styles=styles,
-        clustering=clustering,
-        profiles=tuple(profiles),
-        anova=anova,
+        config=config, drivers=analyses, styles=styles, clustering=clustering,
+        profiles=profiles, anova=anova, q_values=tuple(float(q) for q in q_values),
+        responders=tuple(bool(r) for r in responders), kmeans_styles=kmeans_styles,
+        separability=separability,
     )
-
-
-# --------------------------------------------------------------------------- recovery
-
-
-@dataclass(frozen=True, eq=False)
-class RecoveryReport:
-    """How well a result recovers known parameters.
-
-    Attributes:
-        style_accuracy: Share of drivers with the true style [-].
-        n_drivers: Drivers compared.
-        alpha_mae: Mean |alpha error| of the profiles over all drivers, per method [-].
-        tau_mae_s: Mean |tau error| of the profiles over all drivers, per method [s].
-        affected_alpha_mae: Mean |alpha error| of the raw fits over truly affected drivers.
-        affected_tau_mae_s: Mean |tau error| of the raw fits over truly affected drivers [s].
-        time_headway_mae_s: Mean |T_p error| over drivers and bands [s].
-        table: Truth vs fitted per driver (the paper's Table 2 side by side).
-        method: The result's method (whose profiles the first figures describe).
-    """
-
-    style_accuracy: float
-    n_drivers: int
-    alpha_mae: dict[str, float]
-    tau_mae_s: dict[str, float]
-    affected_alpha_mae: dict[str, float]
-    affected_tau_mae_s: dict[str, float]
-    time_headway_mae_s: float
-    table: pd.DataFrame
-    method: str
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready summary (without the table)."""
-        def clean(values: Mapping[str, float]) -> dict[str, float | None]:
-            return {k: _finite_or_none(v) for k, v in values.items()}
-
-        return {
-            "method": self.method,
-            "n_drivers": self.n_drivers,
-            "style_accuracy": self.style_accuracy,
-            "alpha_mae": clean(self.alpha_mae),
-            "tau_mae_s": clean(self.tau_mae_s),
-            "affected_alpha_mae": clean(self.affected_alpha_mae),
-            "affected_tau_mae_s": clean(self.affected_tau_mae_s),
-            "time_headway_mae_s": _finite_or_none(self.time_headway_mae_s),
-        }
-
-    def to_markdown(self) -> str:
-        """The figures and the truth-vs-fitted table in Markdown."""
-        lines = [
-            f"# Personalization recovery ({self.n_drivers} drivers, profiles by the "
-            f"`{self.method}` method)",
-            "",
-            "| figure | pooled | paper |",
-            "|---|---|---|",
-            f"| style accuracy | {self.style_accuracy:.0%} | {self.style_accuracy:.0%} |",
-        ]
-        for name, values, unit in (
-            ("alpha MAE, profiles (all drivers)", self.alpha_mae, ""),
-            ("tau MAE, profiles (all drivers)", self.tau_mae_s, " s"),
-            ("alpha MAE, fits (affected drivers)", self.affected_alpha_mae, ""),
-            ("tau MAE, fits (affected drivers)", self.affected_tau_mae_s, " s"),
-        ):
-            lines.append(f"| {name} | {values['pooled']:.3f}{unit} | {values['paper']:.3f}{unit} |")
-        lines.append(
-            f"| T_p MAE (all drivers and bands) | {self.time_headway_mae_s:.3f} s | "
-            f"{self.time_headway_mae_s:.3f} s |"
-        )
-        lines += ["", "## Table 2: truth vs fitted", ""]
-        header = "| driver | T_p true (s) | T_p fitted (s) | tau true (s) | tau pooled | tau paper " \
-                 "| alpha true | alpha pooled | alpha paper | style true | style fitted |"
-        lines += [header, "|" + "---|" * 11]
-        for row in self.table.itertuples(index=False):
-            lines.append(
-                f"| {row.driver_id} | {row.T_p_true} | {row.T_p_fitted} | {row.tau_true:.3f} | "
-                f"{row.tau_pooled:.3f} | {row.tau_paper:.3f} | {row.alpha_true:.3f} | "
-                f"{row.alpha_pooled:.3f} | {row.alpha_paper:.3f} | {row.style_true} | "
-                f"{row.style_fitted}{'' if row.style_true == row.style_fitted else ' (wrong)'} |"
-            )
-        lines += ["", "alpha/tau pooled and paper are the profile values of each method "
-                  "(0 for drivers clustered as unaffected)."]
-        return "\n".join(lines) + "\n"
-
-
-def recovery_report(
-    result: PersonalizationResult, truth: Sequence[DriverProfile]
-) -> RecoveryReport:
-    """Compares a result with true profiles (matched by ``driver_id``).
-
-    Raises:
-        ConfigError: A driver of the result has no true profile.
-    """
-    by_id = {p.driver_id: p for p in truth}
-    missing = [a.driver_id for a in result.drivers if a.driver_id not in by_id]
-    if missing:
-        raise ConfigError(
-            f"driver {missing[0]!r} has no entry in the truth profiles "
-            f"(truth has {sorted(by_id)})"
-        )
-    rows = []
-    errors: dict[str, dict[str, list[float]]] = {
-        m: {"alpha": [], "tau": [], "alpha_aff": [], "tau_aff": []} for m in METHODS
-    }
-    headway_errors: list[float] = []
-    for analysis, style in zip(result.drivers, result.styles):
-        true = by_id[analysis.driver_id]
-        row: dict[str, Any] = {"driver_id": analysis.driver_id}
-        for method in METHODS:
-            fit = analysis.fit(method)
-            alpha, tau = (fit.alpha, fit.tau_s) if style == "affected" else (0.0, 0.0)
-            row[f"alpha_{method}"], row[f"tau_{method}"] = alpha, tau
-            errors[method]["alpha"].append(abs(alpha - true.alpha))
-            errors[method]["tau"].append(abs(tau - true.tau_s))
-            if true.style == "affected":
-                errors[method]["alpha_aff"].append(abs(fit.alpha - true.alpha))
-                errors[method]["tau_aff"].append(abs(fit.tau_s - true.tau_s))
-        bands = [b for b in true.time_headway_s if b in analysis.time_headway_s]
-        headway_errors += [abs(analysis.time_headway_s[b] - true.time_headway_s[b]) for b in bands]
-        row.update({
-            "T_p_true": "/".join(f"{true.time_headway_s[b]:.2f}" for b in bands),
-            "T_p_fitted": "/".join(f"{analysis.time_headway_s[b]:.2f}" for b in bands),
-            "tau_true": true.tau_s,
-            "alpha_true": true.alpha,
-            "style_true": true.style,
-            "style_fitted": style,
-        })
-        rows.append(row)
-
-    def mean(values: list[float]) -> float:
-        return float(np.mean(values)) if values else math.nan
-
-    correct = [by_id[a.driver_id].style == s for a, s in zip(result.drivers, result.styles)]
-    return RecoveryReport(
-        style_accuracy=float(np.mean(correct)),
-        n_drivers=len(correct),
-        alpha_mae={m: mean(errors[m]["alpha"]) for m in METHODS},
-        tau_mae_s={m: mean(errors[m]["tau"]) for m in METHODS},
-        affected_alpha_mae={m: mean(errors[m]["alpha_aff"]) for m in METHODS},
-        affected_tau_mae_s={m: mean(errors[m]["tau_aff"]) for m in METHODS},
-        time_headway_mae_s=mean(headway_errors),
-        table=pd.DataFrame(rows),
-        method=result.config.method,
-    )
-
-
-# --------------------------------------------------------------------------- log discovery
-
-
-def _read_metadata(path: Path) -> dict[str, Any]:
-    try:
-        raw = pq.read_schema(path).metadata or {}
-        return json.loads(raw[b"hwp"])
-    except (OSError, KeyError, ValueError) as exc:
-        raise LogFormatError(f"{path}: not an hwp log (no readable 'hwp' metadata: {exc})") from exc
-
-
-def discover_driver_logs(log_dir: str | Path) -> list[DriverLogs]:
-    """Finds every driver's logs under ``log_dir`` (recursively) from the files' metadata.
-
-    Gaze logs (``*.gaze.parquet``, :data:`~hwp_env.recording.GAZE_SCHEMA`) name their
-    driver, scenario (``following``/``free``) and episode file (next to the gaze log).
-    An episode log without a gaze log is attributed by a ``driver_id`` metadata key; a
-    following episode is one with case labels.
-
-    Returns:
-        Drivers sorted by id (numbers as numbers).
-
-    Raises:
-        LogFormatError: ``log_dir`` is not a directory, a file is not a valid log, or
-            a gaze log's episode file is missing.
-        DataFormatError: No following-driving episode at all, a driver without one, or a
-            driver with two.
-    """
-    root = Path(log_dir)
-    if not root.is_dir():
-        raise LogFormatError(f"log directory {root} does not exist; check the path")
-    gaze_paths = sorted(p for p in root.rglob("*.gaze.parquet") if not p.name.startswith("."))
-    episode_paths = sorted(
-        p for p in root.rglob("*.parquet")
-        if not p.name.endswith(".gaze.parquet") and not p.name.startswith(".")
-    )
-    found: dict[str, dict[str, Any]] = {}
-    attributed: set[Path] = set()
-    for path in gaze_paths:
-        meta = _read_metadata(path)
-        if meta.get("schema") != GAZE_SCHEMA.id:
-            continue
-        episode = path.parent / str(meta.get("episode_file"))
-        if not episode.is_file():
-            raise LogFormatError(f"{path}: its episode file {episode.name} is missing")
-        scenario = meta.get("scenario")
-        if scenario not in ("following", "free"):
-            raise LogFormatError(f"{path}: scenario {scenario!r} is not 'following' or 'free'")
-        entry = found.setdefault(str(meta.get("driver_id")), {})
-        if scenario in entry:
-            raise DataFormatError(
-                f"driver {meta.get('driver_id')!r} has two {scenario}-driving episodes "
-                f"({entry[scenario][0].name}, {episode.name}); keep one per driver"
-            )
-        entry[scenario] = (episode, path)
-        attributed.add(episode)
-    for path in episode_paths:
-        if path in attributed:
-            continue
-        meta = _read_metadata(path)
-        if meta.get("schema") != EPISODE_SCHEMA.id or "driver_id" not in meta:
-            continue
-        scenario = "following" if meta.get("cases") else "free"
-        entry = found.setdefault(str(meta["driver_id"]), {})
-        if scenario in entry:
-            raise DataFormatError(
-                f"driver {meta['driver_id']!r} has two {scenario}-driving episodes "
-                f"({entry[scenario][0].name}, {path.name}); keep one per driver"
-            )
-        entry[scenario] = (path, None)
-    if not any("following" in e for e in found.values()):
-        raise DataFormatError(
-            f"{root}: no following-driving episode log found (episode logs with case labels "
-            "and a driver_id, or with a following-driving gaze log)"
-        )
-    drivers = []
-    for driver_id in sorted(found, key=lambda s: (not s.isdigit(), int(s) if s.isdigit() else 0, s)):
-        entry = found[driver_id]
-        if "following" not in entry:
-            raise DataFormatError(
-                f"driver {driver_id!r}: no following-driving episode log in {root}"
-            )
-        following, following_gaze = entry["following"]
-        free, free_gaze = entry.get("free", (None, None))
-        drivers.append(DriverLogs(
-            driver_id=driver_id,
-            following=load_episode(following),
-            following_gaze=load_table(following_gaze, GAZE_SCHEMA) if following_gaze else None,
-            free=load_episode(free) if free is not None else None,
-            free_gaze=load_table(free_gaze, GAZE_SCHEMA) if free_gaze else None,
-        ))
-    return drivers
-

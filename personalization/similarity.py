@@ -1,55 +1,25 @@
 """Trajectory similarity and the affected-case test (paper section 2.2.2, Eq. 1 and 2).
 
-A *case* is one lateral offset of the leader (a cell of the paper's Fig. 5). Over the
-case window both vehicles' trajectories are point sets in metres,
-
-    Tr = {(v_mean * (t_k - t_0), y_k)}
-
-with ``v_mean`` the ego's mean speed over the case, ``t_0`` the window start and ``y`` the
-lateral offset from the lane centre. Their similarity is the Hausdorff distance
-
-    H(A, B) = max(h(A, B), h(B, A)),   h(A, B) = max_a min_b ||a - b||     (Eq. 1, 2)
-
-computed with :func:`scipy.spatial.distance.directed_hausdorff`.
-
-**The affected test.** The paper compares ``H(Tr_e, Tr_l)`` with ``H(Tr_ref, Tr_l)``,
-``Tr_ref`` the straight line at the mean lateral position of ``Tr_l``. A driver who copies
-the leader has ``H(Tr_e, Tr_l)`` near 0, so a case is *affected* when the ego is closer
-in shape to the leader than the straight line is: ``H(Tr_e, Tr_l) < H(Tr_ref, Tr_l)``
-(``direction="closer"``, the default). The paper's text says "greater than"; that reading
-is available as ``direction="farther"``.
-
-**Response delay.** A follower copying the leader 1 s late on a 0.5 m offset has
-``H(Tr_e, Tr_l) = 0.35 m``, more than the straight line's 0.29 m, and would count as
-unaffected. The test therefore compares the ego with the leader's trajectory *delayed*
-by the lag in ``[0, max_lag_s]`` (step ``lag_step_s``) that minimises the distance:
-``H_e = min_L H(Tr_e, Tr_l(t - L))``. The delayed leader is
-``y_l[max(k - round(L / Ts), 0)]`` on the ego's time grid, i.e. it holds its first
-in-window offset before the window (the leader is centred there in our scenario), which
-is the same delay convention as Eq. 5 (:func:`controllers.lateral.lateral_reference_trajectory`).
-``H_ref`` is measured against the undelayed leader, as in the paper.
-
-**Lateral alignment.** Drivers keep their own lane centre (a constant bias of a few
-decimetres is common), which adds to ``H(Tr_e, Tr_l)`` and hides an exact copy. With
-``align="mean"`` (default) the ego's trajectory is moved laterally so that its mean over
-the case equals the (delayed) leader's; a driver copying the leader with any bias then
-has ``H_e = 0``, and a scaled copy ``alpha * l`` has ``H_e = (1 - alpha) H_ref``, so the
-noise-free test detects every ``alpha > 0``. ``align="none"`` compares raw offsets.
-
-**Point density.** ``directed_hausdorff`` costs up to ``O(n^2)``; the point sets are the
-case samples decimated to at most ``point_rate_hz`` (10 Hz by default), and the
-decimation changes ``H`` by at most the lateral motion between two kept samples. At
-highway speed consecutive points are then ~2.5 m apart along the road. When every
-lateral gap at matching times is smaller than that spacing, each point's nearest
-neighbour in the other set is its same-time partner, so ``H`` equals the largest gap
-exactly; the lag search uses this shortcut and calls ``directed_hausdorff`` for every
-lag where it does not hold (e.g. at low speed). ``H_ref`` always uses
-``directed_hausdorff``.
+Over a case window both vehicles' trajectories are point sets in metres,
+``Tr = {(v_mean * (t_k - t_0), y_k)}`` (:func:`trajectory_points`), compared by the
+Hausdorff distance ``H(A, B) = max(h(A, B), h(B, A))`` (:func:`hausdorff_distance`).
+:func:`case_similarity` is the affected test: a case is affected when the ego is closer
+in shape to the leader than a straight line at the leader's mean offset is, by more
+than a tolerance: ``H(Tr_ref, Tr_l) - H(Tr_e, Tr_l) > tie_tolerance_m``. The test
+compensates the driver's response delay (the leader delayed by the best lag up to
+``max_lag_s``) and, by default, the driver's own lane bias (``align="mean"``);
+:class:`AffectedTest` holds its parameters. Every result also carries the paper-literal
+verdict (raw offsets, no lag, affected when ``H(Tr_e, Tr_l) > H(Tr_ref, Tr_l)``).
+:func:`cross_case_verdicts` applies the test to every (ego case, leader case) pair, the
+input of the permutation null (:mod:`personalization.significance`). Why, the tolerance
+and the exact shortcut that makes it fast: ``docs/personalization.md`` ("Affected cases").
 """
+
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -58,14 +28,17 @@ from numpy.typing import ArrayLike
 from scipy.spatial.distance import directed_hausdorff
 
 from controllers.lateral import delay_samples
+from hwp_env.checks import check_scalar
 from hwp_env.errors import ConfigError, DataFormatError
 
 __all__ = [
     "ALIGNMENTS",
     "DIRECTIONS",
+    "TIE_TOLERANCE_M",
     "AffectedTest",
     "CaseSimilarity",
     "case_similarity",
+    "cross_case_verdicts",
     "hausdorff_distance",
     "trajectory_points",
 ]
@@ -77,6 +50,13 @@ DIRECTIONS: tuple[str, ...] = ("closer", "farther")
 #: Lateral alignment of the ego before comparing: ``mean`` (default: the ego's mean offset
 #: over the case is moved onto the leader's) or ``none`` (raw offsets, the paper's).
 ALIGNMENTS: tuple[str, ...] = ("mean", "none")
+
+#: Default tie tolerance of the affected test [m]: ``|H_e - H_ref|`` up to this is "not
+#: affected". A non-responder's mean-aligned log sits on the tie (a centred ego is the
+#: reference line: ``H_e - H_ref`` is rounding, 1e-16 to 3e-9 m). 1 mm is 1/100 of the
+#: 0.10 m just-noticeable lateral difference and 10^5 times that rounding; on the simulated
+#: populations it changes 6 of 1600 case verdicts (5 mm would change 46).
+TIE_TOLERANCE_M: float = 0.001
 
 
 def hausdorff_distance(a: ArrayLike, b: ArrayLike) -> float:
@@ -129,13 +109,17 @@ def trajectory_points(
 
 @dataclass(frozen=True)
 class AffectedTest:
-    """Parameters of the lag-compensated affected test (see the module docstring).
+    """Parameters of the lag-compensated affected test (``docs/personalization.md``).
 
     Attributes:
         direction: ``"closer"`` (affected when H_e < H_ref) or ``"farther"`` (H_e > H_ref).
+        align: ``"mean"`` (the ego's mean offset over the case moved onto the delayed
+            leader's, so a lane bias does not hide a copy) or ``"none"`` (raw offsets).
         max_lag_s: Largest leader delay tried [s], in [0, 5].
         lag_step_s: Step of the tried delays [s], > 0 (rounded to whole samples).
         point_rate_hz: Largest point rate of the Hausdorff point sets [Hz], > 0.
+        tie_tolerance_m: A case is affected only when ``H_e`` beats ``H_ref`` by more than
+            this [m], in [0, 0.05] (:data:`TIE_TOLERANCE_M`; 0 is the strict comparison).
     """
 
     direction: Literal["closer", "farther"] = "closer"
@@ -143,6 +127,7 @@ class AffectedTest:
     max_lag_s: float = 2.0
     lag_step_s: float = 0.1
     point_rate_hz: float = 10.0
+    tie_tolerance_m: float = TIE_TOLERANCE_M
 
     def __post_init__(self) -> None:
         if self.align not in ALIGNMENTS:
@@ -151,14 +136,12 @@ class AffectedTest:
             raise ConfigError(
                 f"AffectedTest.direction = {self.direction!r} is not one of {DIRECTIONS}"
             )
-        for name, low, high in (("max_lag_s", 0.0, 5.0),):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and low <= value <= high):
-                raise ConfigError(f"AffectedTest.{name} = {value!r} is out of range [{low}, {high}] s")
+        check_scalar(self.max_lag_s, "AffectedTest.max_lag_s", min_val=0.0, max_val=5.0, unit="s")
         for name, unit in (("lag_step_s", "s"), ("point_rate_hz", "Hz")):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
-                raise ConfigError(f"AffectedTest.{name} = {value!r} is out of range (0, inf) {unit}")
+            check_scalar(getattr(self, name), f"AffectedTest.{name}", min_val=0.0,
+                         include_boundaries="neither", unit=unit)
+        check_scalar(self.tie_tolerance_m, "AffectedTest.tie_tolerance_m", min_val=0.0,
+                     max_val=0.05, unit="m")
 
 
 @dataclass(frozen=True)
@@ -169,8 +152,12 @@ class CaseSimilarity:
         h_ego_leader_m: ``min_L H(Tr_e, Tr_l delayed by L)`` [m].
         h_reference_leader_m: ``H(Tr_ref, Tr_l)`` [m].
         lag_s: The minimising delay L [s] (the smallest on a tie).
-        h_ego_leader_no_lag_m: ``H(Tr_e, Tr_l)`` without delay (the paper's raw value) [m].
+        h_ego_leader_no_lag_m: ``H(Tr_e, Tr_l)`` without delay, aligned as the test [m].
         affected: The test's verdict.
+        h_ego_leader_raw_m: ``H(Tr_e, Tr_l)`` of the raw offsets, no delay, no alignment
+            (the paper's value) [m].
+        paper_affected: The paper-literal verdict (section 2.2.2, strict):
+            ``h_ego_leader_raw_m > h_reference_leader_m``.
     """
 
     h_ego_leader_m: float
@@ -178,6 +165,20 @@ class CaseSimilarity:
     lag_s: float
     h_ego_leader_no_lag_m: float
     affected: bool
+    h_ego_leader_raw_m: float = math.nan
+    paper_affected: bool = False
+
+
+def _check_offsets(ego: np.ndarray, leader: np.ndarray) -> None:
+    if ego.ndim != 1 or leader.ndim != 1 or ego.shape != leader.shape:
+        raise DataFormatError(
+            f"ego and leader offsets must be 1-D arrays of equal length, got shapes "
+            f"{ego.shape} and {leader.shape}"
+        )
+    if ego.shape[0] < 2:
+        raise DataFormatError(f"a case needs at least 2 samples, got {ego.shape[0]}")
+    if not (np.all(np.isfinite(ego)) and np.all(np.isfinite(leader))):
+        raise DataFormatError("ego or leader offsets contain NaN or inf values")
 
 
 def case_similarity(
@@ -188,7 +189,13 @@ def case_similarity(
     sample_time_s: float,
     test: AffectedTest = AffectedTest(),
 ) -> CaseSimilarity:
-    """The lag-compensated affected test on one case window.
+    """The lag-compensated affected test on one case window (and the paper-literal one).
+
+    ``H_e`` is the smallest ``H(Tr_e, Tr_l)`` over the leader delayed by every lag of the
+    test, ``y_l[max(k - d, 0)]`` (Eq. 5's delay convention); ``H_ref`` uses the undelayed
+    leader. The case is affected when ``H_ref - H_e > test.tie_tolerance_m`` (``closer``)
+    or ``H_e - H_ref > test.tie_tolerance_m`` (``farther``). The point sets are
+    decimated to ``test.point_rate_hz``.
 
     Args:
         ego_offset_m: Ego lateral offset from its lane centre per sample [m], shape (n,).
@@ -198,7 +205,7 @@ def case_similarity(
         test: Test parameters.
 
     Returns:
-        Both distances, the lag and the verdict.
+        The distances, the lag and both verdicts.
 
     Raises:
         DataFormatError: The arrays are not 1-D, differ in length, have fewer than 2
@@ -207,27 +214,34 @@ def case_similarity(
     """
     ego = np.asarray(ego_offset_m, dtype=float)
     leader = np.asarray(leader_offset_m, dtype=float)
-    if ego.ndim != 1 or leader.ndim != 1 or ego.shape != leader.shape:
-        raise DataFormatError(
-            f"ego and leader offsets must be 1-D arrays of equal length, got shapes "
-            f"{ego.shape} and {leader.shape}"
-        )
-    if ego.shape[0] < 2:
-        raise DataFormatError(f"a case needs at least 2 samples, got {ego.shape[0]}")
-    if not (np.all(np.isfinite(ego)) and np.all(np.isfinite(leader))):
-        raise DataFormatError("ego or leader offsets contain NaN or inf values")
-    if not (math.isfinite(mean_speed_mps) and mean_speed_mps >= 0.0):
-        raise DataFormatError(f"mean_speed_mps = {mean_speed_mps!r} must be finite and >= 0")
-    if not (math.isfinite(sample_time_s) and sample_time_s > 0.0):
-        raise ConfigError(f"sample_time_s = {sample_time_s!r} is out of range (0, inf) s")
+    _check_offsets(ego, leader)
+    check_scalar(mean_speed_mps, "mean_speed_mps", min_val=0.0, unit="m/s", error=DataFormatError)
+    check_scalar(sample_time_s, "sample_time_s", min_val=0.0, include_boundaries="neither", unit="s")
+    return _similarity(ego, leader, float(mean_speed_mps), float(sample_time_s), test)
 
+
+def _matched_hausdorff(x: np.ndarray, y_a: np.ndarray, y_b: np.ndarray, spacing: float) -> float:
+    """``H`` of ``(x, y_a)`` and ``(x, y_b)``, exactly. If every lateral gap at matching
+    times is below the point spacing along the road, each point's nearest neighbour is
+    its same-time partner (any other point is at least one spacing away), so H is the
+    largest gap; otherwise directed_hausdorff decides."""
+    gap = float(np.max(np.abs(y_a - y_b)))
+    if gap < spacing:
+        return gap
+    return hausdorff_distance(np.column_stack((x, y_a)), np.column_stack((x, y_b)))
+
+
+def _similarity(ego: np.ndarray, leader: np.ndarray, mean_speed_mps: float,
+                sample_time_s: float, test: AffectedTest) -> CaseSimilarity:
+    """:func:`case_similarity` on checked arrays."""
     n = ego.shape[0]
     stride = max(1, int(round(1.0 / (test.point_rate_hz * sample_time_s))))
     kept = np.arange(0, n, stride)
     x = mean_speed_mps * sample_time_s * kept
-    leader_points = np.column_stack((x, leader[kept]))
-    reference_points = np.column_stack((x, np.full(kept.shape, leader.mean())))
-    h_reference = hausdorff_distance(reference_points, leader_points)
+    spacing = float(x[1] - x[0]) if x.size > 1 else 0.0
+    leader_y = leader[kept]
+    h_reference = _matched_hausdorff(x, np.full(kept.shape, leader.mean()), leader_y, spacing)
+    h_raw = _matched_hausdorff(x, ego[kept], leader_y, spacing)
 
     n_lags = int(math.floor(test.max_lag_s / test.lag_step_s + 1e-9)) + 1
     lags_s = np.arange(n_lags) * test.lag_step_s
@@ -236,23 +250,69 @@ def case_similarity(
     ego_y = np.broadcast_to(ego[kept], delayed.shape)
     if test.align == "mean":
         ego_y = ego_y - ego[kept].mean() + delayed.mean(axis=1, keepdims=True)
-    # Exact shortcut: if every lateral gap at matching times is below the point spacing
-    # along the road, each point's nearest neighbour is its same-time partner, so H is
-    # the largest gap. Otherwise directed_hausdorff decides.
-    spacing = float(x[1] - x[0]) if x.size > 1 else 0.0
-    h = np.max(np.abs(ego_y - delayed), axis=1)
+    h = np.max(np.abs(ego_y - delayed), axis=1)  # exact where below the spacing
     for i in np.nonzero(h >= spacing)[0]:
         h[i] = hausdorff_distance(np.column_stack((x, ego_y[i])), np.column_stack((x, delayed[i])))
     best = int(np.argmin(h))
     best_h, best_delay, h_no_lag = float(h[best]), int(delays[best]), float(h[0])
-    if test.direction == "closer":
-        affected = best_h < h_reference
-    else:
-        affected = best_h > h_reference
+    margin = h_reference - best_h if test.direction == "closer" else best_h - h_reference
     return CaseSimilarity(
         h_ego_leader_m=best_h,
         h_reference_leader_m=h_reference,
         lag_s=best_delay * sample_time_s,
         h_ego_leader_no_lag_m=h_no_lag,
-        affected=bool(affected),
+        affected=bool(margin > test.tie_tolerance_m),
+        h_ego_leader_raw_m=h_raw,
+        paper_affected=bool(h_raw > h_reference),
     )
+
+
+def cross_case_verdicts(
+    ego_cases: Sequence[ArrayLike],
+    leader_cases: Sequence[ArrayLike],
+    mean_speeds_mps: Sequence[float],
+    *,
+    sample_time_s: float,
+    test: AffectedTest = AffectedTest(),
+) -> np.ndarray:
+    """The affected test of every ego case against every case's leader signal.
+
+    Entry ``[i, j]`` is :func:`case_similarity` of ego case ``i`` against the leader of
+    case ``j``, the windows aligned by time from their starts and trimmed to the shorter
+    one, on ego case ``i``'s speed scale. The diagonal is the observed per-case verdicts;
+    off the diagonal the leader signal is one the driver did not see during that case,
+    which is what the permutation null of :mod:`personalization.significance` draws from.
+
+    Args:
+        ego_cases: Ego offsets per case [m], each 1-D with at least 2 samples.
+        leader_cases: Leader offsets per case [m], as many as ``ego_cases``; case ``i``
+            has as many samples as ego case ``i``.
+        mean_speeds_mps: Ego mean speed per case [m/s].
+        sample_time_s: Sample time [s], > 0.
+        test: Test parameters.
+
+    Returns:
+        Verdicts, bool array of shape (n_cases, n_cases).
+
+    Raises:
+        DataFormatError: The lists differ in length, or a case is bad (see
+            :func:`case_similarity`).
+    """
+    egos = [np.asarray(e, dtype=float) for e in ego_cases]
+    leaders = [np.asarray(lead, dtype=float) for lead in leader_cases]
+    speeds = [float(v) for v in mean_speeds_mps]
+    if not len(egos) == len(leaders) == len(speeds):
+        raise DataFormatError(
+            f"got {len(egos)} ego cases, {len(leaders)} leader cases and {len(speeds)} speeds"
+        )
+    for ego, leader, speed in zip(egos, leaders, speeds):
+        _check_offsets(ego, leader)
+        check_scalar(speed, "mean_speed_mps", min_val=0.0, unit="m/s", error=DataFormatError)
+    ts = check_scalar(sample_time_s, "sample_time_s", min_val=0.0, include_boundaries="neither",
+                      unit="s")
+    n = len(egos)
+    verdicts = np.zeros((n, n), dtype=bool)
+    for i, j in np.ndindex(n, n):
+        m = min(egos[i].shape[0], leaders[j].shape[0])
+        verdicts[i, j] = _similarity(egos[i][:m], leaders[j][:m], speeds[i], ts, test).affected
+    return verdicts

@@ -28,7 +28,7 @@ from sklearn.preprocessing import StandardScaler
 from sklearn.utils.validation import check_is_fitted, validate_data
 
 from hwp_env.errors import ConfigError, DataFormatError
-from hwp_env.recording import GAZE_AOIS
+from hwp_env.logs import GAZE_AOIS
 
 __all__ = [
     "STYLE_NAMES",

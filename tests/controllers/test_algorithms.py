@@ -66,7 +66,7 @@ def test_affected_driver_without_gain_is_an_error() -> None:
         (("typical", 0.5, 0.0), r"typical behaviour: alpha = 0.5, tau_s = 0.0 must both be 0"),
         (("following", -0.5, 1.0), r"following behaviour: alpha = -0.5 is out of range \(0, 1\]"),
         (("following", 1.5, 1.0), r"following behaviour: alpha = 1.5 is out of range"),
-        (("opposite", 0.5, 1.0), r"opposite behaviour: alpha = 0.5 .* pass the negative gain"),
+        (("opposite", 0.5, 1.0), r"opposite behaviour: alpha = 0.5 is out of range \[-1, 0\) \(pass the negative gain"),
         (("opposite", -0.5, 2.5), r"opposite behaviour: tau_s = 2.5 is out of range \[0, 2\] s"),
         (("following", float("nan"), 1.0), r"following behaviour: alpha = nan must be finite"),
     ],
@@ -77,8 +77,11 @@ def test_behaviour_validation(args: tuple, pattern: str) -> None:
 
 
 def test_pilot_spec_validation() -> None:
-    with pytest.raises(ConfigError, match=r"name = 'C3' is not one of"):
-        PilotSpec("C3", LateralBehaviour.typical(), {90: 2.0})  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match=r"name = 'a b' must be a name of letters, digits"):
+        PilotSpec("a b", LateralBehaviour.typical(), {90: 2.0})
+    assert PilotSpec("population-average", LateralBehaviour.typical(), {90: 2.0}).name == "population-average"
+    assert LateralBehaviour.following(0.913, 1.03).label == "following-a0.913-t1.03"
+    assert LateralBehaviour.opposite(-0.5, 1.0).label == "opposite-a0.5-t1"
     with pytest.raises(ConfigError, match=r"lateral = 'typical' must be a LateralBehaviour"):
         PilotSpec("P", "typical", {90: 2.0})  # type: ignore[arg-type]
     with pytest.raises(ConfigError, match=r"time_headway_s = \{\} must be a non-empty mapping"):

@@ -7,11 +7,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from hwp_env.dynamics import IDM_EMERGENCY_DECEL_MPS2
+from hwp_env.units import KMH
 from controllers.idm import (
     HEADWAY_MODES,
-    IDM_EMERGENCY_DECEL_MPS2,
     IDM_MIN_TIME_HEADWAY_S,
-    KPH_TO_MPS,
     PILOT_DESIRED_SPEED_MPS,
     IDMParams,
     PersonalHeadway,
@@ -26,7 +26,7 @@ from hwp_env.errors import ConfigError
 
 TABLE1 = IDMParams()
 PILOT = IDMParams(desired_speed_mps=PILOT_DESIRED_SPEED_MPS)
-STAGE_SPEEDS_MPS = [kph * KPH_TO_MPS for kph in (90, 100, 110, 120)]
+STAGE_SPEEDS_MPS = [kph * KMH for kph in (90, 100, 110, 120)]
 
 
 def test_table1_defaults() -> None:
@@ -133,7 +133,7 @@ def test_simulated_follower_settles_at_equilibrium_gap() -> None:
 
 def test_approach_stopped_vehicle_from_120_kph_stops_with_positive_gap() -> None:
     gap, speed, min_gap = _simulate_follow(
-        TABLE1, 0.0, gap=800.0, speed=120 * KPH_TO_MPS, duration_s=200.0
+        TABLE1, 0.0, gap=800.0, speed=120 * KMH, duration_s=200.0
     )
     assert speed == pytest.approx(0.0, abs=1e-3)
     assert min_gap > 0.0
@@ -178,18 +178,18 @@ def test_literal_mode_reproduces_paper_overshoot() -> None:
     assert idm_time_headway_for(2.0, 25.0, TABLE1, mode="literal") == 2.0
     no_jam = IDMParams(jam_distance_m=0.0)
     for kph, factor in ((90, 1.2094), (110, 1.8445)):
-        v = kph * KPH_TO_MPS
+        v = kph * KMH
         assert realised_time_headway_s(2.0, v, no_jam) / 2.0 == pytest.approx(factor, abs=1e-3)
         for t_p in (1.5, 2.5, 3.5):  # with s0 = 2 m the jam distance adds ~0.1 s
             ratio = realised_time_headway_s(t_p, v, TABLE1) / t_p
             assert factor < ratio < factor + 0.1
-    assert realised_time_headway_s(2.0, 120 * KPH_TO_MPS, TABLE1) == math.inf
+    assert realised_time_headway_s(2.0, 120 * KMH, TABLE1) == math.inf
 
 
 def test_docstring_table_numbers() -> None:
     rows = {90: (1.911, 1.694, 1.319), 100: (2.185, 1.755, 1.272), 110: (2.887, 1.857, 1.199)}
     for kph, (literal_120, literal_150, mapped) in rows.items():
-        v = kph * KPH_TO_MPS
+        v = kph * KMH
         assert realised_time_headway_s(1.5, v, TABLE1) == pytest.approx(literal_120, abs=5e-4)
         assert realised_time_headway_s(1.5, v, PILOT) == pytest.approx(literal_150, abs=5e-4)
         assert idm_time_headway_for(1.5, v, PILOT) == pytest.approx(mapped, abs=5e-4)
@@ -207,7 +207,7 @@ def test_mapping_errors() -> None:
     with pytest.raises(ConfigError, match=r"desired_headway_s = -1.0 is out of range \(0, inf\)"):
         idm_time_headway_for(-1.0, 25.0, PILOT)
     with pytest.raises(ConfigError, match=r"speed_mps = 33.3+\d* is out of range \(0, 33.3+\d*\)"):
-        idm_time_headway_for(1.5, 120 * KPH_TO_MPS, TABLE1)
+        idm_time_headway_for(1.5, 120 * KMH, TABLE1)
     with pytest.raises(ConfigError, match=r"speed_mps = 0.0 is out of range \(0, inf\) m/s"):
         realised_time_headway_s(1.5, 0.0, PILOT)
 
@@ -257,7 +257,7 @@ def test_interpolate_headway_errors() -> None:
 def test_personal_headway_from_kph() -> None:
     headway = PersonalHeadway.from_kph({110: 0.85, 90: 1.50, 120: 1.25, 100: 1.11})
     assert headway.band_speeds_mps == pytest.approx((25.0, 100 / 3.6, 110 / 3.6, 120 / 3.6))
-    assert headway.at(95 * KPH_TO_MPS) == pytest.approx((1.50 + 1.11) / 2)
-    assert headway.at(130 * KPH_TO_MPS) == pytest.approx(1.25)
+    assert headway.at(95 * KMH) == pytest.approx((1.50 + 1.11) / 2)
+    assert headway.at(130 * KMH) == pytest.approx(1.25)
     with pytest.raises(ConfigError, match=r"headways_s = \[1.0, -2.0\]"):
         PersonalHeadway((25.0, 30.0), (1.0, -2.0))

@@ -211,10 +211,10 @@ def test_parameters_are_read_only() -> None:
 @pytest.mark.parametrize(
     ("kwargs", "pattern"),
     [
-        ({"alpha": 1.5}, r"alpha = 1.5 is out of range \[-1.0, 1.0\]"),
+        ({"alpha": 1.5}, r"alpha = 1.5 is out of range \[-1, 1\] \(dimensionless\)"),
         ({"alpha": float("nan")}, r"alpha = nan must be finite"),
-        ({"tau_s": -0.1}, r"tau_s = -0.1 is out of range \[0.0, 2.0\] s"),
-        ({"tau_s": 2.5}, r"tau_s = 2.5 is out of range \[0.0, 2.0\] s"),
+        ({"tau_s": -0.1}, r"tau_s = -0.1 is out of range \[0, 2\] s"),
+        ({"tau_s": 2.5}, r"tau_s = 2.5 is out of range \[0, 2\] s"),
         ({"sample_time_s": 0.0}, r"sample_time_s = 0.0 is out of range \(0, inf\) s"),
         ({"bound_m": 0.0}, r"bound_m = 0.0 is out of range \(0, inf\) m"),
         ({"return_speed_mps": -1.0}, r"return_speed_mps = -1.0 is out of range \(0, inf\) m/s"),

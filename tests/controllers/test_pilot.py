@@ -9,7 +9,7 @@ import pytest
 import hwp_env
 from controllers import HighwayPilot, LateralBehaviour, comparison_algorithms, table2_profiles
 from controllers.idm import PILOT_DESIRED_SPEED_MPS, IDMParams
-from hwp_env.config import KMH
+from hwp_env.units import KMH
 from hwp_env.errors import ConfigError
 from hwp_env.observation import OBS, OBSERVATION_FIELDS
 from hwp_env.scenario import steady_following_window

@@ -6,7 +6,7 @@ from typing import Any
 
 import pytest
 
-from controllers.idm import KPH_TO_MPS
+from hwp_env.units import KMH
 from controllers.profiles import (
     PROFILES_SCHEMA,
     DriverProfile,
@@ -54,7 +54,7 @@ def test_profile_is_frozen_hashable_and_normalised() -> None:
         profile.alpha = 0.0  # type: ignore[misc]
     with pytest.raises(TypeError):
         profile.time_headway_s[90] = 1.0  # type: ignore[index]
-    assert profile.personal_headway.at(105 * KPH_TO_MPS) == pytest.approx((2.44 + 3.51) / 2)
+    assert profile.personal_headway.at(105 * KMH) == pytest.approx((2.44 + 3.51) / 2)
 
 
 def test_round_trip(tmp_path: Path) -> None:
@@ -128,13 +128,13 @@ def test_get_profile() -> None:
          r"driver '3': time_headway_s\['110'\] = -1.0 is out of range \(0, 10\] s"),
         ({"time_headway_s": {110: 12.0}}, r"time_headway_s\['110'\] = 12.0 is out of range"),
         ({"time_headway_s": {110: float("nan")}},
-         r"time_headway_s\['110'\] = nan must be a finite number"),
+         r"time_headway_s\['110'\] = nan must be finite"),
         ({"time_headway_s": {}}, r"driver '3': time_headway_s must be a non-empty mapping"),
         ({"time_headway_s": {"90": 1.0}}, r"time_headway_s key '90' must be an integer band"),
         ({"time_headway_s": {0: 1.0}}, r"band 0 km/h is out of range \(0, 250\] km/h"),
         ({"alpha": 1.5}, r"driver '3': alpha = 1.5 is out of range \[-1, 1\]"),
         ({"tau_s": -0.5}, r"driver '3': tau_s = -0.5 is out of range \[0, 2\] s"),
-        ({"tau_s": "1"}, r"driver '3': tau_s = '1' must be a finite number"),
+        ({"tau_s": "1"}, r"driver '3': tau_s = '1' must be a real number"),
         ({"extra": {"x": {1, 2}}}, r"driver '3': extra\['x'\] = .* is not a JSON value"),
         ({"extra": {"x": float("inf")}}, r"extra\['x'\] = inf must be finite"),
     ],
@@ -180,7 +180,7 @@ def test_load_document_errors(tmp_path: Path, document: Any, pattern: str) -> No
          r"driver '0': missing field 'alpha'"),
         ({k: v for k, v in _driver().items() if k != "driver_id"},
          r"drivers\[0\]: missing field 'driver_id'"),
-        (_driver(gain=1.0), r"driver '0': unknown key 'gain'; allowed keys are .* under 'extra'"),
+        (_driver(gain=1.0), r"driver '0': unknown key 'gain'; valid: driver_id, style, time_headway_s, alpha, tau_s, extra \(put additional data under 'extra'\)"),
         (_driver(time_headway_s={"90": 2.0, "fast": 1.0}), r"time_headway_s key 'fast' must be"),
         (_driver(time_headway_s=[2.0]), r"time_headway_s must be an object"),
         (_driver(driver_id=3), r"driver_id = 3 must be a string, e.g. \"3\""),

@@ -10,10 +10,12 @@ import pytest
 
 import hwp_env
 from controllers import HighwayPilot
-from hwp_env.config import KMH, ScenarioConfig, make_config
+from hwp_env.units import KMH
+from hwp_env.config import ScenarioConfig, make_config
 from hwp_env.errors import ConfigError
-from hwp_env.observation import OBS, OBSERVATION_FIELDS
-from hwp_env.recording import EPISODE_INFO_KEYS, EpisodeRecorder
+from hwp_env.observation import OBSERVATION_FIELDS
+from hwp_env.logs import EPISODE_INFO_KEYS
+from hwp_env.recording import EpisodeRecorder
 
 ENV_IDS = (hwp_env.FOLLOWING_DRIVING_ID, hwp_env.FREE_DRIVING_ID)
 
@@ -75,7 +77,7 @@ def test_stable_baselines3_check_env_has_no_warnings(env_id):
 
 
 def test_registration_is_idempotent_and_namespaced():
-    hwp_env._register()
+    hwp_env.register_envs()
     assert gym.spec(hwp_env.FOLLOWING_DRIVING_ID).namespace == "hwp"
     assert gym.spec(hwp_env.FREE_DRIVING_ID).name == "FreeDriving"
 
@@ -313,7 +315,7 @@ def test_rgb_array_rendering_is_headless_and_not_blank():
     ({"lane_count": 3}, r"unknown scenario config key 'lane_count'; did you mean 'lanes_count'\?"),
     ({"lanes_count": 5}, r"lanes_count = 5 is out of range \[2, 4\]"),
     ({"lane_width_m": 2.5}, r"lane_width_m = 2.5 is out of range \[3, 4.5\] m"),
-    ({"lane_width_m": float("nan")}, r"lane_width_m = nan is out of range"),
+    ({"lane_width_m": float("nan")}, r"lane_width_m = nan must be finite"),
     ({"policy_frequency_hz": 15}, r"policy_frequency_hz = 15 must divide simulation_frequency_hz = 50"),
     ({"offset_pause_s": 1.0}, r"offset_pause_s = 1.0 is out of range \[2, 60\] s \(the case window"),
     ({"offset_magnitudes_m": (0.2, 1.2)}, r"offset_magnitudes_m\[1\] = 1.2 is out of range"),
@@ -321,7 +323,7 @@ def test_rgb_array_rendering_is_headless_and_not_blank():
     ({"stage_speeds_kmh": ()}, r"stage_speeds_kmh = \(\) must list at least one stage speed"),
     ({"stage_speeds_kmh": "fast"}, r"stage_speeds_kmh = 'fast' must be a sequence of numbers"),
     ({"offset_magnitudes_m": (0.2, "x")}, r"offset_magnitudes_m = \(0.2, 'x'\) must be a sequence of numbers"),
-    ({"lanes_count": 3.0}, r"lanes_count = 3.0 is out of range \[2, 4\] \(an integer\)"),
+    ({"lanes_count": 3.0}, r"lanes_count = 3.0 must be an integer"),
     ({"traffic_speed_range_kmh": (120, 90)}, r"traffic_speed_range_kmh = \(120.0, 90.0\) must be \(min, max\)"),
 ])
 def test_bad_configs_raise_config_errors_naming_the_field(config, message):
@@ -367,3 +369,16 @@ def test_traffic_snapshot_gives_new_ids_to_vehicles_that_wrap():
         wraps += int(jumped.sum())
         previous = now
     assert wraps > 0 and previous["vehicle_id"].max() == previous["x_m"].size + wraps - 1
+
+
+@pytest.mark.parametrize("env_id", [hwp_env.FOLLOWING_DRIVING_ID, hwp_env.FREE_DRIVING_ID])
+def test_the_unwrapped_env_refuses_to_step_before_the_first_reset(env_id):
+    env = gym.make(env_id).unwrapped  # no OrderEnforcing wrapper
+    for call in (lambda: env.step(np.zeros(2, dtype=np.float32)), env.scene, env.traffic_snapshot):
+        with pytest.raises(gym.error.ResetNeeded, match=r"call reset\(\) before"):
+            call()
+    env.reset(seed=3)
+    first = env.step(np.zeros(2, dtype=np.float32))[0]
+    again = gym.make(env_id).unwrapped
+    again.reset(seed=3)
+    assert again.step(np.zeros(2, dtype=np.float32))[0].tobytes() == first.tobytes()

@@ -10,10 +10,12 @@ flags Python bools.
 from __future__ import annotations
 
 import math
+import re
 import numbers
 
 import gymnasium as gym
 import numpy as np
+import pytest
 
 import hwp_env
 from hwp_env.config import make_config
@@ -50,8 +52,9 @@ def _random_config(rng: np.random.Generator, following: bool) -> dict:
             settle_s=float(rng.uniform(0.0, 5.0)), offset_hold_s=float(rng.uniform(0.0, 2.0)),
             offset_pause_s=float(rng.uniform(2.0, 4.0)), leaderless_s=float(rng.uniform(0.0, 3.0)),
             ramp_run_s=float(rng.uniform(0.0, 3.0)), lane_change_s=float(rng.uniform(1.0, 4.0)))
-    else:
+    else:  # FreeDriving has no leader, but its config is validated the same way
         config["duration_s"] = float(rng.uniform(1.0, 20.0))
+        config["offset_magnitudes_m"] = [float(rng.uniform(0.01, max_offset_m))]
     make_config(config)  # the generator must only produce valid configurations
     return config
 
@@ -99,3 +102,41 @@ def test_random_actions_over_random_configs_stay_finite():
         assert np.isfinite(obs).all() and not _non_finite(info)
         env.close()
     assert steps == TOTAL_STEPS and configs >= 40 and episodes > configs
+
+
+def _twin_steps(env_id: str, config: dict, seed: int, raw: np.ndarray, clipped: np.ndarray, n: int):
+    """Step two identical envs, one with ``raw`` actions and one with ``clipped`` ones."""
+    out = []
+    for action in (raw, clipped):
+        env = gym.make(env_id, config=config).unwrapped
+        env.reset(seed=seed)
+        out.append([env.step(action) for _ in range(n)])
+        env.close()
+    return out
+
+
+def test_hostile_actions_get_the_documented_response():
+    """Out of the box: clipped to [-1, 1] (the same episode as the clipped action); NaN or
+    inf: ValueError naming the action; a wrong shape: ValueError naming the shape."""
+    rng = np.random.default_rng(7)
+    for trial in range(30):
+        following = bool(trial % 2)
+        config = _random_config(rng, following)
+        env_id = hwp_env.FOLLOWING_DRIVING_ID if following else "hwp/FreeDriving-v0"
+        raw = rng.uniform(-50.0, 50.0, size=2).astype(np.float32)
+        raw[rng.integers(2)] = rng.choice([-1e30, 1e30])  # one component far out of the box
+        clipped = np.clip(raw, -1.0, 1.0)
+        (a, b) = _twin_steps(env_id, config, int(rng.integers(2**31)), raw, clipped, 10)
+        for (obs_a, r_a, term_a, trunc_a, info_a), (obs_b, r_b, term_b, trunc_b, info_b) in zip(a, b):
+            assert obs_a.tobytes() == obs_b.tobytes() and r_a == r_b and term_a == term_b
+            assert info_a["ego_accel_mps2"] == info_b["ego_accel_mps2"]
+    env = gym.make(hwp_env.FOLLOWING_DRIVING_ID).unwrapped
+    env.reset(seed=0)
+    for bad in ([np.nan, 0.0], [0.0, np.inf], [-np.inf, np.nan]):
+        with pytest.raises(ValueError, match=r"action must be finite, got \["):
+            env.step(np.asarray(bad, dtype=np.float32))
+    for shape in ((3,), (1,), (2, 1, 2), ()):
+        with pytest.raises(ValueError, match=r"action must have shape \(2,\), got " + re.escape(str(shape))):
+            env.step(np.zeros(shape, dtype=np.float32))
+    obs, *_ = env.step(np.zeros(2, dtype=np.float32))  # the env is still usable afterwards
+    assert np.isfinite(obs).all()

@@ -16,21 +16,11 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from hwp_env import recording
+from hwp_env import logs
 from hwp_env.errors import ConfigError, LogFormatError
-from hwp_env.recording import (
-    EPISODE_INFO_KEYS,
-    EPISODE_SCHEMA,
-    Column,
-    EpisodeRecorder,
-    TableSchema,
-    load_episode,
-    load_episodes,
-    load_table,
-    SCHEMAS,
-    schema_markdown,
-    write_table,
-)
+from hwp_env.logs import EPISODE_INFO_KEYS, EPISODE_SCHEMA, Column, TableSchema, load_episode, load_episodes, load_table, SCHEMAS, schema_markdown, write_table
+from hwp_env.io import OutputError
+from hwp_env.recording import EpisodeRecorder
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -172,7 +162,7 @@ def test_docs_contain_the_generated_schema_tables():
     for schema in SCHEMAS:
         assert schema_markdown(schema) in doc, (
             f"docs/log-format.md is out of date for {schema.id}; replace its generated blocks "
-            "with the output of `python -m hwp_env.recording`"
+            "with the output of `python -m hwp_env.logs`"
         )
 
 
@@ -338,8 +328,8 @@ def test_crash_mid_write_leaves_no_partial_or_temporary_file(tmp_path: Path, mon
         os.truncate(where, 100)  # half-written file, then the "crash"
         raise OSError("No space left on device")
 
-    monkeypatch.setattr(recording.pq, "write_table", crashing_write)
-    with pytest.raises(OSError, match="No space left"):
+    monkeypatch.setattr(logs.pq, "write_table", crashing_write)
+    with pytest.raises(OutputError, match=r"cannot write .*episode-0001.parquet: No space left on device"):
         run(env, seed=2)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["episode-0000.parquet"]
     assert env.written_paths[0].read_bytes() == first

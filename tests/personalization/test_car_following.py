@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from hwp_env.errors import DataFormatError
+from hwp_env.errors import ConfigError, DataFormatError
 from personalization.car_following import load_pair, load_pairs, save_generic_csv
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "fhwa"
@@ -62,6 +62,8 @@ def test_generic_without_gap_uses_vehicle_length(tmp_path: Path) -> None:
     pair = load_pair(_generic(tmp_path), vehicle_length_m=4.5)
     np.testing.assert_allclose(pair.gap_m, 45.5)
     assert pair.driver_id == "pair"
+    with pytest.raises(ConfigError, match=r"vehicle_length_m = -1.0 is out of range \[0, inf\) m"):
+        load_pair(_generic(tmp_path), vehicle_length_m=-1.0)
 
 
 def test_missing_column(tmp_path: Path) -> None:

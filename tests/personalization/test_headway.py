@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from hwp_env.errors import ConfigError
 from personalization.headway import (
     SteadyFollowingRule,
     assign_speed_bands,
@@ -107,5 +108,5 @@ def test_sparse_band_is_left_out_and_fill_holds_nearest() -> None:
 
 
 def test_rule_validates_fields() -> None:
-    with pytest.raises(ValueError, match="max_relative_speed_mps"):
+    with pytest.raises(ConfigError, match=r"SteadyFollowingRule.max_relative_speed_mps = -1.0 is out of range \[0, inf\) m/s"):
         SteadyFollowingRule(max_relative_speed_mps=-1.0)

@@ -23,6 +23,7 @@ from personalization.highd import (
     track_relations,
     tracks_meta_from_tracks,
     write_recording,
+    write_tracks_recording,
 )
 
 UPPER = np.array([8.0, 11.75, 15.5, 19.25])
@@ -159,7 +160,7 @@ def _edit(path: Path, old: str, new: str) -> None:
         (lambda p: p["tracks"].write_text("\n".join(
             line for line in p["tracks"].read_text().splitlines() if not line.startswith("2,1,")) + "\n"),
          r"vehicle 1 jumps from frame 1 to 3; highD tracks have one row per frame"),
-        (lambda p: _edit(p["recording_meta"], ",25,", ",0,"), r"frameRate = 0 must be a positive number"),
+        (lambda p: _edit(p["recording_meta"], ",25,", ",0,"), r"01_recordingMeta.csv: frameRate = 0 is out of range \(0, inf\) Hz"),
         (lambda p: _edit(p["recording_meta"], "8.00;11.75", "8.00;abc"), r"upperLaneMarkings = '8.00;abc;15.50;19.25' is not a ';'-separated list"),
         (lambda p: p["recording_meta"].write_text(p["recording_meta"].read_text() + p["recording_meta"].read_text().splitlines()[1] + "\n"),
          r"must hold exactly one row, found 2"),
@@ -187,3 +188,30 @@ def test_bad_folder_and_recording_number() -> None:
         load_recording("/nonexistent/highd", "01")
     with pytest.raises(ConfigError, match="is not a recording number"):
         recording_paths(".", "a1")
+
+
+def test_write_tracks_recording_derives_every_column_from_the_trajectories(tmp_path: Path) -> None:
+    # One vehicle per carriageway over a 0..200 m section, 40 frames at 25 Hz.
+    frames = np.arange(1, 41)
+    t = (frames - 1) / 25.0
+    parts = []
+    for vid, x_c, speed, lane in ((1, 50.0 + 30.0 * t, 30.0, 8), (2, 150.0 - 20.0 * t, -20.0, 2)):
+        part = _vehicle(vid, frames, x_c, np.full(40, _centre(lane)), speed)
+        parts.append(part.assign(x_center_m=x_c, y_center_m=_centre(lane)))
+    tracks = pd.concat(parts[::-1], ignore_index=True)  # any row order
+    write_tracks_recording(tmp_path, "02", tracks, upper=UPPER, lower=LOWER, frame_rate_hz=25,
+                           vehicle_class={2: "Truck"}, speed_limit_mps=120 / 3.6, section_m=(0.0, 200.0))
+    rec = load_recording(tmp_path, "02")
+    first = rec.tracks.groupby("id").head(1).set_index("id")
+    assert first.loc[1, "laneId"] == 8 and first.loc[2, "laneId"] == 2
+    # Direction 2 looks towards +x, direction 1 towards -x.
+    assert (first.loc[1, "frontSightDistance"], first.loc[1, "backSightDistance"]) == (150.0, 50.0)
+    assert (first.loc[2, "frontSightDistance"], first.loc[2, "backSightDistance"]) == (150.0, 50.0)
+    meta = rec.recording_meta
+    assert meta["id"] == 2 and meta["speedLimit"] == 33.33 and meta["numTrucks"] == 1
+    assert meta["duration"] == 1.6 and rec.tracks_meta.set_index("id").loc[2, "drivingDirection"] == 1
+    with pytest.raises(DataFormatError, match=r"tracks lack column\(s\) \['y_center_m'\]"):
+        write_tracks_recording(tmp_path, "03", tracks.drop(columns="y_center_m"), upper=UPPER,
+                               lower=LOWER, frame_rate_hz=25)
+    with pytest.raises(ConfigError, match=r"frame_rate_hz = 25.0 must be an integer"):
+        write_tracks_recording(tmp_path, "03", tracks, upper=UPPER, lower=LOWER, frame_rate_hz=25.0)

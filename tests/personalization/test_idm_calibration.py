@@ -1,4 +1,4 @@
-"""Closed-loop IDM simulation, RMSPE, calibration with known truth, baselines, validation."""
+"""IDM calibration with known truth, the T_p-only baseline, priors and pair weighting."""
 
 from __future__ import annotations
 
@@ -9,24 +9,17 @@ import numpy as np
 import pytest
 
 from controllers.idm import IDMParams, equilibrium_gap_m
-from personalization.car_following import CarFollowingPair, load_pair, load_pairs
+from hwp_env.errors import ConfigError
+from personalization.car_following import CarFollowingPair, load_pair
 from personalization.idm_calibration import (
     IDMCalibrator,
+    ParameterPrior,
     fit_time_headway_only,
-    leave_one_out,
-    leave_one_out_tasks,
-    params_to_vector,
     pooled_prior,
-    PARAM_NAMES,
-    PHYSICAL_BOUNDS,
-    _Batch,
-    _run,
     rule_time_headway,
-    simulate_gap,
-    simulate_gaps,
-    spacing_rmspe,
     table1_params,
 )
+from personalization.idm_simulation import PARAM_NAMES, simulate_gap
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "fhwa"
 TRUTH = IDMParams(
@@ -50,38 +43,6 @@ def _synthetic(
     return replace(
         pair, pair_id=pair_id, follower_position_m=follower_x, follower_speed_mps=speed, gap_m=gap
     )
-
-
-def test_steady_state_gap_is_the_idm_equilibrium() -> None:
-    n = 3000
-    t = np.arange(n) * 0.1
-    v = 25.0
-    gap0 = 20.0
-    pair = CarFollowingPair(
-        pair_id="steady", driver_id="d", time_s=t,
-        leader_position_m=100.0 + v * t, leader_speed_mps=np.full(n, v),
-        follower_position_m=np.full(n, 100.0 - 5.0 - gap0), follower_speed_mps=np.full(n, v),
-        gap_m=np.full(n, gap0),
-    )
-    gap = simulate_gap(pair, TRUTH)
-    assert gap[-1] == pytest.approx(equilibrium_gap_m(v, TRUTH), rel=1e-3)
-
-
-def test_vectorised_simulation_matches_single_runs() -> None:
-    pair = load_pair(DATA / "run-20-veh-30-pair-2030.csv")
-    sets = [TRUTH, table1_params(1.5), replace(TRUTH, jam_distance_nonlinear_m=3.0)]
-    many = simulate_gaps(pair, np.stack([params_to_vector(p) for p in sets], axis=1))
-    for j, params in enumerate(sets):
-        np.testing.assert_allclose(many[:, j], simulate_gap(pair, params), rtol=1e-12)
-    assert many[0, 0] == pytest.approx(pair.gap_m[0])
-
-
-def test_rmspe_definition() -> None:
-    obs = np.array([10.0, 20.0])
-    assert spacing_rmspe(obs, obs) == 0.0
-    assert spacing_rmspe(np.array([11.0, 22.0]), obs) == pytest.approx(0.1)
-    pooled = spacing_rmspe([np.array([11.0]), np.array([20.0])], [np.array([10.0]), np.array([20.0])])
-    assert pooled == pytest.approx(np.sqrt(1.0 / 500.0))
 
 
 def test_calibration_recovers_known_parameters() -> None:
@@ -141,24 +102,6 @@ def test_prior_pulls_towards_its_centre() -> None:
     assert fitted.time_headway_s == pytest.approx(TRUTH.time_headway_s, abs=0.2)
 
 
-def test_leave_one_out_on_real_pairs() -> None:
-    pairs = load_pairs([DATA])
-    tasks = leave_one_out_tasks(pairs, min_duration_s=15.0)
-    held = sorted(h.pair_id for h, _ in tasks)
-    assert held == ["run-18-veh-32-pair-1691", "run-20-veh-30-pair-2030",
-                    "run-20-veh-30-pair-2082", "run-20-veh-30-pair-2103"]
-    results = leave_one_out(
-        [p for p in pairs if p.driver_id == "run-20-veh-30"],
-        calibrator=IDMCalibrator(bounds=PHYSICAL_BOUNDS),
-    )
-    assert len(results) == 3
-    for r in results:
-        assert r.pair_id not in r.calibration_pair_ids
-        # One of the three held-out pairs is predicted badly (about 110%): its driver keeps
-        # a different gap there than on the two calibration pairs.
-        assert 0.0 < r.calibration_rmspe < 0.2 and 0.0 < r.validation_rmspe < 1.5
-
-
 def test_predict_before_fit_raises() -> None:
     from sklearn.exceptions import NotFittedError
 
@@ -166,39 +109,6 @@ def test_predict_before_fit_raises() -> None:
         IDMCalibrator().predict(load_pair(DATA / "run-19-veh-78-pair-1936.csv"))
     with pytest.raises(ValueError, match="unknown parameter"):
         IDMCalibrator(fixed={"v0": 30.0}).fit(load_pair(DATA / "run-19-veh-78-pair-1936.csv"))
-
-
-def test_zero_reaction_time_is_the_undelayed_simulation() -> None:
-    pair = load_pair(DATA / "run-20-veh-30-pair-2030.csv")
-    undelayed = simulate_gaps(pair, params_to_vector(TRUTH))
-    np.testing.assert_allclose(simulate_gap(pair, TRUTH, 0.0), undelayed, rtol=0, atol=1e-12)
-    # A delay shorter than one sample still changes the response.
-    assert np.abs(simulate_gap(pair, TRUTH, 0.05) - undelayed).max() > 1e-4
-
-
-def test_delay_on_uniform_and_variable_steps_agree() -> None:
-    # The constant-step shortcut and the general interpolation are the same model.
-    pair = load_pair(DATA / "run-20-veh-30-pair-2103.csv")
-    theta = np.stack([np.append(params_to_vector(TRUTH), tau) for tau in (0.0, 0.03, 0.45, 1.3)], axis=1)
-    batch = _Batch.of([pair])
-    assert batch.uniform_dt_s is not None
-    _, uniform = _run(batch, theta, keep=True)
-    _, general = _run(replace(batch, uniform_dt_s=None), theta, keep=True)
-    np.testing.assert_allclose(uniform, general, rtol=0, atol=1e-9)
-
-
-def test_delayed_follower_in_steady_state_keeps_the_equilibrium_gap() -> None:
-    n = 2000
-    t = np.arange(n) * 0.1
-    v = 20.0
-    gap0 = equilibrium_gap_m(v, TRUTH)
-    pair = CarFollowingPair(
-        pair_id="steady", driver_id="d", time_s=t,
-        leader_position_m=100.0 + v * t, leader_speed_mps=np.full(n, v),
-        follower_position_m=np.full(n, 100.0 - 5.0 - gap0), follower_speed_mps=np.full(n, v),
-        gap_m=np.full(n, gap0),
-    )
-    np.testing.assert_allclose(simulate_gap(pair, TRUTH, 1.0), gap0, rtol=1e-6)
 
 
 def test_calibration_recovers_a_known_reaction_time() -> None:
@@ -229,3 +139,13 @@ def test_equal_pair_weighting_and_log_prior() -> None:
     assert fitted.time_headway_s == pytest.approx(prior.centre["time_headway_s"], abs=0.3)
     with pytest.raises(ValueError, match="pair_weighting"):
         IDMCalibrator(pair_weighting="pairs").fit(pair)
+
+
+def test_bounds_and_prior_are_checked() -> None:
+    pair = load_pair(DATA / "run-19-veh-78-pair-1936.csv")
+    with pytest.raises(ConfigError, match=r"IDMCalibrator.bounds\['time_headway_s'\]\[1\] = 1.0 is out of range \(2, inf\)"):
+        IDMCalibrator(bounds={"time_headway_s": (2.0, 1.0)}).fit(pair)
+    with pytest.raises(ConfigError, match=r"ParameterPrior.scale\['time_headway_s'\] = 0.0 is out of range \(0, inf\)"):
+        ParameterPrior(centre={"time_headway_s": 1.2}, scale={"time_headway_s": 0.0})
+    with pytest.raises(ConfigError, match=r"ParameterPrior.weight = -1.0 is out of range \[0, inf\)"):
+        ParameterPrior(centre={}, scale={}, weight=-1.0)

@@ -6,6 +6,7 @@ import itertools
 
 import numpy as np
 import pytest
+from scipy.signal import cont2discrete, lfilter
 from synthetic_trajectories import ou_noise, raised_cosine_offset
 
 from controllers.lateral import delay_samples, lateral_reference_trajectory
@@ -174,14 +175,14 @@ def test_lateral_case_rejects_bad_data():
 @pytest.mark.parametrize(
     ("call", "match"),
     [
-        (lambda c: fit_cases_grid(c, sample_time_s=-0.02), r"sample_time_s = -0.02 is out of range"),
+        (lambda c: fit_cases_grid(c, sample_time_s=-0.02), r"sample_time_s = -0.02 is out of range \(0, inf\) s"),
         (lambda c: fit_cases_grid(c, bound_m=0.0), r"bound_m = 0.0 is out of range \(0, inf\) m"),
         (lambda c: fit_cases_grid(c, alpha_grid=[0.5, 1.5]), "alpha_grid value 1.5 is out of range"),
         (lambda c: fit_cases_grid(c, tau_grid_s=[]), "tau_grid_s must be a non-empty 1-D array"),
         (lambda c: fit_cases_grid([np.zeros(3)]), "expected LateralCase objects, got ndarray"),
         (lambda c: fit_paper(c, [True]), r"affected has shape \(1,\), expected \(2,\)"),
-        (lambda c: fit_pooled(c, alpha_range=(0.5, 0.2)), "alpha_range = .* must satisfy"),
-        (lambda c: fit_pooled(c, max_iterations=0), "max_iterations = 0 must be an integer >= 1"),
+        (lambda c: fit_pooled(c, alpha_range=(0.5, 0.2)), r"alpha_range\[1\] = 0.2 is out of range \[0.5, 1\]"),
+        (lambda c: fit_pooled(c, increment_s=0.0), r"increment_s = 0.0 is out of range \(0, inf\) s"),
         (lambda c: fine_tau_grid_s(3.0), r"leaves no delay in \(0, 2.0\] s"),
     ],
 )
@@ -189,3 +190,73 @@ def test_fits_reject_bad_parameters(call, match):
     cases = driver_cases(0.5, 1.0, 0.0, None)[:2]
     with pytest.raises(ConfigError, match=match):
         call(cases)
+
+
+# ------------------------------------------------------- recovery on human-like responses
+
+
+def tracked(signal, ts=TS, omega=2.0):
+    """A critically damped second-order low-pass (a human's lane-keeping loop, ~1 s lag)."""
+    num, den, _ = cont2discrete(([omega**2], [1.0, 2.0 * omega, omega**2]), ts, method="zoh")
+    return lfilter(np.ravel(num), den, signal)
+
+
+def human_like_cases(alpha, tau_s, rng, *, bias_m, wander_sd_m=0.14, gain_cv=0.15, delay_sd_s=0.1):
+    """20 cases of one drive: lane bias + tracked OU wander (4.5 s), continuous over the
+    drive, plus Eq. 5 with a gain and a delay drawn per case around (alpha, tau)."""
+    n = raised_cosine_offset(0.2).size
+    wander = tracked(ou_noise(20 * n + 500, wander_sd_m, 4.5, rng))[500:]
+    cases = []
+    for j in range(20):
+        leader = raised_cosine_offset(MAGNITUDES[j % 5]) * (1 if j % 2 == 0 else -1)
+        a = float(np.clip(alpha * (1 + gain_cv * rng.normal()), 0, 1))
+        t = float(np.clip(tau_s + delay_sd_s * rng.normal(), 0, 2))
+        ego = bias_m + wander[j * n:(j + 1) * n] + lateral_reference_trajectory(leader, a, t)
+        cases.append(LateralCase(ego, leader, label=f"case {j}"))
+    return cases
+
+
+def test_pooled_fit_recovers_a_human_like_population():
+    """Lane bias, a slow wander (SD 0.14 m) and trial-to-trial variation, as in
+    docs/human-driver-model.md: mean errors well inside alpha 0.05 and tau 0.1 s, and
+    smaller than the paper's per-case grid means over all cases."""
+    rng = np.random.default_rng(2024)
+    errors, paper_errors = [], []
+    for _ in range(12):
+        alpha, tau = rng.uniform(0.3, 1.0), rng.uniform(0.5, 1.5)
+        cases = human_like_cases(alpha, tau, rng, bias_m=rng.normal(0, 0.1))
+        fit = fit_pooled(cases, sample_time_s=TS, bound_m=BOUND)
+        errors.append((abs(fit.alpha - alpha), abs(fit.tau_s - tau)))
+        paper = fit_paper(cases, [True] * 20, sample_time_s=TS, bound_m=BOUND)
+        paper_errors.append((abs(paper.alpha - alpha), abs(paper.tau_s - tau)))
+    alpha_mae, tau_mae = np.mean(errors, axis=0)
+    assert alpha_mae < 0.045 and tau_mae < 0.06  # the level fit of the offsets: 0.075, 0.089 s
+    assert alpha_mae < np.mean(paper_errors, axis=0)[0]
+
+
+def test_per_case_offsets_cancel_in_the_increments():
+    """The ego's level at a case start (lane bias plus the wander of the moment) is a
+    constant per case: it does not change the increments, so the fit is exact."""
+    rng = np.random.default_rng(5)
+    clean = driver_cases(0.62, 0.84, 0.0, None)
+    shifted = [LateralCase(c.ego_offset_m + rng.normal(0, 0.15), c.leader_offset_m) for c in clean]
+    fit = fit_pooled(shifted, sample_time_s=TS)
+    assert fit.alpha == pytest.approx(0.62, abs=1e-9)
+    assert fit.tau_s == pytest.approx(0.84, abs=1e-9)
+
+
+@pytest.mark.parametrize("increment_s", [0.02, 0.1, 0.5])
+def test_every_increment_step_is_exact_without_noise(increment_s):
+    cases = driver_cases(0.45, 1.37, 0.0, None)
+    fit = fit_pooled(cases, sample_time_s=TS, increment_s=increment_s)
+    assert fit.alpha == pytest.approx(0.45, abs=1e-9)
+    assert fit.tau_s == pytest.approx(delay_samples(1.37, TS) * TS, abs=1e-9)
+
+
+def test_a_lane_bias_does_not_change_the_fit():
+    """The same driver with and without a lane bias gets the same fit (no sample is left
+    out without a bound, so the increments are identical)."""
+    rng_a, rng_b = np.random.default_rng(8), np.random.default_rng(8)
+    left = fit_pooled(human_like_cases(0.7, 1.1, rng_a, bias_m=0.2), sample_time_s=TS)
+    right = fit_pooled(human_like_cases(0.7, 1.1, rng_b, bias_m=-0.2), sample_time_s=TS)
+    assert (left.alpha, left.tau_s) == (pytest.approx(right.alpha, abs=1e-12), right.tau_s)

@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from experiments.highd import synthesise_recording
+from experiments.data.synthetic_highd import synthesise_recording
 from hwp_env.errors import ConfigError, DataFormatError
 from personalization.highd import load_recording
 from personalization.naturalistic import (
@@ -50,7 +50,7 @@ def test_response_lag_of_a_constant_series_is_nan_and_errors_are_clear() -> None
         response_lag(leader[:100], leader[:100], 0.04)
     with pytest.raises(DataFormatError, match="NaN or inf"):
         response_lag(np.r_[leader[:-1], np.nan], leader, 0.04)
-    with pytest.raises(ConfigError, match=r"response_lag.max_lag_s = 0 is out of range"):
+    with pytest.raises(ConfigError, match=r"response_lag.max_lag_s = 0 is out of range \(0, inf\) s"):
         response_lag(leader, leader, 0.04, max_lag_s=0)
 
 
@@ -88,7 +88,7 @@ def test_preceding_id_of_an_absent_vehicle_is_an_error(tmp_path: Path) -> None:
 
 
 def test_config_errors_name_the_field() -> None:
-    with pytest.raises(ConfigError, match=r"FollowingRule.min_duration_s = 0 is out of range"):
+    with pytest.raises(ConfigError, match=r"FollowingRule.min_duration_s = 0 is out of range \(0, inf\) s"):
         FollowingRule(min_duration_s=0)
     with pytest.raises(ConfigError, match=r"max_lag_s = 5.0 s needs pairs of at least 15.0 s"):
         NaturalisticConfig(max_lag_s=5.0)

@@ -12,15 +12,10 @@ from synthetic_trajectories import ou_noise, raised_cosine_offset
 from controllers.lateral import lateral_reference_trajectory
 from controllers.profiles import DriverProfile, load_profiles, save_profiles
 from hwp_env.errors import ConfigError, DataFormatError
-from hwp_env.recording import EPISODE_SCHEMA, GAZE_SCHEMA, write_table
-from personalization.pipeline import (
-    DriverLogs,
-    PersonalizationConfig,
-    analyse_driver,
-    discover_driver_logs,
-    personalize,
-    recovery_report,
-)
+from hwp_env.logs import EPISODE_SCHEMA, GAZE_SCHEMA, write_table
+from personalization.discovery import DriverLogs, discover_driver_logs
+from personalization.pipeline import PersonalizationConfig, analyse_driver, personalize
+from personalization.recovery import recovery_report
 
 TS = 0.02
 STAGES_KMH = (90.0, 100.0, 110.0, 120.0)
@@ -28,8 +23,8 @@ MAGNITUDES = (0.2, 0.3, 0.4, 0.5, 0.6)
 LEAD_IN_S, CASE_S, TAIL_S, GAP_S = 6.0, 12.0, 2.0, 2.0
 
 
-def following_log(truth: DriverProfile, rng) -> tuple[pd.DataFrame, list[dict]]:
-    """A FollowingDriving-like episode: 4 stages of 5 cases; ego = Eq. 5 + wander."""
+def following_log(truth: DriverProfile, rng, wander_sd_m=0.05, bias_m=0.0) -> tuple[pd.DataFrame, list[dict]]:
+    """A FollowingDriving-like episode: 4 stages of 5 cases; ego = bias + Eq. 5 + wander."""
     pieces, cases = [], []
     t0 = 0.0
     for s, speed_kmh in enumerate(STAGES_KMH):
@@ -51,7 +46,7 @@ def following_log(truth: DriverProfile, rng) -> tuple[pd.DataFrame, list[dict]]:
         y_l = np.concatenate(leader)
         n = y_l.size
         y_e = lateral_reference_trajectory(y_l, truth.alpha, truth.tau_s, bound_m=0.625)
-        y_e = y_e + ou_noise(n, 0.05, 4.0, rng)
+        y_e = y_e + bias_m + ou_noise(n, wander_sd_m, 4.0, rng)
         v = speed_kmh / 3.6 + ou_noise(n, 0.05, 5.0, rng)
         headway = truth.time_headway_s[int(speed_kmh)] + ou_noise(n, 0.05, 5.0, rng)
         stage = pd.DataFrame({
@@ -118,8 +113,9 @@ TRUTH = [
 FRONT_SHARE = {"affected": 0.53, "unaffected": 0.42}
 
 
-def write_driver(directory, truth, rng, *, following_gaze=True, free=True):
-    df, cases = following_log(truth, rng)
+def write_driver(directory, truth, rng, *, following_gaze=True, free=True, wander_sd_m=0.05, bias_m=0.0,
+                 front_share=None):
+    df, cases = following_log(truth, rng, wander_sd_m, bias_m)
     metadata = {
         "scenario_version": "test", "env_id": "hwp/FollowingDriving-v0", "seed": 0,
         "config": {"stage_speeds_kmh": list(STAGES_KMH), "lane_width_m": 3.75, "ego_width_m": 2.1},
@@ -129,7 +125,8 @@ def write_driver(directory, truth, rng, *, following_gaze=True, free=True):
     name = f"driver-{truth.driver_id}-following.parquet"
     write_table(df, directory / name, EPISODE_SCHEMA, metadata)
     if following_gaze:
-        write_table(gaze_log(FRONT_SHARE[truth.style], rng), directory / name.replace(".parquet", ".gaze.parquet"),
+        share = FRONT_SHARE[truth.style] if front_share is None else front_share
+        write_table(gaze_log(share, rng), directory / name.replace(".parquet", ".gaze.parquet"),
                     GAZE_SCHEMA, {"driver_id": truth.driver_id, "scenario": "following",
                                   "sample_rate_hz": 25.0, "episode_file": name})
     if free:
@@ -212,9 +209,73 @@ def test_case_and_driver_tables(result):
     assert {"driver_id", "case", "h_ego_leader_m", "h_reference_leader_m", "affected",
             "alpha", "tau_s", "rmse_m", "lag_s"} <= set(cases.columns)
     assert list(cases["case"][:20]) == list(range(20))
+    assert {"h_ego_leader_raw_m", "paper_affected", "mean_speed_mps"} <= set(cases.columns)
     drivers = result.driver_table
-    assert {"alpha_paper", "alpha_pooled", "tau_s_paper", "tau_s_pooled", "T_p_90"} <= set(drivers.columns)
+    assert {"alpha_paper", "alpha_pooled", "tau_s_paper", "tau_s_pooled", "T_p_90", "pc_a_paper",
+            "p_value", "q_value", "responder", "kmeans_style", "null_pc_a_mean"} <= set(drivers.columns)
     assert result.anova.loc["front", "mean_affected"] > result.anova.loc["front", "mean_unaffected"]
+
+
+def test_responders_kmeans_and_separability_are_reported(result):
+    truth = [p.style for p in TRUTH]
+    assert result.styles == tuple(truth)
+    assert result.responders == tuple(s == "affected" for s in truth)
+    assert result.kmeans_styles == tuple(truth) and result.style_agreement == len(TRUTH)
+    assert result.separability is not None and result.separability.separable
+    for analysis, truth_profile, q in zip(result.drivers, TRUTH, result.q_values):
+        test = analysis.response
+        assert test.n_permutations == 999 and test.n_cases == 20
+        if truth_profile.style == "affected":
+            assert test.p_value == pytest.approx(1 / 1000) and q <= 0.05
+        else:
+            assert test.p_value > 0.05
+    details = result.profiles[1].extra["personalization"]
+    assert details["style_rule"] == "permutation" and details["kmeans_style"] == "affected"
+    assert details["response_test"]["responder"] is True
+    assert details["fdr"] == {"method": "Benjamini-Hochberg", "q": 0.05, "n_tests": 6,
+                              "n_responders": 3, "n_permutations": 999}
+    assert details["cluster_validity"]["separable"] is True
+
+
+def test_the_styles_can_be_the_papers_kmeans_clusters(log_dir):
+    kmeans = personalize(discover_driver_logs(log_dir), PersonalizationConfig(styles="kmeans"))
+    assert kmeans.styles == kmeans.kmeans_styles == tuple(p.style for p in TRUTH)
+    assert kmeans.profiles[0].extra["personalization"]["style_rule"] == "kmeans"
+
+
+def test_the_analysis_is_deterministic_under_a_seed(log_dir):
+    logs = discover_driver_logs(log_dir)[3]
+    a, b = analyse_driver(logs), analyse_driver(logs)
+    np.testing.assert_array_equal(a.response.null_pc_a, b.response.null_pc_a)
+    other = analyse_driver(logs, PersonalizationConfig(random_state=1))
+    assert not np.array_equal(a.response.null_pc_a, other.response.null_pc_a)
+
+
+@pytest.fixture(scope="module")
+def null_result(tmp_path_factory):
+    """Negative control: 20 drivers who ignore the leader (lane bias, wander SD 0.11 to
+    0.16 m as the simulated population's), all with gaze from one distribution."""
+    directory = tmp_path_factory.mktemp("null")
+    rng = np.random.default_rng(20)
+    for i in range(20):
+        truth = DriverProfile(str(i), "unaffected", {90: 2.0, 100: 2.2, 110: 2.4, 120: 2.6}, 0.0, 0.0)
+        write_driver(directory, truth, rng, free=False, wander_sd_m=rng.uniform(0.11, 0.16),
+                     bias_m=float(np.clip(rng.normal(0.0, 0.1), -0.25, 0.25)), front_share=0.45)
+    return personalize(discover_driver_logs(directory))
+
+
+def test_null_drivers_are_not_flagged(null_result):
+    assert sum(null_result.responders) <= 1  # at least 19 of 20 are profiled unaffected
+    assert null_result.styles.count("unaffected") >= 19
+    assert sum(p.style == "unaffected" for p in null_result.profiles) >= 19
+    # By chance a non-responder passes the test in some cases; the null knows that.
+    pc_a = [a.pc_a for a in null_result.drivers]
+    assert max(pc_a) >= 10.0
+    p_values = np.array([a.response.p_value for a in null_result.drivers])
+    assert 0.3 < p_values.mean() < 0.7  # about uniform under the null
+    # The paper's K-means splits any population in two; the gap statistic does not.
+    assert set(null_result.kmeans_styles) == {"affected", "unaffected"}
+    assert not null_result.separability.separable
 
 
 def test_recovery_report_markdown(result):
@@ -223,6 +284,16 @@ def test_recovery_report_markdown(result):
     assert "## Table 2: truth vs fitted" in text
     assert "| 1 | 1.50/1.10/0.90/1.20 |" in text
     assert "(wrong)" not in text
+    assert "| alpha MAE, profiles (3 true responders) |" in text
+    assert "| true \\ fitted | affected | unaffected |" in text and "| affected | 3 | 0 |" in text
+    assert report.confusion == {"affected": {"affected": 3, "unaffected": 0},
+                                "unaffected": {"affected": 0, "unaffected": 3}}
+    assert report.n_affected == 3 and report.kmeans_style_accuracy == 1.0
+    # Over the true responders, the profile errors are those of the fits (all styled right);
+    # over all drivers they are halved by the three exact zeros.
+    for method in ("pooled", "paper"):
+        assert report.affected_profile_alpha_mae[method] == pytest.approx(report.affected_alpha_mae[method])
+        assert report.alpha_mae[method] == pytest.approx(report.affected_alpha_mae[method] / 2)
     json.dumps(report.to_dict())
 
 
@@ -300,8 +371,10 @@ def test_a_folder_without_following_driving_is_an_error(tmp_path):
 
 def test_population_errors(log_dir):
     drivers = discover_driver_logs(log_dir)
-    with pytest.raises(ConfigError, match=r"1 driver\(s\): the style clustering needs at least 2"):
-        personalize(drivers[:1])
+    with pytest.raises(ConfigError, match=r"1 driver\(s\): the kmeans styles need at least 2 driver\(s\)"):
+        personalize(drivers[:1], PersonalizationConfig(styles="kmeans"))
+    alone = personalize(drivers[1:2])  # the permutation rule needs no population
+    assert alone.styles == ("affected",) and alone.clustering is None and alone.separability is None
     with pytest.raises(ConfigError, match="duplicate driver_id '0'"):
         personalize([drivers[0], drivers[0]])
 
@@ -311,9 +384,13 @@ def test_population_errors(log_dir):
     [
         ({"method": "grid"}, r"method = 'grid' is not one of \('pooled', 'paper'\)"),
         ({"on_bad_case": "ignore"}, "on_bad_case = 'ignore' is not one of"),
-        ({"steady_cases": 0}, "steady_cases = 0 must be an integer >= 1 or None"),
+        ({"steady_cases": 0}, r"steady_cases = 0 is out of range \[1, inf\) or None"),
         ({"min_case_duration_s": 0.0}, r"min_case_duration_s = 0.0 is out of range \(0, inf\) s"),
         ({"bound_m": -1.0}, r"bound_m = -1.0 is out of range \(0, inf\) m"),
+        ({"styles": "gap"}, r"styles = 'gap' is not one of \('permutation', 'kmeans'\)"),
+        ({"n_permutations": 0}, r"n_permutations = 0 is out of range \[1, inf\)"),
+        ({"fdr_q": 1.0}, r"fdr_q = 1.0 is out of range \(0, 1\)"),
+        ({"n_gap_references": 5}, r"n_gap_references = 5 is out of range \[10, inf\)"),
     ],
 )
 def test_config_rejects_bad_values(kwargs, match):

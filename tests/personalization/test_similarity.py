@@ -8,8 +8,10 @@ from synthetic_trajectories import ou_noise, raised_cosine_offset
 
 from hwp_env.errors import ConfigError, DataFormatError
 from personalization.similarity import (
+    TIE_TOLERANCE_M,
     AffectedTest,
     case_similarity,
+    cross_case_verdicts,
     hausdorff_distance,
     trajectory_points,
 )
@@ -134,9 +136,10 @@ def test_point_rate_only_thins_the_points():
     [
         ({"direction": "greater"}, r"direction = 'greater' is not one of \('closer', 'farther'\)"),
         ({"align": "median"}, r"align = .median. is not one of \(.mean., .none.\)"),
-        ({"max_lag_s": -1.0}, r"max_lag_s = -1.0 is out of range \[0.0, 5.0\] s"),
-        ({"lag_step_s": 0.0}, r"lag_step_s = 0.0 is out of range \(0, inf\) s"),
-        ({"point_rate_hz": float("nan")}, r"point_rate_hz = nan is out of range"),
+        ({"max_lag_s": -1.0}, r"AffectedTest.max_lag_s = -1.0 is out of range \[0, 5\] s"),
+        ({"lag_step_s": 0.0}, r"AffectedTest.lag_step_s = 0.0 is out of range \(0, inf\) s"),
+        ({"point_rate_hz": float("nan")}, r"AffectedTest.point_rate_hz = nan must be finite"),
+        ({"tie_tolerance_m": 0.1}, r"AffectedTest.tie_tolerance_m = 0.1 is out of range \[0, 0.05\] m"),
     ],
 )
 def test_affected_test_rejects_bad_parameters(kwargs, match):
@@ -158,7 +161,7 @@ def test_case_similarity_rejects_bad_cases(ego, leader, error, match):
 
 
 def test_case_similarity_rejects_bad_speed_and_sample_time():
-    with pytest.raises(DataFormatError, match="mean_speed_mps = -1.0 must be finite and >= 0"):
+    with pytest.raises(DataFormatError, match=r"mean_speed_mps = -1.0 is out of range \[0, inf\) m/s"):
         case_similarity(np.zeros(5), np.zeros(5), -1.0, sample_time_s=TS)
     with pytest.raises(ConfigError, match=r"sample_time_s = 0.0 is out of range \(0, inf\) s"):
         case_similarity(np.zeros(5), np.zeros(5), SPEED, sample_time_s=0.0)
@@ -184,6 +187,12 @@ def test_the_matching_time_shortcut_equals_directed_hausdorff(speed):
     ego = delayed(leader, 1.1, gain=0.7) + 0.3 + ou_noise(leader.size, 0.1, 4.0, rng)
     result = case_similarity(ego, leader, speed, sample_time_s=TS)
     assert result.h_ego_leader_m == pytest.approx(brute_force_similarity(ego, leader, speed), abs=1e-12)
+    kept = np.arange(0, ego.size, 5)
+    x = speed * TS * kept
+    reference = hausdorff_distance(np.c_[x, np.full(x.shape, leader.mean())], np.c_[x, leader[kept]])
+    raw = hausdorff_distance(np.c_[x, ego[kept]], np.c_[x, leader[kept]])
+    assert result.h_reference_leader_m == pytest.approx(reference, abs=1e-12)
+    assert result.h_ego_leader_raw_m == pytest.approx(raw, abs=1e-12)
 
 
 def test_mean_alignment_ignores_a_lane_bias():
@@ -201,3 +210,76 @@ def test_aligned_scaled_copy_is_closer_by_one_minus_alpha(alpha):
     result = case_similarity(delayed(leader, 0.6, gain=alpha), leader, SPEED, sample_time_s=TS)
     assert result.affected
     assert result.h_ego_leader_m == pytest.approx((1 - alpha) * result.h_reference_leader_m, rel=0.02)
+
+
+# ----------------------------------------------------------------- the tie and the paper's test
+
+
+def scenario_leaders():
+    """The 20 leader signals of a FollowingDriving run: 0.2..0.6 m, alternating sides."""
+    return [raised_cosine_offset(m) * (1 if j % 2 == 0 else -1)
+            for _ in range(4) for j, m in enumerate((0.2, 0.3, 0.4, 0.5, 0.6))]
+
+
+def test_a_centred_straight_trajectory_is_affected_in_no_case():
+    """Mean-aligned, a centred ego is the reference line itself: H_e = H_ref up to rounding."""
+    for leader in scenario_leaders():
+        ego = np.zeros_like(leader)
+        result = case_similarity(ego, leader, SPEED, sample_time_s=TS)
+        assert abs(result.h_ego_leader_m - result.h_reference_leader_m) < 1e-12  # the tie
+        assert not result.affected
+        farther = case_similarity(ego, leader, SPEED, sample_time_s=TS,
+                                  test=AffectedTest(direction="farther"))
+        assert not farther.affected
+
+
+def test_the_tolerance_separates_a_tiny_copy_from_a_small_one():
+    leader = raised_cosine_offset(0.5)
+    h_ref = case_similarity(np.zeros_like(leader), leader, SPEED, sample_time_s=TS).h_reference_leader_m
+    # An aligned copy scaled by alpha beats the reference by alpha * H_ref.
+    for alpha, affected in ((0.5 * TIE_TOLERANCE_M / h_ref, False), (2.0 * TIE_TOLERANCE_M / h_ref, True)):
+        result = case_similarity(delayed(leader, 0.6, gain=alpha), leader, SPEED, sample_time_s=TS)
+        assert result.affected is affected
+    strict = AffectedTest(tie_tolerance_m=0.0)
+    tiny = delayed(leader, 0.6, gain=0.5 * TIE_TOLERANCE_M / h_ref)
+    assert case_similarity(tiny, leader, SPEED, sample_time_s=TS, test=strict).affected
+
+
+def test_the_paper_literal_verdict_uses_raw_offsets_without_lag():
+    leader = raised_cosine_offset(0.5)
+    centred = case_similarity(np.zeros_like(leader), leader, SPEED, sample_time_s=TS)
+    # Raw: the centre line is max|y_l| = 0.5 m from the leader, farther than the mean line.
+    assert centred.h_ego_leader_raw_m == pytest.approx(0.5, abs=1e-3)
+    assert centred.paper_affected
+    copy = case_similarity(leader.copy(), leader, SPEED, sample_time_s=TS)
+    assert copy.h_ego_leader_raw_m == 0.0 and not copy.paper_affected and copy.affected
+    ego = delayed(leader, 0.9) - 0.3
+    biased = case_similarity(ego, leader, SPEED, sample_time_s=TS)
+    # The 10 Hz point sets of the raw offsets (every 5th sample at 50 Hz).
+    raw = hausdorff_distance(trajectory_points(ego[::5], SPEED, 5 * TS),
+                             trajectory_points(leader[::5], SPEED, 5 * TS))
+    assert biased.h_ego_leader_raw_m == pytest.approx(raw, abs=1e-12)
+    assert biased.paper_affected and biased.affected  # far in raw terms, a copy when aligned
+
+
+def test_cross_case_verdicts_pair_every_ego_case_with_every_leader():
+    rng = np.random.default_rng(3)
+    leaders = scenario_leaders()[:5]
+    egos = [delayed(lead, 0.8, gain=0.8) + ou_noise(lead.size, 0.03, 4.0, rng) for lead in leaders]
+    egos[2] = egos[2][:-40]  # a shorter case: pairs are trimmed to the shorter window
+    leaders[2] = leaders[2][:-40]
+    speeds = [25.0, 26.0, 27.0, 28.0, 29.0]
+    matrix = cross_case_verdicts(egos, leaders, speeds, sample_time_s=TS)
+    assert matrix.shape == (5, 5) and matrix.dtype == bool
+    for i, j in np.ndindex(5, 5):
+        m = min(egos[i].size, leaders[j].size)
+        expected = case_similarity(egos[i][:m], leaders[j][:m], speeds[i], sample_time_s=TS).affected
+        assert matrix[i, j] == expected
+    assert matrix.diagonal().all()
+    # Copies of a leftward offset do not match a rightward leader.
+    assert not matrix[0, 1] and not matrix[1, 0]
+
+
+def test_cross_case_verdicts_reject_unequal_lists():
+    with pytest.raises(DataFormatError, match="got 2 ego cases, 1 leader cases and 2 speeds"):
+        cross_case_verdicts([np.zeros(5)] * 2, [np.zeros(5)], [1.0, 1.0], sample_time_s=TS)

@@ -1,0 +1,526 @@
+"""Driver mental workload from heart activity (paper section 4.2): ECG -> R-R intervals -> HRV.
+
+:func:`read_opensignals_ecg` reads a BITalino OpenSignals file, :func:`detect_r_peaks` and
+:func:`rr_from_ecg` turn a raw ECG into R-R intervals [ms], :func:`load_rr_ms` /
+:func:`validate_rr_ms` load and check R-R series, :func:`hrv_metrics` gives mean RR, LF,
+HF and LF/HF with the paper's bands by default (4 Hz spline resampling, Welch with 64 s
+Hann segments), and :func:`compare_workload` runs the across-algorithm statistics. The
+pinned spectral choices and their validation: ``docs/workload-analysis.md``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import pandas as pd
+import scipy.interpolate
+import scipy.signal
+
+from experiments.analysis.statistics import ConditionComparison, compare_conditions
+from hwp_env.errors import ConfigError, DataFormatError
+
+__all__ = [
+    "BANDS",
+    "MIN_RR_MS",
+    "MAX_RR_MS",
+    "EcgRecording",
+    "HrvMetrics",
+    "compare_workload",
+    "detect_r_peaks",
+    "hrv_metrics",
+    "load_rr_ms",
+    "read_opensignals_ecg",
+    "rr_from_ecg",
+    "validate_rr_ms",
+]
+
+#: Physiologically plausible R-R interval range [ms] (240 bpm down to 24 bpm).
+MIN_RR_MS: float = 250.0
+MAX_RR_MS: float = 2500.0
+
+#: Frequency bands [Hz] as (low, high), integrated over ``low <= f < high``.
+#: ``"paper"`` is section 4.2 of the paper (LF 0-0.08 Hz, HF 0.15-0.5 Hz); ``"standard"``
+#: is the Task Force (1996) convention (LF 0.04-0.15 Hz, HF 0.15-0.4 Hz).
+BANDS: dict[str, dict[str, tuple[float, float]]] = {
+    "paper": {"lf": (0.0, 0.08), "hf": (0.15, 0.5)},
+    "standard": {"lf": (0.04, 0.15), "hf": (0.15, 0.4)},
+}
+
+Interpolation = Literal["cubic", "linear"]
+
+
+# --------------------------------------------------------------------------------------
+# R-R intervals
+# --------------------------------------------------------------------------------------
+
+
+def validate_rr_ms(
+    rr_ms: Sequence[float] | np.ndarray,
+    *,
+    artefacts: Literal["raise", "remove"] = "raise",
+    min_rr_ms: float = MIN_RR_MS,
+    max_rr_ms: float = MAX_RR_MS,
+) -> np.ndarray:
+    """Check an R-R interval series and return it as a float array [ms].
+
+    Args:
+        rr_ms: R-R intervals [ms], in recording order.
+        artefacts: what to do with finite, positive intervals outside
+            ``[min_rr_ms, max_rr_ms]`` (missed or extra beats, movement artefacts).
+            ``"raise"`` (default) raises :class:`DataFormatError`; ``"remove"`` drops
+            them. Use :func:`beat_times_s` on the *raw* series to keep the time axis:
+            :func:`hrv_metrics` does this, so a removed interval leaves a gap in time
+            that the interpolation bridges instead of shifting later beats.
+        min_rr_ms: lowest plausible interval [ms].
+        max_rr_ms: highest plausible interval [ms].
+
+    Raises:
+        DataFormatError: if the series is not 1-D, has fewer than 3 intervals, contains
+            NaN/inf or a non-positive value (always), or an implausible value with
+            ``artefacts="raise"``.
+    """
+    if artefacts not in ("raise", "remove"):
+        raise ConfigError(f"artefacts={artefacts!r} is not supported; use 'raise' or 'remove'")
+    try:
+        rr = np.asarray(rr_ms, dtype=float)
+    except (TypeError, ValueError) as err:
+        raise DataFormatError(f"R-R intervals must be numbers in ms: {err}") from None
+    if rr.ndim != 1:
+        raise DataFormatError(f"R-R intervals must be a 1-D series, got shape {rr.shape}")
+    bad = np.flatnonzero(~np.isfinite(rr))
+    if bad.size:
+        raise DataFormatError(
+            f"R-R interval {bad[0]} is {rr[bad[0]]} ({bad.size} non-finite values); "
+            "remove or repair missing values before the analysis"
+        )
+    bad = np.flatnonzero(rr <= 0)
+    if bad.size:
+        raise DataFormatError(
+            f"R-R interval {bad[0]} is {rr[bad[0]]:g} ms; intervals must be positive (in ms)"
+        )
+    implausible = (rr < min_rr_ms) | (rr > max_rr_ms)
+    if implausible.any() and artefacts == "raise":
+        i = int(np.flatnonzero(implausible)[0])
+        hint = " (are the values in seconds? pass milliseconds)" if rr[i] < 10 else ""
+        raise DataFormatError(
+            f"R-R interval {i} is {rr[i]:g} ms, outside the plausible "
+            f"{min_rr_ms:g}-{max_rr_ms:g} ms{hint}; fix the beat detection or pass "
+            "artefacts='remove'"
+        )
+    rr = rr[~implausible]
+    if rr.size < 3:
+        raise DataFormatError(f"need at least 3 valid R-R intervals, got {rr.size}")
+    return rr
+
+
+def beat_times_s(rr_ms: np.ndarray) -> np.ndarray:
+    """Time [s] of the R peak that ends each interval, the first peak at t = 0."""
+    return np.cumsum(np.asarray(rr_ms, dtype=float)) / 1000.0
+
+
+def load_rr_ms(path: str | os.PathLike[str]) -> np.ndarray:
+    """Load an R-R interval series [ms] from ``.npy`` or text (one value per line).
+
+    Text files may contain blank lines and ``#`` comments. Values are not validated
+    here; :func:`hrv_metrics` validates them.
+
+    Raises:
+        DataFormatError: if the file is missing or not numeric.
+    """
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise DataFormatError(f"R-R file {path!r} does not exist; check the path")
+    try:
+        if path.endswith(".npy"):
+            rr = np.load(path, allow_pickle=False)
+        else:
+            rr = np.loadtxt(path, comments="#", dtype=float, ndmin=1)
+    except ValueError as err:
+        raise DataFormatError(
+            f"R-R file {path!r} is not a numeric series in ms (one value per line): {err}"
+        ) from None
+    return np.asarray(rr, dtype=float).ravel()
+
+
+# --------------------------------------------------------------------------------------
+# HRV metrics
+# --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class HrvMetrics:
+    """Workload metrics of one recording.
+
+    Attributes:
+        mean_rr_s: mean R-R interval [s] (the paper's RRI).
+        lf_power_ms2: power in the LF band [ms^2].
+        hf_power_ms2: power in the HF band [ms^2].
+        lf_hf: ``lf_power_ms2 / hf_power_ms2`` [-].
+        bands: the bands used, ``{"lf": (low, high), "hf": (low, high)}`` [Hz].
+    """
+
+    mean_rr_s: float
+    lf_power_ms2: float
+    hf_power_ms2: float
+    lf_hf: float
+    bands: dict[str, tuple[float, float]]
+
+
+def _resolve_bands(bands: str | dict[str, tuple[float, float]]) -> dict[str, tuple[float, float]]:
+    if isinstance(bands, str):
+        if bands not in BANDS:
+            raise ConfigError(f"bands={bands!r} is unknown; use one of {sorted(BANDS)} or a dict")
+        return dict(BANDS[bands])
+    if set(bands) != {"lf", "hf"}:
+        raise ConfigError(f"bands must have exactly the keys 'lf' and 'hf', got {sorted(bands)}")
+    out = {}
+    for name, (low, high) in bands.items():
+        if not 0.0 <= low < high:
+            raise ConfigError(f"band {name}=({low}, {high}) Hz must satisfy 0 <= low < high")
+        out[name] = (float(low), float(high))
+    return out
+
+
+def resampled_rr_ms(
+    rr_ms: np.ndarray,
+    times_s: np.ndarray,
+    *,
+    resample_hz: float,
+    interpolation: Interpolation,
+) -> np.ndarray:
+    """R-R values [ms] interpolated on a uniform grid from the first to the last beat."""
+    grid = np.arange(times_s[0], times_s[-1] + 1e-9, 1.0 / resample_hz)
+    # interp1d(kind="cubic") is a not-a-knot cubic spline, the same as neurokit2's and
+    # pyhrv's "cubic"; the grid stays inside the beats, so nothing is extrapolated.
+    return scipy.interpolate.interp1d(times_s, rr_ms, kind=interpolation)(grid)
+
+
+def hrv_metrics(
+    rr_ms: Sequence[float] | np.ndarray,
+    *,
+    bands: Literal["paper", "standard"] | dict[str, tuple[float, float]] = "paper",
+    resample_hz: float = 4.0,
+    interpolation: Interpolation = "cubic",
+    window: str = "hann",
+    segment_s: float = 64.0,
+    nfft: int = 4096,
+    detrend: Literal["constant", "linear", "none"] = "constant",
+    artefacts: Literal["raise", "remove"] = "raise",
+) -> HrvMetrics:
+    """Mean R-R interval and LF/HF of one recording.
+
+    Each interval sits at the R peak that ends it; the series is interpolated onto a uniform
+    ``resample_hz`` grid, its mean removed, and Welch's PSD [ms^2/Hz] taken with ``window``
+    segments of ``segment_s`` (50 % overlap, per-segment ``detrend``, ``nfft`` points). Band
+    power integrates the PSD over ``low <= f < high``, never the 0 Hz bin, so the paper's
+    0-0.08 Hz "LF" is the power of slow oscillations (VLF plus LF in Task Force terms). Why
+    each choice: ``docs/workload-analysis.md``.
+
+    Args:
+        rr_ms: R-R intervals [ms] of one recording, in order.
+        bands: ``"paper"`` (LF 0-0.08 Hz, HF 0.15-0.5 Hz; default), ``"standard"``
+            (LF 0.04-0.15 Hz, HF 0.15-0.4 Hz) or ``{"lf": (lo, hi), "hf": (lo, hi)}`` [Hz].
+        resample_hz: resampling rate [Hz]; must exceed twice the top HF edge.
+        interpolation: ``"cubic"`` spline (default) or ``"linear"``.
+        window: any ``scipy.signal.get_window`` name; Hann by default.
+        segment_s: Welch segment length [s]; the recording must be at least this long.
+        nfft: FFT length [samples]; raised to the segment length if smaller.
+        detrend: ``"constant"`` (default), ``"linear"`` or ``"none"`` (neurokit2's choice).
+        artefacts: see :func:`validate_rr_ms`; mean RR also excludes removed intervals.
+
+    Raises:
+        DataFormatError: invalid R-R series or a recording shorter than ``segment_s``.
+        ConfigError: invalid bands, rate, interpolation or window.
+    """
+    band_map = _resolve_bands(bands)
+    _check_spectral_options(band_map, resample_hz, interpolation, window, segment_s, detrend)
+    raw = np.asarray(rr_ms, dtype=float)
+    rr = validate_rr_ms(raw, artefacts=artefacts)
+    if rr.size == raw.size:
+        times = beat_times_s(rr)
+    else:  # keep the real time axis across removed artefacts
+        keep = (raw >= MIN_RR_MS) & (raw <= MAX_RR_MS)
+        times = beat_times_s(raw)[keep]
+    x = resampled_rr_ms(rr, times, resample_hz=resample_hz, interpolation=interpolation)
+    x = x - x.mean()
+    nperseg = int(round(segment_s * resample_hz))
+    if x.size < nperseg:
+        raise DataFormatError(
+            f"recording spans {times[-1] - times[0]:.1f} s of beats but the spectral "
+            f"segment is segment_s={segment_s:g} s; record longer or pass a shorter segment_s"
+        )
+    freq, psd = scipy.signal.welch(x, fs=resample_hz, window=window, nperseg=nperseg, noverlap=nperseg // 2,
+                                   nfft=max(nfft, nperseg), detrend=False if detrend == "none" else detrend,
+                                   scaling="density")
+    power = {}
+    for name, (low, high) in band_map.items():
+        # The 0 Hz bin is the mean heart period, not variability: never count it.
+        sel = (freq >= low) & (freq < high) & (freq > 0)
+        power[name] = float(np.trapezoid(psd[sel], freq[sel]))
+    lf_hf = power["lf"] / power["hf"] if power["hf"] > 0 else float("inf")
+    return HrvMetrics(mean_rr_s=float(rr.mean() / 1000.0), lf_power_ms2=power["lf"], hf_power_ms2=power["hf"],
+                      lf_hf=float(lf_hf), bands=band_map)
+
+
+def _check_spectral_options(band_map: dict[str, tuple[float, float]], resample_hz: float, interpolation: str,
+                            window: str, segment_s: float, detrend: str) -> None:
+    if interpolation not in ("cubic", "linear"):
+        raise ConfigError(f"interpolation={interpolation!r} is not supported; use 'cubic' or 'linear'")
+    top = max(high for _, high in band_map.values())
+    if not resample_hz > 2 * top:
+        raise ConfigError(
+            f"resample_hz={resample_hz} Hz is too low for bands up to {top} Hz; "
+            f"use more than {2 * top:g} Hz (4 Hz is usual)"
+        )
+    if not segment_s > 0:
+        raise ConfigError(f"segment_s={segment_s} must be positive [s]")
+    if detrend not in ("constant", "linear", "none"):
+        raise ConfigError(f"detrend={detrend!r} is not supported; use 'constant', 'linear' or 'none'")
+    try:
+        scipy.signal.get_window(window, 8)
+    except ValueError:
+        raise ConfigError(f"window={window!r} is not a scipy.signal window name; try 'hann'") from None
+
+
+# --------------------------------------------------------------------------------------
+# Raw ECG
+# --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class EcgRecording:
+    """A single-lead ECG.
+
+    Attributes:
+        signal: raw samples (device units, e.g. ADC counts).
+        sampling_rate_hz: sampling rate [Hz].
+        label: channel name from the file header (e.g. ``"A2"``).
+    """
+
+    signal: np.ndarray
+    sampling_rate_hz: float
+    label: str = ""
+
+
+def read_opensignals_ecg(path: str | os.PathLike[str]) -> EcgRecording:
+    """Read a BITalino OpenSignals text file; the ECG is the last column.
+
+    Format: header lines start with ``#``; the second one is a JSON object keyed by the
+    device address, holding at least ``"sampling rate"`` and ``"column"``/``"label"``;
+    ``# EndOfHeader`` closes the header. Data rows are tab-separated integers
+    (``nSeq, I1, I2, O1, O2, A1..A6``).
+
+    Raises:
+        DataFormatError: missing file, missing/invalid header, or non-numeric rows.
+    """
+    path = os.fspath(path)
+    if not os.path.isfile(path):
+        raise DataFormatError(f"ECG file {path!r} does not exist; check the path")
+    header: dict | None = None
+    with open(path, encoding="utf-8") as fh:
+        for line in fh:
+            if not line.startswith("#"):
+                break
+            text = line[1:].strip()
+            if text.startswith("{"):
+                try:
+                    meta = json.loads(text)
+                except json.JSONDecodeError as err:
+                    raise DataFormatError(
+                        f"ECG file {path!r}: the OpenSignals JSON header is invalid ({err})"
+                    ) from None
+                header = next(iter(meta.values()), None) if meta else None
+    if not isinstance(header, dict) or "sampling rate" not in header:
+        raise DataFormatError(
+            f"ECG file {path!r} has no OpenSignals header with a 'sampling rate'; "
+            "export it from OpenSignals as a text file with header"
+        )
+    try:
+        data = np.loadtxt(path, comments="#", dtype=float, ndmin=2)
+    except ValueError as err:
+        raise DataFormatError(f"ECG file {path!r} has a non-numeric data row: {err}") from None
+    if data.shape[0] == 0:
+        raise DataFormatError(f"ECG file {path!r} has a header but no samples")
+    labels = header.get("label") or header.get("column") or [""]
+    return EcgRecording(
+        signal=data[:, -1].copy(),
+        sampling_rate_hz=float(header["sampling rate"]),
+        label=str(labels[-1]),
+    )
+
+
+def _check_ecg(ecg: Sequence[float] | np.ndarray, sampling_rate_hz: float) -> np.ndarray:
+    if not sampling_rate_hz >= 100:
+        raise ConfigError(
+            f"sampling_rate_hz={sampling_rate_hz} is too low for R-peak detection; "
+            "use an ECG sampled at 100 Hz or more"
+        )
+    x = np.asarray(ecg, dtype=float)
+    if x.ndim != 1:
+        raise DataFormatError(f"ECG must be a 1-D signal, got shape {x.shape}")
+    if not np.isfinite(x).all():
+        raise DataFormatError("ECG contains NaN or inf samples; interpolate or cut them first")
+    if x.size < 2 * sampling_rate_hz:
+        raise DataFormatError(
+            f"ECG is {x.size / sampling_rate_hz:.2f} s long; R-peak detection needs at least 2 s"
+        )
+    return x
+
+
+def detect_r_peaks(
+    ecg: Sequence[float] | np.ndarray,
+    sampling_rate_hz: float,
+    *,
+    refractory_s: float = 0.25,
+) -> np.ndarray:
+    """Sample indices of the R peaks in a raw single-lead ECG (Pan-Tompkins style).
+
+    Steps: zero-phase 3rd-order Butterworth band-pass 5-15 Hz (keeps the QRS, rejects
+    baseline wander, T waves and mains), derivative, squaring, a centred 150 ms moving
+    integration, then candidate peaks at least ``refractory_s`` apart
+    (``scipy.signal.find_peaks``). Candidates are accepted with Pan-Tompkins' adaptive
+    threshold ``noise + 0.25 (signal - noise)``, where the running signal and noise
+    levels are exponential averages (weight 1/8) of accepted and rejected peaks. If no
+    beat is found for 1.66 mean R-R intervals, the largest candidate in the gap above
+    half the threshold is taken (search-back). Each beat is then moved to the
+    extremum of the band-passed ECG within 100 ms, the polarity (positive or
+    inverted R) taken from the majority of beats, and finally to the apex of a
+    0.5-40 Hz filtered copy within 30 ms (the narrow band-pass shifts the apex).
+
+    Args:
+        ecg: raw ECG samples, any units.
+        sampling_rate_hz: sampling rate [Hz], at least 100.
+        refractory_s: minimum time between beats [s]; 0.25 s matches
+            :data:`MIN_RR_MS`.
+
+    Returns:
+        Sorted ``int`` sample indices of the R peaks.
+    """
+    fs = float(sampling_rate_hz)
+    x = _check_ecg(ecg, fs)
+    sos = scipy.signal.butter(3, [5.0, 15.0], btype="bandpass", fs=fs, output="sos")
+    filtered = scipy.signal.sosfiltfilt(sos, x - np.median(x))
+    energy = np.gradient(filtered) ** 2
+    width = max(1, int(round(0.150 * fs)))
+    mwi = np.convolve(energy, np.ones(width) / width, mode="same")
+
+    distance = max(1, int(round(refractory_s * fs)))
+    candidates, _ = scipy.signal.find_peaks(mwi, distance=distance)
+    if candidates.size == 0:
+        return np.zeros(0, dtype=int)
+    beats = _threshold_beats(mwi, candidates, distance, fs)
+    return _beats_on_r_apex(x, filtered, beats, distance, fs)
+
+
+def _threshold_beats(mwi: np.ndarray, candidates: np.ndarray, distance: int, fs: float) -> list[int]:
+    """Pan-Tompkins' adaptive threshold over the candidate peaks, with search-back."""
+    # Initial levels from the first 2 s, as Pan and Tompkins (1985) do.
+    learn = mwi[: int(2 * fs)]
+    signal_level = 0.25 * float(np.max(learn))
+    noise_level = 0.5 * float(np.mean(learn))
+    beats: list[int] = []
+    for idx, height in zip(candidates, mwi[candidates]):
+        threshold = noise_level + 0.25 * (signal_level - noise_level)
+        if beats and len(beats) > 1:
+            mean_rr = float(np.mean(np.diff(beats[-9:])))
+            if idx - beats[-1] > 1.66 * mean_rr:
+                in_gap = (candidates > beats[-1] + distance) & (candidates < idx - distance)
+                gap = candidates[in_gap]
+                if gap.size:
+                    best = gap[np.argmax(mwi[gap])]
+                    if mwi[best] > 0.5 * threshold:
+                        beats.append(int(best))
+                        signal_level = 0.25 * mwi[best] + 0.75 * signal_level
+        if height > threshold and (not beats or idx - beats[-1] >= distance):
+            beats.append(int(idx))
+            signal_level = 0.125 * height + 0.875 * signal_level
+        else:
+            noise_level = 0.125 * height + 0.875 * noise_level
+    return beats
+
+
+def _beats_on_r_apex(x: np.ndarray, filtered: np.ndarray, beats: list[int], distance: int,
+                     fs: float) -> np.ndarray:
+    """Move each beat from the energy peak to the R wave's apex (majority polarity)."""
+    half = int(round(0.100 * fs))
+    pos, neg = [], []
+    for b in beats:
+        lo, hi = max(0, b - half), min(x.size, b + half + 1)
+        seg = filtered[lo:hi]
+        pos.append(lo + int(np.argmax(seg)))
+        neg.append(lo + int(np.argmin(seg)))
+    pos_a, neg_a = np.asarray(pos, dtype=int), np.asarray(neg, dtype=int)
+    upright = np.median(filtered[pos_a]) >= np.median(-filtered[neg_a])
+    peaks = np.unique(pos_a if upright else neg_a)
+    # Refinement can pull two beats together; keep the larger one of a too-close pair.
+    keep = [int(peaks[0])]
+    sign = 1.0 if upright else -1.0
+    for p in peaks[1:]:
+        if p - keep[-1] < distance:
+            if sign * filtered[p] > sign * filtered[keep[-1]]:
+                keep[-1] = int(p)
+        else:
+            keep.append(int(p))
+    # The 5-15 Hz band-pass moves the apex by a few ms; place each beat on the apex of
+    # a broadband (0.5-40 Hz) copy within +-30 ms.
+    sos_wide = scipy.signal.butter(2, [0.5, 40.0], btype="bandpass", fs=fs, output="sos")
+    wide = sign * scipy.signal.sosfiltfilt(sos_wide, x - np.median(x))
+    near = int(round(0.030 * fs))
+    final = [max(0, p - near) + int(np.argmax(wide[max(0, p - near) : p + near + 1])) for p in keep]
+    return np.asarray(final, dtype=int)
+
+
+def rr_from_ecg(
+    ecg: Sequence[float] | np.ndarray | EcgRecording,
+    sampling_rate_hz: float | None = None,
+) -> np.ndarray:
+    """R-R intervals [ms] from a raw ECG via :func:`detect_r_peaks`.
+
+    Args:
+        ecg: raw samples, or an :class:`EcgRecording` (then ``sampling_rate_hz`` is
+            taken from it).
+        sampling_rate_hz: sampling rate [Hz] for a plain array.
+    """
+    if isinstance(ecg, EcgRecording):
+        sampling_rate_hz = ecg.sampling_rate_hz if sampling_rate_hz is None else sampling_rate_hz
+        ecg = ecg.signal
+    if sampling_rate_hz is None:
+        raise ConfigError("sampling_rate_hz is required when the ECG is a plain array")
+    peaks = detect_r_peaks(ecg, sampling_rate_hz)
+    if peaks.size < 4:
+        raise DataFormatError(
+            f"only {peaks.size} R peaks found; check that the ECG lead is connected"
+        )
+    return np.diff(peaks) * (1000.0 / sampling_rate_hz)
+
+
+# --------------------------------------------------------------------------------------
+# Across algorithms
+# --------------------------------------------------------------------------------------
+
+
+def compare_workload(
+    metrics: pd.DataFrame,
+    *,
+    metric: str,
+    driver: str = "driver_id",
+    algorithm: str = "algorithm",
+) -> ConditionComparison:
+    """Compare a workload metric (e.g. ``"mean_rr_s"`` or ``"lf_hf"``) across algorithms.
+
+    Args:
+        metrics: long table, one row per driver and algorithm, with the metric column.
+        metric: column to compare.
+        driver: column naming the driver (the repeated-measures subject).
+        algorithm: column naming the algorithm (the condition).
+
+    Returns:
+        Means, the paper's one-way ANOVA, the repeated-measures ANOVA and Friedman with
+        Holm-corrected Wilcoxon post-hoc tests; see :func:`compare_conditions`.
+    """
+    return compare_conditions(metrics, subject=driver, condition=algorithm, value=metric)

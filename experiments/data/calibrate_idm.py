@@ -1,0 +1,678 @@
+"""``hwp calibrate-idm``: personal IDM parameters and time headways from real car following.
+
+Per pair a full IDM calibration by differential evolution on the closed-loop spacing
+RMSPE; per driver a joint calibration on all their pairs, T_p per speed band by the shared
+rule and an ``hwp.profiles/1`` profile (IDM parameters under ``extra["idm"]``); with
+``--validate`` leave-one-pair-out validation. Every calibration is one unit of the
+experiment runner (``<stem>-work/``: one ``hwp.calibration-unit/1`` JSON per unit and a
+manifest per stage), so a rerun reuses finished fits. Outputs and figures:
+``docs/car-following-calibration.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import hashlib
+import json
+import re
+import tempfile
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from contextlib import ExitStack
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from controllers.idm import IDMParams, realised_time_headway_s
+from controllers.profiles import DriverProfile, save_profiles
+from experiments.runner import RunnerOptions, make_backend
+from experiments.cli.options import add_runner_options, runner_options, add_seed_option
+from experiments.runner import UnitResult, WorkUnit, output_lock, run_units
+from hwp_env.errors import ConfigError, DataFormatError, LogFormatError
+from hwp_env.io import atomic_write_text, check_output_file, check_output_folder
+from personalization.car_following import CarFollowingPair, load_pairs
+from personalization.headway import SteadyFollowingRule, personal_time_headway
+from hwp_env.units import mps_to_kmh
+from personalization.idm_calibration import (
+    PHYSICAL_BOUNDS,
+    IDMCalibrator,
+    ParameterPrior,
+    fit_time_headway_only,
+    pooled_prior,
+)
+from personalization.idm_simulation import simulate_gap
+from personalization.idm_validation import (
+    ValidationResult,
+    group_by_driver,
+    leave_one_out_tasks,
+    validate,
+)
+
+#: Bounds of the validation fits: name -> replacements of ``DEFAULT_BOUNDS`` (None: none).
+BOUND_SETS: dict[str, dict[str, tuple[float, float]] | None] = {
+    "default": None,
+    "physical": PHYSICAL_BOUNDS,
+}
+#: Validation hyperparameters, fixed before validation (see the docs for how they were
+#: chosen without the held-out pairs).
+VALIDATION_BOUNDS = "physical"
+VALIDATION_PRIOR_WEIGHT = 0.0
+VALIDATION_PRIOR_LOG_SPACE = True
+
+#: Speed bands of the real-data time headways [km/h]: every 10 km/h, each +-5 km/h wide,
+#: so that every highway speed falls in one band (the paper's 90..120 are among them).
+REAL_DATA_BANDS_KMH: tuple[int, ...] = tuple(range(20, 140, 10))
+
+#: Schema of the per-unit result files in the work folder.
+UNIT_SCHEMA = "hwp.calibration-unit/1"
+UNITS_DIR = "units"
+
+
+@dataclass
+class CalibrateIdmArgs:
+    """Arguments of ``hwp calibrate-idm`` (and the benchmark)."""
+
+    paths: list[str] = field(default_factory=list)
+    out: str = "idm-profiles.json"
+    workers: int = 1
+    seed: int = 0
+    fit_exponent: bool = True
+    fit_reaction_time: bool = True
+    validate: bool = False
+    min_validation_s: float = 15.0
+    prior_weight: float = VALIDATION_PRIOR_WEIGHT
+    prior_log_space: bool = VALIDATION_PRIOR_LOG_SPACE
+    validation_bounds: str = VALIDATION_BOUNDS
+    figure_pairs: int = 4
+    backend: str = "local"
+    ray_address: str | None = None
+    progress: bool = False
+
+    def runner_options(self) -> RunnerOptions:
+        """Backend, workers and Ray address of the run (validated)."""
+        return RunnerOptions(self.backend, self.workers, self.ray_address)
+
+    def work_dir(self) -> Path:
+        """The runner's folder beside ``out``: ``<stem>-work``."""
+        return Path(f"{Path(self.out).with_suffix('')}-work")
+
+    def settings(self) -> FitSettings:
+        """The optimiser settings shared by every fit of the command."""
+        return FitSettings(self.seed, self.fit_exponent, self.fit_reaction_time)
+
+
+@dataclass(frozen=True)
+class FitSettings:
+    """What every calibration of a run shares (sent to the worker processes)."""
+
+    seed: int = 0
+    fit_exponent: bool = True
+    fit_reaction_time: bool = True
+
+    def calibrator(
+        self, prior: ParameterPrior | None = None, bounds: dict[str, tuple[float, float]] | None = None
+    ) -> IDMCalibrator:
+        return IDMCalibrator(
+            fit_exponent=self.fit_exponent,
+            fit_reaction_time=self.fit_reaction_time,
+            bounds=bounds,
+            prior=prior,
+            random_state=self.seed,
+        )
+
+
+@dataclass(frozen=True)
+class PairFit:
+    """Per-pair calibration result."""
+
+    pair_id: str
+    driver_id: str
+    duration_s: float
+    rmspe: float
+    params: IDMParams
+    tp_only_rmspe: float
+    tp_only_time_headway_s: float
+    reaction_time_s: float = 0.0
+
+
+_UNSAFE = re.compile(r"[^A-Za-z0-9_.-]")
+
+
+def _unit_names(ids: Sequence[str]) -> list[str]:
+    """File-name safe, unique unit names for pair or driver ids (in order)."""
+    names: list[str] = []
+    for i, text in enumerate(ids):
+        name = _UNSAFE.sub("_", text) or "x"
+        names.append(f"{name}-dup{i}" if name in names else name)
+    return names
+
+
+def _pair_digest(pair: CarFollowingPair) -> str:
+    """SHA-256 of a pair's samples: a rerun on changed data is not mistaken for a resume."""
+    digest = hashlib.sha256(pair.pair_id.encode("utf-8"))
+    for array in (pair.time_s, pair.gap_m, pair.follower_speed_mps, pair.leader_speed_mps):
+        digest.update(np.ascontiguousarray(array, dtype=np.float64).tobytes())
+    return digest.hexdigest()[:16]
+
+
+def _cost(job: Any) -> int:
+    """Samples to simulate in a job tuple (its pairs and lists of pairs)."""
+    parts = job if isinstance(job, tuple) else (job,)
+    total = 0
+    for part in parts:
+        if isinstance(part, CarFollowingPair):
+            total += part.n_samples
+        elif isinstance(part, list):
+            total += sum(p.n_samples for p in part if isinstance(p, CarFollowingPair))
+    return total
+
+
+def _result_to_json(kind: str, result: Any) -> dict[str, Any]:
+    if kind == "pair":
+        return asdict(result)
+    if kind == "driver":
+        params, reaction_time_s, rmspe = result
+        return {"params": asdict(params), "reaction_time_s": reaction_time_s, "rmspe": rmspe}
+    document = asdict(result)
+    document["calibration_pair_ids"] = list(result.calibration_pair_ids)
+    return document
+
+
+def _result_from_json(kind: str, document: Mapping[str, Any]) -> Any:
+    params = IDMParams(**document["params"])
+    if kind == "pair":
+        return PairFit(**{**document, "params": params})
+    if kind == "driver":
+        return params, float(document["reaction_time_s"]), float(document["rmspe"])
+    return ValidationResult(**{**document, "params": params,
+                               "calibration_pair_ids": tuple(document["calibration_pair_ids"])})
+
+
+def _unit_path(out_dir: Path, unit: WorkUnit) -> Path:
+    return out_dir / UNITS_DIR / unit.scenario / f"{unit.driver_id}.json"
+
+
+_TASKS: dict[str, Callable[[Any], Any]] = {}
+
+
+def execute_calibration_unit(unit: WorkUnit, out_dir: Path, *, jobs: Mapping[str, Any]) -> UnitResult:
+    """Run one calibration and write its result file (the runner's ``execute``).
+
+    ``unit.scenario`` is the stage (``pair``, ``driver`` or ``loo``), ``jobs`` maps unit
+    keys to the job tuples of that stage. The optimiser seed comes from the job's
+    settings, identical for every unit, as before the runner (so results do not change).
+    """
+    result = _TASKS[unit.scenario](jobs[unit.key])
+    path = _unit_path(out_dir, unit)
+    # Python's JSON keeps floats exact (repr round trip); inf/NaN errors are allowed here.
+    document = {"schema": UNIT_SCHEMA, "kind": unit.scenario, "result": _result_to_json(unit.scenario, result)}
+    atomic_write_text(path, json.dumps(document, indent=1) + "\n")
+    return UnitResult(files=(path.relative_to(out_dir).as_posix(),), summary={"kind": unit.scenario})
+
+
+def _load_unit_result(out_dir: Path, unit: WorkUnit) -> Any:
+    path = _unit_path(out_dir, unit)
+    try:
+        document = json.loads(path.read_text(encoding="utf-8"))
+        if document.get("schema") != UNIT_SCHEMA or document.get("kind") != unit.scenario:
+            raise ValueError(f"not a {UNIT_SCHEMA} {unit.scenario} result")
+        return _result_from_json(unit.scenario, document["result"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise LogFormatError(f"{path}: unreadable calibration result ({exc}); delete it to redo the unit") from None
+
+
+def verify_calibration_unit(unit: WorkUnit, out_dir: Path, files: Sequence[str]) -> bool:
+    """Whether a finished unit's result file loads (the runner's ``verify``)."""
+    _load_unit_result(out_dir, unit)
+    return True
+
+
+def _run_stage(kind: str, names: Sequence[str], jobs: Sequence[Any], *, work_dir: Path | None,
+               options: RunnerOptions, settings: FitSettings, run_info: Mapping[str, Any],
+               progress: bool = False) -> list[Any]:
+    """One unit per job on the runner; returns the results in job order."""
+    units = [WorkUnit(name, i, kind, "idm", settings.seed) for i, name in enumerate(names)]
+    by_key = {u.key: job for u, job in zip(units, jobs)}
+    costs = {u.key: _cost(job) for u, job in zip(units, jobs)}
+    with ExitStack() as stack:
+        folder = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="hwp-calibrate-"))) \
+            if work_dir is None else work_dir
+        report = run_units(units, functools.partial(execute_calibration_unit, jobs=by_key), folder,
+                           run_info={"experiment": "calibrate-idm", "stage": kind, **run_info}, options=options,
+                           verify=verify_calibration_unit, priority=lambda u: costs[u.key], progress=progress,
+                           description=f"hwp calibrate-idm ({kind})", manifest_name=f"{kind}-manifest.json")
+        if not report.ok:
+            first = next(iter(report.failed.items()))
+            raise DataFormatError(f"{len(report.failed)} {kind} calibration(s) failed, first {first[0]}: "
+                                  f"{first[1]}; fix the cause and rerun to redo only those")
+        return [_load_unit_result(folder, u) for u in units]
+
+
+def _data_info(pairs: Sequence[CarFollowingPair], settings: FitSettings) -> dict[str, Any]:
+    return {"settings": asdict(settings), "pairs": [[p.pair_id, _pair_digest(p)] for p in pairs]}
+
+
+def _fit_pair_task(job: tuple[CarFollowingPair, FitSettings]) -> PairFit:
+    pair, settings = job
+    calibrator = settings.calibrator().fit(pair)
+    tp_params, tp_rmspe = fit_time_headway_only(pair)
+    return PairFit(
+        pair_id=pair.pair_id,
+        driver_id=pair.driver_id,
+        duration_s=pair.duration_s,
+        rmspe=calibrator.rmspe_,
+        params=calibrator.params_,
+        tp_only_rmspe=tp_rmspe,
+        tp_only_time_headway_s=tp_params.time_headway_s,
+        reaction_time_s=calibrator.reaction_time_s_,
+    )
+
+
+def _fit_driver_task(job: tuple[list[CarFollowingPair], FitSettings]) -> tuple[IDMParams, float, float]:
+    pairs, settings = job
+    calibrator = settings.calibrator().fit(pairs)
+    return calibrator.params_, calibrator.reaction_time_s_, calibrator.rmspe_
+
+
+def _validate_task(
+    job: tuple[CarFollowingPair, list[CarFollowingPair], ParameterPrior | None, dict[str, tuple[float, float]] | None, FitSettings],
+) -> ValidationResult:
+    held, others, prior, bounds, settings = job
+    return validate(held, others, settings.calibrator(prior, bounds))
+
+
+_TASKS.update(pair=_fit_pair_task, driver=_fit_driver_task, loo=_validate_task)
+
+
+def _options(workers: int, options: RunnerOptions | None) -> RunnerOptions:
+    if options is not None:
+        return options
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ConfigError(f"--workers {workers} is invalid; give a number of processes >= 1")
+    return RunnerOptions(workers=workers)
+
+
+def calibrate_pairs(
+    pairs: Sequence[CarFollowingPair], *, workers: int = 1, settings: FitSettings = FitSettings(),
+    options: RunnerOptions | None = None, work_dir: Path | None = None, progress: bool = False,
+) -> list[PairFit]:
+    """Full IDM calibration and the T_p-only baseline for every pair (one unit per pair).
+
+    Args:
+        workers: Local worker processes (ignored when ``options`` is given).
+        options: Backend, workers and Ray address of the runner.
+        work_dir: The runner's folder (results kept for resuming); ``None``: a temporary one.
+    """
+    names = _unit_names([p.pair_id for p in pairs])
+    return _run_stage("pair", names, [(p, settings) for p in pairs], work_dir=work_dir,
+                      options=_options(workers, options), settings=settings,
+                      run_info=_data_info(pairs, settings), progress=progress)
+
+
+def calibrate_drivers(
+    pairs: Sequence[CarFollowingPair], *, workers: int = 1, settings: FitSettings = FitSettings(),
+    options: RunnerOptions | None = None, work_dir: Path | None = None, progress: bool = False,
+) -> dict[str, tuple[IDMParams, float, float]]:
+    """Joint calibration on all pairs of each driver: id -> (params, reaction time, RMSPE)."""
+    groups = group_by_driver(pairs)
+    results = _run_stage("driver", _unit_names(list(groups)), [(g, settings) for g in groups.values()],
+                         work_dir=work_dir, options=_options(workers, options), settings=settings,
+                         run_info=_data_info(pairs, settings), progress=progress)
+    return dict(zip(groups, results))
+
+
+def validate_drivers(
+    pairs: Sequence[CarFollowingPair],
+    pair_fits: Sequence[PairFit],
+    *,
+    prior_weight: float = VALIDATION_PRIOR_WEIGHT,
+    prior_log_space: bool = VALIDATION_PRIOR_LOG_SPACE,
+    bounds: str = VALIDATION_BOUNDS,
+    min_duration_s: float = 15.0,
+    workers: int = 1,
+    settings: FitSettings = FitSettings(),
+    options: RunnerOptions | None = None,
+    work_dir: Path | None = None,
+    progress: bool = False,
+) -> list[ValidationResult]:
+    """Leave one pair out within each driver; calibrate jointly on the driver's others.
+
+    With ``prior_weight > 0`` the fit is regularised by :func:`pooled_prior` of the
+    per-pair fits (pairs of at least ``min_duration_s``) of the other drivers only, so
+    nothing of the held-out pair or its driver enters the prior. ``bounds`` is
+    ``"physical"`` (:data:`PHYSICAL_BOUNDS`) or ``"default"``; every hyperparameter here
+    is fixed before validation (see ``docs/car-following-calibration.md``).
+    """
+    if bounds not in BOUND_SETS:
+        raise ConfigError(f"validation bounds {bounds!r} unknown; use one of {sorted(BOUND_SETS)}")
+    jobs, held_ids = [], []
+    for held, others in leave_one_out_tasks(pairs, min_duration_s=min_duration_s):
+        held_ids.append(held.pair_id)
+        prior = None
+        if prior_weight > 0.0:
+            pool = [
+                {**asdict(f.params), "reaction_time_s": f.reaction_time_s}
+                for f in pair_fits
+                if f.driver_id != held.driver_id and f.duration_s >= min_duration_s - 1e-9
+            ]
+            prior = pooled_prior(pool, weight=prior_weight, log_space=prior_log_space) if pool else None
+        # Validation fits hold delta at 4: with tighter bounds and few pairs it is not
+        # identified (the measured variants all fixed it).
+        jobs.append((held, others, prior, BOUND_SETS[bounds], replace(settings, fit_exponent=False)))
+    info = {**_data_info(pairs, settings), "prior_weight": prior_weight, "prior_log_space": prior_log_space,
+            "bounds": bounds, "min_duration_s": min_duration_s}
+    return _run_stage("loo", _unit_names(held_ids), jobs, work_dir=work_dir, options=_options(workers, options),
+                      settings=settings, run_info=info, progress=progress)
+
+
+def driver_profiles(
+    pairs: Sequence[CarFollowingPair],
+    pair_fits: Sequence[PairFit],
+    driver_fits: dict[str, tuple[IDMParams, float, float]],
+    rule: SteadyFollowingRule = SteadyFollowingRule(),
+) -> list[DriverProfile]:
+    """One ``hwp.profiles/1`` profile per driver.
+
+    ``style`` is ``"unaffected"`` with ``alpha = tau_s = 0``: the recordings have no
+    lateral channel, so the lateral model keeps the lane centre. ``time_headway_s`` holds
+    only the measured bands (:data:`REAL_DATA_BANDS_KMH`, shared T_p rule over all the
+    driver's pairs); a driver without any steady following sample gets one band, at their
+    mean speed, with the equilibrium headway of their calibrated IDM
+    (``extra["time_headway_source"]`` says which).
+    """
+    fits_by_driver: dict[str, list[PairFit]] = {}
+    for fit in pair_fits:
+        fits_by_driver.setdefault(fit.driver_id, []).append(fit)
+    profiles = []
+    for driver, group in group_by_driver(pairs).items():
+        # Concatenating pairs is safe for the rule: each pair restarts the settle time
+        # because a NaN gap separates them (no leader between pairs).
+        pieces = []
+        offset = 0.0
+        for p in group:
+            t = p.time_s - p.time_s[0] + offset
+            pieces.append((t, p.gap_m, p.follower_speed_mps, p.leader_speed_mps))
+            offset = t[-1] + 1.0
+            pieces.append((np.array([offset - 0.5]), np.array([np.nan]), np.zeros(1), np.zeros(1)))
+        t, gap, v, v_lead = (np.concatenate(parts) for parts in zip(*pieces))
+        headways = personal_time_headway(
+            t, gap, v, v_lead, bands_kmh=REAL_DATA_BANDS_KMH, half_width_kmh=5.0, rule=rule
+        )
+        params, reaction_time_s, rmspe = driver_fits[driver]
+        if headways.time_headway_s:
+            time_headway = dict(headways.time_headway_s)
+            source = "steady_following_rule"
+        else:
+            speed = float(np.mean(np.concatenate([p.follower_speed_mps for p in group])))
+            band = int(np.clip(round(mps_to_kmh(speed) / 10.0) * 10, 10, 250))
+            time_headway = {
+                band: float(np.clip(realised_time_headway_s(params.time_headway_s, max(speed, 0.1), params), 0.05, 10.0))
+            }
+            source = "idm_equilibrium"
+        profiles.append(
+            DriverProfile(
+                driver_id=driver,
+                style="unaffected",
+                time_headway_s=time_headway,
+                alpha=0.0,
+                tau_s=0.0,
+                extra={
+                    "idm": {
+                        **asdict(params),
+                        "reaction_time_s": reaction_time_s,
+                        "rmspe": rmspe,
+                        "pairs": [p.pair_id for p in group],
+                    },
+                    "idm_per_pair": {
+                        f.pair_id: {**asdict(f.params), "reaction_time_s": f.reaction_time_s, "rmspe": f.rmspe}
+                        for f in fits_by_driver.get(driver, [])
+                    },
+                    "time_headway_source": source,
+                    "time_headway_samples": {str(k): n for k, n in headways.n_samples.items()},
+                    "lateral": "no lateral data: style unaffected, alpha = tau_s = 0",
+                },
+            )
+        )
+    return profiles
+
+
+def spacing_figure(pairs: Sequence[CarFollowingPair], fits: dict[str, PairFit], path: Path) -> None:
+    """Observed versus simulated spacing for ``pairs`` (full IDM and T_p-only fits)."""
+    from experiments.analysis.figures import plt, save_figure
+    from personalization.idm_calibration import table1_params
+
+    fig, axes = plt.subplots(len(pairs), 1, figsize=(7, 2.2 * len(pairs)), squeeze=False)
+    for ax, pair in zip(axes[:, 0], pairs):
+        fit = fits[pair.pair_id]
+        t = pair.time_s - pair.time_s[0]
+        ax.plot(t, pair.gap_m, "k-", lw=1.5, label="observed")
+        ax.plot(
+            t,
+            simulate_gap(pair, fit.params, fit.reaction_time_s),
+            "C0--",
+            label=f"IDM, tau {fit.reaction_time_s:.2f} s, RMSPE {fit.rmspe:.1%}",
+        )
+        ax.plot(
+            t,
+            simulate_gap(pair, table1_params(fit.tp_only_time_headway_s)),
+            "C1:",
+            label=f"T_p only, RMSPE {fit.tp_only_rmspe:.1%}",
+        )
+        ax.set_title(pair.pair_id, fontsize=9)
+        ax.set_ylabel("spacing [m]")
+        ax.legend(fontsize=7)
+    axes[-1, 0].set_xlabel("time [s]")
+    fig.tight_layout()
+    save_figure(fig, path, dpi=110)
+
+
+def _stats(values: Iterable[float]) -> str:
+    v = np.asarray(list(values), dtype=float)
+    if v.size == 0:
+        return "n = 0"
+    q = np.percentile(v, [25, 50, 75])
+    return f"n = {v.size}, median {q[1]:.1%} (IQR {q[0]:.1%} to {q[2]:.1%})"
+
+
+def summary_markdown(
+    args: CalibrateIdmArgs,
+    pair_fits: Sequence[PairFit],
+    driver_fits: dict[str, tuple[IDMParams, float, float]],
+    validation: Sequence[ValidationResult] | None,
+    figure_name: str,
+    elapsed_s: float,
+) -> str:
+    """The Markdown summary written next to the profiles."""
+    long = [f for f in pair_fits if f.duration_s >= args.min_validation_s - 1e-9]
+    lines = [
+        "# IDM calibration on recorded car following",
+        "",
+        f"{len(pair_fits)} pairs of {len(driver_fits)} drivers; delta "
+        f"{'fitted' if args.fit_exponent else 'fixed at 4'}; reaction time "
+        f"{'fitted' if args.fit_reaction_time else 'fixed at 0'}; seed {args.seed}; "
+        f"{elapsed_s:.1f} s with {args.workers} worker(s).",
+        "",
+        "Spacing RMSPE, sqrt(sum((s_sim - s_obs)^2) / sum(s_obs^2)):",
+        "",
+        "| fit | pairs | RMSPE |",
+        "|---|---|---|",
+        f"| full IDM, calibration pair | all | {_stats(f.rmspe for f in pair_fits)} |",
+        f"| full IDM, calibration pair | >= {args.min_validation_s:g} s | {_stats(f.rmspe for f in long)} |",
+        f"| T_p only (Table 1), calibration pair | >= {args.min_validation_s:g} s | {_stats(f.tp_only_rmspe for f in long)} |",
+    ]
+    if validation is not None:
+        lines.append(
+            f"| joint fit on driver's other pairs, held-out pair | >= {args.min_validation_s:g} s | "
+            f"{_stats(r.validation_rmspe for r in validation)} |"
+        )
+        lines += [
+            "",
+            f"Validation fits: {args.validation_bounds} bounds, pooled prior weight "
+            f"{args.prior_weight:g}{' (log space)' if args.prior_log_space else ''}.",
+        ]
+    lines += [
+        "",
+        f"![observed vs simulated spacing]({figure_name})",
+        "",
+        "## Drivers (joint fit on all their pairs)",
+        "",
+        "| driver | v0 [m/s] | T [s] | a [m/s2] | b [m/s2] | s0 [m] | s1 [m] | delta | tau [s] | RMSPE |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for driver, (p, tau, rmspe) in driver_fits.items():
+        lines.append(
+            f"| {driver} | {p.desired_speed_mps:.1f} | {p.time_headway_s:.2f} | "
+            f"{p.max_accel_mps2:.2f} | {p.comfort_decel_mps2:.2f} | {p.jam_distance_m:.2f} | "
+            f"{p.jam_distance_nonlinear_m:.2f} | {p.accel_exponent:.2f} | {tau:.2f} | {rmspe:.1%} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def run(args: CalibrateIdmArgs) -> dict[str, Any]:
+    """The whole command; returns the results (also used by the benchmark)."""
+    out = Path(args.out)
+    if isinstance(args.workers, bool) or not isinstance(args.workers, int) or args.workers < 1:
+        raise ConfigError(f"--workers {args.workers} is invalid; give a number of processes >= 1")
+    options = args.runner_options()
+    make_backend(options)
+    if args.validate and args.validation_bounds not in BOUND_SETS:
+        raise ConfigError(f"validation bounds {args.validation_bounds!r} unknown; use one of {sorted(BOUND_SETS)}")
+    pairs = load_pairs(args.paths)
+    if not pairs:
+        raise ConfigError("no car-following pair given; pass CSV files or directories")
+    check_output_file(out)
+    check_output_folder(args.work_dir())
+    with output_lock(args.work_dir()) as work:
+        return _run_locked(args, out, pairs, options, work)
+
+
+def _run_locked(args: CalibrateIdmArgs, out: Path, pairs: list[CarFollowingPair], options: RunnerOptions,
+                work: Path) -> dict[str, Any]:
+    start = time.perf_counter()
+    settings = args.settings()
+    common = {"settings": settings, "options": options, "work_dir": work, "progress": args.progress}
+    pair_fits = calibrate_pairs(pairs, **common)
+    pair_time = time.perf_counter() - start
+    driver_fits = calibrate_drivers(pairs, **common)
+    validation = None
+    validation_time = 0.0
+    if args.validate:
+        started = time.perf_counter()
+        validation = validate_drivers(
+            pairs,
+            pair_fits,
+            prior_weight=args.prior_weight,
+            prior_log_space=args.prior_log_space,
+            bounds=args.validation_bounds,
+            min_duration_s=args.min_validation_s,
+            **common,
+        )
+        validation_time = time.perf_counter() - started
+    elapsed = time.perf_counter() - start
+
+    save_profiles(driver_profiles(pairs, pair_fits, driver_fits), out)
+    stem = out.with_suffix("")
+    table = pd.DataFrame(
+        [
+            {
+                "pair_id": f.pair_id,
+                "driver_id": f.driver_id,
+                "duration_s": f.duration_s,
+                **asdict(f.params),
+                "reaction_time_s": f.reaction_time_s,
+                "rmspe": f.rmspe,
+                "tp_only_time_headway_s": f.tp_only_time_headway_s,
+                "tp_only_rmspe": f.tp_only_rmspe,
+            }
+            for f in pair_fits
+        ]
+    )
+    csv_path = Path(f"{stem}-pairs.csv")
+    atomic_write_text(csv_path, table.to_csv(index=False))
+    fits = {f.pair_id: f for f in pair_fits}
+    shown = sorted(pairs, key=lambda p: -p.duration_s)[: max(args.figure_pairs, 1)]
+    figure = Path(f"{stem}-spacing.png")
+    spacing_figure(shown, fits, figure)
+    md = summary_markdown(args, pair_fits, driver_fits, validation, figure.name, elapsed)
+    md_path = out.with_suffix(".md")
+    atomic_write_text(md_path, md)
+    return {
+        "pairs": pairs,
+        "pair_fits": pair_fits,
+        "driver_fits": driver_fits,
+        "validation": validation,
+        "pair_time_s": pair_time,
+        "validation_time_s": validation_time,
+        "elapsed_s": elapsed,
+        "outputs": [out, md_path, csv_path, figure],
+        "work_dir": work,
+    }
+
+
+def _main(ns: argparse.Namespace) -> int:
+    options = runner_options(ns)
+    args = CalibrateIdmArgs(
+        paths=list(ns.paths),
+        out=ns.out,
+        workers=options.workers,
+        backend=options.backend,
+        ray_address=options.ray_address,
+        progress=not ns.no_progress,
+        seed=ns.seed,
+        fit_exponent=not ns.fixed_exponent,
+        fit_reaction_time=not ns.no_reaction_time,
+        validate=ns.validate,
+        prior_weight=ns.prior_weight,
+        prior_log_space=not ns.linear_prior,
+        validation_bounds=ns.validation_bounds,
+    )
+    result = run(args)
+    for path in result["outputs"]:
+        print(path)
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """Add ``calibrate-idm`` to the ``hwp`` command."""
+    parser = subparsers.add_parser(
+        "calibrate-idm",
+        help="calibrate personal IDM parameters on recorded car-following pairs",
+        description=__doc__.splitlines()[0] if __doc__ else None,
+    )
+    parser.add_argument("paths", nargs="+", metavar="PATH", help="CSV files or directories of them")
+    parser.add_argument("--out", required=True, metavar="FILE", help="profiles file to write (JSON)")
+    add_runner_options(parser)
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+    add_seed_option(parser, "optimiser seed")
+    parser.add_argument(
+        "--fixed-exponent", action="store_true", help="hold delta at 4 (default: fitted)"
+    )
+    parser.add_argument(
+        "--no-reaction-time", action="store_true", help="no reaction time (default: fitted, 0 .. 2 s)"
+    )
+    parser.add_argument(
+        "--validate", action="store_true", help="also leave-one-pair-out validation per driver"
+    )
+    parser.add_argument(
+        "--prior-weight",
+        type=float,
+        default=CalibrateIdmArgs.prior_weight,
+        help=f"weight of the pooled prior in validation fits (default {VALIDATION_PRIOR_WEIGHT:g}; 0 disables it)",
+    )
+    parser.add_argument(
+        "--linear-prior",
+        action="store_true",
+        default=not VALIDATION_PRIOR_LOG_SPACE,
+        help="pooled prior on the parameters themselves (default: on log(1 + p))",
+    )
+    parser.add_argument(
+        "--validation-bounds",
+        choices=sorted(BOUND_SETS),
+        default=VALIDATION_BOUNDS,
+        help=f"bounds of the validation fits (default {VALIDATION_BOUNDS})",
+    )
+    parser.set_defaults(func=_main)

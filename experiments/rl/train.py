@@ -1,0 +1,538 @@
+"""``hwp train``: PPO or SAC (stable-baselines3) on ``hwp/FollowingDriving-v0``.
+
+One readable flow in cleanrl's manner, importing the library: :class:`TrainArgs` holds
+every hyperparameter; :func:`train` writes the configuration next to the model, builds the
+vectorised, normalised envs, trains with SB3's logger and atomic checkpoints (``--resume``
+continues from the latest) and saves the model, its normalisation statistics, a summary and
+the learning curve. Files and hyperparameters: ``docs/rl-baselines.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import importlib.util
+import json
+import math
+import os
+import platform
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from controllers.profiles import (
+    DriverProfile,
+    get_profile,
+    load_profiles,
+    save_profiles,
+    table2_profiles,
+)
+from experiments.rl.rewards import REWARDS, GenericRewardWeights, PersonalizedRewardWeights
+from experiments.rl.envs import (
+    AgentFeatures,
+    frames_per_decision,
+    history_length,
+    make_agent_env,
+)
+from experiments.rl.policy import (
+    ALGORITHMS,
+    HYPERPARAMETERS_FILE,
+    MODEL_FILE,
+    PROFILE_FILE,
+    SCENARIO_FILE,
+    VECNORMALIZE_FILE,
+)
+from hwp_env.io import atomic_move, atomic_path, atomic_write_json, json_ready, check_output_folder, ensure_folder
+from experiments.cli.options import json_object_option, add_seed_option, integer
+from hwp_env.config import ACTION_MODES, ScenarioConfig, make_config
+from hwp_env.checks import check_scalar
+from hwp_env.errors import ConfigError, DataFormatError
+
+__all__ = ["TrainArgs", "TrainResult", "train", "register",
+           "read_learning_curve", "CHECKPOINT_DIR"]
+
+CHECKPOINT_DIR = "checkpoints"
+SUMMARY_FILE = "training_summary.json"
+CURVE_FILE = "learning_curve.png"
+#: Keys of TrainArgs that may differ between a run and its resumption.
+_RESUMABLE = ("timesteps", "resume", "progress_bar", "checkpoint_every", "n_envs", "torch_threads")
+
+
+@dataclass
+class TrainArgs:
+    """Every hyperparameter of a training run (all written to ``hyperparameters.json``)."""
+
+    out: str
+    """output folder of the model, its configuration, logs and checkpoints"""
+    algo: str = "ppo"
+    """``ppo`` or ``sac``"""
+    timesteps: int = 100_000
+    """total agent decisions (environment steps of the agent, summed over the envs)"""
+    seed: int = 0
+    """seed of the model, the env resets (env ``i`` gets ``seed + i``) and torch"""
+    profiles: str | None = None
+    """``hwp.profiles/1`` file of the driver; ``None``: the built-in Table 2 drivers"""
+    driver: str = "1"
+    """driver id whose preferences the personalized reward encodes"""
+    reward: str = "personalized"
+    """``generic`` or ``personalized`` (experiments.rl.rewards)"""
+    action_mode: str = "reference"
+    """``control`` ([accel, steering]) or ``reference`` ([accel, lateral offset])"""
+    n_envs: int = 1
+    """parallel envs; more than one runs them in subprocesses (SubprocVecEnv)"""
+    scenario: dict[str, Any] = field(default_factory=dict)
+    """overrides of the ScenarioConfig (e.g. a shortened leader script for tests)"""
+    decision_hz: int = 10
+    """agent decisions per second on the 50 Hz scenario (the action is held in between)"""
+    history_s: float = 2.0
+    """seconds of past leader offsets in the agent's input"""
+    normalize_obs: bool = True
+    """VecNormalize the agent's input (statistics saved with the model)"""
+    normalize_reward: bool = True
+    """VecNormalize the reward (by a running estimate of the return's scale)"""
+    gamma: float = 0.99
+    """discount per decision (0.99 at 10 Hz: a 10 s horizon)"""
+    learning_rate: float = 3e-4
+    net_arch: tuple[int, ...] = (64, 64)
+    """hidden layers of the policy and value (or Q) networks"""
+    log_std_init: float = -1.0
+    """initial log std of the Gaussian policy (-1: std 0.37 of the [-1, 1] action range)"""
+    # PPO
+    n_steps: int = 1024
+    """PPO: steps per env per rollout"""
+    batch_size: int = 256
+    """PPO: minibatch size"""
+    n_epochs: int = 10
+    """PPO: optimisation epochs per rollout"""
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    # SAC
+    buffer_size: int = 200_000
+    """SAC: replay buffer size"""
+    learning_starts: int = 2_000
+    """SAC: random steps before learning"""
+    sac_batch_size: int = 256
+    tau: float = 0.005
+    """SAC: target network update rate"""
+    train_freq: int = 1
+    gradient_steps: int = 1
+    # bookkeeping
+    checkpoint_every: int = 50_000
+    """checkpoint period [agent steps]"""
+    resume: bool = False
+    """continue from the latest checkpoint in ``out``"""
+    progress_bar: bool = True
+    torch_threads: int = 1
+    """torch intra-op threads (1 is fastest for these small networks on a shared machine)"""
+
+    def validate(self) -> None:
+        """Raise :class:`ConfigError` on an invalid value (one line naming the field)."""
+        if self.algo not in ALGORITHMS:
+            raise ConfigError(f"algo = {self.algo!r} must be one of {ALGORITHMS}")
+        if self.reward not in REWARDS:
+            raise ConfigError(f"reward = {self.reward!r} must be one of {REWARDS}")
+        if self.action_mode not in ACTION_MODES:
+            raise ConfigError(f"action_mode = {self.action_mode!r} must be one of {ACTION_MODES}")
+        for name in ("timesteps", "n_envs", "decision_hz", "n_steps", "batch_size", "n_epochs",
+                     "buffer_size", "sac_batch_size", "train_freq", "gradient_steps", "checkpoint_every",
+                     "torch_threads"):
+            check_scalar(getattr(self, name), name, min_val=1, integer=True)
+        check_scalar(self.learning_starts, "learning_starts", min_val=0, integer=True)
+        for name in ("gamma", "gae_lambda", "tau", "clip_range"):
+            check_scalar(getattr(self, name), name, min_val=0.0, max_val=1.0, include_boundaries="right")
+        check_scalar(self.learning_rate, "learning_rate", min_val=0.0, include_boundaries="neither")
+        if not self.net_arch or any(not isinstance(n, int) or n < 1 for n in self.net_arch):
+            raise ConfigError(f"net_arch = {self.net_arch!r} must list positive layer sizes")
+        if self.algo == "ppo" and (self.n_steps * self.n_envs) % self.batch_size:
+            raise ConfigError(f"batch_size = {self.batch_size} must divide n_steps * n_envs = "
+                              f"{self.n_steps * self.n_envs} (PPO minibatches)")
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """What a training run produced."""
+
+    out: Path
+    model_path: Path
+    timesteps: int
+    """agent steps trained in total (over all resumptions)"""
+    steps_this_run: int
+    seconds: float
+    """wall time of this run's ``learn`` [s]"""
+    steps_per_s: float
+    """agent steps per second of this run"""
+    frames_per_s: float
+    """simulated 50 Hz frames per second of this run"""
+    model: Any = field(default=None, repr=False, compare=False)
+    """the trained stable-baselines3 model (its envs are closed)"""
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _resolve_profile(args: TrainArgs) -> DriverProfile:
+    profiles = load_profiles(args.profiles) if args.profiles else table2_profiles()
+    return get_profile(profiles, args.driver)
+
+
+def _tensorboard_available() -> bool:
+    return importlib.util.find_spec("tensorboard") is not None
+
+
+def _write_json(document: dict[str, Any], path: Path) -> None:
+    atomic_write_json(path, document)
+
+
+def _algo_kwargs(args: TrainArgs) -> dict[str, Any]:
+    """The keyword arguments of the stable-baselines3 constructor (all of them logged)."""
+    policy_kwargs: dict[str, Any] = {"net_arch": list(args.net_arch), "log_std_init": args.log_std_init}
+    common = {"learning_rate": args.learning_rate, "gamma": args.gamma, "seed": args.seed,
+              "device": "cpu", "verbose": 0}
+    if args.algo == "ppo":
+        return {**common, "n_steps": args.n_steps, "batch_size": args.batch_size, "n_epochs": args.n_epochs,
+                "gae_lambda": args.gae_lambda, "clip_range": args.clip_range, "ent_coef": args.ent_coef,
+                "vf_coef": args.vf_coef, "max_grad_norm": args.max_grad_norm, "policy_kwargs": policy_kwargs}
+    return {**common, "buffer_size": args.buffer_size, "learning_starts": args.learning_starts,
+            "batch_size": args.sac_batch_size, "tau": args.tau, "train_freq": args.train_freq,
+            "gradient_steps": args.gradient_steps, "policy_kwargs": policy_kwargs}
+
+
+def _hyperparameters(args: TrainArgs, scenario: ScenarioConfig, profile: DriverProfile) -> dict[str, Any]:
+    import stable_baselines3
+    import torch
+
+    weights = GenericRewardWeights() if args.reward == "generic" else PersonalizedRewardWeights()
+    history_len = history_length(args.history_s, args.decision_hz)
+    return {
+        **json_ready(asdict(args)),
+        "frames_per_decision": frames_per_decision(scenario, args.decision_hz),
+        "history_len": history_len,
+        "input_size": AgentFeatures(history_len).size,
+        "reward_weights": asdict(weights),
+        "algo_kwargs": json_ready(_algo_kwargs(args)),
+        "driver_id": profile.driver_id,
+        "vec_env": "SubprocVecEnv" if args.n_envs > 1 else "DummyVecEnv",
+        "loggers": ["csv", "tensorboard"] if _tensorboard_available() else ["csv"],
+        "versions": {"stable_baselines3": stable_baselines3.__version__, "torch": torch.__version__,
+                     "numpy": np.__version__, "python": platform.python_version()},
+    }
+
+
+class _EnvFactory:
+    """Picklable env constructor for ``make_vec_env`` (subprocesses need to rebuild it)."""
+
+    def __init__(self, scenario: dict[str, Any], reward: str, profile: DriverProfile,
+                 decision_hz: int, history_len: int) -> None:
+        self.scenario, self.reward, self.profile = scenario, reward, profile
+        self.decision_hz, self.history_len = decision_hz, history_len
+
+    def __call__(self):
+        return make_agent_env(self.scenario, reward=self.reward, profile=self.profile,
+                              decision_hz=self.decision_hz, history_len=self.history_len)
+
+
+def _make_callbacks(args: TrainArgs, out: Path, total: int, done: int):
+    from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+
+    class EpisodeTermsCallback(BaseCallback):
+        """Logs the reward wrapper's per-episode diagnostics (``info["episode_terms"]``).
+
+        It also writes a last log row when training ends: SAC logs only after finished
+        episodes, and a short or resumed run may end between two.
+        """
+
+        def _on_step(self) -> bool:
+            for info, finished in zip(self.locals["infos"], self.locals["dones"]):
+                if finished and "episode_terms" in info:
+                    for key, value in info["episode_terms"].items():
+                        if math.isfinite(value):
+                            self.logger.record_mean(f"hwp/{key}", value)
+            return True
+
+        def _on_training_end(self) -> None:
+            self.logger.record("time/total_timesteps", self.num_timesteps)
+            self.logger.dump(step=self.num_timesteps)
+
+    class CheckpointCallback(BaseCallback):
+        """Every ``every`` steps: model, VecNormalize stats and the SAC replay buffer, atomically.
+
+        Files go to ``checkpoints/`` under temporary names, are renamed, and only then does
+        ``latest.json`` point at them; older checkpoints are removed afterwards, so an
+        interruption at any moment leaves a complete latest checkpoint.
+        """
+
+        def __init__(self, every: int, directory: Path) -> None:
+            super().__init__()
+            self.every, self.directory = every, directory
+            self._next = None
+
+        def _on_step(self) -> bool:
+            if self._next is None:
+                self._next = (self.num_timesteps // self.every + 1) * self.every
+            if self.num_timesteps >= self._next:
+                save_checkpoint(self.model, self.directory)
+                self._next = (self.num_timesteps // self.every + 1) * self.every
+            return True
+
+    class TqdmCallback(BaseCallback):
+        """A tqdm progress bar (stable-baselines3's own bar needs ``rich``, not a dependency)."""
+
+        def _on_training_start(self) -> None:
+            from tqdm.auto import tqdm
+
+            self.bar = tqdm(total=total, initial=done, unit="step", desc=f"{args.algo} {args.reward}",
+                            dynamic_ncols=True)
+
+        def _on_step(self) -> bool:
+            self.bar.update(self.model.n_envs)
+            return True
+
+        def _on_training_end(self) -> None:
+            self.bar.close()
+
+    callbacks = [EpisodeTermsCallback(), CheckpointCallback(args.checkpoint_every, out / CHECKPOINT_DIR)]
+    if args.progress_bar:
+        callbacks.append(TqdmCallback())
+    return CallbackList(callbacks)
+
+
+def _save_model(model: Any, path: Path) -> None:
+    with atomic_path(path, suffix=".zip") as tmp:
+        model.save(tmp)
+
+
+def _save_normalizer(normalizer: Any, path: Path) -> None:
+    with atomic_path(path, suffix=".pkl") as tmp:
+        normalizer.save(str(tmp))
+
+
+def save_checkpoint(model: Any, directory: Path) -> Path:
+    """Save a resumable checkpoint of ``model`` into ``directory``; returns the model file."""
+    ensure_folder(directory)
+    steps = int(model.num_timesteps)
+    files = {"model": f"model_{steps}.zip"}
+    _save_model(model, directory / files["model"])
+    normalizer = model.get_vec_normalize_env()
+    if normalizer is not None:
+        files["vecnormalize"] = f"vecnormalize_{steps}.pkl"
+        _save_normalizer(normalizer, directory / files["vecnormalize"])
+    if getattr(model, "replay_buffer", None) is not None:
+        files["replay_buffer"] = f"replay_buffer_{steps}.pkl"
+        with atomic_path(directory / files["replay_buffer"], suffix=".pkl") as tmp:
+            model.save_replay_buffer(tmp)
+    _write_json({"timesteps": steps, "files": files}, directory / "latest.json")
+    for path in directory.iterdir():  # prune older checkpoints
+        if path.name != "latest.json" and path.name not in files.values():
+            path.unlink(missing_ok=True)
+    return directory / files["model"]
+
+
+def _latest_checkpoint(out: Path) -> dict[str, Any]:
+    path = out / CHECKPOINT_DIR / "latest.json"
+    if not path.is_file():
+        raise ConfigError(f"--resume: no checkpoint in {out / CHECKPOINT_DIR}; run without --resume")
+    return json.loads(path.read_text(encoding="utf-8"))
+
+
+def _check_resumable(args: TrainArgs, out: Path) -> None:
+    path = out / HYPERPARAMETERS_FILE
+    try:
+        saved = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"--resume: cannot read {path} ({exc})") from None
+    current = json_ready(asdict(args))
+    for key, value in current.items():
+        if key not in _RESUMABLE and key != "out" and saved.get(key) != value:
+            raise ConfigError(f"--resume: {key} = {value!r} differs from the run's {saved.get(key)!r} "
+                              f"in {path}; pass the same settings")
+
+
+def _rotate_progress(out: Path) -> None:
+    """Keep the CSV of an interrupted run (stable-baselines3 rewrites progress.csv)."""
+    progress = out / "progress.csv"
+    if progress.is_file():
+        part = 1
+        while (out / f"progress-part{part}.csv").exists():
+            part += 1
+        atomic_move(progress, out / f"progress-part{part}.csv")
+
+
+def read_learning_curve(out: str | os.PathLike[str]):
+    """The run's logged progress (all parts of resumed runs, in order) as a DataFrame."""
+    import pandas as pd
+
+    out = Path(out)
+    parts = sorted(out.glob("progress-part*.csv"), key=lambda p: int(p.stem.split("part")[1]))
+    frames = [pd.read_csv(p) for p in [*parts, out / "progress.csv"] if p.is_file() and p.stat().st_size]
+    if not frames:
+        raise DataFormatError(f"no progress.csv in {out}; was it written by hwp train?")
+    return pd.concat(frames, ignore_index=True)
+
+
+def plot_learning_curve(out: str | os.PathLike[str], path: str | os.PathLike[str] | None = None,
+                        title: str = "") -> Path | None:
+    """Episode return and the episode diagnostics against agent steps; ``None`` if nothing was logged."""
+    from experiments.analysis.figures import plt, save_figure
+
+    data = read_learning_curve(out)
+    x_key = "time/total_timesteps"
+    panels = [(k, label) for k, label in (
+        ("rollout/ep_rew_mean", "episode return"),
+        ("hwp/headway_error_s", "mean |THW - T_p| [s]"),
+        ("hwp/lateral_error_m", "RMS lateral error [m]"),
+        ("hwp/crash", "crash share")) if k in data.columns and data[k].notna().any()]
+    if x_key not in data.columns or not panels:
+        return None
+    fig, axes = plt.subplots(len(panels), 1, figsize=(8, 2.2 * len(panels)), sharex=True, squeeze=False)
+    for ax, (key, label) in zip(axes[:, 0], panels):
+        rows = data[[x_key, key]].dropna()
+        ax.plot(rows[x_key], rows[key], marker=".", lw=1)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[-1, 0].set_xlabel("agent steps")
+    if title:
+        fig.suptitle(title)
+    return save_figure(fig, path or Path(out) / CURVE_FILE)
+
+
+def _summary(result: TrainResult) -> dict[str, Any]:
+    out = {}
+    for f in dataclasses.fields(result):
+        value = getattr(result, f.name)
+        if f.name == "model" or (isinstance(value, float) and not math.isfinite(value)):
+            continue
+        out[f.name] = str(value) if isinstance(value, Path) else value
+    return out
+
+
+# --------------------------------------------------------------------------- the flow
+
+
+def _build_model(args: TrainArgs, venv: Any, out: Path, checkpoint: dict[str, Any] | None) -> tuple[Any, Any]:
+    """A fresh model on normalised envs, or the checkpoint's model with its statistics."""
+    from stable_baselines3 import PPO, SAC
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    algo_cls = {"ppo": PPO, "sac": SAC}[args.algo]
+    if checkpoint is not None:
+        files = checkpoint["files"]
+        ckpt_dir = out / CHECKPOINT_DIR
+        if "vecnormalize" in files:
+            venv = VecNormalize.load(str(ckpt_dir / files["vecnormalize"]), venv)
+            venv.training = True
+        model = algo_cls.load(ckpt_dir / files["model"], env=venv, device="cpu")
+        if "replay_buffer" in files:
+            model.load_replay_buffer(ckpt_dir / files["replay_buffer"])
+        return model, venv
+    if args.normalize_obs or args.normalize_reward:
+        venv = VecNormalize(venv, norm_obs=args.normalize_obs, norm_reward=args.normalize_reward, gamma=args.gamma)
+    return algo_cls("MlpPolicy", venv, **_algo_kwargs(args)), venv
+
+
+def train(args: TrainArgs) -> TrainResult:
+    """Train one model; see the module docstring for what lands in ``args.out``."""
+    import torch
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.logger import configure
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    # 1. arguments, driver, scenario
+    args.validate()
+    profile = _resolve_profile(args)
+    scenario = make_config(args.scenario, action_mode=args.action_mode)
+    history_len = history_length(args.history_s, args.decision_hz)
+    frames = frames_per_decision(scenario, args.decision_hz)
+    out = check_output_folder(args.out)
+    if args.resume:
+        _check_resumable(args, out)
+        checkpoint = _latest_checkpoint(out)
+    elif (out / MODEL_FILE).exists() or (out / CHECKPOINT_DIR).exists():
+        raise ConfigError(f"--out {out} already holds a run; use --resume to continue it or another folder")
+    ensure_folder(out)
+    torch.set_num_threads(args.torch_threads)
+
+    # 2. everything needed to reproduce the run, next to the model
+    _write_json(_hyperparameters(args, scenario, profile), out / HYPERPARAMETERS_FILE)
+    _write_json(scenario.to_dict(), out / SCENARIO_FILE)
+    save_profiles([profile], out / PROFILE_FILE)
+
+    # 3. vectorised, normalised envs
+    factory = _EnvFactory(scenario.to_dict(), args.reward, profile, args.decision_hz, history_len)
+    venv = make_vec_env(factory, n_envs=args.n_envs, seed=args.seed,
+                        vec_env_cls=SubprocVecEnv if args.n_envs > 1 else DummyVecEnv)
+    try:
+        model, venv = _build_model(args, venv, out, checkpoint if args.resume else None)
+
+        # 4. logger (CSV, TensorBoard if installed) and callbacks
+        if args.resume:
+            _rotate_progress(out)
+        loggers = ["csv", "tensorboard"] if _tensorboard_available() else ["csv"]
+        model.set_logger(configure(str(out), loggers))
+        done = int(model.num_timesteps)
+        remaining = max(args.timesteps - done, 0)
+        callbacks = _make_callbacks(args, out, args.timesteps, done)
+
+        # 5. learn
+        start = time.perf_counter()
+        if remaining:
+            model.learn(total_timesteps=remaining, callback=callbacks, reset_num_timesteps=not args.resume,
+                        log_interval=1, progress_bar=False)
+        seconds = time.perf_counter() - start
+        steps = int(model.num_timesteps) - done
+
+        # 6. the model and its normalisation statistics
+        _save_model(model, out / MODEL_FILE)
+        normalizer = model.get_vec_normalize_env()
+        if normalizer is not None:
+            _save_normalizer(normalizer, out / VECNORMALIZE_FILE)
+        save_checkpoint(model, out / CHECKPOINT_DIR)
+    finally:
+        venv.close()
+
+    result = TrainResult(out=out, model_path=out / MODEL_FILE, timesteps=int(model.num_timesteps),
+                         steps_this_run=steps, seconds=seconds,
+                         steps_per_s=steps / seconds if seconds > 0 else math.nan,
+                         frames_per_s=steps * frames / seconds if seconds > 0 else math.nan, model=model)
+    _write_json(_summary(result), out / SUMMARY_FILE)
+    if (out / "progress.csv").is_file() and (out / "progress.csv").stat().st_size:
+        plot_learning_curve(out, title=f"{args.algo.upper()}, {args.reward} reward, {args.action_mode} "
+                                       f"actions, driver {profile.driver_id}")
+    return result
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("train", help="train a PPO or SAC baseline (stable-baselines3)")
+    parser.add_argument("--algo", choices=ALGORITHMS, default="ppo")
+    parser.add_argument("--timesteps", type=integer(1), default=TrainArgs.timesteps, help="total agent steps")
+    parser.add_argument("--out", required=True, help="output folder")
+    add_seed_option(parser, "seed of the model and the env resets")
+    parser.add_argument("--profiles", default=None, help="hwp.profiles/1 file (default: Table 2)")
+    parser.add_argument("--driver", default=TrainArgs.driver, help="driver id (default: 1)")
+    parser.add_argument("--reward", choices=REWARDS, default=TrainArgs.reward)
+    parser.add_argument("--action-mode", choices=ACTION_MODES, default=TrainArgs.action_mode)
+    parser.add_argument("--n-envs", type=integer(1), default=1)
+    parser.add_argument("--decision-hz", type=integer(1), default=TrainArgs.decision_hz)
+    parser.add_argument("--checkpoint-every", type=integer(1), default=TrainArgs.checkpoint_every)
+    parser.add_argument("--scenario", default=None, help="ScenarioConfig overrides: JSON object or file")
+    parser.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    def run(args: argparse.Namespace) -> int:
+        result = train(TrainArgs(
+            out=args.out, algo=args.algo, timesteps=args.timesteps, seed=args.seed, profiles=args.profiles,
+            driver=args.driver, reward=args.reward, action_mode=args.action_mode, n_envs=args.n_envs,
+            decision_hz=args.decision_hz, checkpoint_every=args.checkpoint_every,
+            scenario=json_object_option(args.scenario, '--scenario'), resume=args.resume, progress_bar=not args.no_progress))
+        print(f"wrote {result.model_path} ({result.timesteps} steps; {result.steps_per_s:.0f} agent steps/s)")
+        return 0
+
+    parser.set_defaults(func=run)

@@ -1,0 +1,486 @@
+"""``hwp manual``: the paper's manual-driving experiment (section 2.2), simulated.
+
+For every driver of a population (:mod:`experiments.studies.population`) one FreeDriving
+and one FollowingDriving episode driven by the driver's human model
+(:func:`experiments.studies.population.human_driver`: Eq. 5 or a model that is not Eq. 5),
+with a gaze sequence from :mod:`controllers.gaze` drawn before the drive (the
+intermittent model steers by it), as units of the resumable runner. Writes
+``truth.json``, the manifest and per driver ``logs/driver-<id>/{free,following}.parquet``
+with their ``.gaze.parquet`` (:func:`driver_log_paths`); with ``sessions > 1`` one such
+folder per session (``session-a/``, ``session-b/``, ...: the same drivers and scenario,
+independent seeds). :func:`replicate_drive` drives a logged driver again on the same
+scenario realisation. Same arguments give byte-identical files, serially or with
+workers. Layout: ``docs/human-driver-model.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import math
+import os
+import shutil
+import sys
+import tempfile
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pandas as pd
+
+import hwp_env  # noqa: F401  (registers the hwp envs)
+from controllers.gaze import GAZE_SAMPLE_RATE_HZ, gaze_sequence
+from controllers.profiles import DriverProfile, load_profiles, save_profiles
+from experiments.runner import RunnerOptions, make_backend
+from experiments.cli.options import add_runner_options, integer, runner_options, add_seed_option
+from experiments.studies.population import (
+    POPULATION_MODELS,
+    check_human_model,
+    gaze_params,
+    human_driver,
+    human_model_of,
+    make_population,
+    parse_population,
+)
+from experiments.rollout import drive_episode
+from experiments.runner import RunReport, UnitResult, WorkUnit, output_lock, run_units
+from hwp_env.config import ScenarioConfig, make_config
+from hwp_env.checks import check_known_keys
+from hwp_env.errors import ConfigError, HwpError
+from hwp_env.io import atomic_move, check_output_file, ensure_folder
+from hwp_env.logs import GAZE_SCHEMA, load_episode, load_table, write_table
+from hwp_env.recording import EpisodeRecorder
+
+__all__ = [
+    "SCENARIO_ENV_IDS",
+    "ALGORITHM",
+    "TRUTH_FILE",
+    "MANIFEST_FILE",
+    "LOGS_DIR",
+    "SESSION_PREFIX",
+    "MAX_SESSIONS",
+    "driver_log_paths",
+    "gaze_log_path",
+    "session_name",
+    "session_folder",
+    "session_seeds",
+    "manual_units",
+    "run_manual_experiment",
+    "replicate_drive",
+    "register",
+]
+
+#: Scenario name -> registered env, in the order a driver runs them (paper section 2.2).
+SCENARIO_ENV_IDS: dict[str, str] = {"free": "hwp/FreeDriving-v0", "following": "hwp/FollowingDriving-v0"}
+#: The algorithm name of the work units: a human drives.
+ALGORITHM = "human"
+TRUTH_FILE = "truth.json"
+MANIFEST_FILE = "manifest.json"
+LOGS_DIR = "logs"
+#: Session ``k`` of a multi-session run lives in ``<out>/session-<letter k>``.
+SESSION_PREFIX = "session-"
+#: At most this many sessions (``a`` to ``z``).
+MAX_SESSIONS = 26
+#: Spawn-key offset of the seeds of sessions b, c, ... (session a uses the unit's own seeds).
+_SESSION_SPAWN_KEY = 1000
+
+
+def driver_log_paths(out_dir: str | os.PathLike[str], driver_id: str) -> dict[str, Path]:
+    """Where ``hwp manual`` writes a driver's logs (in a single-session folder or one session's).
+
+    Returns:
+        ``{"free", "free_gaze", "following", "following_gaze"}`` -> path.
+    """
+    folder = Path(out_dir) / LOGS_DIR / f"driver-{driver_id}"
+    paths: dict[str, Path] = {}
+    for scenario in SCENARIO_ENV_IDS:
+        paths[scenario] = folder / f"{scenario}.parquet"
+        paths[f"{scenario}_gaze"] = gaze_log_path(paths[scenario])
+    return paths
+
+
+def gaze_log_path(episode_path: str | os.PathLike[str]) -> Path:
+    """The gaze log next to an episode log: ``X/name.parquet`` -> ``X/name.gaze.parquet``."""
+    path = Path(episode_path)
+    stem = path.name[: -len(".parquet")] if path.name.endswith(".parquet") else path.name
+    return path.with_name(f"{stem}.gaze.parquet")
+
+
+def session_name(session: int) -> str:
+    """The name of session ``session``: 0 -> ``"a"``, 1 -> ``"b"``, ..."""
+    if isinstance(session, bool) or not isinstance(session, int) or not 0 <= session < MAX_SESSIONS:
+        raise ConfigError(f"session = {session!r} must be an integer in [0, {MAX_SESSIONS - 1}]")
+    return chr(ord("a") + session)
+
+
+def session_folder(out_dir: str | os.PathLike[str], session: int) -> Path:
+    """The folder of session ``session`` (0 -> ``session-a``) of a multi-session run."""
+    return Path(out_dir) / f"{SESSION_PREFIX}{session_name(session)}"
+
+
+def session_seeds(unit: WorkUnit, session: int = 0) -> tuple[np.random.SeedSequence, ...]:
+    """``(env, driver, gaze)`` seed sequences of a unit in a session.
+
+    Session 0 (``a``, and every single-session run) uses the unit's own seeds; session
+    ``k > 0`` a sibling sequence of the same entropy under spawn key ``1000 + k``, so its
+    traffic, wander, perception noise and gaze are independent of session 0's and of the
+    worker that runs it.
+    """
+    base = unit.seed_sequence()
+    if session:
+        base = np.random.SeedSequence(base.entropy, spawn_key=(_SESSION_SPAWN_KEY + session,))
+    return tuple(base.spawn(3))
+
+
+def manual_units(profiles: Sequence[DriverProfile], seed: int) -> list[WorkUnit]:
+    """One unit per driver and scenario, drivers in population order."""
+    return [WorkUnit(p.driver_id, i, scenario, ALGORITHM, seed)
+            for i, p in enumerate(profiles) for scenario in SCENARIO_ENV_IDS]
+
+
+def _relative(path: Path, out_dir: Path) -> str:
+    return path.relative_to(out_dir).as_posix()
+
+
+@dataclass(frozen=True)
+class _Drive:
+    """What one written drive reports: the manifest summary's facts."""
+
+    env_seed: int
+    n_steps: int
+    terminated: bool
+    collision: bool
+    crossed_fraction: float
+    gaze_samples: int
+    trials: list[dict[str, float]]
+
+
+def _drive_and_write(profile: DriverProfile, scenario: str, config: Mapping[str, Any], env_seed: int,
+                     driver_seq: np.random.SeedSequence, gaze_seq: np.random.SeedSequence,
+                     episode_path: Path, gaze_path: Path, extra_metadata: Mapping[str, Any]) -> _Drive:
+    """Drives one episode and writes its episode and gaze logs atomically.
+
+    The gaze is drawn first, over the whole planned episode, and given to the driver
+    (the intermittent model steers by it); the gaze log holds the samples of the time
+    actually driven. Everything is written into a fresh hidden folder next to the logs and
+    renamed into place at the end, so a killed drive leaves only a ``.tmp-*`` folder
+    (removed by the next attempt) and never a log that could be taken for complete.
+    """
+    folder = episode_path.parent
+    ensure_folder(folder)
+    prefix = f".tmp-{episode_path.name[: -len('.parquet')]}-"
+    for stale in folder.glob(f"{prefix}*"):
+        shutil.rmtree(stale, ignore_errors=True)
+    tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=folder))
+    try:
+        env = gym.make(SCENARIO_ENV_IDS[scenario], config=dict(config))
+        cfg = env.unwrapped.scenario_config
+        planned_steps = int(round(env.unwrapped.episode_duration_s / cfg.policy_dt_s))
+        time_s, aoi = gaze_sequence(gaze_params(profile), scenario,
+                                    planned_steps * cfg.simulation_dt_s * cfg.frames_per_action,
+                                    np.random.default_rng(gaze_seq))
+        recorder = EpisodeRecorder(env, tmp, name_prefix=scenario, extra_metadata=dict(extra_metadata))
+        driver = human_driver(profile, cfg, np.random.default_rng(driver_seq), gaze=(time_s, aoi))
+        try:
+            flags = {"crossed": 0, "collision": False}
+
+            def count(info: Mapping[str, Any]) -> None:
+                flags["crossed"] += bool(info["safe_boundary_crossed"])
+                flags["collision"] = flags["collision"] or bool(info["collision"])
+
+            outcome = drive_episode(recorder, driver, seed=env_seed, on_step=count)
+            steps, terminated = outcome.n_steps, outcome.terminated
+            trials = driver.trial_log()
+        finally:
+            recorder.close()
+        if len(recorder.written_paths) != 1:
+            raise HwpError(f"driver {profile.driver_id} {scenario}: the recorder wrote "
+                           f"{len(recorder.written_paths)} episode logs instead of one")
+        duration_s = steps * cfg.simulation_dt_s * cfg.frames_per_action
+        # The samples gaze_sequence(duration_s) would have: the gaze of the time driven.
+        kept = int(math.floor(duration_s * GAZE_SAMPLE_RATE_HZ + 1e-9)) + 1
+        time_s, aoi = time_s[:kept], aoi[:kept]
+        gaze_tmp = tmp / "gaze.parquet"
+        gaze_metadata = {"driver_id": profile.driver_id, "scenario": scenario,
+                         "sample_rate_hz": GAZE_SAMPLE_RATE_HZ, "episode_file": episode_path.name}
+        gaze_metadata.update({k: v for k, v in extra_metadata.items() if k not in gaze_metadata})
+        write_table(pd.DataFrame({"time_s": time_s, "aoi": aoi}), gaze_tmp, GAZE_SCHEMA, gaze_metadata)
+        atomic_move(gaze_tmp, gaze_path)
+        atomic_move(recorder.written_paths[0], episode_path)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return _Drive(env_seed=env_seed, n_steps=steps, terminated=bool(terminated), collision=flags["collision"],
+                  crossed_fraction=round(flags["crossed"] / max(steps, 1), 6), gaze_samples=int(time_s.size),
+                  trials=[{k: round(v, 6) for k, v in t.items()} for t in trials])
+
+
+def _log_metadata(profile: DriverProfile, scenario: str, session: str | None) -> dict[str, Any]:
+    """Extra metadata of a log. The default run (Eq. 5, one session) writes only the driver
+    and scenario, so its logs stay byte-identical to those of earlier versions; every other
+    run adds the driver's ``human_model`` and, with sessions, the ``session``."""
+    metadata: dict[str, Any] = {"driver_id": profile.driver_id, "scenario": scenario}
+    model = human_model_of(profile)
+    if model != "eq5" or session is not None:
+        metadata["human_model"] = model
+    if session is not None:
+        metadata["session"] = session
+    return metadata
+
+
+def execute_manual_unit(unit: WorkUnit, out_dir: Path, *, truth: Mapping[str, DriverProfile],
+                        configs: Mapping[str, Mapping[str, Any]], session: int | None = None) -> UnitResult:
+    """Drives one episode and writes its episode and gaze logs (the runner's ``execute``).
+
+    Args:
+        unit: The unit (driver, scenario, seed).
+        out_dir: The (session's) output folder.
+        truth: Truth profiles by driver id.
+        configs: Scenario config overrides by scenario.
+        session: Index of the session of a multi-session run (``None``: single session).
+    """
+    profile = truth[unit.driver_id]
+    scenario = unit.scenario
+    paths = driver_log_paths(out_dir, unit.driver_id)
+    env_seq, driver_seq, gaze_seq = session_seeds(unit, session or 0)
+    env_seed = int(env_seq.generate_state(1)[0])
+    name = None if session is None else session_name(session)
+    drive = _drive_and_write(profile, scenario, configs.get(scenario, {}), env_seed, driver_seq, gaze_seq,
+                             paths[scenario], paths[f"{scenario}_gaze"], _log_metadata(profile, scenario, name))
+    summary = {"env_seed": drive.env_seed, "n_steps": drive.n_steps, "terminated": drive.terminated,
+               "collision": drive.collision, "safe_boundary_crossed_fraction": drive.crossed_fraction,
+               "gaze_samples": drive.gaze_samples, "trials": drive.trials}
+    return UnitResult(files=(_relative(paths[scenario], out_dir), _relative(paths[f"{scenario}_gaze"], out_dir)),
+                      summary=summary)
+
+
+def verify_manual_unit(unit: WorkUnit, out_dir: Path, files: Sequence[str]) -> bool:
+    """Whether a unit's logs load and are complete (the runner's ``verify``)."""
+    paths = driver_log_paths(out_dir, unit.driver_id)
+    episode = load_episode(paths[unit.scenario])
+    load_table(paths[f"{unit.scenario}_gaze"], GAZE_SCHEMA)
+    return bool(episode.metadata.get("complete")) and episode.metadata.get("driver_id") == unit.driver_id
+
+
+@dataclass
+class ManualRunReport:
+    """Outcome of :func:`run_manual_experiment`.
+
+    Attributes:
+        out_dir: The output folder.
+        truth_path: ``truth.json`` (of session a in a multi-session run).
+        profiles: The truth profiles, in driver order.
+        run: The runner's report (executed, skipped and failed units; of the last session
+            in a multi-session run).
+        sessions: Session name (``"a"``, ``"b"``, ...) -> that session's report; empty for a
+            single-session run.
+    """
+
+    out_dir: Path
+    truth_path: Path
+    profiles: list[DriverProfile]
+    run: RunReport
+    sessions: dict[str, ManualRunReport] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        """No unit failed (in any session)."""
+        reports = self.sessions.values() if self.sessions else (self,)
+        return all(r.run.ok for r in reports)
+
+
+def _check_configs(configs: Mapping[str, Mapping[str, Any]] | None) -> dict[str, dict[str, Any]]:
+    configs = dict(configs or {})
+    check_known_keys(configs, tuple(SCENARIO_ENV_IDS), "scenario in scenario_configs")
+    checked = {}
+    for scenario, overrides in configs.items():
+        config = make_config(overrides)  # validates, names a bad key
+        if config.action_mode != "control":
+            raise ConfigError(f"scenario_configs[{scenario!r}]: a human steers; action_mode must be 'control'")
+        checked[scenario] = dict(overrides)
+    return checked
+
+
+def run_manual_experiment(out_dir: str | os.PathLike[str], population: str = "table2", seed: int = 0, *,
+                          human_model: str = "eq5", sessions: int = 1,
+                          workers: int = 1, progress: bool = True,
+                          scenario_configs: Mapping[str, Mapping[str, Any]] | None = None,
+                          max_drivers: int | None = None,
+                          options: RunnerOptions | None = None) -> ManualRunReport:
+    """Runs (or resumes) the simulated manual-driving experiment.
+
+    Args:
+        out_dir: Output folder (layout in the module docstring).
+        population: ``"table2"``, ``"random:N"`` or ``"null:N"``.
+        seed: Base seed (drivers, traffic, noise and gaze all derive from it).
+        human_model: The drivers' lateral model, one of
+            :data:`~experiments.studies.population.POPULATION_MODELS` (default ``"eq5"``,
+            the paper-analog population).
+        sessions: Drives per driver and scenario, each with independent seeds on the same
+            scenario script; 1 writes into ``out_dir``, more into ``out_dir/session-a``,
+            ``session-b``, ... (each a complete folder with the same ``truth.json``).
+        workers: Worker processes (local backend; ignored when ``options`` is given).
+        progress: Show a progress bar (on a terminal).
+        scenario_configs: Optional ``{"free" | "following": {ScenarioConfig field: value}}``
+            overrides (e.g. a shorter FreeDriving ``duration_s``).
+        max_drivers: Only the first this many drivers of the population (quick runs).
+        options: Backend, workers and Ray address (:class:`~experiments.runner.backends.RunnerOptions`).
+
+    Returns:
+        A :class:`ManualRunReport`.
+
+    Raises:
+        ConfigError: Bad population, seed, model, sessions or config, or ``out_dir`` holds
+            another run.
+        OutputLockedError: Another run is writing into ``out_dir``.
+    """
+    parse_population(population)
+    check_human_model(human_model)
+    if isinstance(sessions, bool) or not isinstance(sessions, int) or not 1 <= sessions <= MAX_SESSIONS:
+        raise ConfigError(f"sessions = {sessions!r} must be an integer in [1, {MAX_SESSIONS}]")
+    configs = _check_configs(scenario_configs)
+    options = options if options is not None else RunnerOptions(workers=workers)
+    make_backend(options)  # a missing Ray is reported before anything is written
+    profiles = make_population(population, seed, human_model)
+    if max_drivers is not None:
+        if isinstance(max_drivers, bool) or not isinstance(max_drivers, int) or max_drivers < 2:
+            raise ConfigError(f"max_drivers = {max_drivers!r} must be an integer >= 2 (or None)")
+        profiles = profiles[:max_drivers]
+    run_info: dict[str, Any] = {"experiment": "manual", "population": population, "seed": seed,
+                                "scenario_configs": configs, "algorithm": ALGORITHM}
+    if human_model != "eq5":  # the default run's manifest stays as it was
+        run_info["human_model"] = human_model
+    if max_drivers is not None:
+        run_info["max_drivers"] = max_drivers
+    with output_lock(out_dir) as out:
+        _check_layout(out, sessions)
+        if sessions == 1:
+            return _run_locked(out, run_info, configs, profiles, None, options, progress)
+        reports = {}
+        for k in range(sessions):
+            name = session_name(k)
+            info = {**run_info, "sessions": sessions, "session": name}
+            with output_lock(session_folder(out, k)) as session_out:
+                reports[name] = _run_locked(session_out, info, configs, profiles, k, options, progress)
+        last = reports[name]
+        return ManualRunReport(out_dir=out, truth_path=reports["a"].truth_path, profiles=profiles, run=last.run,
+                               sessions=reports)
+
+
+def _check_layout(out: Path, sessions: int) -> None:
+    """Refuse to mix a single-session folder and a multi-session one."""
+    multi = sorted(p.name for p in out.glob(f"{SESSION_PREFIX}*") if p.is_dir())
+    single = [name for name in (TRUTH_FILE, MANIFEST_FILE, LOGS_DIR) if (out / name).exists()]
+    if sessions == 1 and multi:
+        raise ConfigError(f"{out} holds a multi-session run ({', '.join(multi)}); rerun with the same --sessions "
+                          "to resume, or choose another --out")
+    if sessions > 1 and single:
+        raise ConfigError(f"{out} holds a single-session run ({', '.join(single)}); rerun with --sessions 1 to "
+                          "resume, or choose another --out")
+    extra = [name for name in multi if name > session_folder(out, sessions - 1).name]
+    if extra:
+        raise ConfigError(f"{out} holds more sessions ({', '.join(multi)}) than --sessions {sessions}; rerun with "
+                          "the same --sessions to resume, or choose another --out")
+
+
+def _run_locked(out: Path, run_info: Mapping[str, Any], configs: dict[str, dict[str, Any]],
+                profiles: list[DriverProfile], session: int | None, options: RunnerOptions,
+                progress: bool) -> ManualRunReport:
+    truth_path = out / TRUTH_FILE
+    if truth_path.exists():
+        try:
+            existing = load_profiles(truth_path)
+        except HwpError:
+            existing = None  # damaged: rewritten below (it is derived from population and seed)
+        if existing is not None and existing != profiles:
+            raise ConfigError(f"{truth_path} holds another population; rerun with the same --population, "
+                              "--seed and --human-model to resume, or choose another --out")
+    save_profiles(profiles, truth_path)
+    execute = functools.partial(execute_manual_unit, truth={p.driver_id: p for p in profiles}, configs=configs,
+                                session=session)
+    description = "hwp manual" if session is None else f"hwp manual, session {run_info['session']}"
+    report = run_units(manual_units(profiles, int(run_info["seed"])), execute, out, run_info=run_info,
+                       options=options, verify=verify_manual_unit, progress=progress, description=description,
+                       manifest_name=MANIFEST_FILE)
+    return ManualRunReport(out_dir=out, truth_path=truth_path, profiles=profiles, run=report)
+
+
+def replicate_drive(profile: DriverProfile, scenario_config: ScenarioConfig | Mapping[str, Any] | None,
+                    env_seed: int, noise_seed: int, path: str | os.PathLike[str], *,
+                    scenario: str = "following") -> Path:
+    """Drives a driver again on the scenario realisation of a logged drive, with new noise.
+
+    The env is reset with ``env_seed`` (a logged drive's metadata ``seed``), so the leader
+    and the traffic are those of that drive; the driver's wander, perception noise and gaze
+    come from ``noise_seed`` instead. This is the "floor" of held-out scoring: how well a
+    second drive of the same person matches the first.
+
+    Args:
+        profile: The driver's truth profile.
+        scenario_config: The logged drive's scenario config (its metadata ``config``) or
+            overrides of the defaults.
+        env_seed: Seed of ``env.reset``, >= 0.
+        noise_seed: Seed of the driver's and the gaze's randomness, >= 0.
+        path: Where the episode log goes; its gaze log is written next to it
+            (:func:`gaze_log_path`). Both are written atomically (replacing existing files).
+        scenario: ``"following"`` (default) or ``"free"``.
+
+    Returns:
+        ``path``.
+
+    Raises:
+        ConfigError: Bad seeds, scenario or config, or ``path`` cannot be written.
+    """
+    if scenario not in SCENARIO_ENV_IDS:
+        raise ConfigError(f"scenario = {scenario!r} is not one of {tuple(SCENARIO_ENV_IDS)}")
+    for name, value in (("env_seed", env_seed), ("noise_seed", noise_seed)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+            raise ConfigError(f"{name} = {value!r} must be a non-negative integer")
+    config = make_config(scenario_config)
+    if config.action_mode != "control":
+        raise ConfigError("scenario_config: a human steers; action_mode must be 'control'")
+    path = check_output_file(path)
+    driver_seq, gaze_seq = np.random.SeedSequence(int(noise_seed)).spawn(2)
+    metadata = {**_log_metadata(profile, scenario, "replicate"), "noise_seed": int(noise_seed)}
+    _drive_and_write(profile, scenario, config.to_dict(), int(env_seed), driver_seq, gaze_seq, path,
+                     gaze_log_path(path), metadata)
+    return path
+
+
+def _main(args: argparse.Namespace) -> int:
+    report = run_manual_experiment(args.out, args.population, args.seed, human_model=args.human_model,
+                                   sessions=args.sessions, options=runner_options(args),
+                                   progress=not args.no_progress)
+    for name, session in (report.sessions or {"": report}).items():
+        run = session.run
+        where = f" session {name}:" if name else ""
+        print(f"hwp manual:{where} {len(session.profiles)} drivers, {len(run.executed)} episodes run, "
+              f"{len(run.skipped)} already complete; truth {session.truth_path}, manifest {run.manifest_path}")
+        print(f"hwp manual:{where} {run.summary_line()}")
+        for key, error in run.failed.items():
+            print(f"hwp manual:{where} unit {key} failed: {error}", file=sys.stderr)
+    return 0 if report.ok else 1
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "manual", help="simulate the manual-driving experiment (human drivers with known truth)",
+        description="Drive one FreeDriving and one FollowingDriving episode per simulated driver (and session); "
+                    "write the 50 Hz driving logs, 25 Hz gaze logs, truth.json and manifest.json. Rerunning into "
+                    "the same folder resumes.")
+    parser.add_argument("--population", default="table2",
+                        help="'table2' (the paper's 16 drivers), 'random:N' or 'null:N' (nobody responds to the "
+                             "leader, one gaze distribution)")
+    parser.add_argument("--human-model", default="eq5", choices=POPULATION_MODELS,
+                        help="the drivers' lateral model: eq5 (the paper's Eq. 5, default), two-point, "
+                             "intermittent, nonlinear, or mixed (one of the three per driver)")
+    parser.add_argument("--sessions", type=integer(1), default=1, metavar="N",
+                        help="drive every driver N times with independent seeds into session-a/, session-b/, ... "
+                             "(default 1: no session folders)")
+    add_seed_option(parser)
+    parser.add_argument("--out", required=True, help="output folder")
+    add_runner_options(parser)
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    parser.set_defaults(func=_main)

@@ -1,0 +1,178 @@
+"""The laws the simulated world runs: kinematic bicycle, IDM acceleration, offset steering.
+
+Pure, simulator-free maths shared by the env (ego, leader, adjacent traffic), the pilot,
+the human-driver model and the IDM calibration. Personal parameters and their validation
+live above, in :mod:`controllers`. Derivations: ``docs/dynamics.md``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from hwp_env.checks import check_scalar
+
+__all__ = [
+    "MAX_SPEED_MPS",
+    "KinematicBicycle",
+    "IDM_EMERGENCY_DECEL_MPS2",
+    "idm_acceleration_array",
+    "LateralTrackingGains",
+    "lateral_tracking_steering",
+]
+
+#: Speeds are clipped to [0, MAX_SPEED_MPS]: highway-env's 40 m/s cap, no reversing.
+MAX_SPEED_MPS = 40.0
+
+
+class KinematicBicycle:
+    """highway-env's ``Vehicle.step`` in the road frame of a straight road.
+
+    State: ``x`` along the road, ``y`` lateral (+ left), heading ``psi`` (+ counter-
+    clockwise), speed ``v`` in [0, MAX_SPEED_MPS]; centre of gravity at half length,
+    explicit Euler. ``a``, ``steering`` and ``beta`` hold the last step's inputs.
+    """
+
+    __slots__ = ("x", "y", "psi", "v", "a", "steering", "beta")
+
+    def __init__(self, x: float = 0.0, y: float = 0.0, v: float = 0.0) -> None:
+        self.x, self.y, self.psi, self.v = x, y, 0.0, v
+        self.a = self.steering = self.beta = 0.0
+
+    def step(self, accel: float, steering: float, dt: float, length: float) -> None:
+        """Advance ``dt`` seconds with a longitudinal acceleration and a front-wheel angle."""
+        beta = math.atan(0.5 * math.tan(steering))
+        course = self.psi + beta
+        self.x += self.v * math.cos(course) * dt
+        self.y += self.v * math.sin(course) * dt
+        self.psi += self.v * math.sin(beta) / (0.5 * length) * dt
+        v_new = min(max(self.v + accel * dt, 0.0), MAX_SPEED_MPS)
+        self.a = (v_new - self.v) / dt
+        self.v = v_new
+        self.steering, self.beta = steering, beta
+
+    @property
+    def lateral_speed(self) -> float:
+        """Lateral speed [m/s], + left."""
+        return self.v * math.sin(self.psi + self.beta)
+
+
+#: Largest deceleration the IDM returns [m/s^2] (about 0.92 g, a dry-road full brake); a
+#: gap <= 0 returns exactly this. The clip keeps the output finite and monotone in the gap.
+IDM_EMERGENCY_DECEL_MPS2 = 9.0
+_MIN_DIVISOR_GAP_M = 1e-9
+
+
+def idm_acceleration_array(
+    speed_mps: ArrayLike,
+    gap_m: ArrayLike,
+    approach_rate_mps: ArrayLike,
+    desired_speed_mps: ArrayLike,
+    time_headway_s: ArrayLike,
+    max_accel_mps2: ArrayLike,
+    comfort_decel_mps2: ArrayLike,
+    accel_exponent: ArrayLike,
+    jam_distance_m: ArrayLike,
+    jam_distance_nonlinear_m: ArrayLike,
+) -> np.ndarray:
+    """IDM acceleration (paper Eq. 3 and 4), broadcast over every argument.
+
+    ``a [1 - (v/v0)^delta - (s*/s)^2]`` with ``s* = s0 + s1 sqrt(v/v0) + max(0, v T + v dv /
+    (2 sqrt(a b)))``. The hot path: no validation (see :class:`controllers.idm.IDMParams`).
+
+    Args:
+        speed_mps: ego speed v [m/s]; negative values count as 0.
+        gap_m: net gap s [m]; ``np.inf`` is a free road; ``<= 0`` gives the emergency brake.
+        approach_rate_mps: ``v - v_leader`` [m/s], positive when closing in.
+        desired_speed_mps, time_headway_s, max_accel_mps2, comfort_decel_mps2,
+            accel_exponent, jam_distance_m, jam_distance_nonlinear_m: v0, T, a, b, delta,
+            s0, s1.
+
+    Returns:
+        Acceleration [m/s^2] in ``[-IDM_EMERGENCY_DECEL_MPS2, a]``, float64, broadcast shape.
+    """
+    gap = np.asarray(gap_m, dtype=float)
+    v = np.maximum(speed_mps, 0.0)
+    rel = v / desired_speed_mps
+    dynamic = v * time_headway_s + v * approach_rate_mps / (
+        2.0 * np.sqrt(np.multiply(max_accel_mps2, comfort_decel_mps2))
+    )
+    s_star = jam_distance_m + jam_distance_nonlinear_m * np.sqrt(rel) + np.maximum(dynamic, 0.0)
+    # A floor on the divisor avoids overflow for vanishing gaps (such entries end at the
+    # emergency clip anyway); gap <= 0 entries are overwritten below.
+    safe_gap = np.maximum(gap, _MIN_DIVISOR_GAP_M)
+    accel = max_accel_mps2 * (1.0 - rel**accel_exponent - (s_star / safe_gap) ** 2)
+    accel = np.where(gap > 0.0, accel, -IDM_EMERGENCY_DECEL_MPS2)
+    return np.maximum(accel, -IDM_EMERGENCY_DECEL_MPS2)
+
+
+#: Below this speed the course-angle inversion divides by a floor value [m/s].
+_MIN_STEERING_SPEED_MPS = 1.0
+#: The outer loop never asks for a course angle steeper than this [rad] (about 17 deg).
+_MAX_COURSE_RAD = 0.3
+
+
+@dataclass(frozen=True)
+class LateralTrackingGains:
+    """Gains of the offset-tracking steering law.
+
+    Args:
+        lateral_gain_per_s: ``k_y``, lateral error to lateral speed [1/s].
+        heading_gain_per_s: ``k_psi``, course error to yaw rate [1/s]; ``k_y = k_psi / 4``
+            makes the linearised loop critically damped.
+        max_lateral_accel_mps2: the commanded yaw rate is limited to ``this / v`` [m/s^2].
+    """
+
+    lateral_gain_per_s: float = 2.0
+    heading_gain_per_s: float = 8.0
+    max_lateral_accel_mps2: float = 2.0
+
+    def __post_init__(self) -> None:
+        for name in ("lateral_gain_per_s", "heading_gain_per_s"):
+            check_scalar(getattr(self, name), name, min_val=0.0, max_val=50.0, include_boundaries="right",
+                         unit="1/s")
+        check_scalar(self.max_lateral_accel_mps2, "max_lateral_accel_mps2", min_val=0.0, max_val=10.0,
+                     include_boundaries="right", unit="m/s^2")
+
+
+_DEFAULT_GAINS = LateralTrackingGains()
+
+
+def lateral_tracking_steering(
+    lateral_offset_m: float,
+    heading_rad: float,
+    speed_mps: float,
+    reference_m: float,
+    reference_rate_mps: float = 0.0,
+    reference_accel_mps2: float = 0.0,
+    *,
+    length_m: float = 5.0,
+    gains: LateralTrackingGains = _DEFAULT_GAINS,
+) -> float:
+    """Front-wheel angle [rad] that makes a :class:`KinematicBicycle` track a lateral offset.
+
+    A cascade with feed-forward (the one offset tracker of hwp: the leader's offsets, the
+    env's reference mode, the pilot and the human model): desired course
+    ``asin((dy_ref + k_y e) / v)``, desired yaw rate ``ddy_ref / v + k_psi (course - psi)``
+    limited to ``max_lateral_accel / v``, inverted through the bicycle's
+    ``r = v sin(beta) / (L/2)``, ``beta = atan(tan(delta) / 2)``. Unclipped: the caller
+    applies its actuator range.
+
+    Args:
+        lateral_offset_m, heading_rad, speed_mps: the vehicle's state (+ left, + CCW).
+        reference_m, reference_rate_mps, reference_accel_mps2: the offset to track and its
+            first two time derivatives (feed-forward).
+        length_m: vehicle length [m]; the axles sit ``length_m / 2`` from the centre.
+        gains: the loop gains.
+    """
+    v = max(speed_mps, _MIN_STEERING_SPEED_MPS)
+    lateral_speed = reference_rate_mps + gains.lateral_gain_per_s * (reference_m - lateral_offset_m)
+    course = math.asin(max(-_MAX_COURSE_RAD, min(_MAX_COURSE_RAD, lateral_speed / v)))
+    yaw_rate = reference_accel_mps2 / v + gains.heading_gain_per_s * (course - heading_rad)
+    max_yaw_rate = gains.max_lateral_accel_mps2 / v
+    yaw_rate = min(max(yaw_rate, -max_yaw_rate), max_yaw_rate)
+    sin_beta = max(-1.0, min(1.0, yaw_rate * (length_m / 2.0) / v))
+    return math.atan(2.0 * math.tan(math.asin(sin_beta)))

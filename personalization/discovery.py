@@ -1,0 +1,165 @@
+"""Finding each driver's logs in a folder: :func:`discover_driver_logs` -> :class:`DriverLogs`.
+
+Files are paired by their metadata (:func:`hwp_env.logs.read_metadata`), not by their
+names: a gaze log names its driver, scenario and episode file; an episode log without a
+gaze log is attributed by its ``driver_id`` metadata key. The log formats are in
+``docs/log-format.md``; what the pipeline does with the logs is in
+:mod:`personalization.pipeline`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from hwp_env.errors import DataFormatError, LogFormatError
+from hwp_env.logs import (
+    EPISODE_SCHEMA,
+    GAZE_SCHEMA,
+    EpisodeLog,
+    TableLog,
+    load_episode,
+    load_table,
+    read_metadata,
+)
+
+__all__ = ["DriverLogs", "discover_driver_logs"]
+
+
+@dataclass(frozen=True)
+class DriverLogs:
+    """The logs of one driver.
+
+    Attributes:
+        driver_id: The driver.
+        following: Following-driving episode log (with case labels).
+        following_gaze: Gaze log of the following episode (``None``: missing, an error).
+        free: Free-driving episode log, if any (not used by the fit).
+        free_gaze: Gaze log of the free-driving episode, if any.
+    """
+
+    driver_id: str
+    following: EpisodeLog
+    following_gaze: TableLog | None
+    free: EpisodeLog | None = None
+    free_gaze: TableLog | None = None
+
+
+#: Per driver: scenario (``"following"`` / ``"free"``) -> (episode path, gaze path or None).
+_Found = dict[str, dict[str, tuple[Path, Path | None]]]
+
+
+def _add(found: _Found, driver_id: str, scenario: str, episode: Path, gaze: Path | None) -> None:
+    entry = found.setdefault(driver_id, {})
+    if scenario in entry:
+        raise DataFormatError(
+            f"driver {driver_id!r} has two {scenario}-driving episodes "
+            f"({entry[scenario][0]}, {episode}); keep one per driver"
+        )
+    entry[scenario] = (episode, gaze)
+
+
+def _add_gaze_logs(found: _Found, gaze_paths: list[Path]) -> set[Path]:
+    """Attributes every gaze log's episode; returns the episode paths so attributed."""
+    attributed: set[Path] = set()
+    for path in gaze_paths:
+        meta = read_metadata(path)
+        if meta.get("schema") != GAZE_SCHEMA.id:
+            continue
+        episode = path.parent / str(meta.get("episode_file"))
+        if not episode.is_file():
+            raise LogFormatError(f"{path}: its episode file {episode.name} is missing")
+        scenario = meta.get("scenario")
+        if scenario not in ("following", "free"):
+            raise LogFormatError(f"{path}: scenario {scenario!r} is not 'following' or 'free'")
+        driver_id = str(meta.get("driver_id"))
+        _check_episode_matches(read_metadata(episode), episode, path, driver_id, scenario)
+        _add(found, driver_id, scenario, episode, path)
+        attributed.add(episode)
+    return attributed
+
+
+def _check_episode_matches(episode_meta: dict[str, Any], episode: Path, gaze: Path, driver_id: str,
+                           scenario: str) -> None:
+    """A gaze log and its episode log must name the same driver and scenario."""
+    if episode_meta.get("schema") != EPISODE_SCHEMA.id:
+        raise LogFormatError(f"{episode}: not an {EPISODE_SCHEMA.id} log, but {gaze} names it as its episode")
+    own = episode_meta.get("driver_id")
+    if own is not None and str(own) != driver_id:
+        raise DataFormatError(
+            f"{episode}: the episode log belongs to driver {str(own)!r} but its gaze log {gaze} names driver "
+            f"{driver_id!r}; a log was copied into the wrong driver's folder: put back the right one"
+        )
+    if (scenario == "following") != bool(episode_meta.get("cases")):
+        kind = "following-driving (it has case labels)" if episode_meta.get("cases") else "free-driving"
+        raise DataFormatError(f"{episode}: the episode is {kind} but its gaze log {gaze} says {scenario!r}")
+
+
+def _add_episode_logs(found: _Found, episode_paths: list[Path], attributed: set[Path]) -> None:
+    """Attributes the episodes without a gaze log by their ``driver_id`` metadata key."""
+    for path in episode_paths:
+        if path in attributed:
+            continue
+        meta = read_metadata(path)
+        if meta.get("schema") != EPISODE_SCHEMA.id or "driver_id" not in meta:
+            continue
+        scenario = "following" if meta.get("cases") else "free"
+        _add(found, str(meta["driver_id"]), scenario, path, None)
+
+
+def _driver_order(driver_id: str) -> tuple[Any, ...]:
+    """Numbers as numbers, before any other id."""
+    return (not driver_id.isdigit(), int(driver_id) if driver_id.isdigit() else 0, driver_id)
+
+
+def discover_driver_logs(log_dir: str | Path) -> list[DriverLogs]:
+    """Finds every driver's logs under ``log_dir`` (recursively) from the files' metadata.
+
+    Gaze logs (``*.gaze.parquet``, :data:`~hwp_env.logs.GAZE_SCHEMA`) name their
+    driver, scenario (``following``/``free``) and episode file (next to the gaze log).
+    An episode log without a gaze log is attributed by a ``driver_id`` metadata key; a
+    following episode is one with case labels.
+
+    Returns:
+        Drivers sorted by id (numbers as numbers).
+
+    Raises:
+        LogFormatError: ``log_dir`` is not a directory, a file is not a valid log, or
+            a gaze log's episode file is missing.
+        DataFormatError: No following-driving episode at all, a driver without one, or a
+            driver with two.
+    """
+    root = Path(log_dir)
+    if not root.is_dir():
+        raise LogFormatError(f"log directory {root} does not exist; check the path")
+    # Hidden files and folders (``.tmp-*`` of an interrupted run) are never logs.
+    logs = sorted(p for p in root.rglob("*.parquet")
+                  if not any(part.startswith(".") for part in p.relative_to(root).parts))
+    gaze_paths = [p for p in logs if p.name.endswith(".gaze.parquet")]
+    episode_paths = [p for p in logs if not p.name.endswith(".gaze.parquet")]
+    found: _Found = {}
+    attributed = _add_gaze_logs(found, gaze_paths)
+    _add_episode_logs(found, episode_paths, attributed)
+    if not any("following" in e for e in found.values()):
+        raise DataFormatError(
+            f"{root}: no following-driving episode log found (episode logs with case labels "
+            "and a driver_id, or with a following-driving gaze log)"
+        )
+    drivers = []
+    for driver_id in sorted(found, key=_driver_order):
+        entry = found[driver_id]
+        if "following" not in entry:
+            raise DataFormatError(
+                f"driver {driver_id!r}: no following-driving episode log in {root}"
+            )
+        following, following_gaze = entry["following"]
+        free, free_gaze = entry.get("free", (None, None))
+        drivers.append(DriverLogs(
+            driver_id=driver_id,
+            following=load_episode(following),
+            following_gaze=load_table(following_gaze, GAZE_SCHEMA) if following_gaze else None,
+            free=load_episode(free) if free is not None else None,
+            free_gaze=load_table(free_gaze, GAZE_SCHEMA) if free_gaze else None,
+        ))
+    return drivers

@@ -1,0 +1,49 @@
+"""The ``hwp`` command line: dispatch, error handling, and the commands of the scenario issue."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from experiments.bench import bench_env
+from experiments.cli import main
+
+
+def test_render_writes_a_gif_with_the_leader_highlighted(tmp_path):
+    import imageio.v2 as imageio
+
+    path = tmp_path / "episode.gif"
+    assert main(["render", "--out", str(path), "--start-s", "4", "--seconds", "1", "--fps", "5"]) == 0
+    frames = imageio.mimread(path)
+    assert len(frames) == 5
+    frame = np.asarray(frames[0])[..., :3]
+    orange = (np.abs(frame.astype(int) - [255, 120, 0]).sum(axis=-1) < 30).sum()
+    assert orange > 30
+
+
+def test_user_errors_print_one_line_and_exit_2(tmp_path, capsys):
+    assert main(["render", "--out", str(tmp_path / "episode.png")]) == 2
+    err = capsys.readouterr().err
+    assert err.strip().splitlines() == [f"hwp render: error: --out {tmp_path / 'episode.png'} must end in .gif"]
+    # A missing folder is created, as by every other command.
+    assert main(["render", "--out", str(tmp_path / "missing" / "a.gif"), "--start-s", "1", "--seconds", "0.4"]) == 0
+    assert (tmp_path / "missing" / "a.gif").is_file()
+
+
+def test_bench_env_pairs_each_env_with_its_own_rate_and_takes_medians(monkeypatch):
+    """A fake clock per env (no timing): hwp rounds 900, 1000, 1100 steps/s, stock 9, 10, 30."""
+    import experiments.bench as bench
+
+    rates = {"hwp": iter([900.0, 1000.0, 1100.0] * 2), "stock": iter([9.0, 10.0, 30.0] * 2)}
+
+    def fake(env, action, seconds, seed):
+        return next(rates["hwp" if env.unwrapped.spec.id.startswith("hwp/") else "stock"])
+
+    monkeypatch.setattr(bench, "steps_per_second", fake)
+    lines = []
+    results = bench_env(rounds=3, seconds=0.01, out=lines.append)
+    assert set(results) == {"default", "sparse"}
+    assert results["sparse"]["vehicles"] == 4 and results["default"]["vehicles"] == 22
+    for r in results.values():
+        assert (r["hwp_steps_per_s"], r["stock_steps_per_s"], r["ratio"]) == (1000.0, 10.0, 100.0)
+    assert len(lines) == 2 and "ratio  100.0" in lines[0]

@@ -1,0 +1,292 @@
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import gymnasium as gym
+
+from controllers.profiles import load_profiles
+from experiments.cli import main
+from experiments.studies.manual import (
+    driver_log_paths,
+    manual_units,
+    replicate_drive,
+    run_manual_experiment,
+    session_seeds,
+)
+from experiments.studies.population import human_driver, human_model_of, make_population
+from hwp_env.errors import ConfigError
+from hwp_env.logs import GAZE_SCHEMA, load_episode, load_table
+
+#: Short episodes: 20 s of free driving; one 90 km/h stage with two offsets and a short settle.
+CONFIGS = {"free": {"duration_s": 20.0},
+           "following": {"stage_speeds_kmh": [90.0], "offset_magnitudes_m": [0.3, 0.6], "settle_s": 10.0}}
+POPULATION = "random:2"
+
+
+def _snapshot(folder: Path) -> dict[str, bytes]:
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("reference")
+    report = run_manual_experiment(out, POPULATION, seed=3, progress=False, scenario_configs=CONFIGS)
+    assert report.run.ok and len(report.run.executed) == 4
+    return out
+
+
+def test_output_folder_layout_and_formats(reference) -> None:
+    truth = load_profiles(reference / "truth.json")
+    assert truth == make_population(POPULATION, 3)
+    manifest = json.loads((reference / "manifest.json").read_text())
+    assert [u["status"] for u in manifest["units"]] == ["complete"] * 4
+    assert manifest["run"]["population"] == POPULATION and manifest["run"]["seed"] == 3
+    for profile in truth:
+        paths = driver_log_paths(reference, profile.driver_id)
+        assert sorted(p.name for p in paths["free"].parent.iterdir()) == \
+            ["following.gaze.parquet", "following.parquet", "free.gaze.parquet", "free.parquet"]
+        for scenario in ("free", "following"):
+            episode = load_episode(paths[scenario])
+            assert episode.metadata["complete"] and episode.metadata["driver_id"] == profile.driver_id
+            assert episode.metadata["scenario"] == scenario
+            np.testing.assert_allclose(np.diff(episode.data.time_s), 0.02)
+            gaze = load_table(paths[f"{scenario}_gaze"], GAZE_SCHEMA)
+            assert gaze.metadata["episode_file"] == f"{scenario}.parquet"
+            assert gaze.metadata["sample_rate_hz"] == 25.0 and gaze.metadata["driver_id"] == profile.driver_id
+            np.testing.assert_allclose(np.diff(gaze.data.time_s), 0.04)
+            assert gaze.data.time_s.iloc[-1] == pytest.approx(episode.data.time_s.iloc[-1], abs=0.04)
+        assert len(load_episode(paths["free"]).data) == 1001
+
+
+def test_same_seed_same_bytes_serial_and_parallel(reference, tmp_path) -> None:
+    run_manual_experiment(tmp_path / "again", POPULATION, seed=3, progress=False, scenario_configs=CONFIGS)
+    assert _snapshot(tmp_path / "again") == _snapshot(reference)
+    run_manual_experiment(tmp_path / "parallel", POPULATION, seed=3, workers=2, progress=False,
+                          scenario_configs=CONFIGS)
+    assert _snapshot(tmp_path / "parallel") == _snapshot(reference)
+    run_manual_experiment(tmp_path / "other", POPULATION, seed=4, progress=False, scenario_configs=CONFIGS)
+    assert _snapshot(tmp_path / "other")["logs/driver-0/free.parquet"] != \
+        _snapshot(reference)["logs/driver-0/free.parquet"]
+
+
+def test_resume_after_a_kill_gives_the_uninterrupted_files(reference, tmp_path) -> None:
+    out = tmp_path / "killed"
+    shutil.copytree(reference, out)
+    paths0, paths1 = driver_log_paths(out, "0"), driver_log_paths(out, "1")
+    # What a kill can leave behind: a damaged log, a unit with one of its two files, a unit
+    # whose files were renamed into place just before the manifest update, a temp folder.
+    paths0["following"].write_bytes(paths0["following"].read_bytes()[:5000])
+    paths1["free_gaze"].unlink()
+    manifest = json.loads((out / "manifest.json").read_text())
+    manifest["units"][3]["status"] = "pending"
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    stale = paths1["following"].parent / ".tmp-following-12345"
+    stale.mkdir()
+    (stale / "following-0000.parquet").write_bytes(b"partial")
+    report = run_manual_experiment(out, POPULATION, seed=3, progress=False, scenario_configs=CONFIGS)
+    assert report.run.executed == ["0/following/human/3", "1/free/human/3", "1/following/human/3"]
+    assert report.run.skipped == ["0/free/human/3"]
+    assert _snapshot(out) == _snapshot(reference)
+
+
+def test_another_run_into_the_same_folder_is_refused(reference, tmp_path) -> None:
+    out = tmp_path / "copy"
+    shutil.copytree(reference, out)
+    with pytest.raises(ConfigError, match=r"truth.json holds another population; rerun with the same"):
+        run_manual_experiment(out, "random:3", seed=3, progress=False, scenario_configs=CONFIGS)
+    with pytest.raises(ConfigError, match=r"holds another run"):
+        run_manual_experiment(out, POPULATION, seed=3, progress=False, scenario_configs={"free": {"duration_s": 5}})
+    with pytest.raises(ConfigError, match=r"unknown scenario in scenario_configs 'city'; valid: free, following"):
+        run_manual_experiment(out, POPULATION, scenario_configs={"city": {}})
+    with pytest.raises(ConfigError, match=r"unknown scenario config key 'duration'; did you mean 'duration_s'"):
+        run_manual_experiment(out, POPULATION, scenario_configs={"free": {"duration": 5}})
+
+
+def test_cli(tmp_path, capsys) -> None:
+    assert main(["manual", "--population", "random:x", "--out", str(tmp_path / "x")]) == 2
+    assert "hwp manual: error: unknown population 'random:x'" in capsys.readouterr().err
+    out = tmp_path / "cli"
+    assert main(["manual", "--population", "random:1", "--seed", "1", "--out", str(out), "--no-progress"]) == 0
+    assert "1 drivers, 2 episodes run, 0 already complete" in capsys.readouterr().out
+    assert main(["manual", "--population", "random:1", "--seed", "1", "--out", str(out), "--no-progress"]) == 0
+    assert "0 episodes run, 2 already complete" in capsys.readouterr().out
+    assert len(load_episode(driver_log_paths(out, "0")["following"]).metadata["cases"]) == 20
+
+
+# -- human models, sessions, replicate_drive -------------------------------------------------
+
+def _frames_equal(a, b) -> bool:
+    return a.data.equals(b.data)
+
+
+@pytest.fixture(scope="module")
+def sessions(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("sessions")
+    report = run_manual_experiment(out, POPULATION, seed=3, human_model="mixed", sessions=2, progress=False,
+                                   scenario_configs=CONFIGS)
+    assert report.ok and set(report.sessions) == {"a", "b"}
+    assert all(len(r.run.executed) == 4 for r in report.sessions.values())
+    return out
+
+
+def test_sessions_share_truth_and_scenario_with_independent_seeds(sessions) -> None:
+    a, b = sessions / "session-a", sessions / "session-b"
+    assert not (sessions / "truth.json").exists()
+    assert (a / "truth.json").read_bytes() == (b / "truth.json").read_bytes()
+    truth = load_profiles(a / "truth.json")
+    assert truth == make_population(POPULATION, 3, "mixed")
+    for name, folder in (("a", a), ("b", b)):
+        manifest = json.loads((folder / "manifest.json").read_text())
+        assert manifest["run"]["session"] == name and manifest["run"]["sessions"] == 2
+        assert manifest["run"]["human_model"] == "mixed"
+    for profile in truth:
+        for scenario in ("free", "following"):
+            logs = [load_episode(driver_log_paths(folder, profile.driver_id)[scenario]) for folder in (a, b)]
+            gazes = [load_table(driver_log_paths(folder, profile.driver_id)[f"{scenario}_gaze"], GAZE_SCHEMA)
+                     for folder in (a, b)]
+            assert logs[0].metadata["config"] == logs[1].metadata["config"]
+            assert logs[0].metadata["seed"] != logs[1].metadata["seed"]
+            for log, gaze, name in zip(logs, gazes, "ab"):
+                assert log.metadata["session"] == gaze.metadata["session"] == name
+                assert log.metadata["human_model"] == gaze.metadata["human_model"] == human_model_of(profile)
+            # Different traffic, wander, perception noise and gaze.
+            assert not np.array_equal(logs[0].data.ego_lateral_offset_m[:500], logs[1].data.ego_lateral_offset_m[:500])
+            assert not np.array_equal(gazes[0].data.aoi, gazes[1].data.aoi)
+        # The scenario script is the same: the leader moves identically.
+        following = [load_episode(driver_log_paths(folder, profile.driver_id)["following"]) for folder in (a, b)]
+        n = min(len(f.data) for f in following)
+        np.testing.assert_array_equal(following[0].data.leader_offset_reference_m[:n],
+                                      following[1].data.leader_offset_reference_m[:n])
+
+
+def test_sessions_are_the_same_bytes_with_two_workers_and_resume(sessions, tmp_path) -> None:
+    run_manual_experiment(tmp_path / "parallel", POPULATION, seed=3, human_model="mixed", sessions=2, workers=2,
+                          progress=False, scenario_configs=CONFIGS)
+    assert _snapshot(tmp_path / "parallel") == _snapshot(sessions)
+    out = tmp_path / "killed"
+    shutil.copytree(sessions, out)
+    driver_log_paths(out / "session-b", "1")["following"].write_bytes(b"truncated")
+    report = run_manual_experiment(out, POPULATION, seed=3, human_model="mixed", sessions=2, progress=False,
+                                   scenario_configs=CONFIGS)
+    assert report.sessions["a"].run.executed == [] and report.sessions["b"].run.executed == ["1/following/human/3"]
+    assert _snapshot(out) == _snapshot(sessions)
+
+
+def test_session_a_drives_on_the_single_session_seeds(sessions, tmp_path) -> None:
+    run_manual_experiment(tmp_path / "single", POPULATION, seed=3, human_model="mixed", progress=False,
+                          scenario_configs=CONFIGS)
+    for scenario in ("free", "following"):
+        single = load_episode(driver_log_paths(tmp_path / "single", "0")[scenario])
+        a = load_episode(driver_log_paths(sessions / "session-a", "0")[scenario])
+        assert single.metadata["seed"] == a.metadata["seed"] and _frames_equal(single, a)
+        assert "session" not in single.metadata and single.metadata["human_model"] == a.metadata["human_model"]
+
+
+def test_the_default_run_writes_no_model_or_session_keys(reference) -> None:
+    for scenario in ("free", "following"):
+        paths = driver_log_paths(reference, "0")
+        assert set(load_episode(paths[scenario]).metadata) >= {"driver_id", "scenario"}
+        assert not {"human_model", "session"} & set(load_episode(paths[scenario]).metadata)
+        assert not {"human_model", "session"} & set(load_table(paths[f"{scenario}_gaze"], GAZE_SCHEMA).metadata)
+    assert "human_model" not in json.loads((reference / "manifest.json").read_text())["run"]
+
+
+def test_the_logged_gaze_is_what_drove_an_intermittent_driver(tmp_path) -> None:
+    out = tmp_path / "intermittent"
+    run_manual_experiment(out, "random:2", seed=0, human_model="intermittent", progress=False,
+                          scenario_configs=CONFIGS)
+    profile = next(p for p in load_profiles(out / "truth.json") if p.style == "affected")
+    paths = driver_log_paths(out, profile.driver_id)
+    episode = load_episode(paths["following"])
+    gaze = load_table(paths["following_gaze"], GAZE_SCHEMA)
+    unit = next(u for u in manual_units(load_profiles(out / "truth.json"), 0)
+                if u.driver_id == profile.driver_id and u.scenario == "following")
+    _, driver_seq, _ = session_seeds(unit)
+    logged = (gaze.data.time_s.to_numpy(), gaze.data.aoi.to_numpy())
+    staring = (logged[0], np.full(logged[1].shape, 1, dtype=np.int16))  # always on the front AOI
+    actions = {}
+    for name, samples in (("logged", logged), ("staring", staring)):
+        env = gym.make("hwp/FollowingDriving-v0", config=episode.metadata["config"])
+        driver = human_driver(profile, env.unwrapped.scenario_config, np.random.default_rng(driver_seq),
+                              gaze=samples)
+        obs, _ = env.reset(seed=episode.metadata["seed"])
+        steering = []
+        for k in range(len(episode.data) - 1):
+            action, _ = driver.predict(obs, episode_start=k == 0)
+            steering.append(action[1])
+            obs, *_ = env.step(action)
+        actions[name] = np.array(steering, dtype=np.float32)
+    np.testing.assert_array_equal(actions["logged"], episode.data.action_1.to_numpy()[1:])
+    assert not np.array_equal(actions["staring"], actions["logged"])
+
+
+def test_replicate_drive_reproduces_the_scenario_with_new_noise(sessions, tmp_path) -> None:
+    profile = load_profiles(sessions / "session-a" / "truth.json")[1]
+    original = load_episode(driver_log_paths(sessions / "session-a", profile.driver_id)["following"])
+    path = replicate_drive(profile, original.metadata["config"], original.metadata["seed"], 99,
+                           tmp_path / "replica" / "following.parquet")
+    replica = load_episode(path)
+    gaze = load_table(tmp_path / "replica" / "following.gaze.parquet", GAZE_SCHEMA)
+    assert sorted(p.name for p in path.parent.iterdir()) == ["following.gaze.parquet", "following.parquet"]
+    assert replica.metadata["seed"] == original.metadata["seed"] and replica.metadata["complete"]
+    assert replica.metadata["session"] == "replicate" and replica.metadata["noise_seed"] == 99
+    assert replica.metadata["human_model"] == human_model_of(profile)
+    assert gaze.metadata["episode_file"] == "following.parquet"
+    for column in ("time_s", "leader_lateral_offset_m", "leader_offset_reference_m", "leader_settled",
+                   "leader_speed_mps", "stage_index", "case_index"):
+        np.testing.assert_array_equal(replica.data[column], original.data[column], err_msg=column)
+    assert replica.metadata["cases"] == original.metadata["cases"]
+    assert not np.array_equal(replica.data.ego_lateral_offset_m, original.data.ego_lateral_offset_m)
+    again = replicate_drive(profile, original.metadata["config"], original.metadata["seed"], 99,
+                            tmp_path / "again.parquet")
+    assert _frames_equal(load_episode(again), replica)
+    with pytest.raises(ConfigError, match=r"noise_seed = -1 must be a non-negative integer"):
+        replicate_drive(profile, {}, 0, -1, tmp_path / "x.parquet")
+    with pytest.raises(ConfigError, match=r"scenario = 'city' is not one of \('free', 'following'\)"):
+        replicate_drive(profile, {}, 0, 1, tmp_path / "x.parquet", scenario="city")
+
+
+def test_session_and_model_errors(reference, sessions, tmp_path, capsys) -> None:
+    with pytest.raises(ConfigError, match=r"holds a multi-session run \(session-a, session-b\); rerun with the "
+                                          r"same --sessions"):
+        run_manual_experiment(sessions, POPULATION, seed=3, human_model="mixed", progress=False,
+                              scenario_configs=CONFIGS)
+    three = tmp_path / "three"
+    shutil.copytree(sessions, three)
+    (three / "session-c").mkdir()
+    with pytest.raises(ConfigError, match=r"holds more sessions \(session-a, session-b, session-c\) than "
+                                          r"--sessions 2"):
+        run_manual_experiment(three, POPULATION, seed=3, human_model="mixed", sessions=2, progress=False,
+                              scenario_configs=CONFIGS)
+    with pytest.raises(ConfigError, match=r"holds a single-session run \(truth.json, manifest.json, logs\)"):
+        run_manual_experiment(reference, POPULATION, seed=3, sessions=2, progress=False, scenario_configs=CONFIGS)
+    with pytest.raises(ConfigError, match=r"truth.json holds another population; rerun with the same --population, "
+                                          r"--seed and --human-model"):
+        run_manual_experiment(reference, POPULATION, seed=3, human_model="nonlinear", progress=False,
+                              scenario_configs=CONFIGS)
+    with pytest.raises(ConfigError, match=r"sessions = 0 must be an integer in \[1, 26\]"):
+        run_manual_experiment(tmp_path / "x", POPULATION, sessions=0)
+    with pytest.raises(ConfigError, match=r"unknown human model 'eq6'"):
+        run_manual_experiment(tmp_path / "x", POPULATION, human_model="eq6")
+    assert main(["manual", "--human-model", "eq6", "--out", str(tmp_path / "y")]) == 2
+    assert "argument --human-model: invalid choice: 'eq6'" in capsys.readouterr().err
+    assert main(["manual", "--sessions", "0", "--out", str(tmp_path / "y")]) == 2
+    assert "argument --sessions: 0 must be >= 1" in capsys.readouterr().err
+
+
+
+def test_cli_with_a_model_and_sessions(tmp_path, capsys) -> None:
+    out = tmp_path / "cli-sessions"
+    args = ["manual", "--population", "null:1", "--human-model", "two-point", "--sessions", "2", "--seed", "1",
+            "--out", str(out), "--no-progress"]
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    assert "session a: 1 drivers, 2 episodes run" in printed and "session b: 1 drivers, 2 episodes run" in printed
+    truth = load_profiles(out / "session-b" / "truth.json")
+    assert truth == make_population("null:1", 1, "two-point") and truth[0].style == "unaffected"
+    assert load_episode(driver_log_paths(out / "session-b", "0")["following"]).metadata["session"] == "b"

@@ -1,0 +1,129 @@
+"""The one file writer: atomic, umask-respecting, one-line errors, nothing created by checks."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import stat
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hwp_env.io import (
+    OutputError,
+    atomic_move,
+    atomic_path,
+    atomic_write_json,
+    atomic_write_text,
+    check_output_file,
+    check_output_folder,
+    ensure_folder,
+    json_ready,
+    new_file_mode,
+)
+
+
+def _mode(path: Path) -> int:
+    return stat.S_IMODE(path.stat().st_mode)
+
+
+@pytest.fixture
+def umask():
+    old = os.umask(0o022)
+    yield lambda mask: os.umask(mask)
+    os.umask(old)
+
+
+@pytest.mark.parametrize("mask, expected", [(0o022, 0o644), (0o077, 0o600), (0o002, 0o664)])
+def test_new_files_get_the_mode_a_plain_open_would_give(tmp_path, umask, mask, expected):
+    umask(mask)
+    assert new_file_mode() == expected
+    atomic_write_text(tmp_path / "a.txt", "x")
+    with open(tmp_path / "plain.txt", "w") as handle:
+        handle.write("x")
+    assert _mode(tmp_path / "a.txt") == expected == _mode(tmp_path / "plain.txt")
+
+
+def test_a_rewrite_keeps_the_files_mode(tmp_path, umask):
+    path = tmp_path / "shared.json"
+    atomic_write_json(path, {"a": 1})
+    path.chmod(0o640)
+    umask(0o077)
+    atomic_write_json(path, {"a": 2})
+    assert _mode(path) == 0o640 and json.loads(path.read_text()) == {"a": 2}
+
+
+def test_a_failed_write_leaves_the_old_file_and_no_temporary(tmp_path):
+    path = tmp_path / "x.txt"
+    atomic_write_text(path, "old")
+    with pytest.raises(RuntimeError):
+        with atomic_path(path) as tmp:
+            tmp.write_text("half")
+            raise RuntimeError("crash")
+    assert path.read_text() == "old" and sorted(p.name for p in tmp_path.iterdir()) == ["x.txt"]
+
+
+def test_missing_folders_are_created_and_the_wrong_kind_is_one_line(tmp_path):
+    atomic_write_text(tmp_path / "a" / "b" / "c.txt", "x")
+    assert (tmp_path / "a" / "b" / "c.txt").read_text() == "x"
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(OutputError, match=r"^cannot create .*/file: it is a file, not a folder; choose another path$"):
+        atomic_write_text(tmp_path / "file" / "c.txt", "x")
+    with pytest.raises(OutputError, match=r"^cannot create .*/file/d: .*/file is a file, not a folder"):
+        ensure_folder(tmp_path / "file" / "d")
+    with pytest.raises(OutputError, match=r"^cannot write .*/a: it is a folder; give a file name$"):
+        atomic_write_text(tmp_path / "a", "x")
+
+
+def test_checks_see_problems_before_any_work_and_create_nothing(tmp_path):
+    assert check_output_folder(tmp_path / "new" / "deep") == tmp_path / "new" / "deep"
+    assert check_output_file(tmp_path / "new2" / "f.json") == tmp_path / "new2" / "f.json"
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(OutputError, match=r"cannot create .*/file/out: .*/file is a file, not a folder"):
+        check_output_folder(tmp_path / "file" / "out")
+    with pytest.raises(OutputError, match=r"cannot write .*/new3: it is a folder; give a file name"):
+        (tmp_path / "new3").mkdir()
+        check_output_file(tmp_path / "new3")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file", "new3"]
+
+
+def test_an_unwritable_folder_is_seen_by_the_check(tmp_path):
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    if os.geteuid() == 0:
+        if not shutil.which("chattr") or subprocess.run(["chattr", "+i", str(locked)]).returncode:
+            pytest.skip("root without chattr: no way to make a folder unwritable")
+    else:
+        locked.chmod(0o555)
+    try:
+        with pytest.raises(OutputError, match=r"cannot write .*/locked/f.json: permission denied; choose a folder"):
+            check_output_file(locked / "f.json")
+        with pytest.raises(OutputError, match=r"cannot create .*/locked/sub: permission denied"):
+            check_output_folder(locked / "sub")
+        with pytest.raises(OutputError, match=r"cannot write .*/locked/f.json: permission denied"):
+            atomic_write_text(locked / "f.json", "x")
+        assert list(locked.iterdir()) == []
+    finally:
+        if os.geteuid() == 0:
+            subprocess.run(["chattr", "-i", str(locked)])
+        else:
+            locked.chmod(0o755)
+
+
+def test_atomic_move_places_a_complete_file(tmp_path):
+    source = tmp_path / ".tmp" / "f.parquet"
+    atomic_write_text(source, "data")
+    assert atomic_move(source, tmp_path / "out" / "f.parquet").read_text() == "data"
+    assert not source.exists()
+
+
+def test_json_ready_makes_plain_json():
+    value = {"a": np.float64(1.5), "b": np.arange(3), "c": (1, 2), "d": math.nan, "e": [np.inf, np.int16(4)],
+             "f": Path("x/y"), 3: True}
+    assert json_ready(value) == {"a": 1.5, "b": [0, 1, 2], "c": [1, 2], "d": None, "e": [None, 4], "f": "x/y",
+                                 "3": True}
+    assert json.dumps(json_ready(value), allow_nan=False)
