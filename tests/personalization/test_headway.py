@@ -110,3 +110,47 @@ def test_sparse_band_is_left_out_and_fill_holds_nearest() -> None:
 def test_rule_validates_fields() -> None:
     with pytest.raises(ConfigError, match=r"SteadyFollowingRule.max_relative_speed_mps = -1.0 is out of range \[0, inf\) m/s"):
         SteadyFollowingRule(max_relative_speed_mps=-1.0)
+
+
+def _steady(n: int = 200, speed: float = 25.0, headway: float = 1.5):
+    t = np.arange(n) * DT
+    v = np.full(n, speed)
+    return t, headway * v, v, v.copy()
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "change"),
+    [
+        # Each case trips exactly one filter of the rule, on the second half of the samples.
+        ("min_follower_speed_mps", 5.0, "slow"),
+        ("max_time_headway_s", 6.0, "far"),
+        ("max_relative_speed_mps", None, "closing"),
+        ("max_abs_accel_mps2", None, "accelerating"),
+    ],
+)
+def test_each_filter_alone_drops_exactly_its_samples(field, value, change) -> None:
+    t, gap, v, v_lead = _steady()
+    half = slice(100, None)
+    accel = np.zeros_like(t)
+    rule = SteadyFollowingRule(settle_time_s=0.0)
+    if change == "slow":  # 4.9 m/s at 1.5 s headway: only the speed filter objects
+        v[half], v_lead[half], gap[half] = 4.9, 4.9, 1.5 * 4.9
+    elif change == "far":  # 6.1 s headway (gap / v, not gap / (v * 3.6) = 1.7 s)
+        gap[half] = 6.1 * 25.0
+    elif change == "closing":
+        v_lead[half] = 25.0 - rule.max_relative_speed_mps - 0.1
+    else:
+        accel[half] = rule.max_abs_accel_mps2 + 0.1
+    mask = steady_following_mask(t, gap, v, v_lead, follower_accel_mps2=accel, rule=rule)
+    assert mask[:100].all() and not mask[half].any()
+    # Loosening that one filter keeps the samples again: no other filter was involved.
+    if value is not None:
+        loose = SteadyFollowingRule(settle_time_s=0.0, **{field: 4.0 if change == "slow" else 7.0})
+        loose_mask = steady_following_mask(t, gap, v, v_lead, follower_accel_mps2=accel, rule=loose)
+        assert loose_mask.all()
+
+
+def test_headway_just_inside_the_limit_is_kept() -> None:
+    t, gap, v, v_lead = _steady(headway=5.9)
+    rule = SteadyFollowingRule(settle_time_s=0.0)
+    assert steady_following_mask(t, gap, v, v_lead, follower_accel_mps2=np.zeros_like(t), rule=rule).all()
