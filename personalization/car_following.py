@@ -24,12 +24,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from hwp_env.checks import check_scalar
+from hwp_env.checks import check_scalar, show_value
 from hwp_env.errors import DataFormatError
 from hwp_env.io import atomic_write_text
 
 __all__ = [
     "DEFAULT_VEHICLE_LENGTH_M",
+    "MIN_CALIBRATION_DURATION_S",
     "FHWA_COLUMNS",
     "GENERIC_COLUMNS",
     "CarFollowingPair",
@@ -73,6 +74,9 @@ _FHWA_NAME = re.compile(r"run-(?P<run>[^-]+)-veh-(?P<veh>[^-]+)-pair-(?P<pair>[^
 # vehicle length"; above it the gap column and the positions disagree.
 _LENGTH_TOLERANCE_M = 0.5
 _MIN_ROWS = 2
+#: Shortest pair ``hwp calibrate-idm`` calibrates [s]: shorter pairs cannot identify the
+#: IDM parameters (derived from refits of cut FHWA pairs, docs/calibration.md).
+MIN_CALIBRATION_DURATION_S = 15.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -139,6 +143,10 @@ class CarFollowingPair:
 def expand_paths(paths: Iterable[str | Path]) -> list[Path]:
     """Expand directories into their ``*.csv`` files (sorted); keep files as given.
 
+    Only the directory's own files are taken, not its subfolders' (a data folder often
+    keeps other recordings in subfolders); a directory whose CSVs are all in subfolders
+    is refused with the subfolders to pass instead.
+
     Raises:
         DataFormatError: if a path does not exist or a directory holds no CSV file.
     """
@@ -146,18 +154,27 @@ def expand_paths(paths: Iterable[str | Path]) -> list[Path]:
     for raw in paths:
         path = Path(raw)
         if path.is_dir():
-            found = sorted(path.glob("*.csv"))
+            found = sorted(p for p in path.glob("*.csv") if p.is_file())
             if not found:
-                raise DataFormatError(
-                    f"{path}: directory holds no *.csv file; pass car-following CSV files "
-                    "or a directory that contains them"
-                )
+                raise DataFormatError(_no_csv_message(path))
             out.extend(found)
         elif path.is_file():
             out.append(path)
         else:
             raise DataFormatError(f"{path}: no such file or directory; check the path")
     return out
+
+
+def _no_csv_message(path: Path) -> str:
+    """Why a directory gave no CSV, naming the subfolders that hold some."""
+    folders = sorted({p.parent for p in path.rglob("*.csv") if p.is_file()})
+    if not folders:
+        return (f"{path}: directory holds no *.csv file; pass car-following CSV files "
+                "or a directory that contains them")
+    shown = " ".join(str(f) for f in folders[:3]) + (" ..." if len(folders) > 3 else "")
+    count = sum(1 for _ in path.rglob("*.csv"))
+    return (f"{path}: no *.csv directly in this directory, {count} in {len(folders)} subfolder(s); "
+            f"pass the subfolder(s) instead, e.g. {shown} (subfolders are not searched)")
 
 
 def load_pairs(
@@ -197,7 +214,7 @@ def load_pair(
     """
     path = Path(path)
     try:
-        frame = pd.read_csv(path)
+        frame = pd.read_csv(path, **_dialect(path))
     except FileNotFoundError:
         raise DataFormatError(f"{path}: no such file; check the path") from None
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as err:
@@ -206,10 +223,29 @@ def load_pair(
             f"{path}: not a readable CSV file ({reason}); save it as comma-separated text "
             "with one header line"
         ) from None
+    if frame.empty:
+        raise DataFormatError(
+            f"{path}: header only, no data rows; a car-following pair needs at least "
+            f"{_MIN_ROWS} samples (and {MIN_CALIBRATION_DURATION_S:g} s to be calibrated)"
+        )
     columns = set(frame.columns)
     if "xLeaderReal" in columns or "timestamp" in columns:
         return _from_fhwa(frame, path)
     return _from_generic(frame, path, vehicle_length_m)
+
+
+def _dialect(path: Path) -> dict[str, str]:
+    """``read_csv`` options of the file: semicolon-separated with decimal commas (a
+    spreadsheet export in many European locales) when the header has semicolons and no
+    commas; plain comma-separated otherwise."""
+    try:
+        with path.open(encoding="utf-8", errors="replace") as handle:
+            header = handle.readline()
+    except OSError:
+        return {}
+    if ";" in header and "," not in header:
+        return {"sep": ";", "decimal": ","}
+    return {}
 
 
 def save_generic_csv(pair: CarFollowingPair, path: str | Path) -> None:
@@ -246,7 +282,7 @@ def _numeric(frame: pd.DataFrame, column: str, path: Path) -> np.ndarray:
         raw = frame[column].iloc[row]
         # Line numbers count the header as line 1, as an editor shows them.
         raise DataFormatError(
-            f"{path}: column {column} line {row + 2} is {raw!r}, not a finite number; "
+            f"{path}: column {column} line {row + 2} is {show_value(raw)}, not a finite number; "
             f"fill in or drop that row ({int(bad.sum())} such value(s) in the column)"
         )
     return values
@@ -323,7 +359,7 @@ def _build(
         row = int(np.flatnonzero(steps <= 0)[0]) + 1
         raise DataFormatError(
             f"{path}: column {names['time_s']} is not strictly increasing at line {row + 2} "
-            f"({arrays['time_s'][row - 1]!r} then {arrays['time_s'][row]!r}); sort the rows "
+            f"({show_value(arrays['time_s'][row - 1])} then {show_value(arrays['time_s'][row])}); sort the rows "
             "by time and drop duplicate samples"
         )
     for key in ("leader_speed_mps", "follower_speed_mps"):
@@ -332,7 +368,7 @@ def _build(
             row = int(np.flatnonzero(negative)[0])
             raise DataFormatError(
                 f"{path}: column {names[key]} line {row + 2} is negative "
-                f"({arrays[key][row]!r} m/s); speeds must be >= 0 m/s along the lane"
+                f"({show_value(arrays[key][row])} m/s); speeds must be >= 0 m/s along the lane"
             )
     negative = arrays["gap_m"] < 0.0
     if negative.any():

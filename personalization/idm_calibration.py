@@ -253,11 +253,19 @@ class IDMCalibrator:
         limits = np.array([bounds[n] for n in names], dtype=float)
         return names, limits, fixed
 
-    def fit(self, pairs: CarFollowingPair | Sequence[CarFollowingPair]) -> IDMCalibrator:
-        """Calibrate on ``pairs`` (jointly when several). Returns ``self``."""
+    def fit(self, pairs: CarFollowingPair | Sequence[CarFollowingPair],
+            sample_weight: np.ndarray | Sequence[np.ndarray] | None = None) -> IDMCalibrator:
+        """Calibrate on ``pairs`` (jointly when several). Returns ``self``.
+
+        ``sample_weight`` (one array per pair, or one array for one pair) weighs each
+        sample's squared spacing error, e.g. the block multiplicities of a bootstrap
+        (:mod:`personalization.identifiability`); the simulation still runs the whole pair.
+        """
         pairs = _as_pairs(pairs)
         names, limits, fixed = self._space()
-        batch = _Batch.of(pairs)
+        if isinstance(sample_weight, np.ndarray) and sample_weight.ndim == 1:
+            sample_weight = [sample_weight]
+        batch = _Batch.of(pairs, sample_weight)
         total_obs_sq = float(batch.obs_sq.sum())
         # Row weights of the per-pair squared errors: pooled RMSPE^2 or mean of RMSPE^2.
         if self.pair_weighting == "equal":

@@ -64,8 +64,8 @@ class _Batch:
     leader_speed_mps: np.ndarray  # (n, P, 1)
     dt_s: np.ndarray  # (n - 1, P, 1), 0 past a pair's end so its state freezes
     offset_m: np.ndarray  # (n, P, 1) leader position - length - observed gap
-    valid: np.ndarray  # (n, P, 1) float 0/1
-    padded: bool  # whether any pair is shorter than the batch
+    valid: np.ndarray  # (n, P, 1) weight of each sample's squared error (0 past a pair's end)
+    padded: bool  # whether any pair is shorter than the batch or samples are weighted
     x0_m: np.ndarray  # (P, 1)
     v0_mps: np.ndarray  # (P, 1)
     obs_sq: np.ndarray  # (P,) sum of squared observed gaps
@@ -73,8 +73,13 @@ class _Batch:
     uniform_dt_s: np.ndarray | None  # (P,) each pair's constant step, None if any varies
 
     @classmethod
-    def of(cls, pairs: Sequence[CarFollowingPair]) -> _Batch:
+    def of(cls, pairs: Sequence[CarFollowingPair],
+           sample_weight: Sequence[np.ndarray] | None = None) -> _Batch:
+        """Stack ``pairs``; ``sample_weight`` (one array per pair) weighs each sample's
+        squared error (a block bootstrap's multiplicities), default 1."""
         n = max(p.n_samples for p in pairs)
+        if sample_weight is not None and [len(w) for w in sample_weight] != [p.n_samples for p in pairs]:
+            raise ValueError("sample_weight needs one array per pair, as long as the pair")
         size = (n, len(pairs), 1)
         rear, lead_v, offset = np.zeros(size), np.zeros(size), np.zeros(size)
         valid, dt = np.zeros(size), np.zeros((n - 1, len(pairs), 1))
@@ -86,7 +91,7 @@ class _Batch:
             lead_v[:m, j, 0] = p.leader_speed_mps
             lead_v[m:, j, 0] = p.leader_speed_mps[-1]
             offset[:m, j, 0] = p.leader_position_m - p.vehicle_length_m - p.gap_m
-            valid[:m, j, 0] = 1.0
+            valid[:m, j, 0] = 1.0 if sample_weight is None else sample_weight[j]
             dt[: m - 1, j, 0] = np.diff(p.time_s)
             time[:m, j] = p.time_s - p.time_s[0]
             time[m:, j] = time[m - 1, j] + np.arange(1, n - m + 1)
@@ -102,10 +107,10 @@ class _Batch:
             dt_s=dt,
             offset_m=offset,
             valid=valid,
-            padded=len({p.n_samples for p in pairs}) > 1,
+            padded=len({p.n_samples for p in pairs}) > 1 or sample_weight is not None,
             x0_m=np.array([[p.follower_position_m[0]] for p in pairs]),
             v0_mps=np.array([[p.follower_speed_mps[0]] for p in pairs]),
-            obs_sq=np.array([float(np.sum(p.gap_m**2)) for p in pairs]),
+            obs_sq=np.array([float(np.sum(valid[: p.n_samples, j, 0] * p.gap_m**2)) for j, p in enumerate(pairs)]),
             time_s=time,
             uniform_dt_s=uniform,
         )
@@ -212,9 +217,9 @@ def _run(batch: _Batch, theta: np.ndarray, keep: bool = False) -> tuple[np.ndarr
         x += dx
         v = v_next
         err = batch.offset_m[k + 1] - x
+        err *= err
         if batch.padded:
             err *= batch.valid[k + 1]
-        err *= err
         sse += err
         if keep:
             gaps[k + 1] = batch.lead_rear_m[k + 1] - x

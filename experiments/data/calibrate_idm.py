@@ -16,6 +16,7 @@ import functools
 import hashlib
 import json
 import re
+import sys
 import tempfile
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -30,11 +31,13 @@ import pandas as pd
 from controllers.idm import IDMParams, realised_time_headway_s
 from controllers.profiles import DriverProfile, save_profiles
 from experiments.runner import RunnerOptions, make_backend
-from experiments.cli.options import add_runner_options, runner_options, add_seed_option
+from experiments.cli.options import add_runner_options, add_seed_option, integer, number, runner_options
 from experiments.runner import UnitResult, WorkUnit, output_lock, run_units
 from hwp_env.errors import ConfigError, DataFormatError, LogFormatError
 from hwp_env.io import atomic_write_text, check_output_file, check_output_folder
-from personalization.car_following import CarFollowingPair, load_pairs
+from hwp_env.checks import check_scalar
+from personalization.car_following import MIN_CALIBRATION_DURATION_S, CarFollowingPair, load_pairs
+from personalization import identifiability as ident
 from personalization.headway import SteadyFollowingRule, personal_time_headway
 from hwp_env.units import mps_to_kmh
 from personalization.idm_calibration import (
@@ -44,7 +47,7 @@ from personalization.idm_calibration import (
     fit_time_headway_only,
     pooled_prior,
 )
-from personalization.idm_simulation import simulate_gap
+from personalization.idm_simulation import SIM_NAMES, params_to_vector, simulate_gap
 from personalization.idm_validation import (
     ValidationResult,
     group_by_driver,
@@ -88,6 +91,9 @@ class CalibrateIdmArgs:
     prior_log_space: bool = VALIDATION_PRIOR_LOG_SPACE
     validation_bounds: str = VALIDATION_BOUNDS
     figure_pairs: int = 4
+    min_duration_s: float = MIN_CALIBRATION_DURATION_S
+    identifiability: bool = False
+    bootstrap: int = 20
     backend: str = "local"
     ray_address: str | None = None
     progress: bool = False
@@ -139,6 +145,14 @@ class PairFit:
     reaction_time_s: float = 0.0
 
 
+@dataclass(frozen=True)
+class BootstrapFit:
+    """Block-bootstrap refits of one pair: ``samples[i]`` in SIM_NAMES order."""
+
+    pair_id: str
+    samples: list[list[float]]
+
+
 _UNSAFE = re.compile(r"[^A-Za-z0-9_.-]")
 
 
@@ -172,7 +186,7 @@ def _cost(job: Any) -> int:
 
 
 def _result_to_json(kind: str, result: Any) -> dict[str, Any]:
-    if kind == "pair":
+    if kind in ("pair", "boot"):
         return asdict(result)
     if kind == "driver":
         params, reaction_time_s, rmspe = result
@@ -183,6 +197,8 @@ def _result_to_json(kind: str, result: Any) -> dict[str, Any]:
 
 
 def _result_from_json(kind: str, document: Mapping[str, Any]) -> Any:
+    if kind == "boot":
+        return BootstrapFit(**document)
     params = IDMParams(**document["params"])
     if kind == "pair":
         return PairFit(**{**document, "params": params})
@@ -285,7 +301,25 @@ def _validate_task(
     return validate(held, others, settings.calibrator(prior, bounds))
 
 
-_TASKS.update(pair=_fit_pair_task, driver=_fit_driver_task, loo=_validate_task)
+def _bootstrap_task(job: tuple[CarFollowingPair, FitSettings, int]) -> BootstrapFit:
+    pair, settings, n_resamples = job
+    seed = (int(_pair_digest(pair), 16) + settings.seed) % 2**32
+    samples = ident.bootstrap_fit(pair, settings.calibrator(), n_resamples, seed=seed)
+    return BootstrapFit(pair.pair_id, samples.tolist())
+
+
+_TASKS.update(pair=_fit_pair_task, driver=_fit_driver_task, loo=_validate_task, boot=_bootstrap_task)
+
+
+def bootstrap_pairs(
+    pairs: Sequence[CarFollowingPair], n_resamples: int, *, settings: FitSettings = FitSettings(),
+    options: RunnerOptions | None = None, work_dir: Path | None = None, progress: bool = False,
+) -> list[BootstrapFit]:
+    """``n_resamples`` block-bootstrap refits of every pair (one runner unit per pair)."""
+    names = _unit_names([p.pair_id for p in pairs])
+    return _run_stage("boot", names, [(p, settings, n_resamples) for p in pairs], work_dir=work_dir,
+                      options=_options(1, options), settings=settings,
+                      run_info={**_data_info(pairs, settings), "resamples": n_resamples}, progress=progress)
 
 
 def _options(workers: int, options: RunnerOptions | None) -> RunnerOptions:
@@ -374,6 +408,7 @@ def driver_profiles(
     pair_fits: Sequence[PairFit],
     driver_fits: dict[str, tuple[IDMParams, float, float]],
     rule: SteadyFollowingRule = SteadyFollowingRule(),
+    assessments: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> list[DriverProfile]:
     """One ``hwp.profiles/1`` profile per driver.
 
@@ -382,8 +417,12 @@ def driver_profiles(
     only the measured bands (:data:`REAL_DATA_BANDS_KMH`, shared T_p rule over all the
     driver's pairs); a driver without any steady following sample gets one band, at their
     mean speed, with the equilibrium headway of their calibrated IDM
-    (``extra["time_headway_source"]`` says which).
+    (``extra["time_headway_source"]`` says which). ``assessments`` (fit key -> the
+    :func:`personalization.identifiability.assess` entry; keys are driver ids for the
+    joint fits and pair ids for the per-pair fits) adds ``not_identified``, ``interval_90``
+    and ``standard_check`` to ``extra["idm"]`` and to each ``extra["idm_per_pair"]`` entry.
     """
+    assessments = assessments or {}
     fits_by_driver: dict[str, list[PairFit]] = {}
     for fit in pair_fits:
         fits_by_driver.setdefault(fit.driver_id, []).append(fit)
@@ -426,9 +465,11 @@ def driver_profiles(
                         "reaction_time_s": reaction_time_s,
                         "rmspe": rmspe,
                         "pairs": [p.pair_id for p in group],
+                        **assessments.get(driver, {}),
                     },
                     "idm_per_pair": {
-                        f.pair_id: {**asdict(f.params), "reaction_time_s": f.reaction_time_s, "rmspe": f.rmspe}
+                        f.pair_id: {**asdict(f.params), "reaction_time_s": f.reaction_time_s, "rmspe": f.rmspe,
+                                    **assessments.get(f.pair_id, {})}
                         for f in fits_by_driver.get(driver, [])
                     },
                     "time_headway_source": source,
@@ -438,6 +479,87 @@ def driver_profiles(
             )
         )
     return profiles
+
+
+def fitted_names(settings: FitSettings) -> list[str]:
+    """The parameters the run fits (SIM_NAMES order)."""
+    fixed = ({"accel_exponent"} if not settings.fit_exponent else set()) | (
+        {"reaction_time_s"} if not settings.fit_reaction_time else set())
+    return [n for n in SIM_NAMES if n not in fixed]
+
+
+def _pair_row(fit: PairFit, assessment: Mapping[str, Any], fitted: Sequence[str]) -> dict[str, Any]:
+    """One row of ``<stem>-pairs.csv``: the fit, what it does not identify, the check."""
+    row = {
+        "pair_id": fit.pair_id, "driver_id": fit.driver_id, "duration_s": fit.duration_s,
+        **asdict(fit.params), "reaction_time_s": fit.reaction_time_s, "rmspe": fit.rmspe,
+        "tp_only_time_headway_s": fit.tp_only_time_headway_s, "tp_only_rmspe": fit.tp_only_rmspe,
+        "not_identified": " ".join(assessment["not_identified"]),
+    }
+    for name, (lo, hi) in assessment.get("interval_90", {}).items():
+        row[f"{name}_lo90"], row[f"{name}_hi90"] = lo, hi
+    row.update({f"check_{k}": v for k, v in assessment["standard_check"].items()})
+    return row
+
+
+def _share(flags: Iterable[bool]) -> str:
+    v = list(flags)
+    return f"{sum(v)}/{len(v)}" if v else "-"
+
+
+def identifiability_markdown(args: CalibrateIdmArgs, durations: np.ndarray, theta: np.ndarray,
+                             boot: Sequence[np.ndarray], assessments: Sequence[Mapping[str, Any]],
+                             fitted: Sequence[str]) -> tuple[str, pd.DataFrame]:
+    """The identifiability table (all pairs, then split at the minimum duration)."""
+    groups = {"all": np.ones(len(durations), bool),
+              f">= {MIN_CALIBRATION_DURATION_S:g} s": durations >= MIN_CALIBRATION_DURATION_S - 1e-9,
+              f"< {MIN_CALIBRATION_DURATION_S:g} s": durations < MIN_CALIBRATION_DURATION_S - 1e-9}
+    lines = [f"# Identifiability of the IDM parameters ({len(durations)} pairs)", "",
+             f"Block bootstrap: {args.bootstrap} resamples of {ident.BOOTSTRAP_BLOCKS} moving blocks per pair; "
+             f"90% percentile intervals; not identified = within {ident.AT_BOUND_FRACTION:.0%} of the range from "
+             f"a search bound, or an interval wider than {ident.WIDE_INTERVAL_FRACTION:.0%} of the range.", ""]
+    frames = []
+    for label, keep in groups.items():
+        if not keep.any():
+            continue
+        rows = ident.identifiability_table(theta[keep], fitted, [b for b, k in zip(boot, keep) if k])
+        lines += [f"## Pairs {label} ({int(keep.sum())})", "",
+                  "| parameter | at lower bound | at upper bound | median | median 90% interval width | "
+                  "width / range | not identified |", "|---|---|---|---|---|---|---|"]
+        for r in rows:
+            lines.append(f"| {r['parameter']} | {r['lower']:.0%} | {r['upper']:.0%} | {r['median']:.3g} | "
+                         f"{r['median_width']:.3g} | {r['median_width_frac']:.0%} | {r['not_identified']:.0%} |")
+        checks = [a["standard_check"] for a, k in zip(assessments, keep) if k]
+        h90 = [c["headway_90_s"] for c in checks if c["headway_90_s"] is not None]
+        h120 = [c["headway_120_s"] for c in checks if c["headway_120_s"] is not None]
+        lines += ["", "| standard check | value |", "|---|---|",
+                  f"| implausible (collision, > {ident.CHECK_LIMITS.max_decel_mps2:g} m/s2 braking or headway < "
+                  f"{ident.CHECK_LIMITS.min_headway_s:g} s) | {_share(c['implausible'] for c in checks)} |",
+                  f"| collision, leader braking 3 m/s2 from 90 km/h | {_share(c['collision'] for c in checks)} |",
+                  f"| follows a 120 km/h leader | {_share(c['follows_120'] for c in checks)} |",
+                  f"| realised headway at 90 km/h, median (IQR) | {_quartiles(h90)} |",
+                  f"| realised headway at 120 km/h, median (IQR), followers only | {_quartiles(h120)} |", ""]
+        frames.append(pd.DataFrame(rows).assign(pairs=label))
+    return "\n".join(lines) + "\n", pd.concat(frames, ignore_index=True)
+
+
+def _quartiles(values: Sequence[float]) -> str:
+    if not values:
+        return "-"
+    q = np.percentile(values, [25, 50, 75])
+    return f"{q[1]:.2f} s ({q[0]:.2f} to {q[2]:.2f} s)"
+
+
+def write_identifiability(path: Path, args: CalibrateIdmArgs, pair_fits: Sequence[PairFit], theta: np.ndarray,
+                          boot: Sequence[np.ndarray], assessments: Sequence[Mapping[str, Any]],
+                          fitted: Sequence[str]) -> list[Path]:
+    """``<stem>-identifiability.md`` and ``.csv``; returns both paths."""
+    durations = np.array([f.duration_s for f in pair_fits])
+    text, frame = identifiability_markdown(args, durations, theta, boot, assessments, fitted)
+    atomic_write_text(path, text)
+    csv_path = path.with_suffix(".csv")
+    atomic_write_text(csv_path, frame.to_csv(index=False))
+    return [path, csv_path]
 
 
 def spacing_figure(pairs: Sequence[CarFollowingPair], fits: dict[str, PairFit], path: Path) -> None:
@@ -532,6 +654,34 @@ def summary_markdown(
     return "\n".join(lines) + "\n"
 
 
+def long_enough(pairs: Sequence[CarFollowingPair], min_duration_s: float) -> list[CarFollowingPair]:
+    """The pairs of at least ``min_duration_s``; a warning on stderr names those left out.
+
+    Raises:
+        DataFormatError: when no pair is long enough (the message says what the
+            minimum is and why).
+    """
+    check_scalar(min_duration_s, "--min-duration", min_val=0.0, unit="s")
+    if not pairs:
+        raise ConfigError("no car-following pair given; pass CSV files or directories")
+    kept = [p for p in pairs if p.duration_s >= min_duration_s - 1e-9]
+    why = (f"the IDM needs at least {min_duration_s:g} s of car following to identify its parameters "
+           "(docs/calibration.md)")
+    if not kept:
+        longest = max(pairs, key=lambda p: p.duration_s)
+        where = longest.source or longest.pair_id
+        if len(pairs) == 1:
+            raise DataFormatError(f"{where}: pair is {longest.duration_s:.1f} s long; {why}; pass a longer "
+                                  "recording (or lower --min-duration at your own risk)")
+        raise DataFormatError(f"all {len(pairs)} pairs are shorter than {min_duration_s:g} s (longest "
+                              f"{longest.duration_s:.1f} s, {where}); {why}; pass longer recordings "
+                              "(or lower --min-duration at your own risk)")
+    if len(kept) < len(pairs):
+        print(f"hwp calibrate-idm: warning: {len(pairs) - len(kept)} of {len(pairs)} pairs are shorter than "
+              f"{min_duration_s:g} s and are left out: {why}", file=sys.stderr)
+    return kept
+
+
 def run(args: CalibrateIdmArgs) -> dict[str, Any]:
     """The whole command; returns the results (also used by the benchmark)."""
     out = Path(args.out)
@@ -541,9 +691,9 @@ def run(args: CalibrateIdmArgs) -> dict[str, Any]:
     make_backend(options)
     if args.validate and args.validation_bounds not in BOUND_SETS:
         raise ConfigError(f"validation bounds {args.validation_bounds!r} unknown; use one of {sorted(BOUND_SETS)}")
-    pairs = load_pairs(args.paths)
-    if not pairs:
-        raise ConfigError("no car-following pair given; pass CSV files or directories")
+    if args.identifiability:
+        check_scalar(args.bootstrap, "--bootstrap", min_val=2, integer=True)
+    pairs = long_enough(load_pairs(args.paths), args.min_duration_s)
     check_output_file(out)
     check_output_folder(args.work_dir())
     with output_lock(args.work_dir()) as work:
@@ -572,27 +722,25 @@ def _run_locked(args: CalibrateIdmArgs, out: Path, pairs: list[CarFollowingPair]
             **common,
         )
         validation_time = time.perf_counter() - started
+    boot = bootstrap_pairs(pairs, args.bootstrap, **common) if args.identifiability else None
     elapsed = time.perf_counter() - start
 
-    save_profiles(driver_profiles(pairs, pair_fits, driver_fits), out)
+    fitted = fitted_names(settings)
+    pair_theta = np.array([np.append(params_to_vector(f.params), f.reaction_time_s) for f in pair_fits])
+    pair_boot = None if boot is None else [np.array(b.samples) for b in boot]
+    pair_assess = ident.assess(pair_theta, fitted, pair_boot)
+    driver_theta = np.array([np.append(params_to_vector(p), tau) for p, tau, _ in driver_fits.values()])
+    assessments = {**dict(zip(driver_fits, ident.assess(driver_theta, fitted))),
+                   **{f.pair_id: a for f, a in zip(pair_fits, pair_assess)}}
+    save_profiles(driver_profiles(pairs, pair_fits, driver_fits, assessments=assessments), out)
     stem = out.with_suffix("")
-    table = pd.DataFrame(
-        [
-            {
-                "pair_id": f.pair_id,
-                "driver_id": f.driver_id,
-                "duration_s": f.duration_s,
-                **asdict(f.params),
-                "reaction_time_s": f.reaction_time_s,
-                "rmspe": f.rmspe,
-                "tp_only_time_headway_s": f.tp_only_time_headway_s,
-                "tp_only_rmspe": f.tp_only_rmspe,
-            }
-            for f in pair_fits
-        ]
-    )
+    table = pd.DataFrame([_pair_row(f, a, fitted) for f, a in zip(pair_fits, pair_assess)])
     csv_path = Path(f"{stem}-pairs.csv")
     atomic_write_text(csv_path, table.to_csv(index=False))
+    extra_outputs = []
+    if pair_boot is not None:
+        extra_outputs = write_identifiability(Path(f"{stem}-identifiability.md"), args, pair_fits, pair_theta,
+                                              pair_boot, pair_assess, fitted)
     fits = {f.pair_id: f for f in pair_fits}
     shown = sorted(pairs, key=lambda p: -p.duration_s)[: max(args.figure_pairs, 1)]
     figure = Path(f"{stem}-spacing.png")
@@ -608,7 +756,8 @@ def _run_locked(args: CalibrateIdmArgs, out: Path, pairs: list[CarFollowingPair]
         "pair_time_s": pair_time,
         "validation_time_s": validation_time,
         "elapsed_s": elapsed,
-        "outputs": [out, md_path, csv_path, figure],
+        "outputs": [out, md_path, csv_path, figure, *extra_outputs],
+        "assessments": assessments,
         "work_dir": work,
     }
 
@@ -629,6 +778,9 @@ def _main(ns: argparse.Namespace) -> int:
         prior_weight=ns.prior_weight,
         prior_log_space=not ns.linear_prior,
         validation_bounds=ns.validation_bounds,
+        min_duration_s=ns.min_duration,
+        identifiability=ns.identifiability,
+        bootstrap=ns.bootstrap,
     )
     result = run(args)
     for path in result["outputs"]:
@@ -674,5 +826,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
         choices=sorted(BOUND_SETS),
         default=VALIDATION_BOUNDS,
         help=f"bounds of the validation fits (default {VALIDATION_BOUNDS})",
+    )
+    parser.add_argument(
+        "--min-duration", type=number(min_value=0.0), default=MIN_CALIBRATION_DURATION_S, metavar="S",
+        help=f"shortest pair calibrated [s] (default {MIN_CALIBRATION_DURATION_S:g}: shorter pairs cannot "
+        "identify the IDM parameters, see docs/calibration.md)",
+    )
+    parser.add_argument(
+        "--identifiability", action="store_true",
+        help="also block-bootstrap every pair and write <stem>-identifiability.md/.csv",
+    )
+    parser.add_argument(
+        "--bootstrap", type=integer(min_value=2), default=CalibrateIdmArgs.bootstrap, metavar="N",
+        help=f"bootstrap resamples per pair with --identifiability (default {CalibrateIdmArgs.bootstrap})",
     )
     parser.set_defaults(func=_main)
