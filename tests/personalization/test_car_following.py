@@ -124,3 +124,45 @@ def test_too_few_rows(tmp_path: Path) -> None:
     path.write_text("\n".join(lines[:2]) + "\n")
     with pytest.raises(DataFormatError, match="at least 2 samples"):
         load_pair(path)
+
+
+FHWA_FILE = DATA / "run-18-veh-32-pair-1691.csv"
+
+
+def test_header_only_file_says_it_has_no_rows(tmp_path: Path) -> None:
+    path = tmp_path / "run-1-veh-1-pair-1.csv"
+    path.write_text(FHWA_FILE.read_text().splitlines()[0] + "\n")
+    with pytest.raises(DataFormatError) as err:
+        load_pair(path)
+    assert str(err.value) == (f"{path}: header only, no data rows; a car-following pair needs at least 2 "
+                              "samples (and 15 s to be calibrated)")
+
+
+def test_time_error_prints_plain_numbers(tmp_path: Path) -> None:
+    lines = FHWA_FILE.read_text().splitlines()
+    path = tmp_path / "run-1-veh-1-pair-1.csv"
+    path.write_text("\n".join([*lines[:6], lines[3], *lines[6:]]) + "\n")
+    with pytest.raises(DataFormatError) as err:
+        load_pair(path)
+    assert str(err.value) == (f"{path}: column timestamp is not strictly increasing at line 7 (12.1 then 11.9); "
+                              "sort the rows by time and drop duplicate samples")
+
+
+def test_semicolon_file_with_decimal_commas_loads_like_the_original(tmp_path: Path) -> None:
+    path = tmp_path / FHWA_FILE.name
+    path.write_text("".join(";".join(c.replace(".", ",") for c in line.split(",")) + "\n"
+                            for line in FHWA_FILE.read_text().splitlines()))
+    original, european = load_pair(FHWA_FILE), load_pair(path)
+    assert european.pair_id == original.pair_id and european.driver_id == original.driver_id
+    for name in ("time_s", "gap_m", "leader_speed_mps", "follower_position_m"):
+        np.testing.assert_array_equal(getattr(european, name), getattr(original, name))
+
+
+def test_directory_with_csvs_only_in_subfolders_names_them(tmp_path: Path) -> None:
+    (tmp_path / "HV").mkdir()
+    (tmp_path / "HV" / FHWA_FILE.name).write_text(FHWA_FILE.read_text())
+    with pytest.raises(DataFormatError) as err:
+        load_pairs([tmp_path])
+    assert str(err.value) == (f"{tmp_path}: no *.csv directly in this directory, 1 in 1 subfolder(s); pass the "
+                              f"subfolder(s) instead, e.g. {tmp_path / 'HV'} (subfolders are not searched)")
+    assert len(load_pairs([tmp_path / "HV"])) == 1
