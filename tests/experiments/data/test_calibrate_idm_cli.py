@@ -11,6 +11,9 @@ import pytest
 
 from controllers.profiles import load_profiles
 from experiments.data import calibrate_idm
+from personalization.car_following import load_pairs
+from personalization.identifiability import at_bound
+from personalization.idm_simulation import SIM_NAMES
 from hwp_env.io import OutputError
 from hwp_env.errors import ConfigError, DataFormatError
 
@@ -28,7 +31,8 @@ def _parse(argv: list[str]) -> argparse.Namespace:
 
 def test_command_writes_profiles_summary_table_and_figure(tmp_path: Path) -> None:
     out = tmp_path / "idm.json"
-    ns = _parse(["calibrate-idm", *map(str, PAIRS), "--out", str(out), "--workers", "2", "--validate"])
+    ns = _parse(["calibrate-idm", *map(str, PAIRS), "--out", str(out), "--workers", "2", "--validate",
+                 "--min-duration", "0"])
     assert ns.func(ns) == 0
     profiles = {p.driver_id: p for p in load_profiles(out)}
     assert set(profiles) == {"run-20-veh-30", "run-19-veh-78"}
@@ -58,3 +62,53 @@ def test_bad_inputs_raise_user_errors(tmp_path: Path) -> None:
         calibrate_idm.run(calibrate_idm.CalibrateIdmArgs(paths=[str(PAIRS[0])], out=str(tmp_path / "file" / "a.json")))
     with pytest.raises(DataFormatError, match="no such file"):
         calibrate_idm.run(calibrate_idm.CalibrateIdmArgs(paths=[str(tmp_path / "none.csv")], out=str(tmp_path / "a.json")))
+
+
+def _cut(tmp_path: Path, source: Path, rows: int) -> Path:
+    path = tmp_path / source.name
+    path.write_text("\n".join(source.read_text().splitlines()[: rows + 1]) + "\n")
+    return path
+
+
+def test_a_pair_too_short_to_identify_the_idm_is_refused(tmp_path: Path) -> None:
+    short = _cut(tmp_path, DATA / "run-18-veh-32-pair-1691.csv", 3)
+    with pytest.raises(DataFormatError) as err:
+        calibrate_idm.run(calibrate_idm.CalibrateIdmArgs(paths=[str(short)], out=str(tmp_path / "a.json")))
+    assert str(err.value) == (
+        f"{short}: pair is 0.2 s long; the IDM needs at least 15 s of car following to identify its parameters "
+        "(docs/calibration.md); pass a longer recording (or lower --min-duration at your own risk)")
+    assert not (tmp_path / "a.json").exists()
+    with pytest.raises(DataFormatError) as err:
+        calibrate_idm.long_enough(load_pairs([short, PAIRS[2]]), 15.0)
+    assert str(err.value) == (
+        f"all 2 pairs are shorter than 15 s (longest 1.0 s, {PAIRS[2]}); the IDM needs at least 15 s of car "
+        "following to identify its parameters (docs/calibration.md); pass longer recordings (or lower "
+        "--min-duration at your own risk)")
+
+
+def test_identifiability_flags_profile_and_table(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "idm.json"
+    ns = _parse(["calibrate-idm", str(PAIRS[1]), str(PAIRS[2]), "--out", str(out), "--identifiability",
+                 "--bootstrap", "2", "--no-progress"])
+    assert ns.func(ns) == 0
+    assert capsys.readouterr().err == (
+        "hwp calibrate-idm: warning: 1 of 2 pairs are shorter than 15 s and are left out: the IDM needs at least "
+        "15 s of car following to identify its parameters (docs/calibration.md)\n")
+    (profile,) = load_profiles(out)
+    idm, per_pair = profile.extra["idm"], profile.extra["idm_per_pair"]["run-20-veh-30-pair-2082"]
+    check = idm["standard_check"]
+    assert set(check) == {"headway_90_s", "headway_120_s", "follows_120", "collision", "min_gap_brake_m",
+                          "max_decel_mps2", "implausible"}
+    assert set(per_pair["interval_90"]) == set(SIM_NAMES)  # delta and tau fitted by default
+    for name, (lo, hi) in per_pair["interval_90"].items():
+        assert lo <= hi
+    # Every parameter on a bound is named, with its reason, in the profile and the table.
+    on_bound = at_bound(per_pair, list(SIM_NAMES))
+    assert set(on_bound) <= set(per_pair["not_identified"])
+    table = pd.read_csv(tmp_path / "idm-pairs.csv")
+    assert list(table["pair_id"]) == ["run-20-veh-30-pair-2082"]
+    assert str(table["not_identified"].fillna("")[0]).split() == list(per_pair["not_identified"])
+    assert {"check_implausible", "time_headway_s_lo90", "time_headway_s_hi90"} <= set(table)
+    text = (tmp_path / "idm-identifiability.md").read_text()
+    assert text.startswith("# Identifiability of the IDM parameters (1 pairs)\n")
+    assert "| time_headway_s |" in text and "## Pairs >= 15 s (1)" in text
