@@ -291,3 +291,29 @@ def assess(theta: np.ndarray, fitted: Sequence[str], boot: Sequence[np.ndarray |
         }
         out.append(entry)
     return out
+
+
+#: Cut lengths of the duration study [s] and the shortest pair it cuts.
+STUDY_DURATIONS_S: tuple[float, ...] = (2.0, 5.0, 10.0, 15.0, 20.0, 30.0, 45.0)
+STUDY_MIN_PAIR_S = 45.0
+
+
+def summarise_truncation(rows: Sequence[Mapping[str, object]],
+                         fitted: Sequence[str] = SIM_NAMES) -> list[dict[str, float]]:
+    """Per cut duration: the median deviation from the whole-pair fit (per parameter, as
+    a fraction of its search range), parameters at a bound per fit and the quartiles of
+    ``full_rmspe`` (the cut fit's error over the whole pair)."""
+    whole = {r["pair_id"]: r for r in rows if r["whole"]}
+    out = []
+    for duration in sorted({float(r["duration_s"]) for r in rows if not r["whole"]}):  # type: ignore[arg-type]
+        group = [r for r in rows if not r["whole"] and r["duration_s"] == duration]
+        entry: dict[str, float] = {"duration_s": duration, "n": float(len(group))}
+        for name in fitted:
+            lo, hi = DEFAULT_BOUNDS[name]
+            entry[name] = float(np.median([abs(float(r[name]) - float(whole[r["pair_id"]][name])) / (hi - lo)  # type: ignore[arg-type]
+                                           for r in group]))
+        entry["at_bound"] = float(np.mean([r["n_at_bound"] for r in group]))  # type: ignore[misc]
+        q = np.percentile([float(r["full_rmspe"]) for r in group], [25, 50, 75])  # type: ignore[arg-type]
+        entry.update(full_rmspe_q1=float(q[0]), full_rmspe=float(q[1]), full_rmspe_q3=float(q[2]))
+        out.append(entry)
+    return out

@@ -94,6 +94,7 @@ class CalibrateIdmArgs:
     min_duration_s: float = MIN_CALIBRATION_DURATION_S
     identifiability: bool = False
     bootstrap: int = 20
+    duration_study: bool = False
     backend: str = "local"
     ray_address: str | None = None
     progress: bool = False
@@ -682,6 +683,34 @@ def long_enough(pairs: Sequence[CarFollowingPair], min_duration_s: float) -> lis
     return kept
 
 
+def run_duration_study(args: CalibrateIdmArgs) -> dict[str, Any]:
+    """``--duration-study``: refit the pairs of at least 45 s cut to 2 .. 45 s (how the
+    minimum duration was derived; serial, not resumable). Writes ``<stem>-duration-study.md``
+    and ``-duration-study.csv`` (one row per pair and cut)."""
+    pairs = [p for p in load_pairs(args.paths) if p.duration_s >= ident.STUDY_MIN_PAIR_S - 1e-9]
+    if not pairs:
+        raise DataFormatError(f"--duration-study needs pairs of at least {ident.STUDY_MIN_PAIR_S:g} s to cut; "
+                              "none was given")
+    stem = Path(args.out).with_suffix("")
+    md_path, csv_path = Path(f"{stem}-duration-study.md"), Path(f"{stem}-duration-study.csv")
+    check_output_file(md_path)
+    settings = args.settings()
+    rows = ident.truncation_study(pairs, ident.STUDY_DURATIONS_S, settings.calibrator)
+    fitted = fitted_names(settings)
+    lines = [f"# Pairs cut shorter ({len(pairs)} pairs >= {ident.STUDY_MIN_PAIR_S:g} s, first D seconds refitted)", "",
+             "Median |p_cut - p_whole| / search range per parameter; parameters at a bound per fit; the cut "
+             "fit's spacing RMSPE simulated over the whole pair (median, IQR).", "",
+             "| D [s] | " + " | ".join(fitted) + " | at bound per fit | RMSPE over the whole pair |",
+             "|---" * (len(fitted) + 3) + "|"]
+    for r in ident.summarise_truncation(rows, fitted):
+        lines.append(f"| {r['duration_s']:g} | " + " | ".join(f"{r[n]:.2f}" for n in fitted)
+                     + f" | {r['at_bound']:.1f} | {r['full_rmspe']:.1%} ({r['full_rmspe_q1']:.1%} to "
+                     f"{r['full_rmspe_q3']:.1%}) |")
+    atomic_write_text(csv_path, pd.DataFrame(rows).to_csv(index=False))
+    atomic_write_text(md_path, "\n".join(lines) + "\n")
+    return {"outputs": [md_path, csv_path], "rows": rows}
+
+
 def run(args: CalibrateIdmArgs) -> dict[str, Any]:
     """The whole command; returns the results (also used by the benchmark)."""
     out = Path(args.out)
@@ -693,6 +722,8 @@ def run(args: CalibrateIdmArgs) -> dict[str, Any]:
         raise ConfigError(f"validation bounds {args.validation_bounds!r} unknown; use one of {sorted(BOUND_SETS)}")
     if args.identifiability:
         check_scalar(args.bootstrap, "--bootstrap", min_val=2, integer=True)
+    if args.duration_study:
+        return run_duration_study(args)
     pairs = long_enough(load_pairs(args.paths), args.min_duration_s)
     check_output_file(out)
     check_output_folder(args.work_dir())
@@ -781,6 +812,7 @@ def _main(ns: argparse.Namespace) -> int:
         min_duration_s=ns.min_duration,
         identifiability=ns.identifiability,
         bootstrap=ns.bootstrap,
+        duration_study=ns.duration_study,
     )
     result = run(args)
     for path in result["outputs"]:
@@ -839,5 +871,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     parser.add_argument(
         "--bootstrap", type=integer(min_value=2), default=CalibrateIdmArgs.bootstrap, metavar="N",
         help=f"bootstrap resamples per pair with --identifiability (default {CalibrateIdmArgs.bootstrap})",
+    )
+    parser.add_argument(
+        "--duration-study", action="store_true",
+        help="only refit the pairs >= 45 s cut to 2 .. 45 s and write <stem>-duration-study.md/.csv",
     )
     parser.set_defaults(func=_main)

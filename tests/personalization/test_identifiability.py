@@ -83,3 +83,20 @@ def test_identifiability_table_shares_and_widths() -> None:
     row = rows["time_headway_s"]
     assert row["lower"] == 0.5 and row["upper"] == 0.0 and row["median"] == pytest.approx(0.75)
     assert row["median_width"] == pytest.approx(0.9 * 0.39 / 2) and row["not_identified"] == 0.5
+
+
+def test_summarise_truncation_measures_against_the_whole_pair_fit() -> None:
+    whole = {**dict(zip(SIM_NAMES, _theta(CAR))), "pair_id": "p", "duration_s": 60.0, "whole": True,
+             "n_at_bound": 0, "full_rmspe": 0.05}
+    cut = {**whole, "duration_s": 10.0, "whole": False, "time_headway_s": CAR.time_headway_s + 0.39,
+           "n_at_bound": 2, "full_rmspe": 0.4}
+    (row,) = ident.summarise_truncation([whole, cut], ["time_headway_s", "max_accel_mps2"])
+    assert row["duration_s"] == 10.0 and row["n"] == 1.0 and row["at_bound"] == 2.0
+    assert row["time_headway_s"] == pytest.approx(0.1) and row["max_accel_mps2"] == 0.0
+    assert row["full_rmspe"] == pytest.approx(0.4)
+
+
+def test_truncate_pair_keeps_the_first_seconds() -> None:
+    cut = ident.truncate_pair(PAIR, 5.0)
+    assert cut.duration_s == pytest.approx(5.0) and cut.n_samples == 51
+    np.testing.assert_array_equal(cut.gap_m, PAIR.gap_m[:51])

@@ -112,3 +112,22 @@ def test_identifiability_flags_profile_and_table(tmp_path: Path, capsys: pytest.
     text = (tmp_path / "idm-identifiability.md").read_text()
     assert text.startswith("# Identifiability of the IDM parameters (1 pairs)\n")
     assert "| time_headway_s |" in text and "## Pairs >= 15 s (1)" in text
+
+
+def test_duration_study_writes_the_table(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import personalization.identifiability as ident
+
+    monkeypatch.setattr(ident, "STUDY_MIN_PAIR_S", 20.0)
+    monkeypatch.setattr(ident, "STUDY_DURATIONS_S", (3.0,))
+    args = calibrate_idm.CalibrateIdmArgs(paths=[str(DATA / "run-18-veh-32-pair-1691.csv"), str(PAIRS[2])],
+                                          out=str(tmp_path / "idm.json"), duration_study=True,
+                                          fit_exponent=False, fit_reaction_time=False)
+    result = calibrate_idm.run(args)
+    rows = pd.read_csv(tmp_path / "idm-duration-study.csv")
+    assert list(rows["duration_s"]) == [3.0, pytest.approx(20.2)] and list(rows["whole"]) == [False, True]
+    text = (tmp_path / "idm-duration-study.md").read_text()
+    assert text.startswith("# Pairs cut shorter (1 pairs >= 20 s, first D seconds refitted)\n")
+    assert "| 3 | " in text and result["outputs"][0] == tmp_path / "idm-duration-study.md"
+    monkeypatch.setattr(ident, "STUDY_MIN_PAIR_S", 45.0)
+    with pytest.raises(DataFormatError, match=r"^--duration-study needs pairs of at least 45 s to cut; none was given$"):
+        calibrate_idm.run(args)
