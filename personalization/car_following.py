@@ -30,9 +30,9 @@ from hwp_env.io import atomic_write_text
 
 __all__ = [
     "DEFAULT_VEHICLE_LENGTH_M",
-    "MIN_CALIBRATION_DURATION_S",
     "FHWA_COLUMNS",
     "GENERIC_COLUMNS",
+    "MIN_CALIBRATION_DURATION_S",
     "CarFollowingPair",
     "expand_paths",
     "load_pair",

@@ -68,7 +68,7 @@ def block_weights(n_samples: int, rng: np.random.Generator, n_blocks: int = BOOT
     drawn positions until ``n`` samples are drawn; a sample's weight is how many drawn
     blocks cover it. The weights sum to ``n`` (the last block is cut).
     """
-    length = min(n_samples, max(min_block, int(round(n_samples / n_blocks))))
+    length = min(n_samples, max(min_block, round(n_samples / n_blocks)))
     weights = np.zeros(n_samples)
     drawn = 0
     while drawn < n_samples:
@@ -140,8 +140,8 @@ def _scenario(speed_mps: float, brake: bool) -> CarFollowingPair:
 
     The follower starts at the leader's speed 2 s behind it; the "observed" gap is unused.
     """
-    n_brake = int(round((speed_mps / _BRAKE_MPS2 + 10.0) / _DT)) if brake else 0
-    t = np.arange(int(round(_SETTLE_S / _DT)) + n_brake + 1) * _DT
+    n_brake = round((speed_mps / _BRAKE_MPS2 + 10.0) / _DT) if brake else 0
+    t = np.arange(round(_SETTLE_S / _DT) + n_brake + 1) * _DT
     v = np.full(t.size, speed_mps)
     if brake:
         v = np.maximum(speed_mps - _BRAKE_MPS2 * np.maximum(t - _SETTLE_S, 0.0), 0.0)
@@ -162,7 +162,7 @@ def standard_check(theta: np.ndarray, limits: CheckLimits = CHECK_LIMITS) -> dic
     """
     theta = np.atleast_2d(np.asarray(theta, dtype=float)).T
     out: dict[str, np.ndarray] = {}
-    tail = int(round(20.0 / _DT))
+    tail = round(20.0 / _DT)
     for kmh in (90, 120):
         pair = _scenario(kmh * KMH, brake=False)
         gaps = simulate_gaps(pair, theta)

@@ -30,16 +30,32 @@ import pandas as pd
 
 from controllers.idm import IDMParams, realised_time_headway_s
 from controllers.profiles import DriverProfile, save_profiles
-from experiments.runner import RunnerOptions, make_backend
-from experiments.cli.options import add_runner_options, add_seed_option, integer, number, runner_options
-from experiments.runner import UnitResult, WorkUnit, output_lock, run_units
+from experiments.cli.options import (
+    add_runner_options,
+    add_seed_option,
+    integer,
+    number,
+    runner_options,
+)
+from experiments.runner import (
+    RunnerOptions,
+    UnitResult,
+    WorkUnit,
+    make_backend,
+    output_lock,
+    run_units,
+)
+from hwp_env.checks import check_scalar
 from hwp_env.errors import ConfigError, DataFormatError, LogFormatError
 from hwp_env.io import atomic_write_text, check_output_file, check_output_folder
-from hwp_env.checks import check_scalar
-from personalization.car_following import MIN_CALIBRATION_DURATION_S, CarFollowingPair, load_pairs
-from personalization import identifiability as ident
-from personalization.headway import SteadyFollowingRule, personal_time_headway
 from hwp_env.units import mps_to_kmh
+from personalization import identifiability as ident
+from personalization.car_following import (
+    MIN_CALIBRATION_DURATION_S,
+    CarFollowingPair,
+    load_pairs,
+)
+from personalization.headway import SteadyFollowingRule, personal_time_headway
 from personalization.idm_calibration import (
     PHYSICAL_BOUNDS,
     IDMCalibrator,
@@ -516,17 +532,17 @@ def identifiability_markdown(args: CalibrateIdmArgs, durations: np.ndarray, thet
               f">= {MIN_CALIBRATION_DURATION_S:g} s": durations >= MIN_CALIBRATION_DURATION_S - 1e-9,
               f"< {MIN_CALIBRATION_DURATION_S:g} s": durations < MIN_CALIBRATION_DURATION_S - 1e-9}
     lines = [f"# Identifiability of the IDM parameters ({len(durations)} pairs)", "",
-             f"Block bootstrap: {args.bootstrap} resamples of {ident.BOOTSTRAP_BLOCKS} moving blocks per pair; "
-             f"90% percentile intervals; not identified = within {ident.AT_BOUND_FRACTION:.0%} of the range from "
-             f"a search bound, or an interval wider than {ident.WIDE_INTERVAL_FRACTION:.0%} of the range.", ""]
+             (f"Block bootstrap: {args.bootstrap} resamples of {ident.BOOTSTRAP_BLOCKS} moving blocks per pair; "
+              f"90% percentile intervals; not identified = within {ident.AT_BOUND_FRACTION:.0%} of the range from "
+              f"a search bound, or an interval wider than {ident.WIDE_INTERVAL_FRACTION:.0%} of the range."), ""]
     frames = []
     for label, keep in groups.items():
         if not keep.any():
             continue
         rows = ident.identifiability_table(theta[keep], fitted, [b for b, k in zip(boot, keep) if k])
         lines += [f"## Pairs {label} ({int(keep.sum())})", "",
-                  "| parameter | at lower bound | at upper bound | median | median 90% interval width | "
-                  "width / range | not identified |", "|---|---|---|---|---|---|---|"]
+                  ("| parameter | at lower bound | at upper bound | median | median 90% interval width | "
+                   "width / range | not identified |"), "|---|---|---|---|---|---|---|"]
         for r in rows:
             lines.append(f"| {r['parameter']} | {r['lower']:.0%} | {r['upper']:.0%} | {r['median']:.3g} | "
                          f"{r['median_width']:.3g} | {r['median_width_frac']:.0%} | {r['not_identified']:.0%} |")
@@ -534,8 +550,8 @@ def identifiability_markdown(args: CalibrateIdmArgs, durations: np.ndarray, thet
         h90 = [c["headway_90_s"] for c in checks if c["headway_90_s"] is not None]
         h120 = [c["headway_120_s"] for c in checks if c["headway_120_s"] is not None]
         lines += ["", "| standard check | value |", "|---|---|",
-                  f"| implausible (collision, > {ident.CHECK_LIMITS.max_decel_mps2:g} m/s2 braking or headway < "
-                  f"{ident.CHECK_LIMITS.min_headway_s:g} s) | {_share(c['implausible'] for c in checks)} |",
+                  (f"| implausible (collision, > {ident.CHECK_LIMITS.max_decel_mps2:g} m/s2 braking or headway < "
+                   f"{ident.CHECK_LIMITS.min_headway_s:g} s) | {_share(c['implausible'] for c in checks)} |"),
                   f"| collision, leader braking 3 m/s2 from 90 km/h | {_share(c['collision'] for c in checks)} |",
                   f"| follows a 120 km/h leader | {_share(c['follows_120'] for c in checks)} |",
                   f"| realised headway at 90 km/h, median (IQR) | {_quartiles(h90)} |",
@@ -698,8 +714,8 @@ def run_duration_study(args: CalibrateIdmArgs) -> dict[str, Any]:
     rows = ident.truncation_study(pairs, ident.STUDY_DURATIONS_S, settings.calibrator)
     fitted = fitted_names(settings)
     lines = [f"# Pairs cut shorter ({len(pairs)} pairs >= {ident.STUDY_MIN_PAIR_S:g} s, first D seconds refitted)", "",
-             "Median |p_cut - p_whole| / search range per parameter; parameters at a bound per fit; the cut "
-             "fit's spacing RMSPE simulated over the whole pair (median, IQR).", "",
+             ("Median |p_cut - p_whole| / search range per parameter; parameters at a bound per fit; the cut "
+              "fit's spacing RMSPE simulated over the whole pair (median, IQR)."), "",
              "| D [s] | " + " | ".join(fitted) + " | at bound per fit | RMSPE over the whole pair |",
              "|---" * (len(fitted) + 3) + "|"]
     for r in ident.summarise_truncation(rows, fitted):

@@ -12,7 +12,13 @@ from hwp_env.units import KMH
 from personalization import identifiability as ident
 from personalization.car_following import load_pair
 from personalization.idm_calibration import DEFAULT_BOUNDS, IDMCalibrator
-from personalization.idm_simulation import SIM_NAMES, _Batch, _run, params_to_vector, simulate_gap
+from personalization.idm_simulation import (
+    SIM_NAMES,
+    _Batch,
+    _run,
+    params_to_vector,
+    simulate_gap,
+)
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "fhwa"
 PAIR = load_pair(DATA / "run-18-veh-32-pair-1691.csv")

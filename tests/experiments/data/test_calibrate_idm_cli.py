@@ -11,11 +11,11 @@ import pytest
 
 from controllers.profiles import load_profiles
 from experiments.data import calibrate_idm
+from hwp_env.errors import ConfigError, DataFormatError
+from hwp_env.io import OutputError
 from personalization.car_following import load_pairs
 from personalization.identifiability import at_bound
 from personalization.idm_simulation import SIM_NAMES
-from hwp_env.io import OutputError
-from hwp_env.errors import ConfigError, DataFormatError
 
 DATA = Path(__file__).resolve().parents[2] / "data" / "fhwa"
 PAIRS = [DATA / f"run-20-veh-30-pair-{i}.csv" for i in (2030, 2082)] + [
@@ -100,7 +100,7 @@ def test_identifiability_flags_profile_and_table(tmp_path: Path, capsys: pytest.
     assert set(check) == {"headway_90_s", "headway_120_s", "follows_120", "collision", "min_gap_brake_m",
                           "max_decel_mps2", "implausible"}
     assert set(per_pair["interval_90"]) == set(SIM_NAMES)  # delta and tau fitted by default
-    for name, (lo, hi) in per_pair["interval_90"].items():
+    for lo, hi in per_pair["interval_90"].values():
         assert lo <= hi
     # Every parameter on a bound is named, with its reason, in the profile and the table.
     on_bound = at_bound(per_pair, list(SIM_NAMES))
