@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hwp_env.dynamics import IDM_EMERGENCY_DECEL_MPS2
 from hwp_env.units import KMH
 from personalization.car_following import CarFollowingPair
 from personalization.idm_calibration import DEFAULT_BOUNDS, IDMCalibrator
@@ -121,11 +122,13 @@ class CheckLimits:
 
     Attributes:
         min_headway_s: Realised steady time headway below this at 90 or 120 km/h.
-        max_decel_mps2: Braking harder than this (beyond tyre-road friction on dry asphalt).
+        max_decel_mps2: Braking at least this hard: within 0.5 m/s^2 of the IDM law's
+            emergency clip (``IDM_EMERGENCY_DECEL_MPS2`` = 9 m/s^2, a dry-road full brake),
+            i.e. the set asked for a full brake or more to follow a leader braking at 3 m/s^2.
     """
 
     min_headway_s: float = 0.5
-    max_decel_mps2: float = 9.0
+    max_decel_mps2: float = IDM_EMERGENCY_DECEL_MPS2 - 0.5
 
 
 CHECK_LIMITS = CheckLimits()
@@ -157,8 +160,9 @@ def standard_check(theta: np.ndarray, limits: CheckLimits = CHECK_LIMITS) -> dic
     speed over the last 20 s of steady following; NaN when the follower is slower than the
     leader, i.e. does not follow), ``follows_120``, ``collision`` (gap <= 0 when the
     leader brakes from 90 km/h to a stop at 3 m/s^2), ``min_gap_brake_m``,
-    ``max_decel_mps2`` and ``implausible`` (collision, harder braking than
-    ``limits.max_decel_mps2`` or a realised headway below ``limits.min_headway_s``).
+    ``max_decel_mps2`` (hardest braking from the leader's braking onset on) and
+    ``implausible`` (collision, braking at ``limits.max_decel_mps2`` or harder, or a
+    realised headway below ``limits.min_headway_s``).
     """
     theta = np.atleast_2d(np.asarray(theta, dtype=float)).T
     out: dict[str, np.ndarray] = {}
@@ -177,12 +181,14 @@ def standard_check(theta: np.ndarray, limits: CheckLimits = CHECK_LIMITS) -> dic
     gaps = simulate_gaps(pair, theta)
     x = pair.leader_position_m[:, None] - 5.0 - gaps
     v = np.diff(x, axis=0) / _DT
-    decel = -np.diff(v, axis=0).min(axis=0) / _DT
+    # From the braking onset on: the settling from the 2 s start gap is not the test.
+    onset = round(_SETTLE_S / _DT)
+    decel = -np.diff(v[onset - 1:], axis=0).min(axis=0) / _DT
     out["collision"] = gaps.min(axis=0) <= 0.0
     out["min_gap_brake_m"] = gaps.min(axis=0)
     out["max_decel_mps2"] = decel
     low = np.nan_to_num(np.fmin(out["headway_90_s"], out["headway_120_s"]), nan=np.inf) < limits.min_headway_s
-    out["implausible"] = out["collision"] | (decel > limits.max_decel_mps2) | low
+    out["implausible"] = out["collision"] | (decel >= limits.max_decel_mps2) | low
     return out
 
 

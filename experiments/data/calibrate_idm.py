@@ -550,7 +550,7 @@ def identifiability_markdown(args: CalibrateIdmArgs, durations: np.ndarray, thet
         h90 = [c["headway_90_s"] for c in checks if c["headway_90_s"] is not None]
         h120 = [c["headway_120_s"] for c in checks if c["headway_120_s"] is not None]
         lines += ["", "| standard check | value |", "|---|---|",
-                  (f"| implausible (collision, > {ident.CHECK_LIMITS.max_decel_mps2:g} m/s2 braking or headway < "
+                  (f"| implausible (collision, >= {ident.CHECK_LIMITS.max_decel_mps2:g} m/s2 braking or headway < "
                    f"{ident.CHECK_LIMITS.min_headway_s:g} s) | {_share(c['implausible'] for c in checks)} |"),
                   f"| collision, leader braking 3 m/s2 from 90 km/h | {_share(c['collision'] for c in checks)} |",
                   f"| follows a 120 km/h leader | {_share(c['follows_120'] for c in checks)} |",

@@ -70,14 +70,19 @@ def test_at_bound_and_identified_reasons() -> None:
 def test_standard_check_headway_is_the_idm_equilibrium_and_tailgaters_are_flagged() -> None:
     slow = IDMParams(**{**CAR.__dict__, "desired_speed_mps": 30.0})
     tailgater = IDMParams(**{**CAR.__dict__, "time_headway_s": 0.1, "jam_distance_m": 0.0})
-    check = ident.standard_check(np.array([_theta(CAR), _theta(slow), _theta(tailgater, 1.5)]))
+    close = IDMParams(**{**CAR.__dict__, "time_headway_s": 0.3, "jam_distance_m": 0.5})
+    late = IDMParams(**{**CAR.__dict__, "time_headway_s": 0.8})
+    sets = [_theta(CAR), _theta(slow), _theta(tailgater, 1.5), _theta(close), _theta(late, 0.8), _theta(late, 0.4)]
+    check = ident.standard_check(np.array(sets))
     for kmh in (90, 120):
         expected = equilibrium_gap_m(kmh * KMH, CAR) / (kmh * KMH)
         assert check[f"headway_{kmh}_s"][0] == pytest.approx(expected, rel=0.01)
-    assert list(check["follows_120"]) == [True, False, True] and np.isnan(check["headway_120_s"][1])
-    assert list(check["collision"]) == [False, False, True]
-    assert list(check["implausible"]) == [False, False, True]
-    assert 2.9 < check["max_decel_mps2"][0] < 9.0
+    assert list(check["follows_120"]) == [True, False, True, True, True, True] and np.isnan(check["headway_120_s"][1])
+    assert list(check["collision"]) == [False, False, True, False, False, False]
+    # close: a 0.35 s headway at 90 km/h; late (tau 0.8 s): a full brake at the IDM's 9 m/s^2 clip.
+    assert check["headway_90_s"][3] < 0.5 and check["max_decel_mps2"][4] == pytest.approx(9.0, abs=0.05)
+    assert list(check["implausible"]) == [False, False, True, True, True, False]
+    assert 2.9 < check["max_decel_mps2"][0] < 8.5 and 2.9 < check["max_decel_mps2"][5] < 8.5
 
 
 def test_identifiability_table_shares_and_widths() -> None:
