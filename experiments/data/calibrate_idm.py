@@ -624,8 +624,11 @@ def summary_markdown(
     validation: Sequence[ValidationResult] | None,
     figure_name: str,
     elapsed_s: float,
+    assessments: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> str:
-    """The Markdown summary written next to the profiles."""
+    """The Markdown summary written next to the profiles (``assessments``: fit key -> the
+    identifiability entry, adding what each driver's fit does not identify and its check)."""
+    assessments = assessments or {}
     long = [f for f in pair_fits if f.duration_s >= args.min_validation_s - 1e-9]
     lines = [
         "# IDM calibration on recorded car following",
@@ -659,14 +662,24 @@ def summary_markdown(
         "",
         "## Drivers (joint fit on all their pairs)",
         "",
-        "| driver | v0 [m/s] | T [s] | a [m/s2] | b [m/s2] | s0 [m] | s1 [m] | delta | tau [s] | RMSPE |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        ("Not identified: parameters at a search bound (docs/calibration.md). Standard check: "
+         "steady following at 90 km/h (realised headway), a leader braking at 3 m/s2; "
+         "implausible = collision, a full brake or a headway below 0.5 s."),
+        "",
+        ("| driver | v0 [m/s] | T [s] | a [m/s2] | b [m/s2] | s0 [m] | s1 [m] | delta | tau [s] | RMSPE "
+         "| not identified | headway 90 km/h [s] | implausible |"),
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for driver, (p, tau, rmspe) in driver_fits.items():
+        entry = assessments.get(driver, {})
+        check = entry.get("standard_check", {})
+        headway = check.get("headway_90_s")
         lines.append(
             f"| {driver} | {p.desired_speed_mps:.1f} | {p.time_headway_s:.2f} | "
             f"{p.max_accel_mps2:.2f} | {p.comfort_decel_mps2:.2f} | {p.jam_distance_m:.2f} | "
-            f"{p.jam_distance_nonlinear_m:.2f} | {p.accel_exponent:.2f} | {tau:.2f} | {rmspe:.1%} |"
+            f"{p.jam_distance_nonlinear_m:.2f} | {p.accel_exponent:.2f} | {tau:.2f} | {rmspe:.1%} | "
+            f"{', '.join(entry.get('not_identified', {})) or '-'} | "
+            f"{'-' if headway is None else f'{headway:.2f}'} | {'yes' if check.get('implausible') else 'no'} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -792,7 +805,7 @@ def _run_locked(args: CalibrateIdmArgs, out: Path, pairs: list[CarFollowingPair]
     shown = sorted(pairs, key=lambda p: -p.duration_s)[: max(args.figure_pairs, 1)]
     figure = Path(f"{stem}-spacing.png")
     spacing_figure(shown, fits, figure)
-    md = summary_markdown(args, pair_fits, driver_fits, validation, figure.name, elapsed)
+    md = summary_markdown(args, pair_fits, driver_fits, validation, figure.name, elapsed, assessments)
     md_path = out.with_suffix(".md")
     atomic_write_text(md_path, md)
     return {

@@ -112,6 +112,9 @@ def test_identifiability_flags_profile_and_table(tmp_path: Path, capsys: pytest.
     text = (tmp_path / "idm-identifiability.md").read_text()
     assert text.startswith("# Identifiability of the IDM parameters (1 pairs)\n")
     assert "| time_headway_s |" in text and "## Pairs >= 15 s (1)" in text
+    summary = (tmp_path / "idm.md").read_text()
+    assert "| not identified | headway 90 km/h [s] | implausible |" in summary
+    assert f"| {', '.join(profile.extra['idm']['not_identified']) or '-'} | " in summary
 
 
 def test_duration_study_writes_the_table(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
