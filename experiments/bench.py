@@ -288,7 +288,8 @@ def bench_calibration(
         raise ConfigError(f"--data {data}: no such file or folder")
     with tempfile.TemporaryDirectory() as tmp:
         args = CalibrateIdmArgs(
-            paths=[str(data)], out=str(Path(tmp) / "profiles.json"), workers=workers, validate=True
+            paths=[str(data)], out=str(Path(tmp) / "profiles.json"), workers=workers, validate=True,
+            min_duration_s=0.0,  # every pair, as the figures were measured before the minimum
         )
         result = run(args)
     fits = result["pair_fits"]
