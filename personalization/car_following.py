@@ -235,16 +235,16 @@ def load_pair(
 
 
 def _dialect(path: Path) -> dict[str, str]:
-    """``read_csv`` options of the file: semicolon-separated with decimal commas (a
-    spreadsheet export in many European locales) when the header has semicolons and no
-    commas; plain comma-separated otherwise."""
+    """``read_csv`` options of the file: semicolon-separated when the header has semicolons
+    and no commas (a spreadsheet export in many European locales), then with decimal
+    commas when the first data line has commas; plain comma-separated otherwise."""
     try:
         with path.open(encoding="utf-8", errors="replace") as handle:
-            header = handle.readline()
+            header, first = handle.readline(), handle.readline()
     except OSError:
         return {}
     if ";" in header and "," not in header:
-        return {"sep": ";", "decimal": ","}
+        return {"sep": ";", "decimal": ","} if "," in first else {"sep": ";"}
     return {}
 
 

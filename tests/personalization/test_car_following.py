@@ -152,10 +152,14 @@ def test_semicolon_file_with_decimal_commas_loads_like_the_original(tmp_path: Pa
     path = tmp_path / FHWA_FILE.name
     path.write_text("".join(";".join(c.replace(".", ",") for c in line.split(",")) + "\n"
                             for line in FHWA_FILE.read_text().splitlines()))
-    original, european = load_pair(FHWA_FILE), load_pair(path)
-    assert european.pair_id == original.pair_id and european.driver_id == original.driver_id
-    for name in ("time_s", "gap_m", "leader_speed_mps", "follower_position_m"):
-        np.testing.assert_array_equal(getattr(european, name), getattr(original, name))
+    dots = tmp_path / "dots" / FHWA_FILE.name
+    dots.parent.mkdir()
+    dots.write_text(FHWA_FILE.read_text().replace(",", ";"))
+    original = load_pair(FHWA_FILE)
+    for european in (load_pair(path), load_pair(dots)):
+        assert european.pair_id == original.pair_id and european.driver_id == original.driver_id
+        for name in ("time_s", "gap_m", "leader_speed_mps", "follower_position_m"):
+            np.testing.assert_array_equal(getattr(european, name), getattr(original, name))
 
 
 def test_directory_with_csvs_only_in_subfolders_names_them(tmp_path: Path) -> None:
