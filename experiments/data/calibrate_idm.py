@@ -425,7 +425,7 @@ def driver_profiles(
     pair_fits: Sequence[PairFit],
     driver_fits: dict[str, tuple[IDMParams, float, float]],
     rule: SteadyFollowingRule = SteadyFollowingRule(),
-    assessments: Mapping[str, Mapping[str, Any]] | None = None,
+    assessments: Mapping[tuple[str, str], Mapping[str, Any]] | None = None,
 ) -> list[DriverProfile]:
     """One ``hwp.profiles/1`` profile per driver.
 
@@ -434,9 +434,8 @@ def driver_profiles(
     only the measured bands (:data:`REAL_DATA_BANDS_KMH`, shared T_p rule over all the
     driver's pairs); a driver without any steady following sample gets one band, at their
     mean speed, with the equilibrium headway of their calibrated IDM
-    (``extra["time_headway_source"]`` says which). ``assessments`` (fit key -> the
-    :func:`personalization.identifiability.assess` entry; keys are driver ids for the
-    joint fits and pair ids for the per-pair fits) adds ``not_identified``, ``interval_90``
+    (``extra["time_headway_source"]`` says which). ``assessments`` (``("driver", id)`` or
+    ``("pair", id)`` -> the :func:`personalization.identifiability.assess` entry of that fit) adds ``not_identified``, ``interval_90``
     and ``standard_check`` to ``extra["idm"]`` and to each ``extra["idm_per_pair"]`` entry.
     """
     assessments = assessments or {}
@@ -482,11 +481,11 @@ def driver_profiles(
                         "reaction_time_s": reaction_time_s,
                         "rmspe": rmspe,
                         "pairs": [p.pair_id for p in group],
-                        **assessments.get(driver, {}),
+                        **assessments.get(("driver", driver), {}),
                     },
                     "idm_per_pair": {
                         f.pair_id: {**asdict(f.params), "reaction_time_s": f.reaction_time_s, "rmspe": f.rmspe,
-                                    **assessments.get(f.pair_id, {})}
+                                    **assessments.get(("pair", f.pair_id), {})}
                         for f in fits_by_driver.get(driver, [])
                     },
                     "time_headway_source": source,
@@ -624,10 +623,10 @@ def summary_markdown(
     validation: Sequence[ValidationResult] | None,
     figure_name: str,
     elapsed_s: float,
-    assessments: Mapping[str, Mapping[str, Any]] | None = None,
+    assessments: Mapping[tuple[str, str], Mapping[str, Any]] | None = None,
 ) -> str:
-    """The Markdown summary written next to the profiles (``assessments``: fit key -> the
-    identifiability entry, adding what each driver's fit does not identify and its check)."""
+    """The Markdown summary written next to the profiles (``assessments``: as for
+    :func:`driver_profiles`, adding what each driver's fit does not identify and its check)."""
     assessments = assessments or {}
     long = [f for f in pair_fits if f.duration_s >= args.min_validation_s - 1e-9]
     lines = [
@@ -671,7 +670,7 @@ def summary_markdown(
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for driver, (p, tau, rmspe) in driver_fits.items():
-        entry = assessments.get(driver, {})
+        entry = assessments.get(("driver", driver), {})
         check = entry.get("standard_check", {})
         headway = check.get("headway_90_s")
         lines.append(
@@ -790,8 +789,8 @@ def _run_locked(args: CalibrateIdmArgs, out: Path, pairs: list[CarFollowingPair]
     pair_boot = None if boot is None else [np.array(b.samples) for b in boot]
     pair_assess = ident.assess(pair_theta, fitted, pair_boot)
     driver_theta = np.array([np.append(params_to_vector(p), tau) for p, tau, _ in driver_fits.values()])
-    assessments = {**dict(zip(driver_fits, ident.assess(driver_theta, fitted))),
-                   **{f.pair_id: a for f, a in zip(pair_fits, pair_assess)}}
+    assessments = {**{("driver", d): a for d, a in zip(driver_fits, ident.assess(driver_theta, fitted))},
+                   **{("pair", f.pair_id): a for f, a in zip(pair_fits, pair_assess)}}
     save_profiles(driver_profiles(pairs, pair_fits, driver_fits, assessments=assessments), out)
     stem = out.with_suffix("")
     table = pd.DataFrame([_pair_row(f, a, fitted) for f, a in zip(pair_fits, pair_assess)])

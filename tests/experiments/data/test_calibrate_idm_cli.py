@@ -13,7 +13,7 @@ from controllers.profiles import load_profiles
 from experiments.data import calibrate_idm
 from hwp_env.errors import ConfigError, DataFormatError
 from hwp_env.io import OutputError
-from personalization.car_following import load_pairs
+from personalization.car_following import load_pair, load_pairs, save_generic_csv
 from personalization.identifiability import at_bound
 from personalization.idm_simulation import SIM_NAMES
 
@@ -88,14 +88,21 @@ def test_a_pair_too_short_to_identify_the_idm_is_refused(tmp_path: Path) -> None
 
 def test_identifiability_flags_profile_and_table(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "idm.json"
-    ns = _parse(["calibrate-idm", str(PAIRS[1]), str(PAIRS[2]), "--out", str(out), "--identifiability",
+    # The generic format without driver_id: the driver id is the pair id (the file stem),
+    # and the driver's joint fit and the pair's fit are still reported apart.
+    generic = tmp_path / "run-20-veh-30-pair-2082.csv"
+    save_generic_csv(load_pair(PAIRS[1]), generic)
+    pd.read_csv(generic).drop(columns="driver_id").to_csv(generic, index=False)
+    ns = _parse(["calibrate-idm", str(generic), str(PAIRS[2]), "--out", str(out), "--identifiability",
                  "--bootstrap", "2", "--no-progress"])
     assert ns.func(ns) == 0
     assert capsys.readouterr().err == (
         "hwp calibrate-idm: warning: 1 of 2 pairs are shorter than 15 s and are left out: the IDM needs at least "
         "15 s of car following to identify its parameters (docs/calibration.md)\n")
     (profile,) = load_profiles(out)
+    assert profile.driver_id == "run-20-veh-30-pair-2082"
     idm, per_pair = profile.extra["idm"], profile.extra["idm_per_pair"]["run-20-veh-30-pair-2082"]
+    assert "interval_90" not in idm  # the joint fit is not bootstrapped
     check = idm["standard_check"]
     assert set(check) == {"headway_90_s", "headway_120_s", "follows_120", "collision", "min_gap_brake_m",
                           "max_decel_mps2", "implausible"}
