@@ -9,10 +9,10 @@ tau); :mod:`.recovery` scores a result against known truth. Their public API is
 re-exported here.
 
 Recorded car following (``hwp calibrate-idm``): :mod:`.car_following` (the pair files),
-:mod:`.idm_simulation`, :mod:`.idm_calibration`, :mod:`.idm_validation`. Naturalistic
-recordings (``hwp highd``): :mod:`.highd` (the format), :mod:`.naturalistic` (the
-analysis). The methods are described in ``docs/personalization.md``,
-``docs/car-following-calibration.md`` and ``docs/highd.md``.
+:mod:`.idm_simulation`, :mod:`.idm_calibration`, :mod:`.idm_validation`,
+:mod:`.identifiability`. Naturalistic recordings (``hwp highd``): :mod:`.highd` (the
+format), :mod:`.naturalistic` (the analysis). Methods: ``docs/personalization.md``, ``docs/car-following-calibration.md``,
+``docs/calibration.md``, ``docs/highd.md``.
 """
 
 
