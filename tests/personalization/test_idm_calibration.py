@@ -99,7 +99,16 @@ def test_prior_pulls_towards_its_centre() -> None:
     pair = load_pair(DATA / "run-19-veh-78-pair-2003.csv")  # 5 s: weakly identified
     prior = pooled_prior([TRUTH, TRUTH], weight=1.0)
     fitted = IDMCalibrator(prior=prior, polish=False).fit(pair).params_
+    free = IDMCalibrator(polish=False).fit(pair).params_
     assert fitted.time_headway_s == pytest.approx(TRUTH.time_headway_s, abs=0.2)
+    # The prior moved the fit: its parameters sit much closer to the prior's centre than the
+    # fit without a prior (a prior that did nothing would fail here).
+    names = [n for n in PARAM_NAMES if n != "accel_exponent"]
+    distance = {
+        label: np.array([abs(getattr(p, n) - getattr(TRUTH, n)) for n in names])
+        for label, p in (("prior", fitted), ("free", free))
+    }
+    assert distance["prior"].sum() < 0.5 * distance["free"].sum()
 
 
 def test_predict_before_fit_raises() -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import asdict
 from pathlib import Path
 
 import pandas as pd
@@ -15,6 +16,7 @@ from hwp_env.errors import ConfigError, DataFormatError
 from hwp_env.io import OutputError
 from personalization.car_following import load_pair, load_pairs, save_generic_csv
 from personalization.identifiability import at_bound
+from personalization.idm_calibration import IDMCalibrator
 from personalization.idm_simulation import SIM_NAMES
 
 DATA = Path(__file__).resolve().parents[2] / "data" / "fhwa"
@@ -41,6 +43,12 @@ def test_command_writes_profiles_summary_table_and_figure(tmp_path: Path) -> Non
     idm = driver.extra["idm"]
     assert 1.0 <= idm["accel_exponent"] <= 8.0 and 0.0 < idm["rmspe"] < 0.2
     assert 0.0 <= idm["reaction_time_s"] <= 2.0
+    # Each pair's entry is exactly the library's fit with the command's seed (not just in range).
+    pair = load_pair(PAIRS[0])
+    direct = IDMCalibrator(fit_exponent=True, fit_reaction_time=True, random_state=0).fit(pair)
+    written = driver.extra["idm_per_pair"][pair.pair_id]
+    assert {k: written[k] for k in asdict(direct.params_)} == asdict(direct.params_)
+    assert written["reaction_time_s"] == direct.reaction_time_s_ and written["rmspe"] == direct.rmspe_
     assert set(driver.extra["idm_per_pair"]) == {"run-20-veh-30-pair-2030", "run-20-veh-30-pair-2082"}
     assert driver.extra["time_headway_source"] == "steady_following_rule"
     # The 1 s pair has no steady following: one band from the calibrated IDM.
