@@ -1,7 +1,10 @@
 """The episode recorder: a Gymnasium wrapper writing one ``hwp.episode/1`` log per episode.
 
 The formats, the writer and the loader are :mod:`hwp_env.logs`; the loader names are
-re-exported here, where ``docs/log-format.md`` has always documented them.
+re-exported here, where ``docs/log-format.md`` has always documented them. With
+``checkpoint_interval_s`` the recorder also makes the episode in progress durable: at most
+that often (wall clock) it rewrites the episode's file atomically as a loadable partial log
+(``complete: false``), so a killed process loses at most one interval (``hwp drive``).
 """
 
 from __future__ import annotations
@@ -10,6 +13,7 @@ import dataclasses
 import operator
 import os
 import re
+import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, SupportsFloat
@@ -18,6 +22,7 @@ import gymnasium
 import numpy as np
 import pandas as pd
 
+from hwp_env.checks import check_scalar
 from hwp_env.errors import ConfigError, LogFormatError
 from hwp_env.io import ensure_folder
 from hwp_env.logs import (
@@ -66,6 +71,9 @@ class EpisodeRecorder(gymnasium.Wrapper):
         name_prefix: File-name prefix.
         extra_metadata: JSON-serialisable entries added to every file's metadata (e.g. a
             driver id); they may not reuse a key of the episode metadata.
+        checkpoint_interval_s: If set, during an episode the file is rewritten (atomically,
+            ``complete: false``) whenever this much wall-clock time has passed since the last
+            write and a step has been added [s]; ``None`` writes only at the episode's end.
 
     Attributes:
         written_paths: Paths of the files written so far, in order.
@@ -81,23 +89,18 @@ class EpisodeRecorder(gymnasium.Wrapper):
         directory: str | os.PathLike[str],
         name_prefix: str = "episode",
         extra_metadata: Mapping[str, Any] | None = None,
+        checkpoint_interval_s: float | None = None,
     ) -> None:
         super().__init__(env)
+        if checkpoint_interval_s is not None:
+            check_scalar(checkpoint_interval_s, "checkpoint_interval_s", min_val=0.0,
+                         include_boundaries="right", unit="s")
         if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", name_prefix):
             raise ConfigError(
                 f"name_prefix {name_prefix!r} is not a plain file-name prefix; "
                 "use letters, digits, '_', '.' or '-'"
             )
-        extra = dict(extra_metadata or {})
-        clash = sorted(_RESERVED_METADATA.intersection(extra))
-        if clash:
-            raise ConfigError(f"extra_metadata keys {clash} are reserved for the episode metadata; rename them")
-        try:
-            _encode_metadata(extra)
-        except (TypeError, ValueError) as exc:
-            raise ConfigError(
-                f"extra_metadata is not JSON serialisable ({exc}); pass plain numbers, strings, lists and dicts"
-            ) from exc
+        extra = _checked_extra(extra_metadata or {})
         space = env.action_space
         if not isinstance(space, gymnasium.spaces.Box) or space.shape != (2,):
             raise ConfigError(
@@ -114,10 +117,36 @@ class EpisodeRecorder(gymnasium.Wrapper):
             )
         self.name_prefix = name_prefix
         self.extra_metadata = extra
+        self.checkpoint_interval_s = checkpoint_interval_s
         self.written_paths: list[Path] = []
+        #: Partial writes (checkpoints) of the episodes so far.
+        self.checkpoint_count = 0
         self._episode_index = 0
         self._recording = False
         self._clear()
+
+    @property
+    def episode_path(self) -> Path:
+        """The file the current (or next) episode is written to."""
+        return self.directory / f"{self.name_prefix}-{self._episode_index:04d}.parquet"
+
+    def update_metadata(self, entries: Mapping[str, Any]) -> None:
+        """Add or replace ``extra_metadata`` entries (e.g. a frame-timing summary); they go into
+        every later write, checkpoints included.
+
+        Raises:
+            ConfigError: A reserved key or a value that is not JSON serialisable.
+        """
+        self.extra_metadata = _checked_extra({**self.extra_metadata, **entries})
+
+    def checkpoint(self) -> Path | None:
+        """Write the episode in progress now (``complete: false``); returns its path, or
+        ``None`` when there is no step to write yet. The next write replaces the file."""
+        self._last_write = time.monotonic()
+        if not self._recording or len(self._rows) < 2:
+            return None
+        self.checkpoint_count += 1
+        return self._write(complete=False, terminated=False, truncated=False)
 
     # -- buffers: plain lists of Python objects; appending is the cheapest per-step option,
     # -- conversion to typed arrays happens once per episode.
@@ -129,6 +158,10 @@ class EpisodeRecorder(gymnasium.Wrapper):
         self._rewards: list[Any] = []
         self._seed: int | None = None
         self._config: dict[str, Any] = {}
+        # Columns already converted to arrays (rows [0, _converted_rows)), so a checkpoint
+        # converts only the rows added since the last one.
+        self._chunks: dict[str, list[np.ndarray]] = {c.name: [] for c in EPISODE_SCHEMA.columns}
+        self._converted_rows = 0
 
     def _append_info(self, info: Mapping[str, Any]) -> None:
         try:
@@ -154,6 +187,7 @@ class EpisodeRecorder(gymnasium.Wrapper):
         config = getattr(self.env.unwrapped, "scenario_config", None)
         self._config = config.to_dict() if config is not None else {}
         self._recording = True
+        self._last_write = time.monotonic()
         return obs, info
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
@@ -170,6 +204,9 @@ class EpisodeRecorder(gymnasium.Wrapper):
         self._rewards.append(reward)
         if terminated or truncated:
             self._finish(complete=True, terminated=bool(terminated), truncated=bool(truncated))
+        elif self.checkpoint_interval_s is not None and \
+                time.monotonic() - self._last_write >= self.checkpoint_interval_s:
+            self.checkpoint()
         return obs, reward, terminated, truncated, info
 
     def close(self) -> None:
@@ -182,70 +219,96 @@ class EpisodeRecorder(gymnasium.Wrapper):
     def _finish(self, *, complete: bool, terminated: bool = False, truncated: bool = False) -> None:
         """Write the buffered episode (if it has at least one step) and clear the buffers."""
         try:
-            n_steps = len(self._rows) - 1
-            if n_steps < 1:
+            if len(self._rows) < 2:
                 return
-            frame = self._frame()
-            unwrapped = self.env.unwrapped
-            spec = unwrapped.spec
-            metadata = {
-                **self.extra_metadata,
-                "schema": EPISODE_SCHEMA.id,
-                "scenario_version": str(getattr(unwrapped, "SCENARIO_VERSION", "unknown")),
-                "env_id": spec.id if spec is not None else None,
-                "seed": self._seed,
-                "config": self._config,
-                "episode_index": self._episode_index,
-                "complete": complete,
-                "terminated": terminated,
-                "truncated": truncated,
-                "n_steps": n_steps,
-                "cases": [dataclasses.asdict(case) for case in getattr(unwrapped, "cases", None) or ()],
-            }
-            path = self.directory / f"{self.name_prefix}-{self._episode_index:04d}.parquet"
-            write_table(frame, path, EPISODE_SCHEMA, metadata)
+            path = self._write(complete=complete, terminated=terminated, truncated=truncated)
             self.written_paths.append(path)
             self._episode_index += 1
         finally:
             self._recording = False
             self._clear()
 
+    def _write(self, *, complete: bool, terminated: bool, truncated: bool) -> Path:
+        frame = self._frame()
+        unwrapped = self.env.unwrapped
+        spec = unwrapped.spec
+        metadata = {
+            **self.extra_metadata,
+            "schema": EPISODE_SCHEMA.id,
+            "scenario_version": str(getattr(unwrapped, "SCENARIO_VERSION", "unknown")),
+            "env_id": spec.id if spec is not None else None,
+            "seed": self._seed,
+            "config": self._config,
+            "episode_index": self._episode_index,
+            "complete": complete,
+            "terminated": terminated,
+            "truncated": truncated,
+            "n_steps": len(frame) - 1,
+            "cases": [dataclasses.asdict(case) for case in getattr(unwrapped, "cases", None) or ()],
+        }
+        path = self.episode_path
+        write_table(frame, path, EPISODE_SCHEMA, metadata)
+        self._last_write = time.monotonic()
+        return path
+
     def _frame(self) -> pd.DataFrame:
-        columns = dict(zip(EPISODE_INFO_KEYS, zip(*self._rows)))
-        columns["action_0"] = self._action_0
-        columns["action_1"] = self._action_1
-        columns["reward"] = self._rewards
-        return pd.DataFrame({c.name: _to_array(c, columns[c.name]) for c in EPISODE_SCHEMA.columns}, copy=False)
+        start, stop = self._converted_rows, len(self._rows)
+        if stop > start:
+            columns = dict(zip(EPISODE_INFO_KEYS, zip(*self._rows[start:stop])))
+            columns["action_0"] = self._action_0[start:stop]
+            columns["action_1"] = self._action_1[start:stop]
+            columns["reward"] = self._rewards[start:stop]
+            arrays = {c.name: _to_array(c, columns[c.name], row_offset=start) for c in EPISODE_SCHEMA.columns}
+            for name, array in arrays.items():
+                self._chunks[name].append(array)
+            self._converted_rows = stop
+        return pd.DataFrame({c.name: np.concatenate(self._chunks[c.name]) for c in EPISODE_SCHEMA.columns},
+                            copy=False)
+
+
+def _checked_extra(extra_metadata: Mapping[str, Any]) -> dict[str, Any]:
+    extra = dict(extra_metadata)
+    clash = sorted(_RESERVED_METADATA.intersection(extra))
+    if clash:
+        raise ConfigError(f"extra_metadata keys {clash} are reserved for the episode metadata; rename them")
+    try:
+        _encode_metadata(extra)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(
+            f"extra_metadata is not JSON serialisable ({exc}); pass plain numbers, strings, lists and dicts"
+        ) from exc
+    return extra
 
 
 def _first_bad(values: Sequence[Any], ok: Any) -> int:
     return next((i for i, v in enumerate(values) if not ok(v)), 0)
 
 
-def _to_array(column: Column, values: Sequence[Any]) -> np.ndarray:
-    """Convert one column's buffered Python values to its dtype, refusing lossy conversions."""
+def _to_array(column: Column, values: Sequence[Any], row_offset: int = 0) -> np.ndarray:
+    """Convert one column's buffered Python values to its dtype, refusing lossy conversions
+    (``row_offset``: the episode row of ``values[0]``, for the error message)."""
     dtype = np.dtype(column.dtype)
     if dtype.kind == "f":
         try:
             return np.array(values, dtype=dtype)  # None -> NaN
         except (TypeError, ValueError):
             row = _first_bad(values, lambda v: v is None or isinstance(v, (int, float, np.number)))
-            raise _value_error(column, row, values[row], "a number or None") from None
+            raise _value_error(column, row_offset + row, values[row], "a number or None") from None
     raw = np.asarray(values)
     if dtype.kind == "b":
         if raw.dtype.kind != "b":
             row = _first_bad(values, lambda v: isinstance(v, (bool, np.bool_)))
-            raise _value_error(column, row, values[row], "a bool (None is not allowed)")
+            raise _value_error(column, row_offset + row, values[row], "a bool (None is not allowed)")
         return raw
     if raw.dtype.kind not in "iu":
         row = _first_bad(
             values, lambda v: isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
         )
-        raise _value_error(column, row, values[row], "an int (None is not allowed; use -1)")
+        raise _value_error(column, row_offset + row, values[row], "an int (None is not allowed; use -1)")
     limits = np.iinfo(dtype)
     if raw.size and (raw.min() < limits.min or raw.max() > limits.max):
         row = _first_bad(values, lambda v: limits.min <= v <= limits.max)
-        raise _value_error(column, row, values[row], f"an int in [{limits.min}, {limits.max}]")
+        raise _value_error(column, row_offset + row, values[row], f"an int in [{limits.min}, {limits.max}]")
     return raw.astype(dtype)
 
 

@@ -496,3 +496,48 @@ def test_bad_recorder_arguments(tmp_path: Path):
 
     with pytest.raises(ConfigError, match=re.escape("needs a Box action space of shape (2,), got Discrete(3)")):
         EpisodeRecorder(DiscreteEnv(), tmp_path)
+
+
+# --------------------------------------------------------------------------- checkpoints
+
+
+def test_checkpoint_writes_a_loadable_partial_log_that_the_final_write_replaces(tmp_path: Path):
+    env = EpisodeRecorder(FakeEnv(duration_steps=6), tmp_path, extra_metadata={"driver": "d7"})
+    env.reset(seed=3)
+    assert env.checkpoint() is None  # only the reset row: nothing to write yet
+    for _ in range(3):
+        env.step(np.zeros(2, dtype=np.float32))
+    path = env.checkpoint()
+    partial = load_episode(path)
+    assert (partial.metadata["complete"], partial.metadata["n_steps"], len(partial.data)) == (False, 3, 4)
+    env.update_metadata({"frame_timing": {"frames": 3}})
+    for _ in range(3):
+        env.step(np.ones(2, dtype=np.float32))
+    final = load_episode(path)
+    assert (final.metadata["complete"], final.metadata["n_steps"]) == (True, 6)
+    assert final.metadata["frame_timing"] == {"frames": 3}
+    # The incremental conversion of checkpoints gives the same table as one conversion.
+    pd.testing.assert_frame_equal(final.data.iloc[:4], partial.data)
+    assert env.written_paths == [path] and env.checkpoint_count == 1
+
+
+def test_checkpoint_interval_writes_during_the_episode(tmp_path: Path):
+    env = EpisodeRecorder(FakeEnv(duration_steps=50), tmp_path, checkpoint_interval_s=1e-9)
+    env.reset(seed=0)
+    env.step(np.zeros(2, dtype=np.float32))
+    assert load_episode(env.episode_path).metadata["n_steps"] == 1
+    env.step(np.zeros(2, dtype=np.float32))
+    assert load_episode(env.episode_path).metadata["n_steps"] == 2
+    assert env.checkpoint_count == 2
+
+
+@pytest.mark.parametrize("value", [0.0, -1.0, float("nan")])
+def test_checkpoint_interval_must_be_positive(tmp_path: Path, value: float):
+    with pytest.raises(ConfigError, match="checkpoint_interval_s"):
+        EpisodeRecorder(FakeEnv(), tmp_path, checkpoint_interval_s=value)
+
+
+def test_update_metadata_refuses_reserved_keys(tmp_path: Path):
+    env = EpisodeRecorder(FakeEnv(), tmp_path)
+    with pytest.raises(ConfigError, match=r"keys \['complete'\] are reserved"):
+        env.update_metadata({"complete": True})
