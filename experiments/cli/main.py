@@ -27,6 +27,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "experiments.data.highd_influence",
     "experiments.data.export_highd",
     "experiments.studies.render",
+    "experiments.studies.drive",
     "experiments.bench",
     "experiments.rl.train",
     "experiments.rl.compare",

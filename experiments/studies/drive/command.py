@@ -1,0 +1,326 @@
+"""``hwp drive``: a participant (or the virtual participant) drives a scenario in a window.
+
+:func:`run_drive` builds the env with a checkpointing recorder, the device (keyboard,
+joystick through a TOML axis map, or the virtual participant through a virtual joystick),
+the optional pilot, and runs :class:`~experiments.studies.drive.session.DriveLoop` in real
+time with the driver's-eye view (:mod:`hwp_env.driver_view`) or highway-env's top-down view;
+``--headless`` (virtual participant only) runs without a window on simulated time. The log
+is ``hwp.episode/1`` with participant, session, device, frame-timing and takeover
+metadata; a virtual participant also writes its simulated gaze log, so ``hwp personalize``
+reads the folder unchanged. Usage and guarantees: ``docs/drive.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from experiments.cli.options import add_seed_option, number
+from experiments.studies.drive.devices import (
+    VIRTUAL_JOYSTICK_ID,
+    JoystickInput,
+    KeyboardInput,
+    VirtualParticipant,
+    builtin_maps,
+    load_axis_map,
+)
+from experiments.studies.drive.session import DriveLoop, TakeoverRule
+from hwp_env.errors import ConfigError
+from hwp_env.io import atomic_write_text, check_output_folder
+
+__all__ = ["DriveArgs", "DriveResult", "run_drive", "register", "SCENARIOS", "VIEWS"]
+
+SCENARIOS = {"following": "hwp/FollowingDriving-v0", "free": "hwp/FreeDriving-v0"}
+VIEWS = ("driver", "top-down")
+ALGORITHMS = ("P", "C1", "C2")
+
+
+@dataclass
+class DriveArgs:
+    """Arguments of ``hwp drive`` (see ``hwp drive --help``)."""
+
+    out: str
+    scenario: str = "following"
+    participant: str = "P01"
+    session: str = "a"
+    device: str = "keyboard"
+    device_map: str = "g29"
+    joystick: int = 0
+    view: str = "driver"
+    pilot: str | None = None
+    profiles: str | None = None
+    driver: str | None = None
+    virtual_participant: str | None = None
+    duration_s: float | None = None
+    headless: bool = False
+    realtime: bool | None = None
+    seed: int = 0
+    checkpoint_s: float = 1.0
+    screenshot_at_s: tuple[float, ...] = ()
+    width: int = 1280
+    height: int = 720
+
+
+@dataclass(frozen=True)
+class DriveResult:
+    """What a drive wrote and how it went."""
+
+    episode_path: Path
+    gaze_path: Path | None
+    steps: int
+    complete: bool
+    aborted: bool
+    timing: dict[str, Any]
+    takeovers: list[dict[str, Any]]
+    screenshots: list[Path]
+
+
+def _check(args: DriveArgs) -> None:
+    if args.scenario not in SCENARIOS:
+        raise ConfigError(f"--scenario {args.scenario!r} must be one of {', '.join(SCENARIOS)}")
+    if args.view not in VIEWS:
+        raise ConfigError(f"--view {args.view!r} must be one of {', '.join(VIEWS)}")
+    if args.headless and args.virtual_participant is None:
+        raise ConfigError("--headless needs --virtual-participant: a person needs the window")
+    if args.pilot is not None and args.pilot not in ALGORITHMS:
+        raise ConfigError(f"--pilot {args.pilot!r} must be one of {', '.join(ALGORITHMS)}")
+    if args.pilot is not None and args.driver is None:
+        raise ConfigError("--pilot needs --driver ID: whose profile the pilot drives with")
+    if args.pilot is not None and args.virtual_participant is not None:
+        raise ConfigError("--pilot and --virtual-participant exclude each other: the virtual participant drives itself")
+    for name in ("participant", "session"):
+        value = getattr(args, name)
+        if not value or not all(c.isalnum() or c in "_.-" for c in value):
+            raise ConfigError(f"--{name} {value!r} must be letters, digits, '_', '.' or '-'")
+
+
+def _virtual(args: DriveArgs, config: Any) -> tuple[VirtualParticipant, Any]:
+    """The virtual participant of ``--virtual-participant`` and its truth profile."""
+    from controllers.profiles import get_profile, load_profiles
+    from experiments.studies.population import human_driver, make_population
+
+    profiles = load_profiles(args.profiles) if args.profiles else make_population("table2", args.seed)
+    profile = get_profile(profiles, args.virtual_participant)
+    rng = np.random.default_rng(np.random.SeedSequence(args.seed, spawn_key=(1,)))
+    gaze = _gaze_samples(profile, args, config)
+    return VirtualParticipant(human_driver(profile, config, rng, gaze=gaze), config), profile
+
+
+def _gaze_samples(profile: Any, args: DriveArgs, config: Any, duration_s: float | None = None) -> Any:
+    from controllers.gaze import gaze_sequence
+    from experiments.studies.population import gaze_params
+
+    rng = np.random.default_rng(np.random.SeedSequence(args.seed, spawn_key=(2,)))
+    return gaze_sequence(gaze_params(profile), args.scenario, duration_s or _planned_s(args, config), rng)
+
+
+def _planned_s(args: DriveArgs, config: Any) -> float:
+    import gymnasium as gym
+
+    env = gym.make(SCENARIOS[args.scenario], config=config.to_dict())
+    planned = env.unwrapped.episode_duration_s
+    env.close()
+    return min(planned, args.duration_s) if args.duration_s else planned
+
+
+def _pilot(args: DriveArgs, config: Any) -> Any:
+    from controllers import HighwayPilot, comparison_algorithms, table2_profiles
+    from controllers.profiles import get_profile, load_profiles
+
+    profiles = load_profiles(args.profiles) if args.profiles else table2_profiles()
+    spec = comparison_algorithms(get_profile(profiles, args.driver))[args.pilot]
+    return HighwayPilot.from_spec(spec, config)
+
+
+def _device(args: DriveArgs, virtual: VirtualParticipant | None) -> tuple[Any, dict[str, Any]]:
+    """The input device and its metadata entry."""
+    if virtual is not None:
+        device = JoystickInput(virtual.axis_map, VIRTUAL_JOYSTICK_ID)
+        return device, {"kind": "virtual", "participant_model": args.virtual_participant,
+                        "map": virtual.axis_map.to_dict()}
+    if args.device == "keyboard":
+        device = KeyboardInput()
+        return device, {"kind": "keyboard", "tuning": asdict(device.tuning)}
+    axis_map = load_axis_map(args.device_map)
+    import pygame
+
+    pygame.joystick.init()
+    if args.joystick >= pygame.joystick.get_count():
+        raise ConfigError(f"--joystick {args.joystick}: {pygame.joystick.get_count()} joystick(s) found; "
+                          "see hwp drive --list-devices, or use --device keyboard")
+    stick = pygame.joystick.Joystick(args.joystick)
+    return JoystickInput(axis_map, stick.get_instance_id()), {
+        "kind": "joystick", "name": stick.get_name(), "guid": stick.get_guid(), "map": axis_map.to_dict()}
+
+
+def _reopen(device_index: int) -> int | None:
+    import pygame
+
+    try:
+        return pygame.joystick.Joystick(device_index).get_instance_id()
+    except pygame.error:
+        return None
+
+
+def run_drive(args: DriveArgs) -> DriveResult:
+    """The whole command: set up, drive, write the log (and the virtual participant's gaze)."""
+    import gymnasium as gym
+
+    import hwp_env  # noqa: F401  (registers the envs)
+    from hwp_env.config import make_config
+    from hwp_env.recording import EpisodeRecorder
+
+    _check(args)
+    out = check_output_folder(args.out)
+    overrides = {"duration_s": args.duration_s} if args.scenario == "free" and args.duration_s else {}
+    config = make_config(overrides)
+    virtual, profile = _virtual(args, config) if args.virtual_participant else (None, None)
+    pilot = _pilot(args, config) if args.pilot else None
+    device, device_meta = _device(args, virtual)
+    realtime = (not args.headless) if args.realtime is None else args.realtime
+    metadata = {"driver_id": args.participant, "scenario": args.scenario, "participant": args.participant,
+                "session": args.session, "device": device_meta,
+                "drive": {"view": None if args.headless else args.view, "realtime": realtime,
+                          "pilot": args.pilot, "pilot_driver": args.driver,
+                          "takeover_rule": vars(TakeoverRule()) if args.pilot else None}}
+    render_mode = "rgb_array" if args.view == "top-down" and not args.headless else None
+    env = EpisodeRecorder(gym.make(SCENARIOS[args.scenario], config=config.to_dict(), render_mode=render_mode),
+                          out, name_prefix=f"{args.participant}-{args.session}-{args.scenario}",
+                          extra_metadata=metadata, checkpoint_interval_s=args.checkpoint_s)
+    max_steps = int(round(args.duration_s / config.policy_dt_s)) if args.duration_s else None
+    axis_map = getattr(device, "axis_map", None)
+    loop = DriveLoop(env, device, seed=args.seed, max_steps=max_steps, pilot=pilot, virtual=virtual,
+                     reopen=_reopen, pause_button=getattr(axis_map, "pause_button", -1),
+                     pilot_button=getattr(axis_map, "pilot_button", -1))
+    from experiments.studies.drive.window import run_headless, run_window
+
+    episode_path = env.episode_path
+    try:
+        shots = run_headless(loop, env, realtime) if args.headless else run_window(loop, env, args, out)
+    finally:
+        env.update_metadata({"frame_timing": loop.timing.summary(loop.dt), "takeovers": loop.takeovers,
+                             "aborted": loop.aborted})
+        env.close()
+    stem = episode_path.name[: -len(".parquet")]
+    atomic_write_text(out / f"{stem}.frames.csv", "interval_ms,physics_steps\n" + "".join(
+        f"{i * 1000.0:.3f},{s}\n" for i, s in zip(loop.timing.intervals_s, loop.timing.steps)))
+    gaze_path = _write_gaze(profile, args, config, loop, episode_path) if profile is not None else None
+    return DriveResult(episode_path, gaze_path, loop.steps, loop.ended, loop.aborted,
+                       loop.timing.summary(loop.dt), loop.takeovers, shots)
+
+
+def _write_gaze(profile: Any, args: DriveArgs, config: Any, loop: DriveLoop, episode_path: Path) -> Path:
+    """The virtual participant's simulated eye tracker: the gaze of the time driven."""
+    import pandas as pd
+
+    from controllers.gaze import GAZE_SAMPLE_RATE_HZ
+    from hwp_env.logs import GAZE_SCHEMA, write_table
+
+    time_s, aoi = _gaze_samples(profile, args, config)
+    kept = int(np.floor(loop.steps * loop.dt * GAZE_SAMPLE_RATE_HZ + 1e-9)) + 1
+    path = episode_path.with_name(episode_path.name[: -len(".parquet")] + ".gaze.parquet")
+    metadata = {"driver_id": args.participant, "scenario": args.scenario, "sample_rate_hz": GAZE_SAMPLE_RATE_HZ,
+                "episode_file": episode_path.name, "session": args.session}
+    write_table(pd.DataFrame({"time_s": time_s[:kept], "aoi": aoi[:kept]}), path, GAZE_SCHEMA, metadata)
+    return path
+
+
+def list_devices() -> str:
+    """The joysticks pygame sees and the built-in axis maps, as text."""
+    import pygame
+
+    pygame.joystick.init()
+    lines = []
+    for i in range(pygame.joystick.get_count()):
+        stick = pygame.joystick.Joystick(i)
+        lines.append(f"joystick {i}: {stick.get_name()} (guid {stick.get_guid()}): {stick.get_numaxes()} axes, "
+                     f"{stick.get_numbuttons()} buttons, {stick.get_numhats()} hats")
+    if not lines:
+        lines.append("no joystick found; --device keyboard drives with the arrow keys")
+    lines.append("built-in axis maps (--device-map NAME or a TOML file): " +
+                 ", ".join(f"{name} ({path})" for name, path in sorted(builtin_maps().items())))
+    return "\n".join(lines)
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not WIDTHxHEIGHT, e.g. 1280x720") from None
+    if not (160 <= w <= 10000 and 120 <= h <= 10000):
+        raise argparse.ArgumentTypeError(f"{text!r}: the window must be 160x120 to 10000x10000")
+    return w, h
+
+
+def _main(ns: argparse.Namespace) -> int:
+    if ns.list_devices:
+        print(list_devices())
+        return 0
+    if ns.out is None:
+        raise ConfigError("--out DIR is required (the folder the log is written to)")
+    args = DriveArgs(out=ns.out, scenario=ns.scenario, participant=ns.participant, session=ns.session,
+                     device=ns.device, device_map=ns.device_map, joystick=ns.joystick, view=ns.view,
+                     pilot=ns.pilot, profiles=ns.profiles, driver=ns.driver,
+                     virtual_participant=ns.virtual_participant, duration_s=ns.duration_s,
+                     headless=ns.headless, realtime=True if ns.realtime else None, seed=ns.seed,
+                     checkpoint_s=ns.checkpoint_s, screenshot_at_s=tuple(ns.screenshot_at or ()),
+                     width=ns.size[0], height=ns.size[1])
+    previous = signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    try:
+        result = run_drive(args)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    t = result.timing
+    state = "complete" if result.complete else ("aborted" if result.aborted else "incomplete")
+    print(f"hwp drive: {result.steps} steps ({state}); {t['frames']} frames, mean {t['mean_fps']} frames/s, "
+          f"{t['dropped_frames']} dropped; {len(result.takeovers)} takeover event(s); log {result.episode_path}")
+    if result.gaze_path is not None:
+        print(f"hwp drive: simulated gaze log {result.gaze_path}")
+    for shot in result.screenshots:
+        print(f"hwp drive: screenshot {shot}")
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "drive", help="drive a scenario yourself in a window (wheel, gamepad or keyboard)",
+        description="A participant drives FollowingDriving or FreeDriving in real time (50 Hz physics) "
+                    "in a driver's-eye view; the log (hwp.episode/1) is made durable every second. "
+                    "Keys: arrows steer and work the pedals, Space pauses, Enter hands back to the "
+                    "pilot, Esc ends the drive. See docs/drive.md.")
+    parser.add_argument("--out", default=None, metavar="DIR", help="folder the log is written to")
+    parser.add_argument("--scenario", choices=tuple(SCENARIOS), default="following")
+    parser.add_argument("--participant", default="P01", help="participant id (the log's driver_id)")
+    parser.add_argument("--session", default="a", help="session name")
+    parser.add_argument("--device", choices=("keyboard", "joystick"), default="keyboard")
+    parser.add_argument("--device-map", default="g29", metavar="MAP",
+                        help="axis map of the joystick: a TOML file or a built-in name "
+                             f"({', '.join(sorted(builtin_maps()))})")
+    parser.add_argument("--joystick", type=int, default=0, help="joystick index (see --list-devices)")
+    parser.add_argument("--list-devices", action="store_true", help="list joysticks and axis maps, then exit")
+    parser.add_argument("--view", choices=VIEWS, default="driver")
+    parser.add_argument("--size", type=_size, default=(1280, 720), metavar="WxH", help="window size")
+    parser.add_argument("--pilot", choices=ALGORITHMS, default=None,
+                        help="the pilot drives (the participant may take over)")
+    parser.add_argument("--profiles", default=None, metavar="P.json",
+                        help="profiles of --driver (pilot) or truth profiles of --virtual-participant "
+                             "(default: the built-in Table 2 drivers)")
+    parser.add_argument("--driver", default=None, help="whose profile the pilot uses")
+    parser.add_argument("--virtual-participant", default=None, metavar="ID",
+                        help="the human-driver model of driver ID drives, through a virtual joystick")
+    parser.add_argument("--duration-s", type=number(positive=True), default=None, metavar="S",
+                        help="stop after S seconds of driving (default: the whole episode)")
+    parser.add_argument("--headless", action="store_true", help="no window (only with --virtual-participant); "
+                        "runs on simulated time unless --realtime")
+    parser.add_argument("--realtime", action="store_true", help="pace a headless drive to the wall clock")
+    parser.add_argument("--checkpoint-s", type=number(positive=True), default=1.0, metavar="S",
+                        help="the log is made durable at least this often (default 1 s)")
+    parser.add_argument("--screenshot-at", type=number(0.0), action="append", metavar="T",
+                        help="save a screenshot of the window at episode time T [s] (repeatable)")
+    add_seed_option(parser, "scenario seed (traffic; the virtual participant's noise)")
+    parser.set_defaults(func=_main)

@@ -1,0 +1,234 @@
+"""The real-time loop of ``hwp drive``: fixed-timestep physics, pause, abort, takeovers.
+
+:class:`DriveLoop` owns the env (wrapped by a checkpointing
+:class:`~hwp_env.recording.EpisodeRecorder`), the input device and, with ``--pilot``, the
+pilot. :meth:`DriveLoop.advance` runs as many 50 Hz physics steps as the wall clock asks
+for (an accumulator: drawing never slows or speeds the physics; a frame that takes long
+is followed by several steps, counted as dropped frames); :meth:`DriveLoop.handle` takes
+pygame events (keys, joystick axes and buttons, device removal). The clock is passed in,
+so a headless virtual-participant drive runs the same loop on simulated time, faster
+than real time. Timing, takeover rules and the durability guarantee: ``docs/drive.md``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from experiments.studies.drive.devices import DriverInput, to_action
+
+__all__ = ["DriveLoop", "FrameTiming", "TakeoverRule", "STALL_S"]
+
+#: A gap in the wall clock longer than this (the process was stopped, a disk stalled) is
+#: not caught up: the physics pauses over it and the stall is counted [s].
+STALL_S = 1.0
+
+
+@dataclass(frozen=True)
+class TakeoverRule:
+    """When the participant takes over from the pilot (``--pilot``).
+
+    Attributes:
+        wheel_deg: hand-wheel angle beyond which steering is a takeover [deg].
+        pedal: pedal travel beyond which a pedal is a takeover [0, 1].
+    """
+
+    wheel_deg: float = 5.0
+    pedal: float = 0.1
+
+    def cause(self, sample: DriverInput) -> str | None:
+        """``"steering"``, ``"throttle"``, ``"brake"`` or ``None``."""
+        if abs(sample.wheel_rad) > math.radians(self.wheel_deg):
+            return "steering"
+        if sample.brake > self.pedal:
+            return "brake"
+        if sample.throttle > self.pedal:
+            return "throttle"
+        return None
+
+
+@dataclass
+class FrameTiming:
+    """Frame intervals and physics steps per frame of one drive."""
+
+    intervals_s: list[float] = field(default_factory=list)
+    steps: list[int] = field(default_factory=list)
+    stalls: int = 0
+    latencies_s: list[float] = field(default_factory=list)
+
+    def summary(self, dt_s: float) -> dict[str, Any]:
+        """The frame-timing metadata of the log (see ``docs/drive.md``)."""
+        frames = np.asarray(self.intervals_s, dtype=float)
+        frames = frames[np.isfinite(frames)]  # the first frame, and the first after a pause
+        finite = frames.size > 0
+        frames = frames if finite else np.array([math.nan])
+        steps = np.asarray(self.steps or [0])
+        ms = frames * 1000.0
+        lat = np.asarray(self.latencies_s or [math.nan]) * 1000.0
+        return {
+            "frames": len(self.intervals_s),
+            "physics_steps": int(steps.sum()),
+            "dropped_frames": int(np.maximum(steps - 1, 0).sum()),
+            "late_frames": int((frames > 1.5 * dt_s).sum()) if finite else 0,
+            "stalls": self.stalls,
+            "mean_fps": round(float(1.0 / frames.mean()), 2) if finite else None,
+            "interval_ms": {q: round(float(np.percentile(ms, p)), 3) if finite else None
+                            for q, p in (("p50", 50), ("p95", 95), ("p99", 99), ("max", 100))},
+            "input_latency_ms": {q: round(float(np.percentile(lat, p)), 3) if np.isfinite(lat).all() else None
+                                 for q, p in (("p50", 50), ("p95", 95), ("max", 100))},
+            "input_latency_samples": len(self.latencies_s),
+        }
+
+
+class DriveLoop:
+    """One drive: the env, the device, the optional pilot and virtual participant.
+
+    Args:
+        env: the (recorder-wrapped) env, not yet reset.
+        device: a :mod:`~experiments.studies.drive.devices` input device.
+        seed: the reset seed.
+        max_steps: stop after this many physics steps (``None``: the episode's end).
+        pilot: a policy with the ``predict`` protocol that drives while engaged.
+        virtual: a :class:`~experiments.studies.drive.devices.VirtualParticipant`; its
+            events go to ``device`` before every step.
+        takeover: the takeover rule (with ``pilot``).
+        reopen: called with a ``device_index`` when a joystick is plugged in; returns the
+            new ``instance_id`` or ``None``.
+    """
+
+    def __init__(self, env: Any, device: Any, *, seed: int | None, max_steps: int | None = None,
+                 pilot: Any = None, virtual: Any = None, takeover: TakeoverRule | None = None,
+                 reopen: Callable[[int], int | None] | None = None, pause_button: int = -1,
+                 pilot_button: int = -1) -> None:
+        self.env, self.device, self.pilot, self.virtual = env, device, pilot, virtual
+        self.config = env.unwrapped.scenario_config
+        self.dt = self.config.policy_dt_s
+        self.max_steps = max_steps
+        self.takeover = takeover or TakeoverRule()
+        self.reopen = reopen
+        self.pause_button, self.pilot_button = pause_button, pilot_button
+        self.obs, self.info = env.reset(seed=seed)
+        self.steps = 0
+        self.paused, self.message = False, ""
+        self.finished, self.aborted, self.ended = False, False, False
+        self.pilot_engaged = pilot is not None
+        self.takeovers: list[dict[str, Any]] = []
+        self.timing = FrameTiming()
+        self._accumulator = 0.0
+        self._last: float | None = None
+        self._pending_posts: list[float] = []
+
+    # -- events ------------------------------------------------------------------------------
+    def handle(self, event: Any) -> None:
+        """Take in one pygame event."""
+        import pygame
+
+        posted = getattr(event, "posted_at", None)
+        if posted is not None:
+            self._pending_posts.append(float(posted))
+        kind = event.type
+        if kind == pygame.QUIT or (kind == pygame.KEYDOWN and event.key == pygame.K_ESCAPE):
+            self.abort()
+        elif kind == pygame.KEYDOWN and event.key in (pygame.K_SPACE, pygame.K_p):
+            self.toggle_pause()
+        elif kind == pygame.KEYDOWN and event.key == pygame.K_RETURN:
+            self.engage_pilot()
+        elif kind == pygame.JOYBUTTONDOWN and getattr(event, "instance_id", None) == getattr(
+                self.device, "instance_id", object()):
+            if event.button == self.pause_button:
+                self.toggle_pause()
+            elif event.button == self.pilot_button:
+                self.engage_pilot()
+        elif kind == pygame.JOYDEVICEREMOVED and getattr(event, "instance_id", None) == getattr(
+                self.device, "instance_id", object()):
+            self.paused = True
+            self.message = "input device unplugged: plug it back in, then press Space (Esc ends the drive)"
+        elif kind == pygame.JOYDEVICEADDED and self.device.kind == "joystick" and self.reopen is not None:
+            instance = self.reopen(event.device_index)
+            if instance is not None:
+                self.device.instance_id = instance
+                self.message = "input device connected: press Space to drive on"
+        self.device.handle(event)
+
+    def toggle_pause(self) -> None:
+        """Pause, or resume (the physics restarts from now: paused time is not caught up)."""
+        self.paused = not self.paused
+        self._last = None
+        if not self.paused:
+            self.message = ""
+
+    def abort(self) -> None:
+        """End the drive now; the log is written with ``complete: false``."""
+        self.aborted = self.finished = True
+
+    def engage_pilot(self) -> None:
+        """Hand control back to the pilot (with ``--pilot``)."""
+        if self.pilot is not None and not self.pilot_engaged:
+            self.pilot_engaged = True
+            self.takeovers.append({"time_s": round(self.steps * self.dt, 3), "step": self.steps, "event": "engage"})
+
+    # -- physics -----------------------------------------------------------------------------
+    def advance(self, now_s: float) -> int:
+        """Run the physics steps that are due at wall time ``now_s``; returns how many."""
+        if self.finished or self.paused:
+            self._last = None
+            return 0
+        if self._last is None:
+            self._last = now_s
+            return 0
+        elapsed = now_s - self._last
+        self._last = now_s
+        if elapsed > STALL_S:
+            self.timing.stalls += 1
+            return 0
+        self._accumulator += elapsed
+        n = 0
+        while self._accumulator >= self.dt - 1e-9 and not self.finished:
+            self._accumulator -= self.dt
+            self._step()
+            n += 1
+        return n
+
+    def _step(self) -> None:
+        if self.virtual is not None:
+            for event in self.virtual.events(self.obs):
+                self.device.handle(event)
+        sample = self.device.sample(self.dt)
+        action = to_action(sample, self.device.steering_ratio, self.config)
+        if self.pilot is not None:
+            pilot_action, _ = self.pilot.predict(self.obs, episode_start=self.steps == 0)
+            if self.pilot_engaged:
+                cause = self.takeover.cause(sample)
+                if cause is None:
+                    action = np.asarray(pilot_action, dtype=np.float32)
+                else:
+                    self.pilot_engaged = False
+                    self.takeovers.append({"time_s": round(self.steps * self.dt, 3), "step": self.steps,
+                                           "event": "takeover", "cause": cause})
+        self.obs, _, terminated, truncated, self.info = self.env.step(action)
+        self.steps += 1
+        if self._pending_posts:
+            import time
+
+            done = time.perf_counter()
+            self.timing.latencies_s.extend(done - p for p in self._pending_posts)
+            self._pending_posts.clear()
+        if terminated or truncated:
+            self.ended = self.finished = True
+        elif self.max_steps is not None and self.steps >= self.max_steps:
+            self.finished = True
+
+    def seconds_to_next_step(self, now_s: float) -> float:
+        """Wall time until the next physics step is due [s] (0 when one is due now)."""
+        if self._last is None:
+            return 0.0
+        return self.dt - self._accumulator - (now_s - self._last)
+
+    def frame_shown(self, now_s: float, steps: int, previous_s: float | None) -> None:
+        """Record a drawn frame (its interval since the previous one and the steps before it)."""
+        if not self.paused:
+            self.timing.intervals_s.append(math.nan if previous_s is None else now_s - previous_s)
+            self.timing.steps.append(steps)
