@@ -46,7 +46,7 @@ class DriveArgs:
 
     out: str
     scenario: str = "following"
-    participant: str = "P01"
+    participant: str | None = None
     session: str = "a"
     device: str = "keyboard"
     device_map: str = "g29"
@@ -175,6 +175,8 @@ def run_drive(args: DriveArgs) -> DriveResult:
     from hwp_env.config import make_config
     from hwp_env.recording import EpisodeRecorder
 
+    if args.participant is None:
+        args.participant = f"virtual-{args.virtual_participant}" if args.virtual_participant else "P01"
     _check(args)
     out = check_output_folder(args.out)
     overrides = {"duration_s": args.duration_s} if args.scenario == "free" and args.duration_s else {}
@@ -295,7 +297,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "pilot, Esc ends the drive. See docs/drive.md.")
     parser.add_argument("--out", default=None, metavar="DIR", help="folder the log is written to")
     parser.add_argument("--scenario", choices=tuple(SCENARIOS), default="following")
-    parser.add_argument("--participant", default="P01", help="participant id (the log's driver_id)")
+    parser.add_argument("--participant", default=None,
+                        help="participant id, the log's driver_id (default P01, or virtual-ID)")
     parser.add_argument("--session", default="a", help="session name")
     parser.add_argument("--device", choices=("keyboard", "joystick"), default="keyboard")
     parser.add_argument("--device-map", default="g29", metavar="MAP",

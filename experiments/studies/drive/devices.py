@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 import os
-import tomllib
+import sys
 from dataclasses import dataclass, field, fields
 from importlib import resources
 from pathlib import Path
@@ -24,6 +24,11 @@ import numpy as np
 from hwp_env.checks import check_known_keys, check_scalar
 from hwp_env.config import ScenarioConfig
 from hwp_env.errors import ConfigError
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
 
 __all__ = ["DriverInput", "AxisSpec", "AxisMap", "load_axis_map", "builtin_maps", "to_action",
            "KeyboardInput", "JoystickInput", "VirtualParticipant", "VIRTUAL_JOYSTICK_ID"]
@@ -133,7 +138,7 @@ class AxisMap:
 def _axis(section: Any, name: str, where: str) -> AxisSpec:
     if not isinstance(section, dict):
         raise ConfigError(f"{where}: [{name}] must be a table with 'axis' (and 'invert', 'dead_zone', 'range')")
-    check_known_keys(section, _AXIS_KEYS, f"key of [{name}] in {where}")
+    check_known_keys(section, _AXIS_KEYS, f"key in [{name}] of axis map {where}:")
     if "axis" not in section:
         raise ConfigError(f"{where}: [{name}] has no 'axis'; give the SDL axis index, e.g. axis = 0")
     axis = check_scalar(section["axis"], f"{where}: {name}.axis", min_val=0, max_val=63, integer=True)
@@ -164,14 +169,14 @@ def load_axis_map(path: str | os.PathLike[str]) -> AxisMap:
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{where}: not valid TOML ({exc})") from None
     top = ("name", "wheel_range_deg", "steering_ratio", "steering", "throttle", "brake", "buttons")
-    check_known_keys(document, top, f"key in axis map {where}")
+    check_known_keys(document, top, f"key in axis map {where}:")
     missing = [k for k in ("steering", "throttle", "brake") if k not in document]
     if missing:
         raise ConfigError(f"{where}: missing table(s) {', '.join(f'[{m}]' for m in missing)}")
     buttons = document.get("buttons", {})
     if not isinstance(buttons, dict):
         raise ConfigError(f"{where}: [buttons] must be a table with 'pause' and/or 'pilot'")
-    check_known_keys(buttons, ("pause", "pilot"), f"key of [buttons] in {where}")
+    check_known_keys(buttons, ("pause", "pilot"), f"key in [buttons] of axis map {where}:")
     return AxisMap(
         name=str(document.get("name", where.stem)),
         steering=_axis(document["steering"], "steering", str(where)),

@@ -57,6 +57,7 @@ class FrameTiming:
     intervals_s: list[float] = field(default_factory=list)
     steps: list[int] = field(default_factory=list)
     stalls: int = 0
+    physics_steps: int = 0
     latencies_s: list[float] = field(default_factory=list)
 
     def summary(self, dt_s: float) -> dict[str, Any]:
@@ -70,7 +71,7 @@ class FrameTiming:
         lat = np.asarray(self.latencies_s or [math.nan]) * 1000.0
         return {
             "frames": len(self.intervals_s),
-            "physics_steps": int(steps.sum()),
+            "physics_steps": self.physics_steps,
             "dropped_frames": int(np.maximum(steps - 1, 0).sum()),
             "late_frames": int((frames > 1.5 * dt_s).sum()) if finite else 0,
             "stalls": self.stalls,
@@ -210,6 +211,7 @@ class DriveLoop:
                                            "event": "takeover", "cause": cause})
         self.obs, _, terminated, truncated, self.info = self.env.step(action)
         self.steps += 1
+        self.timing.physics_steps += 1
         if self._pending_posts:
             import time
 

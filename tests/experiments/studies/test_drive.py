@@ -1,0 +1,284 @@
+"""``hwp drive`` without a window: the loop's clock, devices, axis maps, takeovers, durability.
+
+Joysticks are simulated at the event level (pygame ``JOYAXISMOTION``/``JOYDEVICEREMOVED``
+events built by hand); the window itself is tested under Xvfb in ``test_drive_window.py``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pygame
+import pytest
+
+import hwp_env  # noqa: F401
+from experiments.cli.main import main
+from experiments.rollout import drive_episode
+from experiments.studies.drive.command import DriveArgs, run_drive
+from experiments.studies.drive.devices import (
+    DriverInput,
+    JoystickInput,
+    KeyboardInput,
+    VirtualParticipant,
+    VIRTUAL_JOYSTICK_ID,
+    load_axis_map,
+    to_action,
+)
+from experiments.studies.drive.session import DriveLoop, TakeoverRule
+from experiments.studies.population import human_driver, make_population
+from hwp_env.config import make_config
+from hwp_env.errors import ConfigError
+from hwp_env.logs import load_episode
+from hwp_env.recording import EpisodeRecorder
+
+REPO = Path(__file__).resolve().parents[3]
+SHORT = {"stage_speeds_kmh": (90.0,), "offset_magnitudes_m": (0.6,), "settle_s": 5.0}
+DT = 0.02
+
+
+def _env(tmp_path: Path, **recorder) -> EpisodeRecorder:
+    return EpisodeRecorder(gym.make("hwp/FollowingDriving-v0", config=SHORT), tmp_path, **recorder)
+
+
+def _axis(axis: int, value: float, instance: int = 4) -> pygame.event.Event:
+    return pygame.event.Event(pygame.JOYAXISMOTION, instance_id=instance, joy=instance, axis=axis, value=value)
+
+
+# --------------------------------------------------------------------------- the clock
+
+
+def test_physics_follows_the_wall_clock_whatever_the_frame_times(tmp_path: Path):
+    loop = DriveLoop(_env(tmp_path), KeyboardInput(), seed=0)
+    frames = [0.0, 0.013, 0.05, 0.31, 0.33, 0.3301, 0.41, 1.0]  # a 260 ms frame among fast ones
+    previous = None
+    for now in frames:
+        steps = loop.advance(now)
+        loop.frame_shown(now, steps, previous)
+        previous = now
+    assert loop.steps == math.floor(1.0 / DT + 1e-9)  # 50 steps in 1 s, neither slowed nor sped up
+    summary = loop.timing.summary(DT)
+    # Steps per frame: 0, 0, 2, 13, 1, 0, 4, 30 -> a frame after several steps drops all but one.
+    assert loop.timing.steps == [0, 0, 2, 13, 1, 0, 4, 30]
+    assert summary["physics_steps"] == 50 and summary["dropped_frames"] == 1 + 12 + 3 + 29
+
+
+def test_a_stall_longer_than_a_second_is_not_caught_up(tmp_path: Path):
+    loop = DriveLoop(_env(tmp_path), KeyboardInput(), seed=0)
+    loop.advance(0.0)
+    loop.advance(0.1)
+    loop.advance(5.0)  # the process was stopped for 4.9 s
+    loop.advance(5.1)
+    assert loop.steps == 10 and loop.timing.stalls == 1
+
+
+def test_pause_stops_the_physics_and_resume_does_not_catch_up(tmp_path: Path):
+    loop = DriveLoop(_env(tmp_path), KeyboardInput(), seed=0)
+    loop.advance(0.0)
+    loop.advance(0.2)
+    loop.handle(pygame.event.Event(pygame.KEYDOWN, key=pygame.K_SPACE))
+    assert loop.advance(10.0) == 0 and loop.paused
+    loop.handle(pygame.event.Event(pygame.KEYDOWN, key=pygame.K_SPACE))
+    loop.advance(10.0)
+    loop.advance(10.2)
+    assert loop.steps == 20
+
+
+def test_escape_aborts_and_the_log_says_incomplete(tmp_path: Path):
+    env = _env(tmp_path)
+    loop = DriveLoop(env, KeyboardInput(), seed=0)
+    loop.advance(0.0)
+    loop.advance(0.5)
+    loop.handle(pygame.event.Event(pygame.KEYDOWN, key=pygame.K_ESCAPE))
+    assert loop.finished and loop.aborted and loop.advance(0.6) == 0
+    env.close()
+    log = load_episode(env.written_paths[0])
+    assert (log.metadata["complete"], log.metadata["n_steps"]) == (False, 25)
+
+
+# --------------------------------------------------------------------------- devices
+
+
+def test_g29_map_closed_form():
+    axis_map = load_axis_map("g29")
+    stick = JoystickInput(axis_map, instance_id=4)
+    cfg = make_config()
+    assert stick.sample(DT) == DriverInput(0.0, 0.0, 0.0)  # pedals at rest before any event
+    stick.handle(_axis(0, -0.01))  # 4.5 degrees of hand wheel to the left
+    stick.handle(_axis(2, 0.0))  # accelerator half pressed (raw +1 released, -1 pressed)
+    stick.handle(_axis(3, 1.0, instance=9))  # another joystick: ignored
+    sample = stick.sample(DT)
+    assert sample.wheel_rad == pytest.approx(math.radians(4.5))
+    assert sample.throttle == pytest.approx((0.5 - 0.02) / 0.98) and sample.brake == 0.0
+    action = to_action(sample, axis_map.steering_ratio, cfg)
+    np.testing.assert_allclose(action, [(0.5 - 0.02) / 0.98, math.radians(4.5) / 15.0 / 0.05], rtol=1e-6)
+
+
+def test_gamepad_dead_zone():
+    stick = JoystickInput(load_axis_map("gamepad"), instance_id=1)
+    stick.handle(pygame.event.Event(pygame.JOYAXISMOTION, instance_id=1, axis=0, value=0.05))
+    assert stick.sample(DT).wheel_rad == 0.0
+    stick.handle(pygame.event.Event(pygame.JOYAXISMOTION, instance_id=1, axis=0, value=1.0))
+    assert stick.sample(DT).wheel_rad == pytest.approx(-math.radians(45.0))  # full right
+
+
+def test_keyboard_steering_is_rate_limited_and_smoothed():
+    keys = KeyboardInput()
+    keys.handle(pygame.event.Event(pygame.KEYDOWN, key=pygame.K_LEFT))
+    wheel = [keys.sample(DT).wheel_rad for _ in range(10)]  # 0.2 s
+    assert all(0 < w <= math.radians(60.0) * DT * (i + 1) + 1e-12 for i, w in enumerate(wheel))
+    assert np.all(np.diff(wheel) > 0)
+    for _ in range(100):
+        keys.sample(DT)
+    assert keys.sample(DT).wheel_rad == pytest.approx(math.radians(20.0), rel=1e-3)
+    keys.handle(pygame.event.Event(pygame.KEYUP, key=pygame.K_LEFT))
+    for _ in range(100):
+        last = keys.sample(DT)
+    assert abs(last.wheel_rad) < 1e-4  # returns to centre
+
+
+def test_unplugged_joystick_pauses_with_a_message_and_reconnects(tmp_path: Path):
+    stick = JoystickInput(load_axis_map("g29"), instance_id=4)
+    loop = DriveLoop(_env(tmp_path), stick, seed=0, reopen=lambda index: 11)
+    loop.advance(0.0)
+    loop.advance(0.1)
+    loop.handle(pygame.event.Event(pygame.JOYDEVICEREMOVED, instance_id=4))
+    assert loop.paused and "unplugged" in loop.message and loop.advance(0.5) == 0
+    loop.handle(pygame.event.Event(pygame.JOYDEVICEADDED, device_index=0))
+    assert stick.instance_id == 11 and "connected" in loop.message and loop.paused
+    loop.handle(pygame.event.Event(pygame.KEYDOWN, key=pygame.K_SPACE))
+    loop.advance(1.0)
+    loop.advance(1.1)
+    assert loop.steps == 10 and not loop.paused
+
+
+def test_virtual_participant_through_the_joystick_path_drives_like_the_model(tmp_path: Path):
+    profile = make_population("table2", 0)[3]
+    cfg = make_config(SHORT)
+    seed_driver = np.random.SeedSequence(5)
+    direct = _env(tmp_path / "direct")
+    drive_episode(direct, human_driver(profile, cfg, np.random.default_rng(seed_driver)), seed=1, max_steps=400)
+    direct.close()
+    env = _env(tmp_path / "virtual")
+    virtual = VirtualParticipant(human_driver(profile, cfg, np.random.default_rng(seed_driver)), cfg)
+    loop = DriveLoop(env, JoystickInput(virtual.axis_map, VIRTUAL_JOYSTICK_ID), seed=1, virtual=virtual,
+                     max_steps=400)
+    now = 0.0
+    while not loop.finished:
+        loop.advance(now)
+        now += DT
+    env.close()
+    a, b = load_episode(direct.written_paths[0]).data, load_episode(env.written_paths[0]).data
+    np.testing.assert_allclose(b[["action_0", "action_1"]].to_numpy(), a[["action_0", "action_1"]].to_numpy(),
+                               atol=1e-6)
+    np.testing.assert_allclose(b["ego_lateral_offset_m"], a["ego_lateral_offset_m"], atol=1e-5)
+
+
+def test_takeover_by_steering_and_hand_back(tmp_path: Path):
+    from controllers import HighwayPilot
+
+    env = _env(tmp_path)
+    keys = KeyboardInput()
+    loop = DriveLoop(env, keys, seed=0, pilot=HighwayPilot(scenario=make_config(SHORT)))
+    now = 0.0
+    loop.advance(now)
+    for _ in range(20):
+        now += DT
+        loop.advance(now)
+    assert loop.pilot_engaged and not loop.takeovers
+    keys.handle(pygame.event.Event(pygame.KEYDOWN, key=pygame.K_LEFT))
+    for _ in range(20):
+        now += DT
+        loop.advance(now)
+    keys.handle(pygame.event.Event(pygame.KEYUP, key=pygame.K_LEFT))
+    loop.handle(pygame.event.Event(pygame.KEYDOWN, key=pygame.K_RETURN))
+    takeover, engage = loop.takeovers
+    assert takeover["event"] == "takeover" and takeover["cause"] == "steering" and 20 < takeover["step"] < 40
+    assert engage["event"] == "engage" and loop.pilot_engaged
+    assert TakeoverRule().cause(DriverInput(brake=0.2)) == "brake"
+
+
+# --------------------------------------------------------------------------- axis maps
+
+
+@pytest.mark.parametrize("text, message", [
+    ("[steering]\naxis = 0\ndeadzone = 0.1\n[throttle]\naxis = 1\n[brake]\naxis = 2\n",
+     r"unknown key in \[steering\] of axis map .*map.toml: 'deadzone'; did you mean 'dead_zone'\?"),
+    ("[steering]\naxis = 0\n[throttle]\naxis = 1\ndead_zone = 0.9\n[brake]\naxis = 2\n",
+     r"throttle.dead_zone = 0.9 .*\[0, 0.5\]"),
+    ("[steering]\naxis = -1\n[throttle]\naxis = 1\n[brake]\naxis = 2\n", "steering.axis"),
+    ("[steering]\naxis = 0\n[throttle]\naxis = 1\n", r"missing table\(s\) \[brake\]"),
+    ("steering_ratio = 'fast'\n[steering]\naxis = 0\n[throttle]\naxis = 1\n[brake]\naxis = 2\n", "steering_ratio"),
+    ("[steering\naxis = 0\n", "not valid TOML"),
+])
+def test_bad_axis_map_is_one_line(tmp_path: Path, text: str, message: str):
+    path = tmp_path / "map.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=message) as info:
+        load_axis_map(path)
+    assert "\n" not in str(info.value)
+
+
+def test_cli_bad_axis_map_exits_2_with_one_line(tmp_path: Path, capsys):
+    path = tmp_path / "map.toml"
+    path.write_text("name = 'x'\nwheel_rang_deg = 900\n")
+    assert main(["drive", "--device", "joystick", "--device-map", str(path), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "wheel_rang_deg" in err and "wheel_range_deg" in err
+
+
+def test_list_devices_without_joysticks(capsys):
+    assert main(["drive", "--list-devices"]) == 0
+    out = capsys.readouterr().out
+    assert "g29" in out and "gamepad" in out
+
+
+# --------------------------------------------------------------------------- whole drives
+
+
+def test_headless_virtual_drive_writes_episode_gaze_and_timing(tmp_path: Path):
+    result = run_drive(DriveArgs(out=str(tmp_path), virtual_participant="3", headless=True, duration_s=4.0))
+    log = load_episode(result.episode_path)
+    meta = log.metadata
+    assert (meta["driver_id"], meta["participant"], meta["session"]) == ("virtual-3", "virtual-3", "a")
+    assert meta["device"]["kind"] == "virtual" and meta["n_steps"] == 200 and meta["complete"] is False
+    assert meta["frame_timing"]["physics_steps"] == 200 and meta["aborted"] is False
+    assert result.gaze_path is not None and result.gaze_path.is_file()
+
+
+def test_headless_needs_a_virtual_participant(tmp_path: Path, capsys):
+    assert main(["drive", "--headless", "--out", str(tmp_path)]) == 2
+    assert "--headless needs --virtual-participant" in capsys.readouterr().err
+
+
+def test_kill_9_loses_at_most_one_second(tmp_path: Path):
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    out = tmp_path / "drive"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "experiments.cli", "drive", "--virtual-participant", "2", "--headless",
+         "--realtime", "--out", str(out)],
+        cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        line = proc.stdout.readline()
+        started = time.monotonic()
+        assert line.startswith("hwp drive: driving"), line
+        time.sleep(3.0)
+        elapsed = time.monotonic() - started
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    paths = sorted(out.glob("*.parquet"))
+    assert [p.name for p in paths] == ["virtual-2-a-following-0000.parquet"]  # no gaze log: it was killed
+    log = load_episode(paths[0])
+    assert log.metadata["complete"] is False
+    driven_s = float(log.data["time_s"].iloc[-1])
+    assert driven_s >= elapsed - 1.0 - 0.1, (driven_s, elapsed)  # 0.1 s: readline-to-reset slack
