@@ -104,7 +104,8 @@ def _virtual(args: DriveArgs, config: Any) -> tuple[VirtualParticipant, Any]:
     from controllers.profiles import get_profile, load_profiles
     from experiments.studies.population import human_driver, make_population
 
-    profiles = load_profiles(args.profiles) if args.profiles else make_population("table2", args.seed)
+    # The default population is the one `hwp manual` draws with its default seed 0.
+    profiles = load_profiles(args.profiles) if args.profiles else make_population("table2", 0)
     profile = get_profile(profiles, args.virtual_participant)
     rng = np.random.default_rng(np.random.SeedSequence(args.seed, spawn_key=(1,)))
     gaze = _gaze_samples(profile, args, config)

@@ -248,15 +248,16 @@ class KeyboardTuning:
     """Keyboard fallback: arrow keys steer and work the pedals.
 
     Attributes:
-        wheel_deg: hand-wheel angle while an arrow is held [deg].
+        wheel_deg: hand-wheel angle while an arrow is held [deg] (0.4 deg at the front wheels:
+            a lane change in about 2 s at 90 km/h; tap the keys for small corrections).
         wheel_rate_deg_s: largest hand-wheel speed [deg/s] (towards the target and back to centre).
         pedal_rate_per_s: largest pedal speed [1/s].
         smoothing_s: time constant of the first-order smoothing after the rate limit [s].
         steering_ratio: as for a wheel.
     """
 
-    wheel_deg: float = 20.0
-    wheel_rate_deg_s: float = 60.0
+    wheel_deg: float = 6.0
+    wheel_rate_deg_s: float = 30.0
     pedal_rate_per_s: float = 2.0
     smoothing_s: float = 0.08
     steering_ratio: float = 15.0

@@ -104,7 +104,8 @@ def run_window(loop: Any, env: Any, args: Any, out: Path) -> list[Path]:
             loop.frame_shown(now, steps, previous)
             previous = None if loop.paused else now
             while pending and scene.time_s >= pending[0] - 1e-9:
-                shots.append(_screenshot(screen, out / f"screenshot-{pending.pop(0):08.2f}s.png"))
+                pending.pop(0)
+                shots.append(_screenshot(screen, out / f"screenshot-{scene.time_s:08.2f}s.png"))
             wait = 1.0 / 30.0 if loop.paused else loop.seconds_to_next_step(time.perf_counter())
             if wait > 0:
                 time.sleep(wait)

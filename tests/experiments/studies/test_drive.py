@@ -133,11 +133,11 @@ def test_keyboard_steering_is_rate_limited_and_smoothed():
     keys = KeyboardInput()
     keys.handle(pygame.event.Event(pygame.KEYDOWN, key=pygame.K_LEFT))
     wheel = [keys.sample(DT).wheel_rad for _ in range(10)]  # 0.2 s
-    assert all(0 < w <= math.radians(60.0) * DT * (i + 1) + 1e-12 for i, w in enumerate(wheel))
+    assert all(0 < w <= math.radians(30.0) * DT * (i + 1) + 1e-12 for i, w in enumerate(wheel))
     assert np.all(np.diff(wheel) > 0)
     for _ in range(100):
         keys.sample(DT)
-    assert keys.sample(DT).wheel_rad == pytest.approx(math.radians(20.0), rel=1e-3)
+    assert keys.sample(DT).wheel_rad == pytest.approx(math.radians(6.0), rel=1e-3)
     keys.handle(pygame.event.Event(pygame.KEYUP, key=pygame.K_LEFT))
     for _ in range(100):
         last = keys.sample(DT)

@@ -1,0 +1,113 @@
+"""``hwp drive`` as a person uses it: a real X window under Xvfb, keys pressed with xdotool.
+
+The window is a real SDL x11 window (not the dummy driver, whose frames are black). The
+test presses Left, takes a screenshot through ``--screenshot-at``, ends the drive with
+Esc, and checks that the leader's rear is drawn in the column its logged state projects
+to, and that the log records the steering and the abort. Skipped when Xvfb or xdotool is
+missing (``.ci/run`` installs them: ``apt-get install -y xvfb xdotool``).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import select
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hwp_env.driver_view import LEADER_RGB, Camera, CameraSpec, project
+from hwp_env.logs import load_episode
+
+REPO = Path(__file__).resolve().parents[3]
+pytestmark = pytest.mark.skipif(
+    shutil.which("Xvfb") is None or shutil.which("xdotool") is None,
+    reason="needs Xvfb and xdotool: apt-get install -y xvfb xdotool (.ci/run installs them)")
+
+
+@pytest.fixture(scope="module")
+def display():
+    """A private Xvfb server; yields its DISPLAY."""
+    read, write = os.pipe()
+    server = subprocess.Popen(["Xvfb", "-displayfd", str(write), "-screen", "0", "1280x800x24", "-nolisten", "tcp"],
+                              pass_fds=(write,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    os.close(write)
+    try:
+        ready, _, _ = select.select([read], [], [], 20.0)
+        number = os.read(read, 16).decode().strip() if ready else ""
+        if not number:
+            pytest.skip("Xvfb did not start")
+        yield f":{number}"
+    finally:
+        os.close(read)
+        server.terminate()
+        server.wait(10)
+
+
+def _xdotool(env: dict[str, str], *args: str) -> str:
+    done = subprocess.run(["xdotool", *args], env=env, capture_output=True, text=True, timeout=30)
+    assert done.returncode == 0, (args, done.stderr)
+    return done.stdout
+
+
+def _camera_from_log(row, spec: CameraSpec) -> Camera:
+    """The driver's camera of a logged row (the same construction as driver_camera)."""
+    psi = float(row.ego_heading_rad)
+    c, s = math.cos(psi), math.sin(psi)
+    x = row.ego_x_m + spec.eye_forward_m * c - spec.eye_left_m * s
+    y = row.ego_lateral_offset_m + spec.eye_forward_m * s + spec.eye_left_m * c
+    return Camera(x, y, psi, spec.eye_height_m, spec.focal_px, 0.5 * spec.width_px,
+                  spec.horizon_fraction * spec.height_px)
+
+
+def test_drive_in_a_real_window(display: str, tmp_path: Path):
+    import pygame
+
+    env = dict(os.environ, PYTHONPATH=str(REPO), DISPLAY=display, SDL_VIDEODRIVER="x11",
+               SDL_AUDIODRIVER="dummy", SDL_VIDEO_X11_WMCLASS="hwp-drive")
+    out = tmp_path / "drive"
+    drive = subprocess.Popen(
+        [sys.executable, "-m", "experiments.cli", "drive", "--out", str(out), "--size", "960x540",
+         "--duration-s", "60", "--screenshot-at", "2.0", "--participant", "T1"],
+        cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert drive.stdout.readline().startswith("hwp drive: driving")
+        window = _xdotool(env, "search", "--sync", "--classname", "hwp-drive").split()[0]
+        _xdotool(env, "windowfocus", "--sync", window)
+        _xdotool(env, "keydown", "Left")
+        time.sleep(0.5)
+        _xdotool(env, "keyup", "Left")
+        deadline = time.monotonic() + 30.0
+        while not list(out.glob("screenshot-*.png")) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(0.3)
+        _xdotool(env, "key", "Escape")
+        stdout, stderr = drive.communicate(timeout=30)
+    finally:
+        if drive.poll() is None:
+            drive.kill()
+    assert drive.returncode == 0, stderr
+    log = load_episode(out / "T1-a-following-0000.parquet")
+    assert log.metadata["complete"] is False and log.metadata["aborted"] is True
+    assert log.metadata["device"]["kind"] == "keyboard"
+    data = log.data
+    assert data["ego_steering_rad"].max() > 0.002  # Left steered left (+)
+    assert log.metadata["frame_timing"]["frames"] > 0
+
+    (shot,) = out.glob("screenshot-*.png")
+    shot_time = float(shot.name[len("screenshot-"):-len("s.png")])
+    row = data.iloc[int(np.argmin(np.abs(data["time_s"].to_numpy() - shot_time)))]
+    assert abs(row.time_s - shot_time) < 0.011 and bool(row.leader_present)
+    spec = CameraSpec(width_px=960, height_px=540)
+    u, _, _ = project(_camera_from_log(row, spec), row.leader_x_m - 2.5, row.leader_lane_position_m, 0.9)
+    pixels = pygame.surfarray.array3d(pygame.image.load(str(shot)))  # (width, height, 3)
+    leader = np.all(pixels == np.array(LEADER_RGB), axis=2)
+    columns = np.flatnonzero(leader.any(axis=1))
+    assert columns.size > 10, "the leader is not drawn"
+    drawn = 0.5 * (columns.min() + columns.max())
+    assert abs(drawn - float(u)) < 2.0, (drawn, float(u))
