@@ -17,6 +17,7 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 test: $(STAMP)
+	.ci/install-xvfb
 	$(PY) -m pytest -q
 
 reproduce: $(STAMP)

@@ -66,6 +66,7 @@ COMMANDS = {
     "export-highd": (lambda i: ["export-highd", str(i["logs"])], False),
     "train": (lambda i: ["train", "--timesteps", "64"], False),
     "compare": (lambda i: ["compare", "--drivers", "1", "--episodes", "1"], False),
+    "drive": (lambda i: ["drive", "--virtual-participant", "1", "--headless", "--duration-s", "1"], False),
 }
 
 

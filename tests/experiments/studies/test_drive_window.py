@@ -109,5 +109,5 @@ def test_drive_in_a_real_window(display: str, tmp_path: Path):
     leader = np.all(pixels == np.array(LEADER_RGB), axis=2)
     columns = np.flatnonzero(leader.any(axis=1))
     assert columns.size > 10, "the leader is not drawn"
-    drawn = 0.5 * (columns.min() + columns.max())
+    drawn = 0.5 * (columns.min() + columns.max() + 1)  # pixel c covers [c, c + 1)
     assert abs(drawn - float(u)) < 2.0, (drawn, float(u))
