@@ -20,6 +20,12 @@ efficiency and the Ray overhead per unit (see :func:`bench_runner`, docs/runner.
 ``hwp bench runner --units 1000 10000`` instead runs that many tiny units (one small JSON
 file each) per configuration and prints units/s (:func:`bench_runner_scale`).
 
+``hwp bench drive`` measures the driver's-eye view of ``hwp drive``: frames/s drawn
+offscreen against highway-env's top-down frame (the baseline, alternating rounds), frames/s
+drawn and shown in a window (needs a display, e.g. Xvfb), and a paced real-time drive with
+key events posted at random times: input latency from event to physics step, frame timing
+and the physics rate (:func:`bench_drive`, docs/drive.md).
+
 ``hwp bench env`` compares ``hwp/FollowingDriving-v0`` with stock highway-env
 (``highway-v0``) with the same number of vehicles, 50 Hz simulation and policy,
 ``ContinuousAction`` and the ``Kinematics`` observation, in the default scenario and in a
@@ -47,7 +53,7 @@ from hwp_env.errors import ConfigError
 if TYPE_CHECKING:
     from experiments.runner import UnitResult, WorkUnit
 
-__all__ = ["register", "bench_env", "bench_runner", "bench_runner_scale", "tiny_unit", "bench_calibration", "bench_highd", "bench_rl",
+__all__ = ["register", "bench_env", "bench_drive", "bench_runner", "bench_runner_scale", "tiny_unit", "bench_calibration", "bench_highd", "bench_rl",
            "steps_per_second", "BENCH_RL_TIMESTEPS"]
 
 
@@ -390,6 +396,89 @@ def bench_rl(out: str | os.PathLike[str] = "results/bench-rl", *, timesteps: int
     return {"train": _summary(result), "compare": report.summary}
 
 
+def _scene_with_traffic(seed: int = 0) -> tuple[gym.Env, Any]:
+    """FollowingDriving after 52 s of the lane-centring pilot: the leader is offset, traffic around."""
+    import hwp_env  # noqa: F401
+    from controllers import HighwayPilot
+
+    env = gym.make("hwp/FollowingDriving-v0", render_mode="rgb_array")
+    pilot = HighwayPilot(scenario=env.unwrapped.scenario_config, name="lane-centring")
+    obs, _ = env.reset(seed=seed)
+    for i in range(52 * 50):
+        action, _ = pilot.predict(obs, episode_start=i == 0)
+        obs, *_ = env.step(action)
+    return env, env.unwrapped.scene()
+
+
+def _frames_per_second(draw: Callable[[], Any], seconds: float) -> float:
+    frames, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        draw()
+        frames += 1
+    return frames / (time.perf_counter() - start)
+
+
+def _post_keys(stop: Any, pygame: Any, seed: int) -> None:
+    """Post Left presses and releases at random times, stamped with the time they were posted."""
+    rng = np.random.default_rng(seed)
+    while not pygame.display.get_init() and not stop.is_set():
+        time.sleep(0.01)
+    down = False
+    while not stop.wait(float(rng.uniform(0.05, 0.25))):
+        kind = pygame.KEYUP if down else pygame.KEYDOWN
+        down = not down
+        pygame.event.post(pygame.event.Event(kind, key=pygame.K_LEFT, posted_at=time.perf_counter()))
+
+
+def bench_drive(rounds: int = 3, seconds: float = 2.0, out: Callable[[str], None] = print) -> dict[str, Any]:
+    """Frames/s of the driver's-eye view (offscreen and in a window) and a paced drive's latency."""
+    import threading
+
+    import pygame
+
+    from experiments.studies.drive.command import DriveArgs, run_drive
+    from hwp_env.driver_view import CameraSpec, DriverView
+
+    env, scene = _scene_with_traffic()
+    spec = CameraSpec()
+    view, surface = DriverView(spec), pygame.Surface((spec.width_px, spec.height_px))
+    ours, baseline = [], []
+    for _ in range(rounds):
+        ours.append(_frames_per_second(lambda: view.draw(surface, scene), seconds))
+        baseline.append(_frames_per_second(env.render, seconds))
+    result: dict[str, Any] = {"offscreen_fps": statistics.median(ours), "topdown_fps": statistics.median(baseline)}
+    out(f"driver's-eye view {spec.width_px}x{spec.height_px}, offscreen: {result['offscreen_fps']:.0f} frames/s; "
+        f"highway-env top-down frame: {result['topdown_fps']:.0f} frames/s "
+        f"(median of {rounds} alternating rounds of {seconds:g} s)")
+    env.close()
+    if not os.environ.get("DISPLAY") and os.environ.get("SDL_VIDEODRIVER") in (None, "x11"):
+        out("no display: the window figures are skipped (run under Xvfb: xvfb-run hwp bench drive)")
+        return result
+    pygame.display.init()
+    screen = pygame.display.set_mode((spec.width_px, spec.height_px))
+    result["window_fps"] = _frames_per_second(lambda: (view.draw(screen, scene), pygame.display.flip()), seconds)
+    pygame.display.quit()
+    out(f"drawn and shown in a {pygame.display.get_driver() if pygame.display.get_init() else 'SDL'} window "
+        f"(unpaced): {result['window_fps']:.0f} frames/s")
+    stop = threading.Event()
+    poster = threading.Thread(target=_post_keys, args=(stop, pygame, 0), daemon=True)
+    poster.start()
+    with tempfile.TemporaryDirectory() as folder:
+        start = time.perf_counter()
+        drive = run_drive(DriveArgs(out=folder, duration_s=max(5.0, 3 * seconds)))
+        wall = time.perf_counter() - start
+    stop.set()
+    t = drive.timing
+    result["paced"] = t
+    lat = t["input_latency_ms"]
+    out(f"paced drive of {drive.steps * 0.02:.0f} s: {t['mean_fps']} frames/s shown, {t['dropped_frames']} dropped "
+        f"frames, {t['late_frames']} late (> 30 ms), physics {t['physics_hz']} steps/s of wall time, frame interval p50/p95/p99 {t['interval_ms']['p50']}/"
+        f"{t['interval_ms']['p95']}/{t['interval_ms']['p99']} ms; input latency event -> physics step "
+        f"p50 {lat['p50']} ms, p95 {lat['p95']} ms, max {lat['max']} ms over {t['input_latency_samples']} events "
+        f"(wall time incl. start-up {wall:.1f} s)")
+    return result
+
+
 def _bench_calibration(args: argparse.Namespace) -> dict[str, Any]:
     return bench_calibration(args.data if args.data is not None else default_data_dir(), workers=args.workers)
 
@@ -404,6 +493,7 @@ def _bench_rl(args: argparse.Namespace) -> Any:
 
 BENCHMARKS: dict[str, Callable[[argparse.Namespace], Any]] = {
     "env": lambda args: bench_env(rounds=args.rounds, seconds=args.seconds),
+    "drive": lambda args: bench_drive(rounds=args.rounds, seconds=args.seconds),
     "calibration": _bench_calibration,
     "highd": _bench_highd,
     "rl": _bench_rl,

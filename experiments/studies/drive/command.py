@@ -64,6 +64,7 @@ class DriveArgs:
     screenshot_at_s: tuple[float, ...] = ()
     width: int = 1280
     height: int = 720
+    fov_deg: float = 40.0
 
 
 @dataclass(frozen=True)
@@ -93,6 +94,9 @@ def _check(args: DriveArgs) -> None:
         raise ConfigError("--pilot needs --driver ID: whose profile the pilot drives with")
     if args.pilot is not None and args.virtual_participant is not None:
         raise ConfigError("--pilot and --virtual-participant exclude each other: the virtual participant drives itself")
+    from hwp_env.driver_view import CameraSpec
+
+    CameraSpec(width_px=args.width, height_px=args.height, horizontal_fov_deg=args.fov_deg)
     for name in ("participant", "session"):
         value = getattr(args, name)
         if not value or not all(c.isalnum() or c in "_.-" for c in value):
@@ -272,7 +276,7 @@ def _main(ns: argparse.Namespace) -> int:
                      virtual_participant=ns.virtual_participant, duration_s=ns.duration_s,
                      headless=ns.headless, realtime=True if ns.realtime else None, seed=ns.seed,
                      checkpoint_s=ns.checkpoint_s, screenshot_at_s=tuple(ns.screenshot_at or ()),
-                     width=ns.size[0], height=ns.size[1])
+                     width=ns.size[0], height=ns.size[1], fov_deg=ns.fov)
     previous = signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     try:
         result = run_drive(args)
@@ -309,6 +313,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--list-devices", action="store_true", help="list joysticks and axis maps, then exit")
     parser.add_argument("--view", choices=VIEWS, default="driver")
     parser.add_argument("--size", type=_size, default=(1280, 720), metavar="WxH", help="window size")
+    parser.add_argument("--fov", type=number(positive=True), default=40.0, metavar="DEG",
+                        help="horizontal field of view of the driver's-eye view (default 40: a desktop "
+                             "monitor at about 85 cm; narrower makes the leader larger)")
     parser.add_argument("--pilot", choices=ALGORITHMS, default=None,
                         help="the pilot drives (the participant may take over)")
     parser.add_argument("--profiles", default=None, metavar="P.json",

@@ -76,6 +76,8 @@ class FrameTiming:
             "late_frames": int((frames > 1.5 * dt_s).sum()) if finite else 0,
             "stalls": self.stalls,
             "mean_fps": round(float(1.0 / frames.mean()), 2) if finite else None,
+            # Physics steps per second of wall time shown (50 when the physics keeps real time).
+            "physics_hz": round(float(steps[1:].sum() / frames.sum()), 2) if finite and len(steps) > 1 else None,
             "interval_ms": {q: round(float(np.percentile(ms, p)), 3) if finite else None
                             for q, p in (("p50", 50), ("p95", 95), ("p99", 99), ("max", 100))},
             "input_latency_ms": {q: round(float(np.percentile(lat, p)), 3) if np.isfinite(lat).all() else None

@@ -87,7 +87,8 @@ def run_window(loop: Any, env: Any, args: Any, out: Path) -> list[Path]:
     size = (args.width, args.height)
     screen = pygame.display.set_mode(size)
     pygame.display.set_caption(f"hwp drive: participant {args.participant}, session {args.session}")
-    view = DriverView(CameraSpec(width_px=size[0], height_px=size[1])) if args.view == "driver" \
+    spec = CameraSpec(width_px=size[0], height_px=size[1], horizontal_fov_deg=args.fov_deg)
+    view = DriverView(spec) if args.view == "driver" \
         else _TopDown(env, size)
     shots, pending = [], sorted(args.screenshot_at_s)
     previous = None
