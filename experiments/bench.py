@@ -427,7 +427,10 @@ def _post_keys(stop: Any, pygame: Any, seed: int) -> None:
     while not stop.wait(float(rng.uniform(0.05, 0.25))):
         kind = pygame.KEYUP if down else pygame.KEYDOWN
         down = not down
-        pygame.event.post(pygame.event.Event(kind, key=pygame.K_LEFT, posted_at=time.perf_counter()))
+        try:
+            pygame.event.post(pygame.event.Event(kind, key=pygame.K_LEFT, posted_at=time.perf_counter()))
+        except pygame.error:  # the drive has closed its window
+            return
 
 
 def bench_drive(rounds: int = 3, seconds: float = 2.0, out: Callable[[str], None] = print) -> dict[str, Any]:
@@ -454,12 +457,15 @@ def bench_drive(rounds: int = 3, seconds: float = 2.0, out: Callable[[str], None
     if not os.environ.get("DISPLAY") and os.environ.get("SDL_VIDEODRIVER") in (None, "x11"):
         out("no display: the window figures are skipped (run under Xvfb: xvfb-run hwp bench drive)")
         return result
-    pygame.display.init()
-    screen = pygame.display.set_mode((spec.width_px, spec.height_px))
-    result["window_fps"] = _frames_per_second(lambda: (view.draw(screen, scene), pygame.display.flip()), seconds)
-    pygame.display.quit()
-    out(f"drawn and shown in a {pygame.display.get_driver() if pygame.display.get_init() else 'SDL'} window "
-        f"(unpaced): {result['window_fps']:.0f} frames/s")
+    for size in ((1280, 720), (960, 540)):
+        pygame.display.init()
+        driver = pygame.display.get_driver()
+        screen = pygame.display.set_mode(size)
+        small = DriverView(CameraSpec(width_px=size[0], height_px=size[1]))
+        fps = _frames_per_second(lambda: (small.draw(screen, scene), pygame.display.flip()), seconds)
+        pygame.display.quit()
+        result[f"window_fps_{size[0]}x{size[1]}"] = fps
+        out(f"drawn and shown in a {size[0]}x{size[1]} {driver} window (unpaced): {fps:.0f} frames/s")
     stop = threading.Event()
     poster = threading.Thread(target=_post_keys, args=(stop, pygame, 0), daemon=True)
     poster.start()
