@@ -13,6 +13,7 @@ import dataclasses
 import operator
 import os
 import re
+import threading
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -74,6 +75,10 @@ class EpisodeRecorder(gymnasium.Wrapper):
         checkpoint_interval_s: If set, during an episode the file is rewritten (atomically,
             ``complete: false``) whenever this much wall-clock time has passed since the last
             write and a step has been added [s]; ``None`` writes only at the episode's end.
+        background_checkpoints: write checkpoints on a worker thread (the table is built on
+            the caller's thread, the Parquet write and fsync, which release the GIL, run
+            beside it), so a real-time loop is not held up; a checkpoint due while the
+            previous one is still being written is skipped. The final write waits for it.
 
     Attributes:
         written_paths: Paths of the files written so far, in order.
@@ -90,6 +95,7 @@ class EpisodeRecorder(gymnasium.Wrapper):
         name_prefix: str = "episode",
         extra_metadata: Mapping[str, Any] | None = None,
         checkpoint_interval_s: float | None = None,
+        background_checkpoints: bool = False,
     ) -> None:
         super().__init__(env)
         if checkpoint_interval_s is not None:
@@ -118,6 +124,9 @@ class EpisodeRecorder(gymnasium.Wrapper):
         self.name_prefix = name_prefix
         self.extra_metadata = extra
         self.checkpoint_interval_s = checkpoint_interval_s
+        self.background_checkpoints = background_checkpoints
+        self._writer: threading.Thread | None = None
+        self._writer_error: BaseException | None = None
         self.written_paths: list[Path] = []
         #: Partial writes (checkpoints) of the episodes so far.
         self.checkpoint_count = 0
@@ -145,8 +154,36 @@ class EpisodeRecorder(gymnasium.Wrapper):
         self._last_write = time.monotonic()
         if not self._recording or len(self._rows) < 2:
             return None
+        self._raise_writer_error()
+        if self.background_checkpoints:
+            if self._writer is not None and self._writer.is_alive():
+                return None
+            frame, path, metadata = self._prepare(complete=False, terminated=False, truncated=False)
+            self._writer = threading.Thread(target=self._write_in_background, args=(frame, path, metadata),
+                                            name="hwp-checkpoint", daemon=True)
+            self._writer.start()
+            self.checkpoint_count += 1
+            return path
         self.checkpoint_count += 1
         return self._write(complete=False, terminated=False, truncated=False)
+
+    def _write_in_background(self, frame: pd.DataFrame, path: Path, metadata: dict[str, Any]) -> None:
+        try:
+            write_table(frame, path, EPISODE_SCHEMA, metadata)
+        except BaseException as exc:  # re-raised on the caller's thread at the next write
+            self._writer_error = exc
+
+    def _raise_writer_error(self) -> None:
+        if self._writer is not None and not self._writer.is_alive():
+            self._writer = None
+        error, self._writer_error = self._writer_error, None
+        if error is not None:
+            raise error
+
+    def _join_writer(self) -> None:
+        if self._writer is not None:
+            self._writer.join()
+        self._raise_writer_error()
 
     # -- buffers: plain lists of Python objects; appending is the cheapest per-step option,
     # -- conversion to typed arrays happens once per episode.
@@ -229,6 +266,14 @@ class EpisodeRecorder(gymnasium.Wrapper):
             self._clear()
 
     def _write(self, *, complete: bool, terminated: bool, truncated: bool) -> Path:
+        self._join_writer()
+        frame, path, metadata = self._prepare(complete=complete, terminated=terminated, truncated=truncated)
+        write_table(frame, path, EPISODE_SCHEMA, metadata)
+        self._last_write = time.monotonic()
+        return path
+
+    def _prepare(self, *, complete: bool, terminated: bool, truncated: bool) -> tuple[pd.DataFrame, Path, dict]:
+        """The table, path and metadata of a write of the episode so far."""
         frame = self._frame()
         unwrapped = self.env.unwrapped
         spec = unwrapped.spec
@@ -246,10 +291,7 @@ class EpisodeRecorder(gymnasium.Wrapper):
             "n_steps": len(frame) - 1,
             "cases": [dataclasses.asdict(case) for case in getattr(unwrapped, "cases", None) or ()],
         }
-        path = self.episode_path
-        write_table(frame, path, EPISODE_SCHEMA, metadata)
-        self._last_write = time.monotonic()
-        return path
+        return frame, self.episode_path, metadata
 
     def _frame(self) -> pd.DataFrame:
         start, stop = self._converted_rows, len(self._rows)

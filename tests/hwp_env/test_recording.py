@@ -541,3 +541,18 @@ def test_update_metadata_refuses_reserved_keys(tmp_path: Path):
     env = EpisodeRecorder(FakeEnv(), tmp_path)
     with pytest.raises(ConfigError, match=r"keys \['complete'\] are reserved"):
         env.update_metadata({"complete": True})
+
+
+def test_background_checkpoints_are_loadable_and_the_final_write_waits_for_them(tmp_path: Path):
+    env = EpisodeRecorder(FakeEnv(duration_steps=40), tmp_path, checkpoint_interval_s=1e-9,
+                          background_checkpoints=True)
+    env.reset(seed=0)
+    for _ in range(39):
+        env.step(np.zeros(2, dtype=np.float32))
+    assert env.checkpoint_count >= 1
+    env._writer is None or env._writer.join()
+    partial = load_episode(env.episode_path)
+    assert partial.metadata["complete"] is False and 1 <= partial.metadata["n_steps"] <= 39
+    env.step(np.zeros(2, dtype=np.float32))  # the last step: the final write joins the writer first
+    final = load_episode(env.written_paths[0])
+    assert (final.metadata["complete"], final.metadata["n_steps"]) == (True, 40)

@@ -60,7 +60,7 @@ class DriveArgs:
     headless: bool = False
     realtime: bool | None = None
     seed: int = 0
-    checkpoint_s: float = 1.0
+    checkpoint_s: float = 0.8
     screenshot_at_s: tuple[float, ...] = ()
     width: int = 1280
     height: int = 720
@@ -198,7 +198,8 @@ def run_drive(args: DriveArgs) -> DriveResult:
     render_mode = "rgb_array" if args.view == "top-down" and not args.headless else None
     env = EpisodeRecorder(gym.make(SCENARIOS[args.scenario], config=config.to_dict(), render_mode=render_mode),
                           out, name_prefix=f"{args.participant}-{args.session}-{args.scenario}",
-                          extra_metadata=metadata, checkpoint_interval_s=args.checkpoint_s)
+                          extra_metadata=metadata, checkpoint_interval_s=args.checkpoint_s,
+                          background_checkpoints=True)
     max_steps = int(round(args.duration_s / config.policy_dt_s)) if args.duration_s else None
     axis_map = getattr(device, "axis_map", None)
     loop = DriveLoop(env, device, seed=args.seed, max_steps=max_steps, pilot=pilot, virtual=virtual,
@@ -329,8 +330,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--headless", action="store_true", help="no window (only with --virtual-participant); "
                         "runs on simulated time unless --realtime")
     parser.add_argument("--realtime", action="store_true", help="pace a headless drive to the wall clock")
-    parser.add_argument("--checkpoint-s", type=number(positive=True), default=1.0, metavar="S",
-                        help="the log is made durable at least this often (default 1 s)")
+    parser.add_argument("--checkpoint-s", type=number(positive=True), default=0.8, metavar="S",
+                        help="a checkpoint of the log starts this often (default 0.8 s: with the write, durable within 1 s)")
     parser.add_argument("--screenshot-at", type=number(0.0), action="append", metavar="T",
                         help="save a screenshot of the window at episode time T [s] (repeatable)")
     add_seed_option(parser, "scenario seed (traffic; the virtual participant's noise)")

@@ -61,6 +61,7 @@ class _TopDown:
         import pygame
 
         self.env, self.size, self.pg = env, size, pygame
+        self.font = pygame.font.Font(None, 32)
 
     def draw(self, surface: Any, scene: Any, status: tuple[str, ...]) -> None:
         pg = self.pg
@@ -70,9 +71,8 @@ class _TopDown:
         h = int(image.get_height() * w / image.get_width())
         surface.fill((20, 20, 20))
         surface.blit(pg.transform.scale(image, (w, h)), (0, (self.size[1] - h) // 2))
-        font = pg.font.Font(None, 32)
         for i, line in enumerate(status + (f"{scene.ego.speed_mps * 3.6:.0f} km/h",)):
-            surface.blit(font.render(line, True, (255, 255, 255)), (10, 10 + 28 * i))
+            surface.blit(self.font.render(line, True, (255, 255, 255)), (10, 10 + 28 * i))
 
 
 def run_window(loop: Any, env: Any, args: Any, out: Path) -> list[Path]:

@@ -281,4 +281,5 @@ def test_kill_9_loses_at_most_one_second(tmp_path: Path):
     log = load_episode(paths[0])
     assert log.metadata["complete"] is False
     driven_s = float(log.data["time_s"].iloc[-1])
-    assert driven_s >= elapsed - 1.0 - 0.1, (driven_s, elapsed)  # 0.1 s: readline-to-reset slack
+    print(f"killed after {elapsed:.3f} s of driving; the log holds {driven_s:.2f} s")
+    assert driven_s >= elapsed - 1.0, (driven_s, elapsed)
