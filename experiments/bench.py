@@ -20,11 +20,7 @@ efficiency and the Ray overhead per unit (see :func:`bench_runner`, docs/runner.
 ``hwp bench runner --units 1000 10000`` instead runs that many tiny units (one small JSON
 file each) per configuration and prints units/s (:func:`bench_runner_scale`).
 
-``hwp bench drive`` measures the driver's-eye view of ``hwp drive``: frames/s drawn
-offscreen against highway-env's top-down frame (the baseline, alternating rounds), frames/s
-drawn and shown in a window (needs a display, e.g. Xvfb), and a paced real-time drive with
-key events posted at random times: input latency from event to physics step, frame timing
-and the physics rate (:func:`bench_drive`, docs/drive.md).
+``hwp bench drive``: frames/s and input latency of ``hwp drive`` (:func:`bench_drive`, docs/drive.md).
 
 ``hwp bench env`` compares ``hwp/FollowingDriving-v0`` with stock highway-env
 (``highway-v0``) with the same number of vehicles, 50 Hz simulation and policy,

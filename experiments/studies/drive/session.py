@@ -58,6 +58,7 @@ class FrameTiming:
     steps: list[int] = field(default_factory=list)
     stalls: int = 0
     physics_steps: int = 0
+    driven_wall_s: float = 0.0
     latencies_s: list[float] = field(default_factory=list)
 
     def summary(self, dt_s: float) -> dict[str, Any]:
@@ -76,8 +77,10 @@ class FrameTiming:
             "late_frames": int((frames > 1.5 * dt_s).sum()) if finite else 0,
             "stalls": self.stalls,
             "mean_fps": round(float(1.0 / frames.mean()), 2) if finite else None,
-            # Physics steps per second of wall time shown (50 when the physics keeps real time).
-            "physics_hz": round(float(steps[1:].sum() / frames.sum()), 2) if finite and len(steps) > 1 else None,
+            # Physics steps per second of the wall time driven (pauses and stalls excluded):
+            # 50 when the physics keeps real time.
+            "driven_wall_s": round(self.driven_wall_s, 3),
+            "physics_hz": round(self.physics_steps / self.driven_wall_s, 3) if self.driven_wall_s > 0 else None,
             "interval_ms": {q: round(float(np.percentile(ms, p)), 3) if finite else None
                             for q, p in (("p50", 50), ("p95", 95), ("p99", 99), ("max", 100))},
             "input_latency_ms": {q: round(float(np.percentile(lat, p)), 3) if np.isfinite(lat).all() else None
@@ -188,6 +191,7 @@ class DriveLoop:
             self.timing.stalls += 1
             return 0
         self._accumulator += elapsed
+        self.timing.driven_wall_s += elapsed
         n = 0
         while self._accumulator >= self.dt - 1e-9 and not self.finished:
             self._accumulator -= self.dt
