@@ -68,6 +68,7 @@ def test_physics_follows_the_wall_clock_whatever_the_frame_times(tmp_path: Path)
     # Steps per frame: 0, 0, 2, 13, 1, 0, 4, 30 -> a frame after several steps drops all but one.
     assert loop.timing.steps == [0, 0, 2, 13, 1, 0, 4, 30]
     assert summary["physics_steps"] == 50 and summary["dropped_frames"] == 1 + 12 + 3 + 29
+    assert summary["physics_hz"] == pytest.approx(50.0)
 
 
 def test_a_stall_longer_than_a_second_is_not_caught_up(tmp_path: Path):
