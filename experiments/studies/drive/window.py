@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from hwp_env.errors import ConfigError
 from hwp_env.io import atomic_path
 
 __all__ = ["run_window", "run_headless", "status_lines"]
@@ -81,11 +82,15 @@ def run_window(loop: Any, env: Any, args: Any, out: Path) -> list[Path]:
 
     from hwp_env.driver_view import CameraSpec, DriverView
 
-    pygame.display.init()
+    size = (args.width, args.height)
+    try:
+        pygame.display.init()
+        screen = pygame.display.set_mode(size)
+    except pygame.error as exc:
+        raise ConfigError(f"cannot open a window ({exc}); run on a desktop (or Xvfb) with DISPLAY set, "
+                          "or drive the virtual participant with --headless") from None
     pygame.font.init()
     pygame.joystick.init()
-    size = (args.width, args.height)
-    screen = pygame.display.set_mode(size)
     pygame.display.set_caption(f"hwp drive: participant {args.participant}, session {args.session}")
     spec = CameraSpec(width_px=size[0], height_px=size[1], horizontal_fov_deg=args.fov_deg)
     view = DriverView(spec) if args.view == "driver" \

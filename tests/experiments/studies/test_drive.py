@@ -284,3 +284,25 @@ def test_kill_9_loses_at_most_one_second(tmp_path: Path):
     driven_s = float(log.data["time_s"].iloc[-1])
     print(f"killed after {elapsed:.3f} s of driving; the log holds {driven_s:.2f} s")
     assert driven_s >= elapsed - 1.0, (driven_s, elapsed)
+
+
+def test_without_a_display_the_window_error_is_one_line(tmp_path: Path, capsys, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setenv("SDL_VIDEODRIVER", "x11")
+    assert main(["drive", "--duration-s", "1", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("hwp drive: error: cannot open a window") and err.count("\n") == 1
+
+
+def test_top_down_view_draws_highway_envs_frame():
+    from experiments.studies.drive.window import _TopDown
+
+    pygame.font.init()
+    env = gym.make("hwp/FollowingDriving-v0", config=SHORT, render_mode="rgb_array")
+    env.reset(seed=0)
+    surface = pygame.Surface((640, 360))
+    _TopDown(env, (640, 360)).draw(surface, env.unwrapped.scene(), ("status",))
+    pixels = pygame.surfarray.array3d(surface)
+    assert (pixels != pixels[0, -1]).any(axis=2).sum() > 1000  # the road, not a blank frame
+    env.close()
