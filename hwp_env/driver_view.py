@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from hwp_env.checks import check_scalar
-from hwp_env.scene import SceneState, VehiclePose
+from hwp_env.scene import SceneState
 
 __all__ = ["CameraSpec", "Camera", "DriverView", "driver_camera", "mirror_camera", "project",
            "LEADER_RGB", "TRAFFIC_RGB"]

@@ -298,7 +298,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "drive", help="drive a scenario yourself in a window (wheel, gamepad or keyboard)",
         description="A participant drives FollowingDriving or FreeDriving in real time (50 Hz physics) "
-                    "in a driver's-eye view; the log (hwp.episode/1) is made durable every second. "
+                    "in a driver's-eye view; the log (hwp.episode/1) is made durable within every second. "
                     "Keys: arrows steer and work the pedals, Space pauses, Enter hands back to the "
                     "pilot, Esc ends the drive. See docs/drive.md.")
     parser.add_argument("--out", default=None, metavar="DIR", help="folder the log is written to")

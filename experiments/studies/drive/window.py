@@ -34,7 +34,7 @@ def status_lines(loop: Any) -> tuple[str, ...]:
 
 
 def _announce(env: Any) -> None:
-    print(f"hwp drive: driving; log {env.episode_path} (durable every {env.checkpoint_interval_s:g} s)", flush=True)
+    print(f"hwp drive: driving; log {env.episode_path} (checkpointed every {env.checkpoint_interval_s:g} s)", flush=True)
 
 
 def run_headless(loop: Any, env: Any, realtime: bool) -> list[Path]:

@@ -3,7 +3,8 @@
 The window is a real SDL x11 window (not the dummy driver, whose frames are black). The
 test presses Left, takes a screenshot through ``--screenshot-at``, ends the drive with
 Esc, and checks that the leader's rear is drawn in the column its logged state projects
-to, and that the log records the steering and the abort. Skipped when Xvfb or xdotool is
+to, and that the log records the steering and the abort; a pilot ride checks a takeover by
+steering and the hand-back with Enter. Skipped when Xvfb or xdotool is
 missing (``.ci/run`` installs them: ``apt-get install -y xvfb xdotool``).
 """
 
@@ -111,3 +112,34 @@ def test_drive_in_a_real_window(display: str, tmp_path: Path):
     assert columns.size > 10, "the leader is not drawn"
     drawn = 0.5 * (columns.min() + columns.max() + 1)  # pixel c covers [c, c + 1)
     assert abs(drawn - float(u)) < 2.0, (drawn, float(u))
+
+
+def test_pilot_ride_with_a_takeover_and_a_hand_back(display: str, tmp_path: Path):
+    env = dict(os.environ, PYTHONPATH=str(REPO), DISPLAY=display, SDL_VIDEODRIVER="x11",
+               SDL_AUDIODRIVER="dummy", SDL_VIDEO_X11_WMCLASS="hwp-drive-pilot")
+    out = tmp_path / "ride"
+    drive = subprocess.Popen(
+        [sys.executable, "-m", "experiments.cli", "drive", "--out", str(out), "--size", "640x360",
+         "--duration-s", "60", "--pilot", "P", "--driver", "1", "--participant", "T2"],
+        cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert drive.stdout.readline().startswith("hwp drive: driving")
+        window = _xdotool(env, "search", "--sync", "--classname", "hwp-drive-pilot").split()[0]
+        _xdotool(env, "windowfocus", "--sync", window)
+        time.sleep(0.5)
+        _xdotool(env, "keydown", "Left")  # the wheel passes 5 degrees after about 0.3 s
+        time.sleep(0.8)
+        _xdotool(env, "keyup", "Left")
+        time.sleep(0.5)
+        _xdotool(env, "key", "Return")
+        time.sleep(0.3)
+        _xdotool(env, "key", "Escape")
+        _, stderr = drive.communicate(timeout=30)
+    finally:
+        if drive.poll() is None:
+            drive.kill()
+    assert drive.returncode == 0, stderr
+    meta = load_episode(out / "T2-a-following-0000.parquet").metadata
+    events = [(t["event"], t.get("cause")) for t in meta["takeovers"]]
+    assert events == [("takeover", "steering"), ("engage", None)]
+    assert meta["drive"]["pilot"] == "P" and meta["drive"]["takeover_rule"] == {"wheel_deg": 5.0, "pedal": 0.1}
