@@ -306,3 +306,22 @@ def test_top_down_view_draws_highway_envs_frame():
     pixels = pygame.surfarray.array3d(surface)
     assert (pixels != pixels[0, -1]).any(axis=2).sum() > 1000  # the road, not a blank frame
     env.close()
+
+
+def test_map_buttons_pause_and_hand_back(tmp_path: Path):
+    from controllers import HighwayPilot
+
+    axis_map = load_axis_map("g29")
+    stick = JoystickInput(axis_map, instance_id=4)
+    loop = DriveLoop(_env(tmp_path), stick, seed=0, pilot=HighwayPilot(scenario=make_config(SHORT)),
+                     pause_button=axis_map.pause_button, pilot_button=axis_map.pilot_button)
+    loop.advance(0.0)
+    loop.handle(pygame.event.Event(pygame.JOYBUTTONDOWN, instance_id=4, button=9))
+    assert loop.paused
+    loop.handle(pygame.event.Event(pygame.JOYBUTTONDOWN, instance_id=4, button=9))
+    stick.handle(_axis(3, -1.0))  # brake fully pressed: a takeover
+    loop.advance(0.0)
+    loop.advance(0.04)
+    stick.handle(_axis(3, 1.0))
+    loop.handle(pygame.event.Event(pygame.JOYBUTTONDOWN, instance_id=4, button=8))
+    assert [(t["event"], t.get("cause")) for t in loop.takeovers] == [("takeover", "brake"), ("engage", None)]
