@@ -1,8 +1,8 @@
-"""Driver mental workload from heart activity (paper section 4.2): ECG -> R-R intervals -> HRV.
+"""Driver mental workload from heart activity (paper section 4.2): R-R intervals -> HRV.
 
-:func:`read_opensignals_ecg` reads a BITalino OpenSignals file, :func:`detect_r_peaks` and
-:func:`rr_from_ecg` turn a raw ECG into R-R intervals [ms], :func:`load_rr_ms` /
-:func:`validate_rr_ms` load and check R-R series, :func:`hrv_metrics` gives mean RR, LF,
+Heart recordings (EDF, RR and ECG CSV, OpenSignals) and R peaks are in
+:mod:`experiments.analysis.ecg`; :func:`load_rr_ms` / :func:`validate_rr_ms` load and
+check R-R series, :func:`hrv_metrics` gives mean RR, LF,
 HF and LF/HF with the paper's bands by default (4 Hz spline resampling, Welch with 64 s
 Hann segments), and :func:`compare_workload` runs the across-algorithm statistics. The
 pinned spectral choices and their validation: ``docs/workload-analysis.md``.
@@ -10,7 +10,6 @@ pinned spectral choices and their validation: ``docs/workload-analysis.md``.
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -28,14 +27,11 @@ __all__ = [
     "BANDS",
     "MIN_RR_MS",
     "MAX_RR_MS",
-    "EcgRecording",
     "HrvMetrics",
+    "HrvSettings",
     "compare_workload",
-    "detect_r_peaks",
     "hrv_metrics",
     "load_rr_ms",
-    "read_opensignals_ecg",
-    "rr_from_ecg",
     "validate_rr_ms",
 ]
 
@@ -288,218 +284,6 @@ def _check_spectral_options(band_map: dict[str, tuple[float, float]], resample_h
 
 
 # --------------------------------------------------------------------------------------
-# Raw ECG
-# --------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class EcgRecording:
-    """A single-lead ECG.
-
-    Attributes:
-        signal: raw samples (device units, e.g. ADC counts).
-        sampling_rate_hz: sampling rate [Hz].
-        label: channel name from the file header (e.g. ``"A2"``).
-    """
-
-    signal: np.ndarray
-    sampling_rate_hz: float
-    label: str = ""
-
-
-def read_opensignals_ecg(path: str | os.PathLike[str]) -> EcgRecording:
-    """Read a BITalino OpenSignals text file; the ECG is the last column.
-
-    Format: header lines start with ``#``; the second one is a JSON object keyed by the
-    device address, holding at least ``"sampling rate"`` and ``"column"``/``"label"``;
-    ``# EndOfHeader`` closes the header. Data rows are tab-separated integers
-    (``nSeq, I1, I2, O1, O2, A1..A6``).
-
-    Raises:
-        DataFormatError: missing file, missing/invalid header, or non-numeric rows.
-    """
-    path = os.fspath(path)
-    if not os.path.isfile(path):
-        raise DataFormatError(f"ECG file {path!r} does not exist; check the path")
-    header: dict | None = None
-    with open(path, encoding="utf-8") as fh:
-        for line in fh:
-            if not line.startswith("#"):
-                break
-            text = line[1:].strip()
-            if text.startswith("{"):
-                try:
-                    meta = json.loads(text)
-                except json.JSONDecodeError as err:
-                    raise DataFormatError(
-                        f"ECG file {path!r}: the OpenSignals JSON header is invalid ({err})"
-                    ) from None
-                header = next(iter(meta.values()), None) if meta else None
-    if not isinstance(header, dict) or "sampling rate" not in header:
-        raise DataFormatError(
-            f"ECG file {path!r} has no OpenSignals header with a 'sampling rate'; "
-            "export it from OpenSignals as a text file with header"
-        )
-    try:
-        data = np.loadtxt(path, comments="#", dtype=float, ndmin=2)
-    except ValueError as err:
-        raise DataFormatError(f"ECG file {path!r} has a non-numeric data row: {err}") from None
-    if data.shape[0] == 0:
-        raise DataFormatError(f"ECG file {path!r} has a header but no samples")
-    labels = header.get("label") or header.get("column") or [""]
-    return EcgRecording(
-        signal=data[:, -1].copy(),
-        sampling_rate_hz=float(header["sampling rate"]),
-        label=str(labels[-1]),
-    )
-
-
-def _check_ecg(ecg: Sequence[float] | np.ndarray, sampling_rate_hz: float) -> np.ndarray:
-    if not sampling_rate_hz >= 100:
-        raise ConfigError(
-            f"sampling_rate_hz={sampling_rate_hz} is too low for R-peak detection; "
-            "use an ECG sampled at 100 Hz or more"
-        )
-    x = np.asarray(ecg, dtype=float)
-    if x.ndim != 1:
-        raise DataFormatError(f"ECG must be a 1-D signal, got shape {x.shape}")
-    if not np.isfinite(x).all():
-        raise DataFormatError("ECG contains NaN or inf samples; interpolate or cut them first")
-    if x.size < 2 * sampling_rate_hz:
-        raise DataFormatError(
-            f"ECG is {x.size / sampling_rate_hz:.2f} s long; R-peak detection needs at least 2 s"
-        )
-    return x
-
-
-def detect_r_peaks(
-    ecg: Sequence[float] | np.ndarray,
-    sampling_rate_hz: float,
-    *,
-    refractory_s: float = 0.25,
-) -> np.ndarray:
-    """Sample indices of the R peaks in a raw single-lead ECG (Pan-Tompkins style).
-
-    Steps: zero-phase 3rd-order Butterworth band-pass 5-15 Hz (keeps the QRS, rejects
-    baseline wander, T waves and mains), derivative, squaring, a centred 150 ms moving
-    integration, then candidate peaks at least ``refractory_s`` apart
-    (``scipy.signal.find_peaks``). Candidates are accepted with Pan-Tompkins' adaptive
-    threshold ``noise + 0.25 (signal - noise)``, where the running signal and noise
-    levels are exponential averages (weight 1/8) of accepted and rejected peaks. If no
-    beat is found for 1.66 mean R-R intervals, the largest candidate in the gap above
-    half the threshold is taken (search-back). Each beat is then moved to the
-    extremum of the band-passed ECG within 100 ms, the polarity (positive or
-    inverted R) taken from the majority of beats, and finally to the apex of a
-    0.5-40 Hz filtered copy within 30 ms (the narrow band-pass shifts the apex).
-
-    Args:
-        ecg: raw ECG samples, any units.
-        sampling_rate_hz: sampling rate [Hz], at least 100.
-        refractory_s: minimum time between beats [s]; 0.25 s matches
-            :data:`MIN_RR_MS`.
-
-    Returns:
-        Sorted ``int`` sample indices of the R peaks.
-    """
-    fs = float(sampling_rate_hz)
-    x = _check_ecg(ecg, fs)
-    sos = scipy.signal.butter(3, [5.0, 15.0], btype="bandpass", fs=fs, output="sos")
-    filtered = scipy.signal.sosfiltfilt(sos, x - np.median(x))
-    energy = np.gradient(filtered) ** 2
-    width = max(1, int(round(0.150 * fs)))
-    mwi = np.convolve(energy, np.ones(width) / width, mode="same")
-
-    distance = max(1, int(round(refractory_s * fs)))
-    candidates, _ = scipy.signal.find_peaks(mwi, distance=distance)
-    if candidates.size == 0:
-        return np.zeros(0, dtype=int)
-    beats = _threshold_beats(mwi, candidates, distance, fs)
-    return _beats_on_r_apex(x, filtered, beats, distance, fs)
-
-
-def _threshold_beats(mwi: np.ndarray, candidates: np.ndarray, distance: int, fs: float) -> list[int]:
-    """Pan-Tompkins' adaptive threshold over the candidate peaks, with search-back."""
-    # Initial levels from the first 2 s, as Pan and Tompkins (1985) do.
-    learn = mwi[: int(2 * fs)]
-    signal_level = 0.25 * float(np.max(learn))
-    noise_level = 0.5 * float(np.mean(learn))
-    beats: list[int] = []
-    for idx, height in zip(candidates, mwi[candidates]):
-        threshold = noise_level + 0.25 * (signal_level - noise_level)
-        if beats and len(beats) > 1:
-            mean_rr = float(np.mean(np.diff(beats[-9:])))
-            if idx - beats[-1] > 1.66 * mean_rr:
-                in_gap = (candidates > beats[-1] + distance) & (candidates < idx - distance)
-                gap = candidates[in_gap]
-                if gap.size:
-                    best = gap[np.argmax(mwi[gap])]
-                    if mwi[best] > 0.5 * threshold:
-                        beats.append(int(best))
-                        signal_level = 0.25 * mwi[best] + 0.75 * signal_level
-        if height > threshold and (not beats or idx - beats[-1] >= distance):
-            beats.append(int(idx))
-            signal_level = 0.125 * height + 0.875 * signal_level
-        else:
-            noise_level = 0.125 * height + 0.875 * noise_level
-    return beats
-
-
-def _beats_on_r_apex(x: np.ndarray, filtered: np.ndarray, beats: list[int], distance: int,
-                     fs: float) -> np.ndarray:
-    """Move each beat from the energy peak to the R wave's apex (majority polarity)."""
-    half = int(round(0.100 * fs))
-    pos, neg = [], []
-    for b in beats:
-        lo, hi = max(0, b - half), min(x.size, b + half + 1)
-        seg = filtered[lo:hi]
-        pos.append(lo + int(np.argmax(seg)))
-        neg.append(lo + int(np.argmin(seg)))
-    pos_a, neg_a = np.asarray(pos, dtype=int), np.asarray(neg, dtype=int)
-    upright = np.median(filtered[pos_a]) >= np.median(-filtered[neg_a])
-    peaks = np.unique(pos_a if upright else neg_a)
-    # Refinement can pull two beats together; keep the larger one of a too-close pair.
-    keep = [int(peaks[0])]
-    sign = 1.0 if upright else -1.0
-    for p in peaks[1:]:
-        if p - keep[-1] < distance:
-            if sign * filtered[p] > sign * filtered[keep[-1]]:
-                keep[-1] = int(p)
-        else:
-            keep.append(int(p))
-    # The 5-15 Hz band-pass moves the apex by a few ms; place each beat on the apex of
-    # a broadband (0.5-40 Hz) copy within +-30 ms.
-    sos_wide = scipy.signal.butter(2, [0.5, 40.0], btype="bandpass", fs=fs, output="sos")
-    wide = sign * scipy.signal.sosfiltfilt(sos_wide, x - np.median(x))
-    near = int(round(0.030 * fs))
-    final = [max(0, p - near) + int(np.argmax(wide[max(0, p - near) : p + near + 1])) for p in keep]
-    return np.asarray(final, dtype=int)
-
-
-def rr_from_ecg(
-    ecg: Sequence[float] | np.ndarray | EcgRecording,
-    sampling_rate_hz: float | None = None,
-) -> np.ndarray:
-    """R-R intervals [ms] from a raw ECG via :func:`detect_r_peaks`.
-
-    Args:
-        ecg: raw samples, or an :class:`EcgRecording` (then ``sampling_rate_hz`` is
-            taken from it).
-        sampling_rate_hz: sampling rate [Hz] for a plain array.
-    """
-    if isinstance(ecg, EcgRecording):
-        sampling_rate_hz = ecg.sampling_rate_hz if sampling_rate_hz is None else sampling_rate_hz
-        ecg = ecg.signal
-    if sampling_rate_hz is None:
-        raise ConfigError("sampling_rate_hz is required when the ECG is a plain array")
-    peaks = detect_r_peaks(ecg, sampling_rate_hz)
-    if peaks.size < 4:
-        raise DataFormatError(
-            f"only {peaks.size} R peaks found; check that the ECG lead is connected"
-        )
-    return np.diff(peaks) * (1000.0 / sampling_rate_hz)
-
-
-# --------------------------------------------------------------------------------------
 # Across algorithms
 # --------------------------------------------------------------------------------------
 
@@ -524,3 +308,36 @@ def compare_workload(
         Holm-corrected Wilcoxon post-hoc tests; see :func:`compare_conditions`.
     """
     return compare_conditions(metrics, subject=driver, condition=algorithm, value=metric)
+
+
+@dataclass(frozen=True)
+class HrvSettings:
+    """The spectral settings of :func:`hrv_metrics`, to run and to state next to a result.
+
+    :meth:`columns` gives them as the columns ``hwp workload`` writes beside every
+    recording's metrics, so a result never travels without its interpolation and window.
+    """
+
+    bands: str = "paper"
+    resample_hz: float = 4.0
+    interpolation: Interpolation = "cubic"
+    window: str = "hann"
+    segment_s: float = 64.0
+    nfft: int = 4096
+    detrend: Literal["constant", "linear", "none"] = "constant"
+    artefacts: Literal["raise", "remove"] = "raise"
+
+    def metrics(self, rr_ms: Sequence[float] | np.ndarray) -> HrvMetrics:
+        """:func:`hrv_metrics` of ``rr_ms`` with these settings."""
+        return hrv_metrics(rr_ms, bands=self.bands, resample_hz=self.resample_hz,  # type: ignore[arg-type]
+                           interpolation=self.interpolation, window=self.window, segment_s=self.segment_s,
+                           nfft=self.nfft, detrend=self.detrend, artefacts=self.artefacts)
+
+    def columns(self) -> dict[str, object]:
+        """The settings as output columns (band edges in Hz)."""
+        bands = _resolve_bands(self.bands)
+        return {"bands": self.bands, "lf_band_hz": "{:g}-{:g}".format(*bands["lf"]),
+                "hf_band_hz": "{:g}-{:g}".format(*bands["hf"]), "interpolation": f"{self.interpolation} spline"
+                if self.interpolation == "cubic" else self.interpolation, "resample_hz": self.resample_hz,
+                "psd": "welch", "window": self.window, "segment_s": self.segment_s, "overlap": 0.5,
+                "nfft": self.nfft, "detrend": self.detrend, "artefacts": self.artefacts}

@@ -22,6 +22,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "experiments.studies.manual",
     "experiments.studies.personalize",
     "experiments.studies.validate",
+    "experiments.studies.scores",
     "experiments.studies.sweep",
     "experiments.data.calibrate_idm",
     "experiments.data.highd_influence",

@@ -1,6 +1,7 @@
 """Tests of experiments.analysis.workload on the real pyhrv recordings in tests/data/pyhrv/.
 
-neurokit2 is a test-only dependency used as the independent reference.
+neurokit2 (a runtime dependency: it finds the R peaks) is also the reference of the
+spectral cross-checks.
 """
 
 from __future__ import annotations
@@ -13,15 +14,12 @@ import pandas as pd
 import pytest
 import scipy.signal
 
+from experiments.analysis.ecg import EcgRecording, detect_r_peaks, read_opensignals_ecg, rr_from_ecg
 from experiments.analysis.workload import (
     BANDS,
-    EcgRecording,
     compare_workload,
-    detect_r_peaks,
     hrv_metrics,
     load_rr_ms,
-    read_opensignals_ecg,
-    rr_from_ecg,
     validate_rr_ms,
 )
 from hwp_env.errors import ConfigError, DataFormatError
