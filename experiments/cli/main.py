@@ -27,6 +27,8 @@ COMMAND_MODULES: tuple[str, ...] = (
     "experiments.data.calibrate_idm",
     "experiments.data.highd_influence",
     "experiments.data.export_highd",
+    "experiments.data.import_drive",
+    "experiments.data.import_gaze",
     "experiments.studies.render",
     "experiments.bench",
     "experiments.rl.train",
