@@ -67,8 +67,8 @@ def numeric_column(table: pd.DataFrame, name: str, path: str | os.PathLike[str],
     Raises:
         DataFormatError: naming file, column and row of the first bad cell.
     """
-    cells = table[name].to_numpy(dtype=str)
-    values = np.full(cells.size, np.nan)
+    cells = [str(c) for c in table[name].tolist()]
+    values = np.full(len(cells), np.nan)
     suffix = f" {unit}" if unit else ""
     for i, cell in enumerate(cells):
         where = f"{path}: column {name!r}, row {i + first_row}"

@@ -36,7 +36,7 @@ GAZE_SUFFIX = ".gaze.parquet"
 def _aoi_from_labels(table: pd.DataFrame, path: Path, layout: AoiLayout) -> np.ndarray:
     """AOI codes from the ``aoi`` column; -1 where the cell is empty (no gaze)."""
     codes = np.full(len(table), -1, dtype=np.int16)
-    for i, cell in enumerate(table["aoi"].to_numpy(dtype=str)):
+    for i, cell in enumerate(str(c) for c in table["aoi"].tolist()):
         if cell == "":
             continue
         label = cell.lower()
