@@ -32,6 +32,7 @@ __all__ = [
     "compare_algorithms",
     "driver_scores",
     "mean_score_per_algorithm",
+    "questionnaire_table",
     "read_responses",
     "validate_responses",
 ]
@@ -182,3 +183,24 @@ def compare_algorithms(responses: pd.DataFrame) -> ConditionComparison:
     """
     scores = driver_scores(responses)
     return compare_conditions(scores, subject="driver_id", condition="algorithm", value="score")
+
+
+def questionnaire_table(responses: pd.DataFrame) -> pd.DataFrame:
+    """Table 3: per item (1-5, then ``all``) and algorithm the mean grade, its SD and n.
+
+    Args:
+        responses: a long or wide answer table (validated here).
+    """
+    long = validate_responses(responses)
+    algorithms = list(pd.unique(long["algorithm"]))
+    rows = []
+    for item in [*TABLE3_ITEMS, "all"]:
+        part = long if item == "all" else long[long["item"] == item]
+        for algorithm in algorithms:
+            grades = part.loc[part["algorithm"] == algorithm, "grade"]
+            rows.append({"item": item, "text": "mean of the five items" if item == "all" else TABLE3_ITEMS[item],
+                         "algorithm": algorithm, "mean_grade": float(grades.mean()) if len(grades) else float("nan"),
+                         "sd_grade": float(grades.std(ddof=1)) if len(grades) > 1 else float("nan"),
+                         "n_answers": int(len(grades)), "n_drivers": int(part.loc[part["algorithm"] == algorithm,
+                                                                                   "driver_id"].nunique())})
+    return pd.DataFrame(rows)

@@ -23,6 +23,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "experiments.studies.personalize",
     "experiments.studies.validate",
     "experiments.studies.scores",
+    "experiments.studies.analyse_study",
     "experiments.studies.sweep",
     "experiments.data.calibrate_idm",
     "experiments.data.highd_influence",

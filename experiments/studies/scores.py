@@ -5,7 +5,8 @@ CSV, raw-ECG CSV with ``--sampling-rate-hz``, OpenSignals text, R-R text/.npy) w
 mean R-R interval, LF, HF and LF/HF (:func:`experiments.analysis.ecg.workload_table`), the
 paper's bands by default, and the interpolation, window and segment in the same row.
 ``hwp questionnaire ANSWERS.csv --out FILE.csv``: the mean grade of every Table 3 item and
-of all five per algorithm (:func:`questionnaire_table`). Formats: ``docs/recordings.md``.
+of all five per algorithm
+(:func:`experiments.analysis.questionnaire.questionnaire_table`). Formats: ``docs/recordings.md``.
 """
 
 from __future__ import annotations
@@ -13,36 +14,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import pandas as pd
-
 from experiments.analysis.ecg import load_heart_recording, workload_table
-from experiments.analysis.questionnaire import TABLE3_ITEMS, read_responses, validate_responses
+from experiments.analysis.questionnaire import questionnaire_table, read_responses
 from experiments.analysis.workload import BANDS, HrvSettings
 from experiments.cli.options import number
 from hwp_env.io import atomic_write_text, check_output_file
 
-__all__ = ["questionnaire_table", "register"]
-
-
-def questionnaire_table(responses: pd.DataFrame) -> pd.DataFrame:
-    """Table 3: per item (1-5, then ``all``) and algorithm the mean grade, its SD and n.
-
-    Args:
-        responses: a long or wide answer table (validated here).
-    """
-    long = validate_responses(responses)
-    algorithms = list(pd.unique(long["algorithm"]))
-    rows = []
-    for item in [*TABLE3_ITEMS, "all"]:
-        part = long if item == "all" else long[long["item"] == item]
-        for algorithm in algorithms:
-            grades = part.loc[part["algorithm"] == algorithm, "grade"]
-            rows.append({"item": item, "text": "mean of the five items" if item == "all" else TABLE3_ITEMS[item],
-                         "algorithm": algorithm, "mean_grade": float(grades.mean()) if len(grades) else float("nan"),
-                         "sd_grade": float(grades.std(ddof=1)) if len(grades) > 1 else float("nan"),
-                         "n_answers": int(len(grades)), "n_drivers": int(part.loc[part["algorithm"] == algorithm,
-                                                                                   "driver_id"].nunique())})
-    return pd.DataFrame(rows)
+__all__ = ["register"]
 
 
 def _workload(args: argparse.Namespace) -> int:
