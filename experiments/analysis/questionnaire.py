@@ -53,14 +53,15 @@ _LONG = [*_KEYS, "item", "grade"]
 _WIDE_ITEMS = [f"item_{i}" for i in ITEMS]
 
 
-def _as_int(value: object, *, what: str, row: int, allowed: tuple[int, ...]) -> int:
+def _as_int(value: object, *, column: str, row: int, allowed: tuple[int, ...]) -> int:
     try:
         number = float(value)  # type: ignore[arg-type]
     except (TypeError, ValueError):
         number = float("nan")
     if not np.isfinite(number) or number != int(number) or int(number) not in allowed:
+        shown = f"{number:g}" if np.isfinite(number) or isinstance(value, float) else repr(value)
         raise DataFormatError(
-            f"row {row}: {what} {value!r} is invalid; use an integer "
+            f"column {column!r}, row {row}: {shown} is invalid; use an integer "
             f"{allowed[0]}-{allowed[-1]}"
         )
     return int(number)
@@ -80,7 +81,8 @@ def validate_responses(table: pd.DataFrame) -> pd.DataFrame:
             an item or grade that is not an integer 1-5, or a duplicate answer.
     """
     cols = set(table.columns)
-    if set(_LONG) <= cols:
+    wide_format = not set(_LONG) <= cols
+    if not wide_format:
         long = table[_LONG].copy()
         long["_row"] = np.arange(len(table)) + 2
     elif set(_KEYS) | set(_WIDE_ITEMS) <= cols:
@@ -102,13 +104,14 @@ def validate_responses(table: pd.DataFrame) -> pd.DataFrame:
     ):
         for key, value in (("driver_id", driver), ("algorithm", algorithm)):
             if pd.isna(value) or not str(value).strip():
-                raise DataFormatError(f"row {row}: {key} is empty; every answer needs one")
+                raise DataFormatError(f"column {key!r}, row {row}: the cell is empty; every answer needs one")
+        item = _as_int(item, column="item", row=row, allowed=ITEMS)
         records.append(
             {
                 "driver_id": str(driver).strip(),
                 "algorithm": str(algorithm).strip(),
-                "item": _as_int(item, what="item", row=row, allowed=ITEMS),
-                "grade": _as_int(grade, what="grade", row=row, allowed=GRADES),
+                "item": item,
+                "grade": _as_int(grade, column=f"item_{item}" if wide_format else "grade", row=row, allowed=GRADES),
                 "_row": int(row),
             }
         )
@@ -136,7 +139,10 @@ def read_responses(path: str | os.PathLike[str]) -> pd.DataFrame:
         table = pd.read_csv(path, dtype={"driver_id": str, "algorithm": str})
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as err:
         raise DataFormatError(f"questionnaire file {path!r} is not a readable CSV: {err}") from None
-    return validate_responses(table)
+    try:
+        return validate_responses(table)
+    except DataFormatError as err:
+        raise DataFormatError(f"{path}: {err}") from None
 
 
 def mean_score_per_algorithm(responses: pd.DataFrame) -> dict[str, float]:

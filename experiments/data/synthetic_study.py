@@ -24,7 +24,7 @@ import pandas as pd
 from experiments.analysis.questionnaire import ITEMS
 from hwp_env.io import atomic_write_text, ensure_folder
 
-__all__ = ["PAPER_EFFECTS", "STUDY_CONFIGS", "synthesise_study", "synthetic_rr_ms", "write_synthetic_ecg_edf"]
+__all__ = ["PAPER_EFFECTS", "STUDY_CONFIGS", "TRUTH_FILE", "synthesise_study", "synthetic_rr_ms", "write_synthetic_ecg_edf"]
 
 #: Pilot -> (mean RRI [s], LF/HF, mean questionnaire grade), the paper's means (section 4).
 PAPER_EFFECTS: dict[str, tuple[float, float, float]] = {"P": (0.914, 0.415, 4.25), "C1": (0.906, 0.919, 3.33),
@@ -36,6 +36,8 @@ STUDY_CONFIGS: dict[str, dict[str, Any]] = {
                   "offset_hold_s": 1.0, "offset_pause_s": 3.0},
 }
 LF_HZ, HF_HZ = 0.05, 0.25
+#: The generating mean RRI and LF/HF of every ride (a file beside the participant folders).
+TRUTH_FILE = "truth.csv"
 
 
 def synthetic_rr_ms(mean_rr_s: float, lf_hf: float, duration_s: float, rng: np.random.Generator, *,
@@ -126,7 +128,8 @@ def synthesise_study(out: str | os.PathLike[str], n_participants: int = 3, *, se
                      ride_duration_s: float = 300.0, drives: int | None = None) -> Path:
     """Write a study folder of ``n_participants`` (``p01``, ``p02``, ...) into ``out``.
 
-    Participants alternate between EDF ECG recordings and RR-interval CSVs. Each
+    Participants alternate between EDF ECG recordings and RR-interval CSVs; ``truth.csv``
+    holds every ride's generating mean RRI and LF/HF. Each
     participant's RRI and LF/HF are the paper's pilot means scaled by a per-participant
     factor (sd 3 % and 20 %), so every participant shows the paper's ordering.
 
@@ -137,9 +140,12 @@ def synthesise_study(out: str | os.PathLike[str], n_participants: int = 3, *, se
     out = ensure_folder(out)
     rng = np.random.default_rng(seed)
     participants = [f"p{k + 1:02d}" for k in range(n_participants)]
+    truth = []
     for k, participant in enumerate(participants):
         rri_scale, ratio_scale = 1.0 + 0.03 * rng.standard_normal(), float(np.exp(0.2 * rng.standard_normal()))
         for pilot, (rri_s, lf_hf, _) in PAPER_EFFECTS.items():
+            truth.append({"participant": participant, "pilot": pilot, "mean_rri_s": rri_s * rri_scale,
+                          "lf_hf": lf_hf * ratio_scale})
             rr = synthetic_rr_ms(rri_s * rri_scale, lf_hf * ratio_scale, ride_duration_s, rng)
             ride = ensure_folder(out / participant / "rides" / pilot)
             if k % 2 == 0:
@@ -147,6 +153,7 @@ def synthesise_study(out: str | os.PathLike[str], n_participants: int = 3, *, se
             else:
                 atomic_write_text(ride / "rr.csv", "rr_ms\n" + "\n".join(f"{v:.1f}" for v in rr) + "\n")
         atomic_write_text(out / participant / "questionnaire.csv", _answers(participant, rng))
+    atomic_write_text(out / TRUTH_FILE, pd.DataFrame(truth).to_csv(index=False))
     with_drives = participants[: n_participants if drives is None else drives]
     if with_drives:
         _drives(out, with_drives, seed)

@@ -81,13 +81,13 @@ def _with(row: int, **changes) -> pd.DataFrame:
 @pytest.mark.parametrize(
     ("table", "match"),
     [
-        (_with(5, grade=6), r"row 5: grade 6 is invalid; use an integer 1-5"),
-        (_with(7, grade=0), r"row 7: grade 0 is invalid"),
-        (_with(3, grade=3.5), r"row 3: grade 3.5 is invalid"),
-        (_with(4, grade="good"), r"row 4: grade 'good' is invalid"),
-        (_with(9, grade=np.nan), r"row 9: grade nan is invalid"),
-        (_with(6, item=6), r"row 6: item 6 is invalid"),
-        (_with(2, driver_id=" "), r"row 2: driver_id is empty"),
+        (_with(5, grade=6), r"^column 'grade', row 5: 6 is invalid; use an integer 1-5$"),
+        (_with(7, grade=0), r"column 'grade', row 7: 0 is invalid"),
+        (_with(3, grade=3.5), r"column 'grade', row 3: 3.5 is invalid"),
+        (_with(4, grade="good"), r"column 'grade', row 4: 'good' is invalid"),
+        (_with(9, grade=np.nan), r"column 'grade', row 9: nan is invalid"),
+        (_with(6, item=6), r"column 'item', row 6: 6 is invalid"),
+        (_with(2, driver_id=" "), r"column 'driver_id', row 2: the cell is empty"),
         (_with(3, item=1), r"row 3: driver 'S1' answered item 1 for algorithm 'P' twice"),
         (pd.DataFrame({"driver": ["a"], "score": [3]}), r"responses need columns driver_id"),
         (paper_like_responses().iloc[:0], r"has no rows"),
@@ -113,5 +113,5 @@ def test_read_errors(tmp_path):
         read_responses(empty)
     bad = tmp_path / "bad.csv"
     bad.write_text("driver_id,algorithm,item,grade\nS1,P,1,7\n")
-    with pytest.raises(DataFormatError, match=r"row 2: grade 7 is invalid"):
+    with pytest.raises(DataFormatError, match=rf"^{bad}: column 'grade', row 2: 7 is invalid"):
         read_responses(bad)

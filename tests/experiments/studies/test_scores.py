@@ -1,0 +1,102 @@
+"""hwp workload and hwp questionnaire on the pyhrv sample (tests/data/pyhrv/) and hand-made answers."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from experiments.analysis.ecg import load_heart_recording, read_opensignals_ecg, rr_from_ecg
+from experiments.analysis.workload import hrv_metrics, load_rr_ms
+from experiments.cli import main
+from hwp_env.errors import ConfigError, DataFormatError
+
+DATA = Path(__file__).resolve().parents[2] / "data" / "pyhrv"
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    root = tmp_path_factory.mktemp("heart")
+    rr = load_rr_ms(DATA / "SampleNNISeriesShort.npy")
+    (root / "rr.csv").write_text("timestamp,rr_ms\n" + "".join(f"{i},{v:g}\n" for i, v in enumerate(rr)))
+    ecg = read_opensignals_ecg(DATA / "SampleECG.txt")
+    (root / "ecg.csv").write_text("ecg\n" + "\n".join(f"{v:g}" for v in ecg.signal) + "\n")
+    import pyedflib
+
+    edf = pyedflib.EdfWriter(str(root / "ecg.edf"), 2, file_type=pyedflib.FILETYPE_EDFPLUS)
+    edf.setSignalHeaders([{"label": label, "dimension": "uV", "sample_frequency": 1000, "physical_max": 1100.0,
+                           "physical_min": 0.0, "digital_max": 32767, "digital_min": -32768, "transducer": "",
+                           "prefilter": ""} for label in ("Resp", "ECG II")])
+    signal = np.concatenate([ecg.signal, np.full(-ecg.signal.size % 1000, ecg.signal[-1])])
+    edf.writeSamples([np.zeros_like(signal), signal])
+    edf.close()
+    return {"rr": rr, "ecg": ecg, **{k: root / f for k, f in (("rr_csv", "rr.csv"), ("ecg_csv", "ecg.csv"),
+                                                               ("edf", "ecg.edf"))}}
+
+
+def test_workload_on_rr_csv_states_its_settings(files, tmp_path, capsys):
+    for bands in ("paper", "standard"):
+        out = tmp_path / f"{bands}.csv"
+        assert main(["workload", str(files["rr_csv"]), "--bands", bands, "--out", str(out)]) == 0
+        row = pd.read_csv(out).iloc[0]
+        assert row["lf_hf"] == pytest.approx(hrv_metrics(files["rr"], bands=bands).lf_hf, rel=1e-5)
+        assert (row["kind"], row["n_intervals"], row["interpolation"], row["window"], row["segment_s"]) == \
+            ("rr-csv", 337, "cubic spline", "hann", 64)
+    assert row["lf_band_hz"] == "0.04-0.15" and row["lf_hf"] == pytest.approx(0.3709, abs=5e-4)
+    assert "LF/HF 0.371" in capsys.readouterr().out
+
+
+def test_raw_ecg_from_csv_edf_and_opensignals_give_the_same_intervals(files):
+    reference = rr_from_ecg(files["ecg"])
+    assert reference.size == 28
+    from_csv = load_heart_recording(files["ecg_csv"], sampling_rate_hz=1000.0)
+    from_edf = load_heart_recording(files["edf"])
+    assert from_csv.kind == "ecg-csv" and from_edf.kind == "edf" and from_edf.sampling_rate_hz == 1000.0
+    assert np.array_equal(from_csv.rr_ms, reference)
+    assert np.abs(from_edf.rr_ms - reference).max() <= 2.0  # EDF stores 16-bit samples
+    assert load_heart_recording(DATA / "SampleECG.txt").kind == "opensignals"
+
+
+def test_raw_ecg_needs_its_rate_and_a_long_enough_segment(files, tmp_path, capsys):
+    with pytest.raises(ConfigError, match=r"is a raw-ECG CSV \(column 'ecg'\); pass its rate with --sampling-rate-hz"):
+        load_heart_recording(files["ecg_csv"])
+    code = main(["workload", str(files["ecg_csv"]), "--sampling-rate-hz", "1000", "--out", str(tmp_path / "w.csv")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "spans 20.9 s of beats but the spectral segment is segment_s=64 s" in err[0]
+    assert main(["workload", str(files["ecg_csv"]), "--sampling-rate-hz", "1000", "--segment-s", "16",
+                 "--out", str(tmp_path / "w.csv")]) == 0
+    assert pd.read_csv(tmp_path / "w.csv")["r_peak_detector"].iloc[0].startswith("neurokit2")
+
+
+def test_recording_errors_name_file_column_and_row(tmp_path):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("rr_ms\n800\n810\nx\n")
+    with pytest.raises(DataFormatError, match=rf"^{bad}: column 'rr_ms', row 4: 'x' is not a number$"):
+        load_heart_recording(bad)
+    bad.write_text("rr_ms\n800\n-5\n")
+    with pytest.raises(DataFormatError, match=r"column 'rr_ms', row 3: -5 ms is not a positive interval"):
+        load_heart_recording(bad)
+    bad.write_text("hr_bpm\n60\n")
+    with pytest.raises(DataFormatError, match=r"no column 'rr_ms' \(R-R intervals\) or 'ecg' \(raw ECG\)"):
+        load_heart_recording(bad)
+
+
+def test_questionnaire_command_gives_table3_means(tmp_path, capsys):
+    answers = tmp_path / "answers.csv"
+    rows = ["driver_id,algorithm,item_1,item_2,item_3,item_4,item_5",
+            "1,P,5,4,5,4,5", "1,C1,3,3,4,3,3", "2,P,4,4,4,5,4", "2,C1,2,3,3,4,3"]
+    answers.write_text("\n".join(rows) + "\n")
+    out = tmp_path / "table3.csv"
+    assert main(["questionnaire", str(answers), "--out", str(out)]) == 0
+    table = pd.read_csv(out)
+    overall = table[table["item"] == "all"].set_index("algorithm")["mean_grade"]
+    assert overall.to_dict() == {"P": 4.4, "C1": 3.1}
+    item4 = table[(table["item"] == "4") & (table["algorithm"] == "C1")].iloc[0]
+    assert (item4["mean_grade"], item4["n_answers"]) == (3.5, 2)
+    assert "mean score P 4.40, C1 3.10 (2 drivers)" in capsys.readouterr().out
+    answers.write_text("\n".join([*rows, "2,C1,2,3,3,9,3"]) + "\n")
+    assert main(["questionnaire", str(answers), "--out", str(out)]) == 2
+    assert capsys.readouterr().err == f"hwp questionnaire: error: {answers}: column 'item_4', row 6: 9 is invalid; " \
+        "use an integer 1-5\n"
