@@ -15,6 +15,7 @@ from __future__ import annotations
 import os
 import shutil
 import tempfile
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -59,18 +60,23 @@ def synthetic_rr_ms(mean_rr_s: float, lf_hf: float, duration_s: float, rng: np.r
 
 
 def write_synthetic_ecg_edf(rr_ms: np.ndarray, path: str | os.PathLike[str], *, sampling_rate_hz: int = 250,
-                            rng: np.random.Generator | None = None) -> Path:
-    """A single-lead ECG in EDF+ (signal ``ECG``, mV) with a QRS spike at the end of each interval.
+                            rng: np.random.Generator | None = None) -> np.ndarray:
+    """A single-lead ECG in EDF+ (signal ``ECG``, mV) with a beat at the end of each interval.
 
-    The first beat is at 1 s; each beat is a 12 ms Gaussian R wave (1 mV) with a small S wave
-    and a T wave, over 0.02 mV white noise.
+    The first beat is at 0.5 s, the last 0.3-0.5 s before the end (0.2 s data records);
+    each beat is a 12 ms Gaussian R wave (1 mV) with a small S wave and a T wave, over
+    0.02 mV white noise. A longer flat lead-in or tail draws false beats from neurokit2's
+    filters, a shorter one loses the edge beat (``docs/recordings.md``).
+
+    Returns:
+        The R-R intervals [ms] in the file (``rr_ms``).
     """
     import pyedflib
 
     rng = rng or np.random.default_rng(0)
-    beats = 1.0 + np.concatenate([[0.0], np.cumsum(rr_ms) / 1000.0])
-    n = int(np.ceil((beats[-1] + 1.0) * sampling_rate_hz))
-    n += (-n) % sampling_rate_hz  # whole one-second data records
+    beats = 0.5 + np.concatenate([[0.0], np.cumsum(rr_ms) / 1000.0])
+    record_s = 0.2
+    n = int(round(np.ceil((beats[-1] + 0.3) / record_s) * record_s * sampling_rate_hz))
     t = np.arange(n) / sampling_rate_hz
     ecg = 0.02 * rng.standard_normal(n)
     for b in beats:
@@ -85,10 +91,13 @@ def write_synthetic_ecg_edf(rr_ms: np.ndarray, path: str | os.PathLike[str], *, 
         writer.setSignalHeaders([{"label": "ECG", "dimension": "mV", "sample_frequency": sampling_rate_hz,
                                   "physical_max": 5.0, "physical_min": -5.0, "digital_max": 32767,
                                   "digital_min": -32768, "transducer": "synthetic", "prefilter": ""}])
+        with warnings.catch_warnings():  # "forcing a record duration": the rate stays whole
+            warnings.simplefilter("ignore")
+            writer.setDatarecordDuration(record_s)
         writer.writeSamples([ecg])
     finally:
         writer.close()
-    return path
+    return np.asarray(rr_ms, dtype=float)
 
 
 def _answers(participant: str, rng: np.random.Generator) -> str:
@@ -129,7 +138,7 @@ def synthesise_study(out: str | os.PathLike[str], n_participants: int = 3, *, se
     """Write a study folder of ``n_participants`` (``p01``, ``p02``, ...) into ``out``.
 
     Participants alternate between EDF ECG recordings and RR-interval CSVs; ``truth.csv``
-    holds every ride's generating mean RRI and LF/HF. Each
+    holds every ride's mean RRI (of the generated series) and generating LF/HF. Each
     participant's RRI and LF/HF are the paper's pilot means scaled by a per-participant
     factor (sd 3 % and 20 %), so every participant shows the paper's ordering.
 
@@ -144,14 +153,14 @@ def synthesise_study(out: str | os.PathLike[str], n_participants: int = 3, *, se
     for k, participant in enumerate(participants):
         rri_scale, ratio_scale = 1.0 + 0.03 * rng.standard_normal(), float(np.exp(0.2 * rng.standard_normal()))
         for pilot, (rri_s, lf_hf, _) in PAPER_EFFECTS.items():
-            truth.append({"participant": participant, "pilot": pilot, "mean_rri_s": rri_s * rri_scale,
-                          "lf_hf": lf_hf * ratio_scale})
             rr = synthetic_rr_ms(rri_s * rri_scale, lf_hf * ratio_scale, ride_duration_s, rng)
             ride = ensure_folder(out / participant / "rides" / pilot)
             if k % 2 == 0:
-                write_synthetic_ecg_edf(rr, ride / "ecg.edf", rng=rng)
+                rr = write_synthetic_ecg_edf(rr, ride / "ecg.edf", rng=rng)
             else:
                 atomic_write_text(ride / "rr.csv", "rr_ms\n" + "\n".join(f"{v:.1f}" for v in rr) + "\n")
+            truth.append({"participant": participant, "pilot": pilot, "mean_rri_s": float(rr.mean()) / 1000.0,
+                          "lf_hf": lf_hf * ratio_scale, "n_intervals": int(rr.size)})
         atomic_write_text(out / participant / "questionnaire.csv", _answers(participant, rng))
     atomic_write_text(out / TRUTH_FILE, pd.DataFrame(truth).to_csv(index=False))
     with_drives = participants[: n_participants if drives is None else drives]
