@@ -15,12 +15,18 @@ from pathlib import Path
 import pytest
 
 from controllers.profiles import save_profiles, table2_profiles
+from experiments.analysis.workload import load_rr_ms
 from experiments.cli import main
+from experiments.data.import_drive import export_drive_csv
+from experiments.data.import_gaze import export_gaze_csv
 from experiments.data.synthetic_highd import synthesise_recording
+from experiments.data.synthetic_study import synthesise_study
 from experiments.studies.manual import run_manual_experiment
 from experiments.studies.reproduce import QUICK_CONFIGS
+from hwp_env.logs import GAZE_SCHEMA, load_episode, load_table
 
 DATA = Path(__file__).resolve().parents[2] / "data" / "fhwa"
+PYHRV = Path(__file__).resolve().parents[2] / "data" / "pyhrv"
 
 
 def _lock(folder: Path) -> bool:
@@ -49,8 +55,17 @@ def inputs(tmp_path_factory):
     synthesise_recording(root / "highd", "01", n_vehicles=60, seed=1)
     sweep = root / "sweep.toml"
     sweep.write_text("population = 'table2'\ndrivers = 1\n[grid.scenario]\nlane_width_m = [3.75]\n")
+    rr = root / "rr.csv"
+    rr.write_text("rr_ms\n" + "\n".join(f"{v:g}" for v in load_rr_ms(PYHRV / "SampleNNISeriesShort.npy")) + "\n")
+    answers = root / "answers.csv"
+    answers.write_text("driver_id,algorithm,item,grade\n1,P,1,5\n")
+    drive = logs / "logs" / "driver-0" / "following.parquet"
+    export_drive_csv(load_episode(drive), root / "drive.csv")
+    export_gaze_csv(load_table(drive.with_name("following.gaze.parquet"), GAZE_SCHEMA), root / "gaze.csv")
+    study = synthesise_study(root / "study", 2, ride_duration_s=100.0, drives=0)
     return {"profiles": profiles, "logs": logs, "truth": logs / "truth.json", "highd": root / "highd",
-            "pair": DATA / "run-20-veh-30-pair-2030.csv", "sweep": sweep}
+            "pair": DATA / "run-20-veh-30-pair-2030.csv", "sweep": sweep, "rr": rr, "answers": answers,
+            "drive_csv": root / "drive.csv", "gaze_csv": root / "gaze.csv", "drive": drive, "study": study}
 
 
 #: command -> (its arguments before --out, whether --out names a file).
@@ -66,6 +81,11 @@ COMMANDS = {
     "export-highd": (lambda i: ["export-highd", str(i["logs"])], False),
     "train": (lambda i: ["train", "--timesteps", "64"], False),
     "compare": (lambda i: ["compare", "--drivers", "1", "--episodes", "1"], False),
+    "workload": (lambda i: ["workload", str(i["rr"])], True),
+    "questionnaire": (lambda i: ["questionnaire", str(i["answers"])], True),
+    "import-drive": (lambda i: ["import-drive", str(i["drive_csv"])], True),
+    "import-gaze": (lambda i: ["import-gaze", str(i["gaze_csv"]), "--drive", str(i["drive"])], True),
+    "analyse-study": (lambda i: ["analyse-study", str(i["study"])], False),
 }
 
 
