@@ -17,7 +17,7 @@ import pandas as pd
 
 from hwp_env.errors import DataFormatError
 
-__all__ = ["read_csv_table", "numeric_column", "first_row"]
+__all__ = ["first_row", "numeric_column", "read_csv_table"]
 
 #: The line number of the first data row (the header is line 1).
 first_row = 2

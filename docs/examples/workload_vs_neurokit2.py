@@ -22,7 +22,7 @@ from experiments.analysis.workload import BANDS, hrv_metrics
 from experiments.cli import main
 
 warnings.simplefilter("ignore")
-import neurokit2 as nk  # noqa: E402
+import neurokit2 as nk
 
 
 def _nk_hrv_frequency(rr: np.ndarray, bands: str) -> float:

@@ -23,9 +23,21 @@ from experiments.analysis.workload import HrvSettings, load_rr_ms
 from hwp_env.csv_tables import numeric_column, read_csv_table
 from hwp_env.errors import ConfigError, DataFormatError
 
-__all__ = ["ECG_COLUMN", "RR_COLUMN", "RECORDING_KINDS", "EcgRecording", "HeartRecording", "detect_r_peaks",
-           "load_heart_recording", "read_ecg_csv", "read_edf_ecg", "read_opensignals_ecg", "read_rr_csv",
-           "rr_from_ecg", "workload_table"]
+__all__ = [
+    "ECG_COLUMN",
+    "RECORDING_KINDS",
+    "RR_COLUMN",
+    "EcgRecording",
+    "HeartRecording",
+    "detect_r_peaks",
+    "load_heart_recording",
+    "read_ecg_csv",
+    "read_edf_ecg",
+    "read_opensignals_ecg",
+    "read_rr_csv",
+    "rr_from_ecg",
+    "workload_table",
+]
 
 RECORDINGS_DOC = "docs/recordings.md"
 #: Column of the R-R intervals in an RR-interval CSV [ms] (as chest-strap apps export).

@@ -207,6 +207,6 @@ def questionnaire_table(responses: pd.DataFrame) -> pd.DataFrame:
             rows.append({"item": item, "text": "mean of the five items" if item == "all" else TABLE3_ITEMS[item],
                          "algorithm": algorithm, "mean_grade": float(grades.mean()) if len(grades) else float("nan"),
                          "sd_grade": float(grades.std(ddof=1)) if len(grades) > 1 else float("nan"),
-                         "n_answers": int(len(grades)), "n_drivers": int(part.loc[part["algorithm"] == algorithm,
+                         "n_answers": len(grades), "n_drivers": int(part.loc[part["algorithm"] == algorithm,
                                                                                    "driver_id"].nunique())})
     return pd.DataFrame(rows)

@@ -26,8 +26,16 @@ from hwp_env.errors import DataFormatError
 from hwp_env.io import atomic_write_text, check_output_file
 from hwp_env.logs import EPISODE_SCHEMA, EpisodeLog, write_table
 
-__all__ = ["DRIVE_CSV_FORMAT", "REQUIRED", "OPTIONAL", "CaseOptions", "export_drive_csv", "find_cases",
-           "import_drive", "register"]
+__all__ = [
+    "DRIVE_CSV_FORMAT",
+    "OPTIONAL",
+    "REQUIRED",
+    "CaseOptions",
+    "export_drive_csv",
+    "find_cases",
+    "import_drive",
+    "register",
+]
 
 #: The id of the generic drive CSV (stored in the imported log's ``source`` metadata).
 DRIVE_CSV_FORMAT = "hwp.drive_csv/1"

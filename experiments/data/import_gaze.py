@@ -24,7 +24,14 @@ from hwp_env.aoi_layout import AoiLayout, default_layout, load_layout
 from hwp_env.csv_tables import first_row, numeric_column, read_csv_table
 from hwp_env.errors import ConfigError, DataFormatError
 from hwp_env.io import atomic_write_text, check_output_file
-from hwp_env.logs import GAZE_AOIS, GAZE_SCHEMA, TableLog, load_episode, load_table, write_table
+from hwp_env.logs import (
+    GAZE_AOIS,
+    GAZE_SCHEMA,
+    TableLog,
+    load_episode,
+    load_table,
+    write_table,
+)
 
 __all__ = ["GAZE_CSV_FORMAT", "export_gaze_csv", "import_gaze", "register"]
 

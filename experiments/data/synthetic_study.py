@@ -76,7 +76,7 @@ def write_synthetic_ecg_edf(rr_ms: np.ndarray, path: str | os.PathLike[str], *, 
     rng = rng or np.random.default_rng(0)
     beats = 0.5 + np.concatenate([[0.0], np.cumsum(rr_ms) / 1000.0])
     record_s = 0.2
-    n = int(round(np.ceil((beats[-1] + 0.3) / record_s) * record_s * sampling_rate_hz))
+    n = round(np.ceil((beats[-1] + 0.3) / record_s) * record_s * sampling_rate_hz)
     t = np.arange(n) / sampling_rate_hz
     ecg = 0.02 * rng.standard_normal(n)
     for b in beats:

@@ -20,8 +20,12 @@ import pandas as pd
 
 from experiments.analysis.ecg import load_heart_recording, workload_table
 from experiments.analysis.heldout import HELDOUT_MEASURES, heldout_metrics
-from experiments.analysis.questionnaire import compare_algorithms, driver_scores, questionnaire_table, \
-    validate_responses
+from experiments.analysis.questionnaire import (
+    compare_algorithms,
+    driver_scores,
+    questionnaire_table,
+    validate_responses,
+)
 from experiments.analysis.statistics import paired_comparison
 from experiments.analysis.study import condition_statistics, plot_fig11, plot_fig12
 from experiments.analysis.workload import BANDS, HrvSettings
@@ -32,7 +36,7 @@ from hwp_env.io import atomic_write_text, check_output_folder
 from hwp_env.logs import load_episode
 from personalization.discovery import discover_driver_logs
 
-__all__ = ["PILOTS", "HEART_SUFFIXES", "StudyResult", "analyse_study", "register"]
+__all__ = ["HEART_SUFFIXES", "PILOTS", "StudyResult", "analyse_study", "register"]
 
 #: The ride folders of every participant, in the paper's order.
 PILOTS = ("P", "C1", "C2")
@@ -123,13 +127,14 @@ def _heldout_statistics(heldout: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def analyse_study(study: str | Path, settings: HrvSettings = HrvSettings(),
+def analyse_study(study: str | Path, settings: HrvSettings | None = None,
                   sampling_rate_hz: float | None = None) -> StudyResult:
-    """Every table of ``hwp analyse-study`` (nothing written).
+    """Every table of ``hwp analyse-study`` (nothing written); ``settings`` default :class:`HrvSettings`.
 
     Raises:
         DataFormatError: a participant or ride folder that does not follow the layout.
     """
+    settings = settings or HrvSettings()
     folders = _participants(Path(study))
     rows, answers, heldout, notes = [], [], [], []
     for folder in folders:
@@ -159,9 +164,10 @@ def analyse_study(study: str | Path, settings: HrvSettings = HrvSettings(),
 def _markdown(result: StudyResult, study: str) -> str:
     w = result.workload
     lines = [f"# hwp analyse-study: {w['participant'].nunique()} participants from `{study}`", "",
-             "## Workload (Fig. 11/12)", "", f"Settings: {w['bands'].iloc[0]} bands (LF {w['lf_band_hz'].iloc[0]} Hz, "
-             f"HF {w['hf_band_hz'].iloc[0]} Hz), {w['interpolation'].iloc[0]} at {w['resample_hz'].iloc[0]:g} Hz, "
-             f"Welch {w['segment_s'].iloc[0]:g} s {w['window'].iloc[0]}.", "",
+             "## Workload (Fig. 11/12)", "",
+             (f"Settings: {w['bands'].iloc[0]} bands (LF {w['lf_band_hz'].iloc[0]} Hz, HF {w['hf_band_hz'].iloc[0]} Hz), "
+              f"{w['interpolation'].iloc[0]} at {w['resample_hz'].iloc[0]:g} Hz, Welch {w['segment_s'].iloc[0]:g} s "
+              f"{w['window'].iloc[0]}."), "",
              "| measure | test | a | b | statistic | df | p | p (Holm) |", "|---|---|---|---|---|---|---|---|"]
     for r in result.statistics.itertuples():
         lines.append(f"| {r.measure} | {r.test} | {r.a} | {r.b} | {r.statistic:.4g} | {r.df} | {r.p:.3g} | "

@@ -8,7 +8,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from experiments.analysis.ecg import load_heart_recording, read_opensignals_ecg, rr_from_ecg
+from experiments.analysis.ecg import (
+    load_heart_recording,
+    read_opensignals_ecg,
+    rr_from_ecg,
+)
 from experiments.analysis.workload import hrv_metrics, load_rr_ms
 from experiments.cli import main
 from hwp_env.errors import ConfigError, DataFormatError
