@@ -100,7 +100,8 @@ def read_opensignals_ecg(path: str | os.PathLike[str]) -> EcgRecording:
                 try:
                     meta = json.loads(text)
                 except json.JSONDecodeError as err:
-                    raise DataFormatError(f"ECG file {path!r}: the OpenSignals JSON header is invalid ({err})") from None
+                    raise DataFormatError(
+                        f"ECG file {path!r}: the OpenSignals JSON header is invalid ({err})") from None
                 header = next(iter(meta.values()), None) if meta else None
     if not isinstance(header, dict) or "sampling rate" not in header:
         raise DataFormatError(f"ECG file {path!r} has no OpenSignals header with a 'sampling rate'; "

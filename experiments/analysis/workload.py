@@ -248,7 +248,8 @@ def hrv_metrics(
     if x.size < nperseg:
         raise DataFormatError(
             f"recording spans {times[-1] - times[0]:.1f} s of beats but the spectral "
-            f"segment is segment_s={segment_s:g} s; record longer or pass a shorter segment_s"
+            f"segment is segment_s={segment_s:g} s; record longer or pass a shorter segment_s "
+            "(hwp workload --segment-s)"
         )
     freq, psd = scipy.signal.welch(x, fs=resample_hz, window=window, nperseg=nperseg, noverlap=nperseg // 2,
                                    nfft=max(nfft, nperseg), detrend=False if detrend == "none" else detrend,

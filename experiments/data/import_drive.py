@@ -228,7 +228,7 @@ def import_drive(csv_path: str | os.PathLike[str], out: str | os.PathLike[str], 
     """
     from hwp_env.logs import load_episode
 
-    path = Path(csv_path)
+    path, out = Path(csv_path), check_output_file(out)
     cols = _read(path)
     step = float(np.median(np.diff(cols["time_s"])))
     stage = _stages(cols)
@@ -252,7 +252,7 @@ def import_drive(csv_path: str | os.PathLike[str], out: str | os.PathLike[str], 
                    "cases": f"found from the leader's offsets (threshold {case_options.threshold_m:g} m, pause "
                             f"{case_options.pause_s:g} s)" if found else "case_index markers"},
     }
-    write_table(frame, check_output_file(out), EPISODE_SCHEMA, metadata)
+    write_table(frame, out, EPISODE_SCHEMA, metadata)
     return load_episode(out)
 
 

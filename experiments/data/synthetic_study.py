@@ -25,15 +25,16 @@ import pandas as pd
 from experiments.analysis.questionnaire import ITEMS
 from hwp_env.io import atomic_write_text, ensure_folder
 
-__all__ = ["PAPER_EFFECTS", "STUDY_CONFIGS", "TRUTH_FILE", "synthesise_study", "synthetic_rr_ms", "write_synthetic_ecg_edf"]
+__all__ = ["PAPER_EFFECTS", "STUDY_CONFIGS", "TRUTH_FILE", "synthesise_study", "synthetic_rr_ms",
+           "write_synthetic_ecg_edf"]
 
 #: Pilot -> (mean RRI [s], LF/HF, mean questionnaire grade), the paper's means (section 4).
 PAPER_EFFECTS: dict[str, tuple[float, float, float]] = {"P": (0.914, 0.415, 4.25), "C1": (0.906, 0.919, 3.33),
                                                         "C2": (0.898, 1.157, 3.08)}
-#: Short scenarios of the synthetic drives (one 100 km/h stage with 4 cases).
+#: Short scenarios of the synthetic drives (one 100 km/h stage with 3 cases, 43 s).
 STUDY_CONFIGS: dict[str, dict[str, Any]] = {
     "free": {"duration_s": 5.0},
-    "following": {"stage_speeds_kmh": (100.0,), "offset_magnitudes_m": (0.2, 0.4, 0.5, 0.6), "settle_s": 5.0,
+    "following": {"stage_speeds_kmh": (100.0,), "offset_magnitudes_m": (0.3, 0.5, 0.6), "settle_s": 5.0,
                   "offset_hold_s": 1.0, "offset_pause_s": 3.0},
 }
 LF_HZ, HF_HZ = 0.05, 0.25

@@ -165,7 +165,8 @@ def _markdown(result: StudyResult, study: str) -> str:
     w = result.workload
     lines = [f"# hwp analyse-study: {w['participant'].nunique()} participants from `{study}`", "",
              "## Workload (Fig. 11/12)", "",
-             (f"Settings: {w['bands'].iloc[0]} bands (LF {w['lf_band_hz'].iloc[0]} Hz, HF {w['hf_band_hz'].iloc[0]} Hz), "
+             (f"Settings: {w['bands'].iloc[0]} bands (LF {w['lf_band_hz'].iloc[0]} Hz, "
+              f"HF {w['hf_band_hz'].iloc[0]} Hz), "
               f"{w['interpolation'].iloc[0]} at {w['resample_hz'].iloc[0]:g} Hz, Welch {w['segment_s'].iloc[0]:g} s "
               f"{w['window'].iloc[0]}."), "",
              "| measure | test | a | b | statistic | df | p | p (Holm) |", "|---|---|---|---|---|---|---|---|"]
