@@ -65,6 +65,10 @@ class DriveArgs:
     width: int = 1280
     height: int = 720
     fov_deg: float = 40.0
+    #: Scenario config overrides (``hwp study --short``: a shortened FollowingDriving).
+    scenario_overrides: dict[str, Any] | None = None
+    #: A pilot ride no one takes over (``hwp study``'s virtual participant watches): headless allowed.
+    unattended: bool = False
 
 
 @dataclass(frozen=True)
@@ -86,7 +90,7 @@ def _check(args: DriveArgs) -> None:
         raise ConfigError(f"--scenario {args.scenario!r} must be one of {', '.join(SCENARIOS)}")
     if args.view not in VIEWS:
         raise ConfigError(f"--view {args.view!r} must be one of {', '.join(VIEWS)}")
-    if args.headless and args.virtual_participant is None:
+    if args.headless and args.virtual_participant is None and not (args.pilot and args.unattended):
         raise ConfigError("--headless needs --virtual-participant: a person needs the window")
     if args.pilot is not None and args.pilot not in ALGORITHMS:
         raise ConfigError(f"--pilot {args.pilot!r} must be one of {', '.join(ALGORITHMS)}")
@@ -144,6 +148,8 @@ def _pilot(args: DriveArgs, config: Any) -> Any:
 
 def _device(args: DriveArgs, virtual: VirtualParticipant | None) -> tuple[Any, dict[str, Any]]:
     """The input device and its metadata entry."""
+    if args.unattended:
+        return KeyboardInput(), {"kind": "unattended", "note": "a pilot ride no one takes over"}
     if virtual is not None:
         device = JoystickInput(virtual.axis_map, VIRTUAL_JOYSTICK_ID)
         return device, {"kind": "virtual", "participant_model": args.virtual_participant,
@@ -184,7 +190,9 @@ def run_drive(args: DriveArgs) -> DriveResult:
         args.participant = f"virtual-{args.virtual_participant}" if args.virtual_participant else "P01"
     _check(args)
     out = check_output_folder(args.out)
-    overrides = {"duration_s": args.duration_s} if args.scenario == "free" and args.duration_s else {}
+    overrides = dict(args.scenario_overrides or {})
+    if args.scenario == "free" and args.duration_s:
+        overrides["duration_s"] = args.duration_s
     config = make_config(overrides)
     virtual, profile = _virtual(args, config) if args.virtual_participant else (None, None)
     pilot = _pilot(args, config) if args.pilot else None
