@@ -42,7 +42,7 @@ from hwp_env.io import (
     ensure_folder,
 )
 
-__all__ = ["MANIFEST", "PILOTS", "SCHEMA", "StudyArgs", "plan", "register", "run_study"]
+__all__ = ["MANIFEST", "PILOTS", "SCHEMA", "StudyArgs", "plan", "register", "ride_order", "run_study"]
 
 SCHEMA = "hwp.study/1"
 MANIFEST = "session.json"
@@ -77,6 +77,11 @@ class StudyArgs:
     device_map: str = "g29"
     joystick: int = 0
     ask: Callable[[str], str] = input
+
+
+def ride_order(seed: int) -> list[str]:
+    """The participant's random order of the rides P, C1, C2 (seeded, recorded in the manifest)."""
+    return [PILOTS[i] for i in np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(18,))).permutation(3)]
 
 
 def plan(order: list[str], heldout: bool) -> list[str]:
@@ -207,7 +212,7 @@ def open_session(args: StudyArgs) -> Session:
     if folder.exists() and any(folder.iterdir()):
         raise ConfigError(f"{folder} holds files but no {MANIFEST}; give a new --participant or an empty folder")
     seed = args.seed or 0
-    order = [PILOTS[i] for i in np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(18,))).permutation(3)]
+    order = ride_order(seed)
     options = {**given, "seed": seed, "short": bool(args.short), "heldout": bool(args.heldout),
                "free_duration_s": args.free_duration_s or (20.0 if args.short else 180.0),
                "profiles": str(Path(args.profiles).resolve()) if args.profiles else None}

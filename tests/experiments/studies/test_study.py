@@ -1,0 +1,175 @@
+"""``hwp study``: a complete virtual-participant session, resumed after interruptions, analysed.
+
+Every session here uses ``--short`` (a 45 s FollowingDriving) and a 5 s free drive, headless.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from experiments.analysis.questionnaire import read_responses
+from experiments.cli import main
+from experiments.studies import study
+from experiments.studies.analyse_study import analyse_study
+from experiments.studies.drive import session as drive_session
+from experiments.studies.study import MANIFEST, PILOTS, StudyArgs, plan, run_study, sha256
+from hwp_env.errors import ConfigError
+from hwp_env.logs import load_episode
+
+
+def _args(out: Path, participant: str = "v1", driver: str = "1", seed: int = 1, **kw) -> StudyArgs:
+    return StudyArgs(participant=participant, out=str(out), virtual_participant=driver, short=True, seed=seed,
+                     free_duration_s=5.0, **kw)
+
+
+def _tree(folder: Path) -> dict[str, tuple[int, str]]:
+    """Every visible file below ``folder``: relative path -> (mtime_ns, sha256)."""
+    return {str(p.relative_to(folder)): (p.stat().st_mtime_ns, sha256(p)) for p in sorted(folder.rglob("*"))
+            if p.is_file() and not any(part.startswith(".") for part in p.relative_to(folder).parts)}
+
+
+@pytest.fixture(scope="module")
+def three(tmp_path_factory):
+    out = tmp_path_factory.mktemp("study")
+    run_study(_args(out, heldout=True), progress=False)
+    run_study(_args(out, "v0", "0", seed=2, heldout=True), progress=False)
+    run_study(_args(out, "v7", "7", seed=3), progress=False)
+    return out
+
+
+def test_a_complete_session_has_the_analyse_study_layout(three):
+    folder = three / "v1"
+    manifest = json.loads((folder / MANIFEST).read_text())
+    assert manifest["complete"] and sorted(manifest["ride_order"]) == sorted(PILOTS)
+    steps = plan(manifest["ride_order"], heldout=True)
+    assert list(manifest["steps"]) == steps and all(s["state"] == "done" for s in manifest["steps"].values())
+    for pilot in PILOTS:
+        ride = folder / "rides" / pilot
+        assert sorted(p.name for p in ride.iterdir() if p.is_file()) == ["drive.parquet", "ecg.edf"]
+        log = load_episode(ride / "drive.parquet")
+        assert log.metadata["complete"] and log.metadata["drive"]["pilot"] == pilot
+    assert len(list((folder / "manual").glob("*.gaze.parquet"))) == 2
+    assert (folder / "personalization" / "profiles.json").is_file() and len(list((folder / "heldout").glob("*.parquet"))) == 2
+    answers = read_responses(folder / "questionnaire.csv")
+    assert len(answers) == 15 and set(answers["driver_id"]) == {"v1"}
+    recorded = {rel: digest for s in manifest["steps"].values() for rel, digest in s["files"].items()}
+    assert recorded == {rel: d for rel, (_, d) in _tree(folder).items() if rel != MANIFEST}
+    assert not (folder / ".staging").exists()
+
+
+def test_the_ride_order_is_seeded():
+    assert study.ride_order(5) == study.ride_order(5)
+    assert len({tuple(study.ride_order(s)) for s in range(12)}) > 3  # the seed changes the order
+
+
+def test_an_interrupted_session_resumes_to_the_same_folder(three, tmp_path, monkeypatch):
+    reference = json.loads((three / "v1" / MANIFEST).read_text())
+    second = reference["ride_order"][1]
+    real_step = drive_session.DriveLoop._step
+
+    def stop_mid_ride(loop):  # Ctrl-C in the middle of the second ride
+        if loop.pilot is not None and loop.steps == 800 and f"-{second}-" in str(loop.env.episode_path):
+            raise KeyboardInterrupt
+        real_step(loop)
+
+    monkeypatch.setattr(drive_session.DriveLoop, "_step", stop_mid_ride)
+    with pytest.raises(KeyboardInterrupt):
+        run_study(_args(tmp_path, heldout=True), progress=False)
+    monkeypatch.setattr(drive_session.DriveLoop, "_step", real_step)
+    before = _tree(tmp_path / "v1")
+    moves = {"n": 0}
+    real_move = study.atomic_move
+
+    def power_loss(source, path):  # the journal: stop between two moves of one step
+        moves["n"] += 1
+        if moves["n"] == 5:
+            raise KeyboardInterrupt
+        return real_move(source, path)
+
+    monkeypatch.setattr(study, "atomic_move", power_loss)
+    with pytest.raises(KeyboardInterrupt):
+        run_study(_args(tmp_path), progress=False)
+    monkeypatch.setattr(study, "atomic_move", real_move)
+    assert "committing" in {s["state"] for s in json.loads((tmp_path / "v1" / MANIFEST).read_text())["steps"].values()}
+    run_study(_args(tmp_path), progress=False)
+    after = _tree(tmp_path / "v1")
+    assert all(after[rel] == value for rel, value in before.items() if rel != MANIFEST)  # never rewritten
+    assert sorted(after) == sorted(_tree(three / "v1"))
+    for rel in after:
+        if rel.endswith(".parquet"):
+            pd.testing.assert_frame_equal(load_episode(tmp_path / "v1" / rel).data if "gaze" not in rel else
+                                          pd.read_parquet(tmp_path / "v1" / rel),
+                                          load_episode(three / "v1" / rel).data if "gaze" not in rel else
+                                          pd.read_parquet(three / "v1" / rel))
+        elif rel.endswith(".csv") and "frames" not in rel and "personalization" not in rel:
+            assert (tmp_path / "v1" / rel).read_bytes() == (three / "v1" / rel).read_bytes(), rel
+    partial = next((tmp_path / "v1" / ".interrupted").glob(f"ride-{second}-1/*-0000.parquet"))
+    assert load_episode(partial).metadata["complete"] is False
+
+
+def test_analyse_study_reads_three_sessions(three):
+    result = analyse_study(three)
+    assert sorted(result.workload["participant"].unique()) == ["v0", "v1", "v7"]
+    assert len(result.workload) == 9 and result.table3["algorithm"].nunique() == 3
+    assert sorted(result.heldout["participant"].unique()) == ["v0", "v1"]  # v7 has no held-out drive
+    means = result.workload.groupby("pilot")["lf_hf"].mean()
+    assert means["P"] < means["C1"] < means["C2"]  # the synthetic recordings follow the paper's ordering
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--seed", "2"], "v1 was started with --seed 1, not 2: rerun with the recorded value (or leave --seed out), "
+                      "or use a new --participant"),
+    (["--ecg", "P=/no/such.edf"], "--ecg P=/no/such.edf: no such file"),
+    (["--ecg", "X=a.edf"], "argument --ecg: 'X=a.edf' is not DRIVE=FILE with DRIVE one of free, following, heldout, "
+                           "P, C1, C2 (see 'hwp study --help')"),
+])
+def test_bad_options_get_one_line(three, argv, message, capsys):
+    code = main(["study", "--participant", "v1", "--out", str(three), *argv])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and err == [f"hwp study: error: {message}"]
+
+
+def test_a_recorded_recording_is_never_replaced(three, tmp_path, capsys):
+    other = tmp_path / "other.csv"
+    other.write_text("rr_ms\n900\n")
+    assert main(["study", "--participant", "v1", "--out", str(three), "--ecg", f"P={other}"]) == 2
+    assert capsys.readouterr().err.strip() == (
+        f"hwp study: error: --ecg P={other}: the P drive's recordings are recorded already (--ecg: synthetic); "
+        "leave --ecg P out, or use a new --participant")
+    assert main(["study", "--participant", "v1", "--out", str(three)]) == 0  # nothing to do, nothing rewritten
+
+
+def test_profiles_need_a_virtual_participant_and_a_folder_needs_its_manifest(tmp_path, capsys):
+    assert main(["study", "--participant", "p1", "--out", str(tmp_path), "--profiles", __file__]) == 2
+    assert capsys.readouterr().err.strip() == ("hwp study: error: --profiles needs --virtual-participant: they are "
+                                               "the virtual participant's truth profiles")
+    (tmp_path / "p2").mkdir()
+    (tmp_path / "p2" / "notes.txt").write_text("x")
+    with pytest.raises(ConfigError, match="holds files but no session.json"):
+        run_study(StudyArgs(participant="p2", out=str(tmp_path)), progress=False)
+
+
+def test_the_terminal_questionnaire_asks_until_a_grade():
+    answers = iter(["", "seven", "6", "4"])
+    assert study._ask_grade(lambda prompt: next(answers), 1) == 4
+
+    def eof(prompt):
+        raise EOFError
+
+    with pytest.raises(ConfigError, match="got no answer"):
+        study._ask_grade(eof, 2)
+
+
+def test_answers_from_a_csv(tmp_path):
+    csv = tmp_path / "answers.csv"
+    csv.write_text("driver_id,algorithm,item_1,item_2,item_3,item_4,item_5\np1,C1,5,4,3,2,1\n")
+    session = study.Session(tmp_path, {"participant": "p1", "options": {"virtual_participant": None},
+                                       "ride_order": ["P", "C1", "C2"]})
+    args = StudyArgs(participant="p1", out=str(tmp_path), questionnaire=str(csv))
+    assert study._answers(session, args, "C1")[0] == [5, 4, 3, 2, 1]
+    with pytest.raises(ConfigError, match="no complete answers of p1 for algorithm C2"):
+        study._answers(session, args, "C2")
