@@ -87,6 +87,7 @@ COMMANDS = {
     "import-drive": (lambda i: ["import-drive", str(i["drive_csv"])], True),
     "import-gaze": (lambda i: ["import-gaze", str(i["gaze_csv"]), "--drive", str(i["drive"])], True),
     "analyse-study": (lambda i: ["analyse-study", str(i["study"])], False),
+    "study": (lambda i: ["study", "--participant", "v1", "--virtual-participant", "1", "--short"], False),
 }
 
 

@@ -16,7 +16,14 @@ from experiments.cli import main
 from experiments.studies import study
 from experiments.studies.analyse_study import analyse_study
 from experiments.studies.drive import session as drive_session
-from experiments.studies.study import MANIFEST, PILOTS, StudyArgs, plan, run_study, sha256
+from experiments.studies.study import (
+    MANIFEST,
+    PILOTS,
+    StudyArgs,
+    plan,
+    run_study,
+    sha256,
+)
 from hwp_env.errors import ConfigError
 from hwp_env.logs import load_episode
 
@@ -121,11 +128,11 @@ def test_analyse_study_reads_three_sessions(three):
 
 
 @pytest.mark.parametrize(("argv", "message"), [
-    (["--seed", "2"], "v1 was started with --seed 1, not 2: rerun with the recorded value (or leave --seed out), "
-                      "or use a new --participant"),
+    (["--seed", "2"], ("v1 was started with --seed 1, not 2: rerun with the recorded value (or leave --seed out), "
+                      "or use a new --participant")),
     (["--ecg", "P=/no/such.edf"], "--ecg P=/no/such.edf: no such file"),
-    (["--ecg", "X=a.edf"], "argument --ecg: 'X=a.edf' is not DRIVE=FILE with DRIVE one of free, following, heldout, "
-                           "P, C1, C2 (see 'hwp study --help')"),
+    (["--ecg", "X=a.edf"], ("argument --ecg: 'X=a.edf' is not DRIVE=FILE with DRIVE one of free, following, heldout, "
+                           "P, C1, C2 (see 'hwp study --help')")),
 ])
 def test_bad_options_get_one_line(three, argv, message, capsys):
     code = main(["study", "--participant", "v1", "--out", str(three), *argv])
