@@ -13,10 +13,10 @@ import pytest
 
 from experiments.analysis.questionnaire import read_responses
 from experiments.cli import main
-from experiments.studies import study
+from experiments.data import study
 from experiments.studies.analyse_study import analyse_study
 from experiments.studies.drive import session as drive_session
-from experiments.studies.study import (
+from experiments.data.study import (
     MANIFEST,
     PILOTS,
     StudyArgs,
