@@ -14,8 +14,6 @@ import pytest
 from experiments.analysis.questionnaire import read_responses
 from experiments.cli import main
 from experiments.data import study
-from experiments.studies.analyse_study import analyse_study
-from experiments.studies.drive import session as drive_session
 from experiments.data.study import (
     MANIFEST,
     PILOTS,
@@ -24,6 +22,8 @@ from experiments.data.study import (
     run_study,
     sha256,
 )
+from experiments.studies.analyse_study import analyse_study
+from experiments.studies.drive import session as drive_session
 from hwp_env.errors import ConfigError
 from hwp_env.logs import load_episode
 
@@ -180,3 +180,66 @@ def test_answers_from_a_csv(tmp_path):
     assert study._answers(session, args, "C1")[0] == [5, 4, 3, 2, 1]
     with pytest.raises(ConfigError, match="no complete answers of p1 for algorithm C2"):
         study._answers(session, args, "C2")
+
+
+def test_a_persons_recordings_are_imported_and_copied(three, tmp_path):
+    """The attach step of a person's manual following drive: gaze CSV imported, ECG copied, checksums kept."""
+    import shutil
+
+    from experiments.data.import_gaze import export_gaze_csv
+    from hwp_env.logs import GAZE_SCHEMA, load_table
+
+    source = three / "v1"
+    manifest = json.loads((source / MANIFEST).read_text())
+    episode = manifest["steps"]["drive-following"]["inputs"]["episode"]
+    folder = tmp_path / "study" / "p1"
+    (folder / "manual").mkdir(parents=True)
+    shutil.copy(source / episode, folder / episode)
+    gaze = load_table(source / episode.replace(".parquet", ".gaze.parquet"), GAZE_SCHEMA)
+    csv = export_gaze_csv(gaze, tmp_path / "tracker.csv", tracker_offset_s=12.5)
+    rr = tmp_path / "rr.csv"
+    rr.write_text("rr_ms\n900\n910\n")
+    manifest.update(participant="p1", options={**manifest["options"], "virtual_participant": None},
+                    steps={"drive-following": manifest["steps"]["drive-following"]})
+    session = study.Session(folder, manifest)
+    person = StudyArgs(participant="p1", out=str(tmp_path / "study"))
+    with pytest.raises(ConfigError, match="the following drive has no gaze log"):
+        study._record(session, person, "record-following")
+    person = StudyArgs(participant="p1", out=str(tmp_path / "study"), gaze={"following": str(csv)},
+                       ecg={"following": str(rr)})
+    study._record(session, person, "record-following")
+    entry = session.manifest["steps"]["record-following"]
+    imported = load_table(folder / episode.replace(".parquet", ".gaze.parquet"), GAZE_SCHEMA)
+    assert (imported.data["aoi"].to_numpy() == gaze.data["aoi"].to_numpy()).all()
+    assert entry["state"] == "done" and entry["inputs"]["ecg"]["sha256"] == sha256(rr)
+    assert (folder / "manual" / "recordings" / "following-rr.csv").read_bytes() == rr.read_bytes()
+    assert (folder / "manual" / "recordings" / "following-tracker.csv").read_bytes() == csv.read_bytes()
+    assert set(entry["files"]) == {"manual/recordings/following-rr.csv", "manual/recordings/following-tracker.csv",
+                                   episode.replace(".parquet", ".gaze.parquet")}
+
+
+def test_a_killed_session_resumes(three, tmp_path):
+    """SIGKILL of a real ``hwp study`` process mid-session; the rerun finishes it, recorded files untouched."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    argv = [sys.executable, "-m", "experiments.cli", "study", "--participant", "v1", "--out", str(tmp_path),
+            "--virtual-participant", "1", "--short", "--seed", "1", "--free-duration-s", "5"]
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[3])}
+    proc = subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    manifest, deadline = tmp_path / "v1" / MANIFEST, time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if manifest.is_file() and '"ride-' in manifest.read_text():
+            break
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    before = _tree(tmp_path / "v1")
+    run_study(_args(tmp_path), progress=False)
+    after = _tree(tmp_path / "v1")
+    assert json.loads(manifest.read_text())["complete"]
+    assert all(after[rel] == value for rel, value in before.items() if rel != MANIFEST)
+    assert sorted(after) == sorted(rel for rel in _tree(three / "v1") if not rel.startswith("heldout/"))
