@@ -243,3 +243,53 @@ def test_a_killed_session_resumes(three, tmp_path):
     assert json.loads(manifest.read_text())["complete"]
     assert all(after[rel] == value for rel, value in before.items() if rel != MANIFEST)
     assert sorted(after) == sorted(rel for rel in _tree(three / "v1") if not rel.startswith("heldout/"))
+
+
+def test_a_persons_session_stops_for_missing_recordings_and_asks_the_questionnaire(tmp_path, monkeypatch):
+    """A person's session (the drives replaced by headless ones): prompts, questionnaire, required recordings."""
+    import dataclasses
+
+    from experiments.studies.drive import command
+
+    real = command.run_drive
+
+    def headless(args):  # the window replaced; a person's drive writes no gaze of its own
+        assert not args.headless and args.virtual_participant is None
+        changes = {"unattended": True} if args.pilot else {"virtual_participant": "1"}
+        result = real(dataclasses.replace(args, headless=True, **changes))
+        if result.gaze_path is not None:
+            result.gaze_path.unlink()
+        return result
+
+    monkeypatch.setattr(command, "run_drive", headless)
+    prompts, grades = [], iter([5, 4, 4, 3, 5] + [3, 3, 2, 4, 3] + [2, 3, 3, 4, 2])
+
+    def ask(prompt):
+        prompts.append(prompt)
+        return "" if prompt.startswith("hwp study:") else str(next(grades))
+
+    gaze = tmp_path / "tracker.csv"
+    gaze.write_text("time_s,aoi,event\n100.0,,sync\n" + "".join(f"{100 + k * 0.04:.2f},front,\n" for k in range(1200)))
+    kw = {"participant": "p1", "out": str(tmp_path / "study"), "short": True, "free_duration_s": 5.0, "seed": 4,
+          "ask": ask}
+    with pytest.raises(ConfigError, match=r"the following drive has no gaze log .* give --gaze following=FILE"):
+        run_study(StudyArgs(**kw), progress=False)
+    order = json.loads((tmp_path / "study" / "p1" / MANIFEST).read_text())["ride_order"]
+    with pytest.raises(ConfigError, match=f"ride {order[0]} has no heart recording: give --ecg {order[0]}=FILE"):
+        run_study(StudyArgs(**kw, gaze={"following": str(gaze)}), progress=False)
+    rr = {}
+    for pilot in PILOTS:
+        rr[pilot] = tmp_path / f"rr-{pilot}.csv"
+        rr[pilot].write_text("rr_ms\n" + "\n".join(str(880 + k % 7) for k in range(400)) + "\n")
+    run_study(StudyArgs(**kw, ecg={p: str(f) for p, f in rr.items()}), progress=False)
+    folder = tmp_path / "study" / "p1"
+    answers = pd.read_csv(folder / "questionnaire.csv").set_index("algorithm")
+    assert answers.loc[order[0]].tolist()[1:] == [5, 4, 4, 3, 5] and answers.loc[order[2]].tolist()[1:] == [2, 3, 3, 4, 2]
+    assert [p for p in prompts if p.startswith("hwp study:")] == [
+        "hwp study: p1: press Enter to start the manual free drive ",
+        "hwp study: p1: press Enter to start the manual following drive ",
+        "hwp study: p1: press Enter to start ride 1 of 3 ", "hwp study: p1: press Enter to start ride 2 of 3 ",
+        "hwp study: p1: press Enter to start ride 3 of 3 "]
+    assert not any(p in prompt for prompt in prompts for p in PILOTS)  # the participant is not told the pilot
+    for pilot in PILOTS:
+        assert (folder / "rides" / pilot / f"rr-{pilot}.csv").read_bytes() == rr[pilot].read_bytes()
