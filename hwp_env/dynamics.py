@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -18,14 +19,48 @@ from hwp_env.checks import check_scalar
 __all__ = [
     "MAX_SPEED_MPS",
     "KinematicBicycle",
+    "bicycle_step_array",
     "IDM_EMERGENCY_DECEL_MPS2",
     "idm_acceleration_array",
     "LateralTrackingGains",
     "lateral_tracking_steering",
+    "lateral_tracking_steering_array",
 ]
 
 #: Speeds are clipped to [0, MAX_SPEED_MPS]: highway-env's 40 m/s cap, no reversing.
 MAX_SPEED_MPS = 40.0
+
+# Each law below is written once, on an ``ops`` namespace: ``math`` and the builtins for
+# the single env's Python floats (fast), numpy ufuncs for the batched simulator's arrays.
+# Both evaluate the same IEEE operations in the same order (numpy's float64 sin, cos, tan,
+# arctan and arcsin agree bit for bit with the C library on the machines tested, see
+# docs/batched.md), so a batched copy reproduces the single env exactly.
+SCALAR_OPS = SimpleNamespace(sin=math.sin, cos=math.cos, tan=math.tan, atan=math.atan, asin=math.asin,
+                              minimum=min, maximum=max)
+ARRAY_OPS = SimpleNamespace(sin=np.sin, cos=np.cos, tan=np.tan, atan=np.arctan, asin=np.arcsin,
+                             minimum=np.minimum, maximum=np.maximum)
+
+
+def _bicycle_step(ops, x, y, psi, v, accel, steering, dt, length):
+    """One explicit-Euler step of highway-env's bicycle; returns ``(x, y, psi, v, a, beta)``."""
+    beta = ops.atan(0.5 * ops.tan(steering))
+    course = psi + beta
+    x = x + v * ops.cos(course) * dt
+    y = y + v * ops.sin(course) * dt
+    psi = psi + v * ops.sin(beta) / (0.5 * length) * dt
+    v_new = ops.minimum(ops.maximum(v + accel * dt, 0.0), MAX_SPEED_MPS)
+    return x, y, psi, v_new, (v_new - v) / dt, beta
+
+
+def bicycle_step_array(x: np.ndarray, y: np.ndarray, psi: np.ndarray, v: np.ndarray, accel: ArrayLike,
+                       steering: ArrayLike, dt: float, length: float) -> tuple[np.ndarray, ...]:
+    """:meth:`KinematicBicycle.step` on arrays of vehicles (the batched simulator).
+
+    Returns:
+        New arrays ``(x, y, psi, v, a, beta)``, bit for bit what :class:`KinematicBicycle`
+        computes for each element.
+    """
+    return _bicycle_step(ARRAY_OPS, x, y, psi, v, accel, steering, dt, length)
 
 
 class KinematicBicycle:
@@ -44,15 +79,9 @@ class KinematicBicycle:
 
     def step(self, accel: float, steering: float, dt: float, length: float) -> None:
         """Advance ``dt`` seconds with a longitudinal acceleration and a front-wheel angle."""
-        beta = math.atan(0.5 * math.tan(steering))
-        course = self.psi + beta
-        self.x += self.v * math.cos(course) * dt
-        self.y += self.v * math.sin(course) * dt
-        self.psi += self.v * math.sin(beta) / (0.5 * length) * dt
-        v_new = min(max(self.v + accel * dt, 0.0), MAX_SPEED_MPS)
-        self.a = (v_new - self.v) / dt
-        self.v = v_new
-        self.steering, self.beta = steering, beta
+        self.x, self.y, self.psi, self.v, self.a, self.beta = _bicycle_step(
+            SCALAR_OPS, self.x, self.y, self.psi, self.v, accel, steering, dt, length)
+        self.steering = steering
 
     @property
     def lateral_speed(self) -> float:
@@ -168,11 +197,33 @@ def lateral_tracking_steering(
         length_m: vehicle length [m]; the axles sit ``length_m / 2`` from the centre.
         gains: the loop gains.
     """
-    v = max(speed_mps, _MIN_STEERING_SPEED_MPS)
+    return _lateral_tracking(SCALAR_OPS, lateral_offset_m, heading_rad, speed_mps, reference_m,
+                             reference_rate_mps, reference_accel_mps2, length_m, gains)
+
+
+def lateral_tracking_steering_array(
+    lateral_offset_m: np.ndarray,
+    heading_rad: np.ndarray,
+    speed_mps: np.ndarray,
+    reference_m: ArrayLike,
+    reference_rate_mps: ArrayLike = 0.0,
+    reference_accel_mps2: ArrayLike = 0.0,
+    *,
+    length_m: float = 5.0,
+    gains: LateralTrackingGains = _DEFAULT_GAINS,
+) -> np.ndarray:
+    """:func:`lateral_tracking_steering` on arrays of vehicles, bit for bit the same law."""
+    return _lateral_tracking(ARRAY_OPS, lateral_offset_m, heading_rad, speed_mps, reference_m,
+                             reference_rate_mps, reference_accel_mps2, length_m, gains)
+
+
+def _lateral_tracking(ops, lateral_offset_m, heading_rad, speed_mps, reference_m, reference_rate_mps,
+                      reference_accel_mps2, length_m, gains):
+    v = ops.maximum(speed_mps, _MIN_STEERING_SPEED_MPS)
     lateral_speed = reference_rate_mps + gains.lateral_gain_per_s * (reference_m - lateral_offset_m)
-    course = math.asin(max(-_MAX_COURSE_RAD, min(_MAX_COURSE_RAD, lateral_speed / v)))
+    course = ops.asin(ops.maximum(-_MAX_COURSE_RAD, ops.minimum(_MAX_COURSE_RAD, lateral_speed / v)))
     yaw_rate = reference_accel_mps2 / v + gains.heading_gain_per_s * (course - heading_rad)
     max_yaw_rate = gains.max_lateral_accel_mps2 / v
-    yaw_rate = min(max(yaw_rate, -max_yaw_rate), max_yaw_rate)
-    sin_beta = max(-1.0, min(1.0, yaw_rate * (length_m / 2.0) / v))
-    return math.atan(2.0 * math.tan(math.asin(sin_beta)))
+    yaw_rate = ops.minimum(ops.maximum(yaw_rate, -max_yaw_rate), max_yaw_rate)
+    sin_beta = ops.maximum(-1.0, ops.minimum(1.0, yaw_rate * (length_m / 2.0) / v))
+    return ops.atan(2.0 * ops.tan(ops.asin(sin_beta)))

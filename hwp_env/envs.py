@@ -27,7 +27,8 @@ from hwp_env.units import KMH
 from hwp_env.config import SAFE_BOUNDARY_MARGIN_M, ScenarioConfig, make_config
 from hwp_env.errors import ConfigError
 from hwp_env.observation import OBSERVATION_FIELDS, SENSOR_RANGE_M, observation_bounds, observation_table
-from hwp_env.scenario import CaseLabel, LeaderScript
+from hwp_env.reward import driving_reward
+from hwp_env.scenario import PHASES, CaseLabel, LeaderScript
 from hwp_env.scene import RampLayout, SceneState, VehiclePose
 from hwp_env.traffic import AdjacentTraffic
 
@@ -78,6 +79,13 @@ class HighwayScenarioEnv(AbstractEnv):
         self._frames = config.frames_per_action
         self._dt = config.simulation_dt_s
         self._max_steps = int(round(self.episode_duration_s / self._dt))
+        # The script per frame, once per config; Python lists, read one element per frame.
+        self._timeline = None
+        if self._script is not None:
+            tl = self._script.timeline(self._dt, self._max_steps + 2)
+            self._timeline = (tl.spawn.tolist(), tl.present.tolist(), tl.segment.tolist(), tl.stage.tolist(),
+                              [PHASES[p] for p in tl.phase.tolist()], [tuple(r) for r in tl.reference.tolist()],
+                              tl.spawn_lateral_m.tolist(), tl.spawn_speed_mps.tolist())
         self._ego_half_safe = 0.5 * config.lane_width_m - SAFE_BOUNDARY_MARGIN_M - 0.5 * config.ego_width_m
         self._road_left_edge = (config.lanes_count - 0.5) * config.lane_width_m
         self._road_right_edge = -0.5 * config.lane_width_m
@@ -178,7 +186,7 @@ class HighwayScenarioEnv(AbstractEnv):
         self._render_scene = None
         self.road = None
         self.controlled_vehicles = []
-        self._update_leader(0.0)
+        self._update_leader(0)
         obs = self._observe()
         self._episode_started = True
         return obs, self._info()
@@ -234,33 +242,25 @@ class HighwayScenarioEnv(AbstractEnv):
             leader.step(0.0, leader_steer, dt, cfg.vehicle_length_m)
         self._traffic.step(dt, ego.x, ego.y, ego.v, cfg.ego_width_m)
         self.steps += 1
-        self._update_leader(self.steps * dt)
+        self._update_leader(self.steps)
         self._collision = self._collision or self._check_collision()
 
-    def _update_leader(self, t: float) -> None:
-        """Advance the leader script to time ``t``: spawn, reference, removal."""
-        if self._script is None:
+    def _update_leader(self, frame: int) -> None:
+        """Advance the leader script to frame ``frame``: spawn, reference, removal."""
+        if self._timeline is None:
             return
-        i = self._script.segment_index_at(t, self._segment)
-        if i < 0:
-            self._leader, self._phase = None, "absent"
-            return
-        self._segment = i
-        seg = self._script.segments[i]
-        self._phase = seg.phase
-        if seg.stage_index != self._leader_stage:
+        spawn, present, segment, stage, phase, reference, spawn_y, spawn_v = self._timeline
+        s = min(frame, len(spawn) - 1)
+        if spawn[s]:
+            cfg = self.scenario_config
+            x = self._ego.x + cfg.vehicle_length_m + spawn_v[s] * cfg.leader_entry_headway_s
+            self._leader = KinematicBicycle(x, spawn_y[s], spawn_v[s])
+            self._leader_stage = stage[s]
+            self._on_leader_spawn(stage[s])
+        elif not present[s]:
             self._leader = None
-            self._leader_stage = seg.stage_index
-            if seg.phase == "ramp":
-                cfg = self.scenario_config
-                speed = self._script.stages[seg.stage_index].speed_kmh * KMH
-                x = self._ego.x + cfg.vehicle_length_m + speed * cfg.leader_entry_headway_s
-                self._leader = KinematicBicycle(x, seg.y_start_m, speed)
-                self._on_leader_spawn(seg.stage_index)
-        if seg.phase == "absent":
-            self._leader = None
-        # One frame of look-ahead compensates the explicit-Euler delay of the bicycle.
-        self._leader_ref = seg.evaluate(t + self._dt)
+        self._segment, self._leader_stage, self._phase = segment[s], stage[s], phase[s]
+        self._leader_ref = reference[s]
 
     def _on_leader_spawn(self, stage_index: int) -> None:
         """Lay out the stage's ramps where its leader appears (a simulator trigger)."""
@@ -357,13 +357,8 @@ class HighwayScenarioEnv(AbstractEnv):
 
     def _reward(self, info: dict[str, Any]) -> float:
         """Generic driving reward; see the class docstring (Rewards)."""
-        cfg = self.scenario_config
-        if info["collision"] or info["off_road"]:
-            return -10.0
-        progress = min(self._ego.v / (cfg.speed_limit_kmh * KMH), 1.0)
-        centring = (self._ego.y / (0.5 * cfg.lane_width_m)) ** 2
-        return float(0.1 * progress - 0.05 * min(centring, 4.0)
-                     - 0.05 * float(info["safe_boundary_crossed"]))
+        return driving_reward(self.scenario_config, self._ego.v, self._ego.y, info["safe_boundary_crossed"],
+                              info["collision"] or info["off_road"])
 
     # -- rendering -----------------------------------------------------------------------
     def render(self):

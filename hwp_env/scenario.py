@@ -12,9 +12,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from hwp_env.config import ScenarioConfig
+import numpy as np
 
-__all__ = ["CaseLabel", "Segment", "LeaderScript", "PHASES", "STEADY_CASES", "steady_following_window"]
+from hwp_env.config import ScenarioConfig
+from hwp_env.dynamics import ARRAY_OPS, SCALAR_OPS
+from hwp_env.units import KMH
+
+__all__ = ["CaseLabel", "Segment", "LeaderScript", "LeaderTimeline", "PHASES", "STEADY_CASES",
+           "steady_following_window"]
 
 #: Phases of the leader, in the order they occur in a stage.
 PHASES = ("absent", "ramp", "merging", "settled", "exiting")
@@ -64,15 +69,47 @@ class Segment:
 
     def evaluate(self, t: float) -> tuple[float, float, float]:
         """Reference (position [m], rate [m/s], acceleration [m/s^2]) at time ``t``."""
-        dy = self.y_end_m - self.y_start_m
-        if dy == 0.0:
+        if self.y_end_m == self.y_start_m:
             return self.y_start_m, 0.0, 0.0
-        duration = self.end_s - self.start_s
-        u = min(max((t - self.start_s) / duration, 0.0), 1.0)
-        w = math.pi / duration
-        return (self.y_start_m + dy * 0.5 * (1.0 - math.cos(math.pi * u)),
-                dy * 0.5 * w * math.sin(math.pi * u),
-                dy * 0.5 * w * w * math.cos(math.pi * u))
+        return _raised_cosine(SCALAR_OPS, t, self.start_s, self.end_s, self.y_start_m, self.y_end_m)
+
+
+def _raised_cosine(ops, t, start_s, end_s, y_start_m, y_end_m):
+    """Raised cosine from ``y_start_m`` to ``y_end_m`` over ``[start_s, end_s]``: (position, rate, accel)."""
+    dy = y_end_m - y_start_m
+    duration = end_s - start_s
+    u = ops.minimum(ops.maximum((t - start_s) / duration, 0.0), 1.0)
+    w = math.pi / duration
+    return (y_start_m + dy * 0.5 * (1.0 - ops.cos(math.pi * u)),
+            dy * 0.5 * w * ops.sin(math.pi * u),
+            dy * 0.5 * w * w * ops.cos(math.pi * u))
+
+
+@dataclass(frozen=True)
+class LeaderTimeline:
+    """The leader script sampled at every simulation frame ``s`` (time ``s * dt``).
+
+    What an env needs after frame ``s`` (the single env indexes it with its step count,
+    the batched simulator with an array of step counts): the segment and stage in force
+    (held after the script's end), the leader's phase (an index into :data:`PHASES`),
+    whether a leader is on the road, whether one appears at this frame (at
+    ``spawn_lateral_m`` and ``spawn_speed_mps``), and the lateral reference
+    (position, rate, acceleration) it tracks until the next frame, evaluated one frame
+    ahead. Built once per config by :meth:`LeaderScript.timeline`.
+    """
+
+    segment: np.ndarray
+    stage: np.ndarray
+    phase: np.ndarray
+    present: np.ndarray
+    spawn: np.ndarray
+    spawn_lateral_m: np.ndarray
+    spawn_speed_mps: np.ndarray
+    reference: np.ndarray
+
+    @property
+    def size(self) -> int:
+        return int(self.segment.size)
 
 
 @dataclass(frozen=True)
@@ -149,6 +186,44 @@ class LeaderScript:
         self.stages: tuple[StageTimes, ...] = tuple(stages)
         #: End of the script: the last leader leaves the road [s].
         self.duration_s: float = t
+
+    def timeline(self, dt: float, n_frames: int) -> LeaderTimeline:
+        """The script at frames ``0 .. n_frames - 1`` (see :class:`LeaderTimeline`).
+
+        At each frame the segment in force is the first whose end lies after ``s * dt``
+        (:meth:`segment_index_at`); the leader is removed when its stage changes or its
+        phase is ``"absent"`` and appears when a new stage begins on its ramp.
+        """
+        segs = self.segments
+        ends = np.array([g.end_s for g in segs])
+        t = np.arange(n_frames) * dt
+        index = np.searchsorted(ends, t, side="right")
+        valid = index < len(segs)
+        # After the script's end the env keeps the last segment, stage and reference.
+        last = np.maximum.accumulate(np.where(valid, np.arange(n_frames), 0))
+        segment = np.minimum(index, len(segs) - 1)[last]
+        stage_of = np.array([g.stage_index for g in segs])
+        phase_of = np.array([PHASES.index(g.phase) for g in segs])
+        stage = stage_of[segment]
+        changed = valid & (stage != np.concatenate([[-1], stage[:-1]]))
+        spawn = changed & (phase_of[segment] == PHASES.index("ramp"))
+        run = np.cumsum(changed)
+        run_spawned = np.concatenate([[False], spawn[changed]])[run]
+        phase = np.where(valid, phase_of[segment], PHASES.index("absent"))
+        present = valid & run_spawned & (phase != PHASES.index("absent"))
+        start = np.array([g.start_s for g in segs])[segment]
+        end = np.array([g.end_s for g in segs])[segment]
+        y0 = np.array([g.y_start_m for g in segs])[segment]
+        y1 = np.array([g.y_end_m for g in segs])[segment]
+        moving = y1 != y0
+        # One frame of look-ahead compensates the explicit-Euler delay of the bicycle.
+        ref = _raised_cosine(ARRAY_OPS, t[last] + dt, start, np.where(moving, end, start + 1.0), y0, y1)
+        reference = np.stack([np.where(moving, ref[0], y0), np.where(moving, ref[1], 0.0),
+                              np.where(moving, ref[2], 0.0)], axis=1)
+        speeds = np.array([st.speed_kmh * KMH for st in self.stages])
+        return LeaderTimeline(segment=segment, stage=stage, phase=phase, present=present, spawn=spawn,
+                              spawn_lateral_m=y0, spawn_speed_mps=speeds[np.maximum(stage, 0)],
+                              reference=reference)
 
     def segment_index_at(self, t: float, hint: int = 0) -> int:
         """Index of the segment containing ``t`` (searching forward from ``hint``); -1 after the end."""

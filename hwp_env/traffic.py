@@ -5,18 +5,22 @@ neighbour searches in Python dominate a 50 Hz step. Each lane keeps
 ``round(density * window)`` vehicles; one that leaves the window reappears at its other
 end as a new vehicle, and the frontmost follows the rearmost shifted by the window, so
 gaps and density hold exactly. Vehicles never change lanes; the ego is an obstacle to
-those behind it in any lane its body overlaps. Details: ``docs/scenario.md``.
+those behind it in any lane its body overlaps. :class:`TrafficBatch` holds the traffic of
+many scenario copies (rows), each drawing from its own generator; the single env's
+:class:`AdjacentTraffic` is a batch of one. Details: ``docs/scenario.md``.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
+from hwp_env.config import ScenarioConfig
 from hwp_env.dynamics import idm_acceleration_array
 from hwp_env.units import KMH
-from hwp_env.config import ScenarioConfig
 
-__all__ = ["AdjacentTraffic", "TRAFFIC_IDM"]
+__all__ = ["AdjacentTraffic", "TrafficBatch", "TRAFFIC_IDM"]
 
 #: IDM parameters of the adjacent traffic (desired speed is drawn per vehicle).
 TRAFFIC_IDM = {
@@ -30,121 +34,187 @@ TRAFFIC_IDM = {
 TRAFFIC_WIDTH_M = 1.9
 
 
-class AdjacentTraffic:
-    """State and dynamics of the adjacent-lane traffic.
+class TrafficBatch:
+    """State and dynamics of the adjacent traffic of ``len(rngs)`` scenario copies.
 
-    Lateral positions are relative to the ego-lane centre, + left: lane ``i`` to the left
-    of the ego lane has its centre at ``i * lane_width_m``.
+    Per-vehicle arrays have shape ``(n_copies, count)``; ``lane`` and ``y`` (``count``,)
+    are shared. Columns are grouped by lane (lane 1 first), ``per_lane`` each. Lateral
+    positions are relative to the ego-lane centre, + left: lane ``i`` to the left of the
+    ego lane has its centre at ``i * lane_width_m``. Copy ``k`` draws from ``rngs[k]``
+    exactly what a single env seeded like it draws.
     """
 
-    def __init__(self, config: ScenarioConfig, rng: np.random.Generator) -> None:
+    def __init__(self, config: ScenarioConfig, rngs: Sequence[np.random.Generator]) -> None:
         self.config = config
-        self.rng = rng
+        self.rngs = list(rngs)
+        n_copies = len(self.rngs)
         self.length_m = config.vehicle_length_m
         self.width_m = TRAFFIC_WIDTH_M
         window_km = (config.traffic_window_behind_m + config.traffic_window_ahead_m) / 1000.0
         per_lane = int(round(config.traffic_density_veh_per_km * window_km))
         n_lanes = config.lanes_count - 1
-        self.per_lane = per_lane
+        self.per_lane, self.n_lanes = per_lane, n_lanes
         self.spacing_m = 1000.0 / config.traffic_density_veh_per_km if per_lane else np.inf
         self.lane = np.repeat(np.arange(1, n_lanes + 1), per_lane)
         self.window_m = config.traffic_window_behind_m + config.traffic_window_ahead_m
-        # Positions, in lane-then-x sorted order, of each lane's rearmost and frontmost vehicle.
+        count = self.lane.size
+        # Sorted (lane, then x) position of each lane's frontmost vehicle, and of each
+        # vehicle's leader: the next one, wrapping at the lane end.
         starts = np.arange(n_lanes) * per_lane
         self._lane_last_sorted = starts + per_lane - 1
-        # Sorted position of each vehicle's leader: the next one, wrapping at the lane end.
-        self._next_sorted = np.arange(per_lane * n_lanes) + 1
+        self._next_sorted = np.arange(count) + 1
         if per_lane:
             self._next_sorted[self._lane_last_sorted] = starts
-        self._lane_members = {lane: np.flatnonzero(self.lane == lane) for lane in range(1, n_lanes + 1)}
+        # The frontmost vehicle's leader sits one window ahead (adding 0.0 elsewhere is exact).
+        self._wrap_shift = np.zeros(count)
+        self._wrap_shift[self._lane_last_sorted] = self.window_m
+        self._lane_rows = np.tile(self.lane, (n_copies, 1))
+        self._row_base = (np.arange(n_copies) * count)[:, None]
+        self._lane_row_base = np.arange(n_copies) * per_lane
         self.y = self.lane * config.lane_width_m
-        n = self.lane.size
-        self.x = np.zeros(n)
-        self.vehicle_id = np.arange(n)
-        self._next_id = n
-        self.v = np.zeros(n)
-        self.v0 = np.zeros(n)
-        self.accel = np.zeros(n)
+        self._lane_y = np.arange(1, n_lanes + 1) * config.lane_width_m
+        shape = (n_copies, count)
+        self.x = np.zeros(shape)
+        self.v = np.zeros(shape)
+        self.v0 = np.zeros(shape)
+        self.accel = np.zeros(shape)
+        self.vehicle_id = np.tile(np.arange(count), (n_copies, 1))
+        self._next_id = np.full(n_copies, count)
 
     @property
     def count(self) -> int:
+        """Vehicles per copy."""
         return int(self.lane.size)
 
-    def _draw_desired_speeds(self, lanes: np.ndarray) -> np.ndarray:
+    def _draw_desired_speeds(self, row: int, lanes: np.ndarray) -> np.ndarray:
         lo, hi = self.config.traffic_speed_range_kmh
         step = self.config.traffic_lane_speed_step_kmh * (lanes - 1)
-        return (self.rng.uniform(lo, hi, size=lanes.size) + step) * KMH
+        return (self.rngs[row].uniform(lo, hi, size=lanes.size) + step) * KMH
 
-    def reset(self, ego_x_m: float) -> None:
-        """Place every lane's vehicles over the window on a jittered grid at their desired speed."""
+    def reset(self, ego_x_m: np.ndarray, rows: Sequence[int] | None = None) -> None:
+        """Place the vehicles of ``rows`` (default all) on a jittered grid at their desired speed."""
         if not self.count:
             return
         cfg = self.config
-        rear = ego_x_m - cfg.traffic_window_behind_m
-        slots = np.tile(np.arange(self.per_lane, dtype=float), cfg.lanes_count - 1)
-        jitter = self.rng.uniform(-0.3, 0.3, size=self.count)
-        self.x = rear + (slots + 0.5 + jitter) * self.spacing_m
-        self.vehicle_id = np.arange(self.count)
-        self._next_id = self.count
-        self.v0 = self._draw_desired_speeds(self.lane)
-        self.v = self.v0.copy()
-        self.accel = np.zeros(self.count)
+        slots = np.tile(np.arange(self.per_lane, dtype=float), self.n_lanes)
+        for k in range(len(self.rngs)) if rows is None else rows:
+            rear = ego_x_m[k] - cfg.traffic_window_behind_m
+            jitter = self.rngs[k].uniform(-0.3, 0.3, size=self.count)
+            self.x[k] = rear + (slots + 0.5 + jitter) * self.spacing_m
+            self.vehicle_id[k] = np.arange(self.count)
+            self._next_id[k] = self.count
+            self.v0[k] = self._draw_desired_speeds(k, self.lane)
+            self.v[k] = self.v0[k]
+            self.accel[k] = 0.0
 
-    def step(self, dt: float, ego_x_m: float, ego_y_m: float, ego_speed_mps: float,
-             ego_width_m: float) -> None:
-        """Advance one simulation frame and replenish the window."""
+    def step(self, dt: float, ego_x_m: np.ndarray, ego_y_m: np.ndarray, ego_speed_mps: np.ndarray,
+             ego_width_m: float, active: np.ndarray | None = None) -> None:
+        """Advance one simulation frame and replenish the window (only ``active`` rows, if given)."""
         if not self.count:
             return
         x, v, length = self.x, self.v, self.length_m
-        order = np.lexsort((x, self.lane))
-        xs, vs = x[order], v[order]
+        n_copies = x.shape[0]
+        # Sort by x within each lane's block of columns (stable, as a lexsort by lane, x).
+        flat = np.lexsort((x, self._lane_rows[:n_copies]), axis=-1)
+        if n_copies > 1:
+            flat += self._row_base
+        xs, vs = x.take(flat), v.take(flat)
         # Each lane is periodic with the window length: the frontmost vehicle follows the
         # rearmost one shifted by a window length, so gaps are kept across the wrap.
-        ahead = order[self._next_sorted]
-        x_ahead = x[ahead]
-        x_ahead[self._lane_last_sorted] += self.window_m
+        ahead = flat.take(self._next_sorted, axis=1)
+        x_ahead = x.take(ahead)
+        x_ahead += self._wrap_shift
         gap = x_ahead - xs - length
-        rel = vs - v[ahead]
-        # The ego is an obstacle to vehicles behind it in any lane its body overlaps.
-        overlap = np.abs(self.y[order] - ego_y_m) < 0.5 * (ego_width_m + self.width_m)
-        behind_ego = overlap & (xs < ego_x_m)
-        if behind_ego.any():
-            ego_gap = ego_x_m - xs - length
-            closer = behind_ego & (ego_gap < gap)
+        rel = vs - v.take(ahead)
+        # The ego is an obstacle to vehicles behind it in any lane its body overlaps (the
+        # lanes stay in place under the sort; most frames no lane overlaps the ego at all).
+        lane_overlap = np.abs(self._lane_y - ego_y_m[:, None]) < 0.5 * (ego_width_m + self.width_m)
+        if lane_overlap.any():
+            ego_x = ego_x_m[:, None]
+            ego_gap = ego_x - xs - length
+            closer = np.repeat(lane_overlap, self.per_lane, axis=1) & (xs < ego_x) & (ego_gap < gap)
             gap = np.where(closer, ego_gap, gap)
-            rel = np.where(closer, vs - ego_speed_mps, rel)
+            rel = np.where(closer, vs - ego_speed_mps[:, None], rel)
         params = TRAFFIC_IDM
         acc_sorted = idm_acceleration_array(
-            vs, gap, rel, self.v0[order], params["time_headway_s"], params["max_accel_mps2"],
+            vs, gap, rel, self.v0.take(flat), params["time_headway_s"], params["max_accel_mps2"],
             params["comfort_decel_mps2"], params["accel_exponent"], params["jam_distance_m"],
             params["jam_distance_nonlinear_m"])
-        acc = np.empty(self.count)
-        acc[order] = acc_sorted
-        self.accel = acc
-        self.x = x + v * dt
-        self.v = np.maximum(v + acc * dt, 0.0)
-        self._replenish(ego_x_m)
+        acc = np.empty_like(x)
+        acc.reshape(-1)[flat] = acc_sorted
+        new_x, new_v = x + v * dt, np.maximum(v + acc * dt, 0.0)
+        if active is not None:
+            keep = ~active[:, None]
+            new_x, new_v, acc = np.where(keep, x, new_x), np.where(keep, v, new_v), np.where(keep, self.accel, acc)
+        self.x, self.v, self.accel = new_x, new_v, acc
+        self._replenish(ego_x_m, active)
 
-    def _replenish(self, ego_x_m: float) -> None:
+    def _replenish(self, ego_x_m: np.ndarray, active: np.ndarray | None) -> None:
         """Wrap vehicles that left the window to its other end, as new vehicles."""
         rear = ego_x_m - self.config.traffic_window_behind_m
-        behind = self.x < rear
-        ahead = self.x >= rear + self.window_m
+        behind = self.x < rear[:, None]
+        ahead = self.x >= (rear + self.window_m)[:, None]
+        if active is not None:
+            behind &= active[:, None]
+            ahead &= active[:, None]
         wrapped = behind | ahead
         if wrapped.any():
             self.x = self.x + self.window_m * (behind.astype(float) - ahead.astype(float))
-            self.v0[wrapped] = self._draw_desired_speeds(self.lane[wrapped])
-            n_new = int(wrapped.sum())
-            self.vehicle_id[wrapped] = np.arange(self._next_id, self._next_id + n_new)
-            self._next_id += n_new
+            for k in np.flatnonzero(wrapped.any(axis=1)):
+                cols = np.flatnonzero(wrapped[k])
+                self.v0[k, cols] = self._draw_desired_speeds(k, self.lane[cols])
+                n_new = cols.size
+                self.vehicle_id[k, cols] = np.arange(self._next_id[k], self._next_id[k] + n_new)
+                self._next_id[k] += n_new
+
+    def neighbours(self, lane_index: int, ego_x_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per copy, the column of the nearest vehicle ahead of and behind ``ego_x_m`` in a lane (-1: none)."""
+        n_copies = self.x.shape[0]
+        if not (1 <= lane_index <= self.n_lanes) or not self.per_lane:
+            none = np.full(n_copies, -1)
+            return none, none
+        start = (lane_index - 1) * self.per_lane
+        dx = self.x[:, start:start + self.per_lane] - ego_x_m[:, None]
+        in_front = dx >= 0.0
+        i_ahead = np.where(in_front, dx, np.inf).argmin(axis=1)
+        i_behind = np.where(in_front, -np.inf, dx).argmax(axis=1)
+        # Where no vehicle is on a side, the arg-search lands on one from the other side.
+        if n_copies == 1:
+            ahead_ok, behind_ok = bool(in_front[0, i_ahead[0]]), not in_front[0, i_behind[0]]
+        else:
+            ahead_ok = in_front.take(i_ahead + self._lane_row_base)
+            behind_ok = ~in_front.take(i_behind + self._lane_row_base)
+        return np.where(ahead_ok, i_ahead + start, -1), np.where(behind_ok, i_behind + start, -1)
+
+
+class AdjacentTraffic:
+    """The adjacent traffic of one env: a :class:`TrafficBatch` of one copy, seen as 1-D arrays."""
+
+    def __init__(self, config: ScenarioConfig, rng: np.random.Generator) -> None:
+        self.batch = TrafficBatch(config, [rng])
+        self.config, self.length_m, self.width_m = config, self.batch.length_m, self.batch.width_m
+        self.lane, self.y, self.per_lane = self.batch.lane, self.batch.y, self.batch.per_lane
+        self.window_m, self.spacing_m = self.batch.window_m, self.batch.spacing_m
+        self._ego = np.zeros((3, 1))  # reused one-copy arrays of the ego's x, y and speed
+
+    count = property(lambda self: self.batch.count)
+    x = property(lambda self: self.batch.x[0])
+    v = property(lambda self: self.batch.v[0])
+    v0 = property(lambda self: self.batch.v0[0])
+    accel = property(lambda self: self.batch.accel[0])
+    vehicle_id = property(lambda self: self.batch.vehicle_id[0])
+
+    def reset(self, ego_x_m: float) -> None:
+        self.batch.reset(np.array([ego_x_m]))
+
+    def step(self, dt: float, ego_x_m: float, ego_y_m: float, ego_speed_mps: float, ego_width_m: float) -> None:
+        """Advance one simulation frame and replenish the window."""
+        ego = self._ego
+        ego[0, 0], ego[1, 0], ego[2, 0] = ego_x_m, ego_y_m, ego_speed_mps
+        self.batch.step(dt, ego[0], ego[1], ego[2], ego_width_m)
 
     def neighbours(self, lane_index: int, ego_x_m: float) -> tuple[int, int]:
         """Indices of the nearest vehicle ahead of and behind ``ego_x_m`` in a lane (-1: none)."""
-        members = self._lane_members.get(lane_index)
-        if members is None or not members.size:
-            return -1, -1
-        dx = self.x[members] - ego_x_m
-        in_front = dx >= 0.0
-        i_ahead = int(members[np.argmin(np.where(in_front, dx, np.inf))]) if in_front.any() else -1
-        i_behind = int(members[np.argmax(np.where(in_front, -np.inf, dx))]) if not in_front.all() else -1
-        return i_ahead, i_behind
+        self._ego[0, 0] = ego_x_m
+        ahead, behind = self.batch.neighbours(lane_index, self._ego[0])
+        return int(ahead[0]), int(behind[0])
