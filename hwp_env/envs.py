@@ -22,11 +22,13 @@ import numpy as np
 from gymnasium import spaces
 from highway_env.envs.common.abstract import AbstractEnv
 
+from hwp_env.batched import MAX_REFERENCE_RATE_MPS
 from hwp_env.dynamics import KinematicBicycle, lateral_tracking_steering
 from hwp_env.units import KMH
 from hwp_env.config import SAFE_BOUNDARY_MARGIN_M, ScenarioConfig, make_config
 from hwp_env.errors import ConfigError
-from hwp_env.observation import OBSERVATION_FIELDS, SENSOR_RANGE_M, observation_bounds, observation_table
+from hwp_env.observation import (OBSERVATION_FIELDS, SENSOR_RANGE_M, observation_bounds, observation_table,
+                                 pack_observation)
 from hwp_env.reward import driving_reward
 from hwp_env.scenario import PHASES, CaseLabel, LeaderScript
 from hwp_env.scene import RampLayout, SceneState, VehiclePose
@@ -34,8 +36,6 @@ from hwp_env.traffic import AdjacentTraffic
 
 __all__ = ["HighwayScenarioEnv", "FollowingDrivingEnv", "FreeDrivingEnv", "SAFE_BOUNDARY_MARGIN_M"]
 
-#: In reference mode the feed-forward lateral speed of the commanded offset is capped [m/s].
-MAX_REFERENCE_RATE_MPS = 1.5
 
 _RENDER_CONFIG = {
     "screen_width": 1000,
@@ -307,9 +307,7 @@ class HighwayScenarioEnv(AbstractEnv):
                 obs += [1.0, gap, traffic.v[idx] - ego.v]
             else:
                 obs += [0.0, SENSOR_RANGE_M, 0.0]
-        out = np.asarray(obs, dtype=np.float32)
-        np.clip(out, self.observation_space.low, self.observation_space.high, out=out)
-        return out
+        return pack_observation(obs)
 
     def _info(self) -> dict[str, Any]:
         cfg, ego, leader = self.scenario_config, self._ego, self._leader

@@ -16,7 +16,7 @@ from types import SimpleNamespace
 import numpy as np
 
 __all__ = ["ObsField", "OBSERVATION_FIELDS", "OBS", "SENSOR_RANGE_M", "observation_table",
-           "observation_bounds"]
+           "observation_bounds", "pack_observation"]
 
 #: Gaps are reported up to this distance; an absent vehicle reads this value [m].
 SENSOR_RANGE_M = 300.0
@@ -60,6 +60,22 @@ def observation_bounds() -> tuple[np.ndarray, np.ndarray]:
     low = np.array([f.low for f in OBSERVATION_FIELDS], dtype=np.float32)
     high = np.array([f.high for f in OBSERVATION_FIELDS], dtype=np.float32)
     return low, high
+
+
+_LOW, _HIGH = observation_bounds()
+
+
+def pack_observation(values) -> np.ndarray:
+    """The observation from its field values in :data:`OBSERVATION_FIELDS` order.
+
+    Python floats give the single env's ``(18,)`` vector; ``(n,)`` arrays (the batched
+    simulator) give ``(n, 18)``. Converted to float32, then clipped to the bounds.
+    """
+    out = np.asarray(values, dtype=np.float32)
+    if out.ndim == 2:
+        out = np.ascontiguousarray(out.T)
+    np.clip(out, _LOW, _HIGH, out=out)
+    return out
 
 
 def observation_table() -> str:

@@ -46,7 +46,8 @@ class TrafficBatch:
 
     def __init__(self, config: ScenarioConfig, rngs: Sequence[np.random.Generator]) -> None:
         self.config = config
-        self.rngs = list(rngs)
+        # The caller's list itself (not a copy): the batched simulator reseeds copies in it.
+        self.rngs = rngs if isinstance(rngs, list) else list(rngs)
         n_copies = len(self.rngs)
         self.length_m = config.vehicle_length_m
         self.width_m = TRAFFIC_WIDTH_M
@@ -67,7 +68,8 @@ class TrafficBatch:
             self._next_sorted[self._lane_last_sorted] = starts
         # The frontmost vehicle's leader sits one window ahead (adding 0.0 elsewhere is exact).
         self._wrap_shift = np.zeros(count)
-        self._wrap_shift[self._lane_last_sorted] = self.window_m
+        if per_lane:
+            self._wrap_shift[self._lane_last_sorted] = self.window_m
         self._lane_rows = np.tile(self.lane, (n_copies, 1))
         self._row_base = (np.arange(n_copies) * count)[:, None]
         self._lane_row_base = np.arange(n_copies) * per_lane
