@@ -4,7 +4,8 @@
 (idempotently) without importing Gymnasium itself, so the pure layers below the env
 (:mod:`hwp_env.dynamics`, :mod:`hwp_env.config`, :mod:`hwp_env.logs`) load without the
 simulator: if Gymnasium is already imported the ids are registered now, otherwise the
-moment it is. Layout and import rules: ``docs/architecture.md``.
+moment it is. :func:`make_batched` builds the batched simulator (N copies in numpy, an
+SB3 ``VecEnv`` or a Gymnasium ``VectorEnv``). Layout and import rules: ``docs/architecture.md``.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ __all__ = [
     "ScenarioConfig",
     "make_config",
     "register_envs",
+    "make_batched",
     "HwpError",
     "ConfigError",
     "LogFormatError",
@@ -42,6 +44,32 @@ def register_envs() -> None:
     for env_id, entry_point in _ENTRY_POINTS.items():
         if env_id not in registry:
             register(id=env_id, entry_point=entry_point)
+
+
+def make_batched(n_envs: int, config: ScenarioConfig | dict[str, Any] | None = None, seed: int | None = 0,
+                 env_id: str = FOLLOWING_DRIVING_ID, *, api: str = "sb3", infos: str = "minimal") -> Any:
+    """``n_envs`` copies of a scenario stepped together in numpy (``docs/batched.md``).
+
+    Copy ``k`` is seeded ``seed + k`` and reproduces ``gymnasium.make(env_id,
+    config=config).reset(seed=seed + k)`` driven with the same actions, bit for bit.
+    A finished copy is reset inside the step that ended it (its last observation in the
+    infos). Imports Gymnasium and stable-baselines3 only when called.
+
+    Args:
+        n_envs: number of copies.
+        config: the scenario config shared by every copy (a dict or ScenarioConfig).
+        seed: seed of copy 0 (applied at the first reset); None draws fresh entropy.
+        env_id: ``hwp/FollowingDriving-v0`` or ``hwp/FreeDriving-v0``.
+        api: ``"sb3"`` for a ``stable_baselines3`` ``VecEnv``, ``"gymnasium"`` for a
+            ``gymnasium.vector.VectorEnv``.
+        infos: ``"minimal"``, ``"arrays"`` or ``"full"`` (:data:`hwp_env.vector.INFO_MODES`).
+    """
+    from hwp_env.vector import BatchedVecEnv, BatchedVectorEnv
+
+    classes = {"sb3": BatchedVecEnv, "gymnasium": BatchedVectorEnv}
+    if api not in classes:
+        raise ConfigError(f"api = {api!r} must be one of {sorted(classes)}")
+    return classes[api](n_envs, config=config, seed=seed, env_id=env_id, infos=infos)
 
 
 class _RegisterWhenGymnasiumLoads(importlib.abc.MetaPathFinder):

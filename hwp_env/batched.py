@@ -39,15 +39,15 @@ class _Bicycles:
         for name in _BICYCLE + ("steering",):
             setattr(self, name, np.zeros(n))
 
-    def step(self, accel, steering, dt: float, length: float, mask: np.ndarray | None) -> None:
-        new = bicycle_step_array(self.x, self.y, self.psi, self.v, accel, steering, dt, length)
-        steering = np.broadcast_to(steering, self.x.shape)
+    def step(self, accel, steering: np.ndarray, dt: float, length: float, mask: np.ndarray | None) -> None:
+        """One step of every bicycle (of those in ``mask``, if given; the others keep their state)."""
+        new = bicycle_step_array(self.x, self.y, self.psi, self.v, accel, steering, dt, length) + (steering,)
+        names = _BICYCLE + ("steering",)
         if mask is None:
-            for name, value in zip(_BICYCLE, new):
+            for name, value in zip(names, new):
                 setattr(self, name, value)
-            self.steering = np.array(steering, dtype=float)
         else:
-            for name, value in zip(_BICYCLE + ("steering",), new + (steering,)):
+            for name, value in zip(names, new):
                 setattr(self, name, np.where(mask, value, getattr(self, name)))
 
     def place(self, rows, x, y, v) -> None:
@@ -83,13 +83,15 @@ class BatchedScenario:
         if self.script is not None:
             self._case_of_segment = np.array([g.case_index for g in self.script.segments])
             self._offset_of_case = np.array([c.offset_index for c in self.script.cases] + [-1])
+            tl = self.timeline
+            # One gather per frame instead of five.
+            self._script_ints = np.stack([tl.stage, tl.phase, tl.segment, tl.spawn, tl.present], axis=1)
         self._half_safe = 0.5 * config.lane_width_m - SAFE_BOUNDARY_MARGIN_M - 0.5 * config.ego_width_m
         self._left_edge = (config.lanes_count - 0.5) * config.lane_width_m
         self._right_edge = -0.5 * config.lane_width_m
         self.traffic = TrafficBatch(config, rngs)
         n = self.n
         self.ego, self.leader = _Bicycles(n), _Bicycles(n)
-        self.leader_present = np.zeros(n, dtype=bool)
         self.steps = np.zeros(n, dtype=np.int64)
         self.collision = np.zeros(n, dtype=bool)
         self.reference = np.zeros(n)
@@ -102,7 +104,6 @@ class BatchedScenario:
         rows = np.arange(self.n) if rows is None else np.asarray(rows)
         cfg = self.config
         self.ego.place(rows, 0.0, 0.0, cfg.ego_initial_speed_kmh * KMH)
-        self.leader_present[rows] = False
         self.steps[rows] = 0
         self.collision[rows] = False
         self.reference[rows] = 0.0
@@ -119,7 +120,7 @@ class BatchedScenario:
             actions: ``(n, 2)`` in [-1, 1] (clipped), as the single env's action.
         """
         act = np.asarray(actions, dtype=np.float64).reshape(self.n, 2)
-        if not np.all(np.isfinite(act)):
+        if not np.isfinite(act).all():
             raise ValueError("actions must be finite")
         u = np.minimum(np.maximum(act, -1.0), 1.0)
         cfg = self.config
@@ -160,8 +161,9 @@ class BatchedScenario:
             ref = self._leader_ref
             leader_steer = lateral_tracking_steering_array(leader.y, leader.psi, leader.v, ref[:, 0], ref[:, 1],
                                                            ref[:, 2], length_m=length)
-            mask = self.leader_present if active is None else self.leader_present & active
-            leader.step(0.0, leader_steer, dt, length, mask)
+            # Every copy's leader bicycle moves (exactly as the single env's where one exists);
+            # where none exists its state is unused and reset when the next one appears.
+            leader.step(0.0, leader_steer, dt, length, active)
         ego = self.ego
         self.traffic.step(dt, ego.x, ego.y, ego.v, cfg.ego_width_m, active)
         if active is None:
@@ -173,18 +175,18 @@ class BatchedScenario:
         self.collision |= hit if active is None else hit & active
 
     def _frame_script(self) -> None:
-        """Script quantities of the copies' current frames (segment, stage, phase, reference)."""
+        """Script quantities of the copies' current frames (stage, phase, segment, reference)."""
         if self.timeline is None:
             self.stage = np.full(self.n, -1)
             self.phase = np.zeros(self.n, dtype=np.int64)
             self.segment = np.zeros(self.n, dtype=np.int64)
             self._leader_ref = np.zeros((self.n, 3))
+            self._spawn = self.leader_present = np.zeros(self.n, dtype=bool)
             return
-        tl = self.timeline
-        s = np.minimum(self.steps, tl.size - 1)
-        self._frame = s
-        self.stage, self.phase, self.segment = tl.stage[s], tl.phase[s], tl.segment[s]
-        self._leader_ref = tl.reference[s]
+        self._frame = s = np.minimum(self.steps, self.timeline.size - 1)
+        self.stage, self.phase, self.segment, spawn, present = self._script_ints[s].T
+        self._spawn, self.leader_present = spawn.astype(bool), present.astype(bool)
+        self._leader_ref = self.timeline.reference[s]
 
     def _update_leader(self, active: np.ndarray | None) -> None:
         """The leader script at each copy's frame: spawn (``active`` copies only) and removal."""
@@ -192,7 +194,7 @@ class BatchedScenario:
         if self.timeline is None:
             return
         tl, s = self.timeline, self._frame
-        spawn = tl.spawn[s]
+        spawn = self._spawn
         if active is not None:
             spawn &= active
         if spawn.any():
@@ -201,7 +203,6 @@ class BatchedScenario:
             speed = tl.spawn_speed_mps[s[rows]]
             x = self.ego.x[rows] + cfg.vehicle_length_m + speed * cfg.leader_entry_headway_s
             self.leader.place(rows, x, tl.spawn_lateral_m[s[rows]], speed)
-        self.leader_present = tl.present[s]
 
     def _check_collision(self) -> np.ndarray:
         cfg, ego, leader = self.config, self.ego, self.leader
@@ -210,9 +211,13 @@ class BatchedScenario:
             (np.abs(leader.y - ego.y) < 0.5 * (cfg.ego_width_m + cfg.leader_width_m))
         traffic = self.traffic
         if traffic.count:
-            near = (np.abs(traffic.x - ego.x[:, None]) < 0.5 * (length + traffic.length_m)) & \
-                   (np.abs(traffic.y - ego.y[:, None]) < 0.5 * (cfg.ego_width_m + traffic.width_m))
-            hit = hit | near.any(axis=1)
+            # The lateral overlap depends on the lane only: test the lanes, then their vehicles.
+            half_width = 0.5 * (cfg.ego_width_m + traffic.width_m)
+            lanes = np.abs(traffic.lane_y - ego.y[:, None]) < half_width
+            if lanes.any():
+                near = (np.abs(traffic.x - ego.x[:, None]) < 0.5 * (length + traffic.length_m)) & \
+                       np.repeat(lanes, traffic.per_lane, axis=1)
+                hit = hit | near.any(axis=1)
         return hit
 
     # -- observation and info -------------------------------------------------------------

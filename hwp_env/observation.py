@@ -74,7 +74,7 @@ def pack_observation(values) -> np.ndarray:
     out = np.asarray(values, dtype=np.float32)
     if out.ndim == 2:
         out = np.ascontiguousarray(out.T)
-    np.clip(out, _LOW, _HIGH, out=out)
+    np.minimum(np.maximum(out, _LOW, out=out), _HIGH, out=out)  # np.clip, without its overhead
     return out
 
 

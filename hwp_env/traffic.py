@@ -74,7 +74,7 @@ class TrafficBatch:
         self._row_base = (np.arange(n_copies) * count)[:, None]
         self._lane_row_base = np.arange(n_copies) * per_lane
         self.y = self.lane * config.lane_width_m
-        self._lane_y = np.arange(1, n_lanes + 1) * config.lane_width_m
+        self.lane_y = np.arange(1, n_lanes + 1) * config.lane_width_m
         shape = (n_copies, count)
         self.x = np.zeros(shape)
         self.v = np.zeros(shape)
@@ -130,7 +130,7 @@ class TrafficBatch:
         rel = vs - v.take(ahead)
         # The ego is an obstacle to vehicles behind it in any lane its body overlaps (the
         # lanes stay in place under the sort; most frames no lane overlaps the ego at all).
-        lane_overlap = np.abs(self._lane_y - ego_y_m[:, None]) < 0.5 * (ego_width_m + self.width_m)
+        lane_overlap = np.abs(self.lane_y - ego_y_m[:, None]) < 0.5 * (ego_width_m + self.width_m)
         if lane_overlap.any():
             ego_x = ego_x_m[:, None]
             ego_gap = ego_x - xs - length
