@@ -54,9 +54,9 @@ def test_imports_point_down_the_layers():
 
 
 @pytest.mark.parametrize("module", ["controllers.idm", "controllers", "hwp_env.dynamics", "hwp_env.logs",
-                                    "personalization"])
+                                    "hwp_env.batched", "personalization"])
 def test_the_maths_and_the_log_format_load_without_the_simulator(module):
-    code = (f"import sys, {module}; heavy = [m for m in ('gymnasium', 'highway_env', 'pygame', 'torch') "
+    code = (f"import sys, {module}; heavy = [m for m in ('gymnasium', 'highway_env', 'pygame', 'torch', 'stable_baselines3') "
             "if m in sys.modules]; print(','.join(heavy))")
     loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                             cwd=REPO).stdout.strip()
