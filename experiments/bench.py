@@ -20,10 +20,12 @@ efficiency and the Ray overhead per unit (see :func:`bench_runner`, docs/runner.
 ``hwp bench runner --units 1000 10000`` instead runs that many tiny units (one small JSON
 file each) per configuration and prints units/s (:func:`bench_runner_scale`).
 
-``hwp bench env`` compares ``hwp/FollowingDriving-v0`` with stock highway-env
-(``highway-v0``) with the same number of vehicles, 50 Hz simulation and policy,
-``ContinuousAction`` and the ``Kinematics`` observation, in the default scenario and in a
-sparse one (3 to 5 vehicles, the setting in which stock highway-env is fastest).
+``hwp bench env`` measures the single env against the batched simulator
+(:func:`hwp_env.make_batched`) at N = 1, 16, 64 and 256 copies, side by side in one
+process (:func:`bench_batched`), then compares ``hwp/FollowingDriving-v0`` with stock
+highway-env (``highway-v0``) with the same number of vehicles, 50 Hz simulation and
+policy, ``ContinuousAction`` and the ``Kinematics`` observation, in the default scenario
+and in a sparse one (:func:`bench_env`).
 """
 
 from __future__ import annotations
@@ -47,7 +49,7 @@ from hwp_env.errors import ConfigError
 if TYPE_CHECKING:
     from experiments.runner import UnitResult, WorkUnit
 
-__all__ = ["register", "bench_env", "bench_runner", "bench_runner_scale", "tiny_unit", "bench_calibration", "bench_highd", "bench_rl",
+__all__ = ["register", "bench_env", "bench_batched", "BATCH_SIZES", "bench_runner", "bench_runner_scale", "tiny_unit", "bench_calibration", "bench_highd", "bench_rl",
            "steps_per_second", "BENCH_RL_TIMESTEPS"]
 
 
@@ -65,6 +67,65 @@ def steps_per_second(env: gym.Env, action: np.ndarray, seconds: float, seed: int
         elapsed = time.perf_counter() - start
         if elapsed >= seconds:
             return steps / elapsed
+
+
+def batched_frames_per_second(venv: Any, action: np.ndarray, seconds: float) -> float:
+    """Step an SB3 ``VecEnv`` with a constant action for about ``seconds``: frames/s of all copies."""
+    venv.reset()
+    actions = np.repeat(action[None, :], venv.num_envs, axis=0)
+    frames_per_step = venv.num_envs * venv.get_attr("scenario_config", indices=0)[0].frames_per_action
+    steps = 0
+    start = time.perf_counter()
+    while True:
+        for _ in range(10):
+            venv.step_async(actions)
+            venv.step_wait()
+            steps += 1
+        elapsed = time.perf_counter() - start
+        if elapsed >= seconds:
+            return steps * frames_per_step / elapsed
+
+
+#: The batch sizes ``hwp bench env`` measures.
+BATCH_SIZES = (1, 16, 64, 256)
+
+
+def bench_batched(sizes: tuple[int, ...] = BATCH_SIZES, rounds: int = 3, seconds: float = 2.0, seed: int = 0,
+                  config: dict[str, Any] | None = None, out: Callable[[str], None] = print) -> dict[str, Any]:
+    """Simulated 50 Hz frames/s of the single env and of the batched simulator, side by side.
+
+    Both run in this process on one core (numpy's element-wise loops are single-threaded),
+    so the ratio is per core. Each round measures the single env, then every batch size,
+    for ``seconds`` each; the figures are medians over the rounds, and each ratio is the
+    median of the per-round ratios against the single env of the same round.
+    """
+    import hwp_env
+
+    single = gym.make(hwp_env.FOLLOWING_DRIVING_ID, config=config)
+    action = np.zeros(2, dtype=np.float32)
+    batches = {n: hwp_env.make_batched(n, config=config, seed=seed) for n in sizes}
+    single_fps: list[float] = []
+    batch_fps: dict[int, list[float]] = {n: [] for n in sizes}
+    for r in range(rounds):
+        single_fps.append(steps_per_second(single, action, seconds, seed + r)
+                          * single.unwrapped.scenario_config.frames_per_action)
+        for n in sizes:
+            batch_fps[n].append(batched_frames_per_second(batches[n], action, seconds))
+    single_median = statistics.median(single_fps)
+    traffic = single.unwrapped._traffic.count
+    out(f"single env vs batched simulator, {traffic} traffic vehicles + ego + leader per copy, 50 Hz, "
+        f"median of {rounds} alternating rounds of {seconds:g} s, one process, "
+        f"{len(os.sched_getaffinity(0)) if hasattr(os, 'sched_getaffinity') else os.cpu_count()} CPUs visible")
+    out(f"{'':10s} {'frames/s':>12s} {'ratio per core':>15s}")
+    out(f"{'single':10s} {single_median:12.0f} {1.0:15.1f}")
+    results: dict[str, Any] = {"single_frames_per_s": single_median, "batched": {}}
+    for n in sizes:
+        fps = statistics.median(batch_fps[n])
+        ratio = statistics.median(b / a for a, b in zip(single_fps, batch_fps[n]))
+        results["batched"][n] = {"frames_per_s": fps, "ratio": ratio}
+        out(f"{f'N = {n}':10s} {fps:12.0f} {ratio:15.1f}")
+    single.close()
+    return results
 
 
 def _make_pair(config: dict[str, Any]) -> tuple[gym.Env, gym.Env, int]:
@@ -403,7 +464,8 @@ def _bench_rl(args: argparse.Namespace) -> Any:
 
 
 BENCHMARKS: dict[str, Callable[[argparse.Namespace], Any]] = {
-    "env": lambda args: bench_env(rounds=args.rounds, seconds=args.seconds),
+    "env": lambda args: (bench_batched(tuple(args.n_envs), rounds=args.rounds, seconds=args.seconds),
+                         bench_env(rounds=args.rounds, seconds=args.seconds) if args.stock else None),
     "calibration": _bench_calibration,
     "highd": _bench_highd,
     "rl": _bench_rl,
@@ -417,6 +479,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("name", choices=sorted(BENCHMARKS), help="which benchmark")
     parser.add_argument("--rounds", type=integer(1), default=3, help="env, highd: rounds (default 3)")
     parser.add_argument("--seconds", type=number(positive=True), default=2.0, help="env: seconds per round and env")
+    parser.add_argument("--n-envs", type=integer(1), nargs="+", default=list(BATCH_SIZES), metavar="N",
+                        help="env: batch sizes of the batched simulator (default 1 16 64 256)")
+    parser.add_argument("--no-stock", dest="stock", action="store_false",
+                        help="env: skip the comparison with stock highway-env")
     parser.add_argument(
         "--data",
         default=None,
