@@ -29,7 +29,11 @@ __all__ = ["BatchedScenario", "MAX_REFERENCE_RATE_MPS"]
 #: In reference mode the feed-forward lateral speed of the commanded offset is capped [m/s].
 MAX_REFERENCE_RATE_MPS = 1.5
 _SETTLED = PHASES.index("settled")
+#: What the observation reads for an absent leader (its fields 6-11) and vehicle (gap, speed).
+_ABSENT_LEADER = np.array([[SENSOR_RANGE_M], [0.0], [0.0], [0.0], [0.0], [0.0]])
+_ABSENT_VEHICLE = np.array([[SENSOR_RANGE_M], [0.0]])
 _BICYCLE = ("x", "y", "psi", "v", "a", "beta")
+_any, _all = np.logical_or.reduce, np.logical_and.reduce  # ndarray.any/all without their wrappers
 
 
 class _Bicycles:
@@ -142,7 +146,7 @@ class BatchedScenario:
                 steering = np.minimum(np.maximum(steering, -steer_max), steer_max)
             self._simulate_frame(accel, steering, active)
             # As the single env, a copy stops simulating the rest of an action on a collision.
-            if self.collision.any():
+            if _any(self.collision):
                 active = ~self.collision if active is None else active & ~self.collision
                 if not active.any():
                     break
@@ -156,7 +160,7 @@ class BatchedScenario:
         cfg, dt = self.config, self.dt
         length = cfg.vehicle_length_m
         self.ego.step(accel, steering, dt, length, active)
-        if self.leader_present.any():
+        if _any(self.leader_present):
             leader = self.leader
             ref = self._leader_ref
             leader_steer = lateral_tracking_steering_array(leader.y, leader.psi, leader.v, ref[:, 0], ref[:, 1],
@@ -197,7 +201,7 @@ class BatchedScenario:
         spawn = self._spawn
         if active is not None:
             spawn &= active
-        if spawn.any():
+        if _any(spawn):
             cfg = self.config
             rows = np.flatnonzero(spawn)
             speed = tl.spawn_speed_mps[s[rows]]
@@ -214,7 +218,7 @@ class BatchedScenario:
             # The lateral overlap depends on the lane only: test the lanes, then their vehicles.
             half_width = 0.5 * (cfg.ego_width_m + traffic.width_m)
             lanes = np.abs(traffic.lane_y - ego.y[:, None]) < half_width
-            if lanes.any():
+            if _any(lanes, axis=None):
                 near = (np.abs(traffic.x - ego.x[:, None]) < 0.5 * (length + traffic.length_m)) & \
                        np.repeat(lanes, traffic.per_lane, axis=1)
                 hit = hit | near.any(axis=1)
@@ -239,24 +243,27 @@ class BatchedScenario:
         cfg, ego, leader = self.config, self.ego, self.leader
         length = cfg.vehicle_length_m
         present = self.leader_present
-        fields = [ego.v, ego.a, ego.y, ego.psi, ego.lateral_speed, present.astype(float)]
-        leader_values = (leader.x - ego.x - length, leader.v - ego.v, leader.y - self._leader_lane_y(),
-                         leader.lateral_speed, (self.phase == _SETTLED).astype(float), leader.y)
-        for value, absent in zip(leader_values, (SENSOR_RANGE_M, 0.0, 0.0, 0.0, 0.0, 0.0)):
-            fields.append(np.where(present, value, absent))
+        out = np.empty((18, self.n))
+        out[0], out[1], out[2], out[3], out[4] = ego.v, ego.a, ego.y, ego.psi, ego.lateral_speed
+        out[5] = present
+        out[6] = leader.x - ego.x - length
+        out[7] = leader.v - ego.v
+        out[8] = leader.y - self._leader_lane_y()
+        out[9] = leader.lateral_speed
+        out[10] = self.phase == _SETTLED
+        out[11] = leader.y
+        if not _all(present):
+            out[6:12, ~present] = _ABSENT_LEADER
         traffic = self.traffic
-        front, rear = traffic.neighbours(1, ego.x)
-        rows = np.arange(self.n)
-        for idx, sign in ((front, 1.0), (rear, -1.0)):
-            found = idx >= 0
-            col = np.where(found, idx, 0)
+        found_front, col_front, found_rear, col_rear = traffic.neighbour_columns(1, ego.x)
+        for row, found, col, sign in ((12, found_front, col_front, 1.0), (15, found_rear, col_rear, -1.0)):
+            out[row] = found
             if traffic.count:
-                gap = sign * (traffic.x[rows, col] - ego.x) - 0.5 * (length + traffic.length_m)
-                dv = traffic.v[rows, col] - ego.v
-            else:
-                gap = dv = np.zeros(self.n)
-            fields += [found.astype(float), np.where(found, gap, SENSOR_RANGE_M), np.where(found, dv, 0.0)]
-        return pack_observation(fields)
+                out[row + 1] = sign * (traffic.x.take(col) - ego.x) - 0.5 * (length + traffic.length_m)
+                out[row + 2] = traffic.v.take(col) - ego.v
+            if not _all(found):
+                out[row + 1:row + 3, ~found] = _ABSENT_VEHICLE
+        return pack_observation(out)
 
     def info_arrays(self) -> dict[str, np.ndarray]:
         """The single env's ``info`` keys as arrays over the copies (NaN where the env says None)."""

@@ -22,6 +22,9 @@ from hwp_env.units import KMH
 
 __all__ = ["AdjacentTraffic", "TrafficBatch", "TRAFFIC_IDM"]
 
+#: ``a.any()`` without the Python wrapper of the method (this is the hot path).
+_any, _all = np.logical_or.reduce, np.logical_and.reduce
+
 #: IDM parameters of the adjacent traffic (desired speed is drawn per vehicle).
 TRAFFIC_IDM = {
     "time_headway_s": 1.2,
@@ -58,7 +61,8 @@ class TrafficBatch:
         self.spacing_m = 1000.0 / config.traffic_density_veh_per_km if per_lane else np.inf
         self.lane = np.repeat(np.arange(1, n_lanes + 1), per_lane)
         self.window_m = config.traffic_window_behind_m + config.traffic_window_ahead_m
-        count = self.lane.size
+        #: Vehicles per copy.
+        self.count = count = int(self.lane.size)
         # Sorted (lane, then x) position of each lane's frontmost vehicle, and of each
         # vehicle's leader: the next one, wrapping at the lane end.
         starts = np.arange(n_lanes) * per_lane
@@ -72,7 +76,8 @@ class TrafficBatch:
             self._wrap_shift[self._lane_last_sorted] = self.window_m
         self._lane_rows = np.tile(self.lane, (n_copies, 1))
         self._row_base = (np.arange(n_copies) * count)[:, None]
-        self._lane_row_base = np.arange(n_copies) * per_lane
+        # Flat index of each lane's first column in each copy.
+        self._flat_lane_start = [self._row_base[:, 0] + lane * per_lane for lane in range(n_lanes)]
         self.y = self.lane * config.lane_width_m
         self.lane_y = np.arange(1, n_lanes + 1) * config.lane_width_m
         shape = (n_copies, count)
@@ -83,10 +88,6 @@ class TrafficBatch:
         self.vehicle_id = np.tile(np.arange(count), (n_copies, 1))
         self._next_id = np.full(n_copies, count)
 
-    @property
-    def count(self) -> int:
-        """Vehicles per copy."""
-        return int(self.lane.size)
 
     def _draw_desired_speeds(self, row: int, lanes: np.ndarray) -> np.ndarray:
         lo, hi = self.config.traffic_speed_range_kmh
@@ -131,7 +132,7 @@ class TrafficBatch:
         # The ego is an obstacle to vehicles behind it in any lane its body overlaps (the
         # lanes stay in place under the sort; most frames no lane overlaps the ego at all).
         lane_overlap = np.abs(self.lane_y - ego_y_m[:, None]) < 0.5 * (ego_width_m + self.width_m)
-        if lane_overlap.any():
+        if _any(lane_overlap, axis=None):
             ego_x = ego_x_m[:, None]
             ego_gap = ego_x - xs - length
             closer = np.repeat(lane_overlap, self.per_lane, axis=1) & (xs < ego_x) & (ego_gap < gap)
@@ -160,7 +161,7 @@ class TrafficBatch:
             behind &= active[:, None]
             ahead &= active[:, None]
         wrapped = behind | ahead
-        if wrapped.any():
+        if _any(wrapped, axis=None):
             self.x = self.x + self.window_m * (behind.astype(float) - ahead.astype(float))
             for k in np.flatnonzero(wrapped.any(axis=1)):
                 cols = np.flatnonzero(wrapped[k])
@@ -169,24 +170,30 @@ class TrafficBatch:
                 self.vehicle_id[k, cols] = np.arange(self._next_id[k], self._next_id[k] + n_new)
                 self._next_id[k] += n_new
 
-    def neighbours(self, lane_index: int, ego_x_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Per copy, the column of the nearest vehicle ahead of and behind ``ego_x_m`` in a lane (-1: none)."""
+    def neighbour_columns(self, lane_index: int, ego_x_m: np.ndarray):
+        """Per copy, the nearest vehicle ahead of and behind ``ego_x_m`` in a lane.
+
+        Returns:
+            ``(found_ahead, flat_ahead, found_behind, flat_behind)``: masks and indices
+            into the flattened ``(n_copies, count)`` arrays (meaningless where not found).
+        """
         n_copies = self.x.shape[0]
         if not (1 <= lane_index <= self.n_lanes) or not self.per_lane:
-            none = np.full(n_copies, -1)
-            return none, none
+            none, zero = np.zeros(n_copies, dtype=bool), np.zeros(n_copies, dtype=np.int64)
+            return none, zero, none, zero
         start = (lane_index - 1) * self.per_lane
         dx = self.x[:, start:start + self.per_lane] - ego_x_m[:, None]
         in_front = dx >= 0.0
         i_ahead = np.where(in_front, dx, np.inf).argmin(axis=1)
         i_behind = np.where(in_front, -np.inf, dx).argmax(axis=1)
-        # Where no vehicle is on a side, the arg-search lands on one from the other side.
-        if n_copies == 1:
-            ahead_ok, behind_ok = bool(in_front[0, i_ahead[0]]), not in_front[0, i_behind[0]]
-        else:
-            ahead_ok = in_front.take(i_ahead + self._lane_row_base)
-            behind_ok = ~in_front.take(i_behind + self._lane_row_base)
-        return np.where(ahead_ok, i_ahead + start, -1), np.where(behind_ok, i_behind + start, -1)
+        base = self._flat_lane_start[lane_index - 1]
+        return _any(in_front, axis=1), i_ahead + base, ~_all(in_front, axis=1), i_behind + base
+
+    def neighbours(self, lane_index: int, ego_x_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per copy, the column of the nearest vehicle ahead of and behind ``ego_x_m`` in a lane (-1: none)."""
+        found_ahead, ahead, found_behind, behind = self.neighbour_columns(lane_index, ego_x_m)
+        columns = self._row_base[:, 0]
+        return np.where(found_ahead, ahead - columns, -1), np.where(found_behind, behind - columns, -1)
 
 
 class AdjacentTraffic:
@@ -195,11 +202,10 @@ class AdjacentTraffic:
     def __init__(self, config: ScenarioConfig, rng: np.random.Generator) -> None:
         self.batch = TrafficBatch(config, [rng])
         self.config, self.length_m, self.width_m = config, self.batch.length_m, self.batch.width_m
-        self.lane, self.y, self.per_lane = self.batch.lane, self.batch.y, self.batch.per_lane
+        self.lane, self.y, self.per_lane, self.count = self.batch.lane, self.batch.y, self.batch.per_lane, self.batch.count
         self.window_m, self.spacing_m = self.batch.window_m, self.batch.spacing_m
         self._ego = np.zeros((3, 1))  # reused one-copy arrays of the ego's x, y and speed
 
-    count = property(lambda self: self.batch.count)
     x = property(lambda self: self.batch.x[0])
     v = property(lambda self: self.batch.v[0])
     v0 = property(lambda self: self.batch.v0[0])
@@ -218,5 +224,5 @@ class AdjacentTraffic:
     def neighbours(self, lane_index: int, ego_x_m: float) -> tuple[int, int]:
         """Indices of the nearest vehicle ahead of and behind ``ego_x_m`` in a lane (-1: none)."""
         self._ego[0, 0] = ego_x_m
-        ahead, behind = self.batch.neighbours(lane_index, self._ego[0])
-        return int(ahead[0]), int(behind[0])
+        found_ahead, ahead, found_behind, behind = self.batch.neighbour_columns(lane_index, self._ego[0])
+        return int(ahead[0]) if found_ahead[0] else -1, int(behind[0]) if found_behind[0] else -1
