@@ -78,6 +78,9 @@ class BatchedScenario:
     def __init__(self, config: ScenarioConfig, rngs: list[np.random.Generator], has_leader: bool = True) -> None:
         if not rngs:
             raise ConfigError("n_envs must be at least 1")
+        if config.observation is not None:
+            raise ConfigError("the batched simulator returns the hwp observation vector only; drop the config "
+                              "key 'observation' (highway-env observations need gymnasium.make)")
         self.config, self.rngs, self.n = config, rngs, len(rngs)
         self.script = LeaderScript(config) if has_leader else None
         self.dt = config.simulation_dt_s

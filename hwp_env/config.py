@@ -10,6 +10,7 @@ passes a plain ``config`` dict; :func:`make_config` turns it into a validated
 from __future__ import annotations
 
 import dataclasses
+import json
 import numbers
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -26,6 +27,9 @@ SAFE_BOUNDARY_MARGIN_M = 0.2
 
 ACTION_MODES = ("control", "reference")
 DIRECTIONS = ("left", "right")
+#: highway-env observation types an env can return instead of the hwp vector (config key
+#: ``observation``, as in highway-env: ``{"type": "Kinematics", ...}``).
+HIGHWAY_ENV_OBSERVATIONS = ("Kinematics", "OccupancyGrid", "TimeToCollision")
 
 
 def _check_range(name: str, value: Any, low: float, high: float, unit: str = "",
@@ -83,6 +87,14 @@ class ScenarioConfig:
     FreeDriving:
         duration_s: episode duration of FreeDriving [s].
         speed_limit_kmh: the posted limit (informational; reported in ``info``) [km/h].
+
+    Observation:
+        observation: ``None`` for the hwp vector (the default), or a highway-env
+            observation config such as ``{"type": "Kinematics", "vehicles_count": 5}``
+            (types :data:`HIGHWAY_ENV_OBSERVATIONS`; the other keys are the type's
+            arguments). The env then mirrors the scene into highway-env road objects every
+            step, which costs speed (``hwp bench env``). Read it back with
+            :attr:`observation_config`.
     """
 
     lanes_count: int = 3
@@ -123,6 +135,8 @@ class ScenarioConfig:
     duration_s: float = 180.0
     speed_limit_kmh: float = 120.0
 
+    observation: str | None = None
+
     def __post_init__(self) -> None:
         # Normalise sequence fields to tuples of floats so the config stays hashable.
         for name in ("traffic_speed_range_kmh", "stage_speeds_kmh", "offset_magnitudes_m"):
@@ -131,6 +145,18 @@ class ScenarioConfig:
                     isinstance(v, numbers.Real) and not isinstance(v, bool) for v in value):
                 raise ConfigError(f"{name} = {value!r} must be a sequence of numbers")
             object.__setattr__(self, name, tuple(float(v) for v in value))
+        if self.observation is not None:
+            # Kept as canonical JSON text: the config stays frozen, hashable and serialisable.
+            value = json.loads(self.observation) if isinstance(self.observation, str) else self.observation
+            if not isinstance(value, Mapping) or value.get("type") not in HIGHWAY_ENV_OBSERVATIONS:
+                raise ConfigError(f"observation = {self.observation!r} must be None or a dict with 'type' one of "
+                                  f"{HIGHWAY_ENV_OBSERVATIONS}, e.g. {{'type': 'Kinematics'}}")
+            try:
+                text = json.dumps(value, sort_keys=True)
+            except (TypeError, ValueError):
+                raise ConfigError(f"observation = {value!r} must hold only JSON values (numbers, strings, "
+                                  "lists, dicts)") from None
+            object.__setattr__(self, "observation", text)
         # numpy scalars become plain Python numbers, so the config stays JSON-serialisable.
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
@@ -212,12 +238,20 @@ class ScenarioConfig:
     def frames_per_action(self) -> int:
         return self.simulation_frequency_hz // self.policy_frequency_hz
 
+    @property
+    def observation_config(self) -> dict[str, Any] | None:
+        """The highway-env observation config as a dict (lists for sequences), or None."""
+        return None if self.observation is None else json.loads(self.observation)
+
     def to_dict(self) -> dict[str, Any]:
         """The config as a JSON-serialisable dict (tuples become lists)."""
         out = {}
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
-            out[f.name] = list(value) if isinstance(value, tuple) else value
+            if f.name == "observation":
+                out[f.name] = self.observation_config
+            else:
+                out[f.name] = list(value) if isinstance(value, tuple) else value
         return out
 
     @classmethod

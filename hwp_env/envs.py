@@ -25,6 +25,7 @@ from highway_env.envs.common.abstract import AbstractEnv
 from hwp_env.batched import MAX_REFERENCE_RATE_MPS
 from hwp_env.dynamics import KinematicBicycle, lateral_tracking_steering
 from hwp_env.units import KMH
+from hwp_env.checks import check_known_keys
 from hwp_env.config import SAFE_BOUNDARY_MARGIN_M, ScenarioConfig, make_config
 from hwp_env.errors import ConfigError
 from hwp_env.observation import (OBSERVATION_FIELDS, SENSOR_RANGE_M, observation_bounds, observation_table,
@@ -118,6 +119,9 @@ class HighwayScenarioEnv(AbstractEnv):
         """
         if not getattr(self, "_episode_started", False):
             raise gym.error.ResetNeeded("call reset() before traffic_snapshot()")
+        return self._traffic_snapshot()
+
+    def _traffic_snapshot(self) -> dict[str, np.ndarray | float]:
         t = self._traffic
         return {"vehicle_id": t.vehicle_id.copy(), "x_m": t.x.copy(), "lateral_m": t.y.astype(float),
                 "speed_mps": t.v.copy(), "accel_mps2": t.accel.copy(), "lane": t.lane.copy(),
@@ -127,6 +131,9 @@ class HighwayScenarioEnv(AbstractEnv):
         """The world now, read-only: what every view draws (see :mod:`hwp_env.scene`)."""
         if not getattr(self, "_episode_started", False):
             raise gym.error.ResetNeeded("call reset() before scene()")
+        return self._scene()
+
+    def _scene(self) -> SceneState:
         cfg, ego, leader = self.scenario_config, self._ego, self._leader
         length = cfg.vehicle_length_m
         return SceneState(
@@ -136,7 +143,7 @@ class HighwayScenarioEnv(AbstractEnv):
                                                            cfg.leader_width_m),
             leader_stage=self._leader_stage if leader is not None else -1,
             leader_settled=leader is not None and self._phase == "settled",
-            traffic=self.traffic_snapshot(),
+            traffic=self._traffic_snapshot(),
             ramps=tuple(self._ramps),
             collision=self._collision,
             lanes_count=cfg.lanes_count,
@@ -151,11 +158,24 @@ class HighwayScenarioEnv(AbstractEnv):
         return config
 
     def define_spaces(self) -> None:
-        low, high = observation_bounds()
-        self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self.action_type = None
-        self.observation_type = None
+        self.observation_type = _highway_env_observation(self, self.scenario_config)
+        if self.observation_type is None:
+            low, high = observation_bounds()
+            self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        else:
+            self.observation_space = self.observation_type.space()
+
+    def _mirror_road(self):
+        """highway-env's road objects mirroring the scene now (built on first use; see rendering)."""
+        from hwp_env.rendering import RenderScene
+
+        if self._render_scene is None:
+            self._render_scene = RenderScene(self.scenario_config, self.episode_duration_s, self.np_random)
+        self.road, ego = self._render_scene.sync(self._scene())
+        self.controlled_vehicles = [ego]
+        return ego
 
     # -- episode -------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -166,6 +186,9 @@ class HighwayScenarioEnv(AbstractEnv):
             unknown = set(options) - {"config"}
             if unknown:
                 raise ConfigError(f"unknown reset option {sorted(unknown)[0]!r}; the only option is 'config'")
+            if "observation" in options["config"]:
+                raise ConfigError("the observation cannot change at reset (it fixes the observation space); "
+                                  "pass it to gymnasium.make(..., config={'observation': ...})")
             self._set_scenario_config(make_config(self.scenario_config, **options["config"]))
         cfg = self.scenario_config
         self.steps = 0
@@ -289,6 +312,9 @@ class HighwayScenarioEnv(AbstractEnv):
         return self._leader is not None and self._leader.x >= self._ego.x
 
     def _observe(self) -> np.ndarray:
+        if self.observation_type is not None:
+            self._mirror_road()
+            return self.observation_type.observe()
         cfg, ego = self.scenario_config, self._ego
         length = cfg.vehicle_length_m
         obs = [ego.v, ego.a, ego.y, ego.psi, ego.lateral_speed]
@@ -364,13 +390,31 @@ class HighwayScenarioEnv(AbstractEnv):
             gym.logger.warn("render() was called without a render_mode; "
                             'pass render_mode="rgb_array" to gymnasium.make')
             return None
-        from hwp_env.rendering import RenderScene  # pygame is only needed for frames
-
-        if self._render_scene is None:
-            self._render_scene = RenderScene(self.scenario_config, self.episode_duration_s, self.np_random)
-        self.road, ego = self._render_scene.sync(self.scene())
-        self.controlled_vehicles = [ego]
+        self._mirror_road()
         return super().render()
+
+
+def _highway_env_observation(env: HighwayScenarioEnv, config: ScenarioConfig):
+    """highway-env's observation type named by ``config.observation`` (None for the hwp vector).
+
+    Its arguments are checked against the type's signature (highway-env itself would
+    ignore a misspelt one). The env's highway-env config gets the scenario's rates, which
+    ``TimeToCollision`` reads.
+    """
+    obs_config = config.observation_config
+    if obs_config is None:
+        return None
+    import inspect
+
+    from highway_env.envs.common import observation as hw_obs
+
+    cls = {"Kinematics": hw_obs.KinematicObservation, "OccupancyGrid": hw_obs.OccupancyGridObservation,
+           "TimeToCollision": hw_obs.TimeToCollisionObservation}[obs_config["type"]]
+    known = [name for name in inspect.signature(cls.__init__).parameters if name not in ("self", "env", "kwargs")]
+    check_known_keys([k for k in obs_config if k != "type"], known, f"{obs_config['type']} observation key")
+    env.config.update(observation=obs_config, simulation_frequency=config.simulation_frequency_hz,
+                      policy_frequency=config.policy_frequency_hz)
+    return hw_obs.observation_factory(env, obs_config)
 
 
 _DOC_SECTIONS = """

@@ -5,7 +5,9 @@
 right (lane 0 is the leftmost), so an ISO lateral offset ``y`` (+ left, from the ego-lane
 centre) maps to ``(lanes_count - 1) * lane_width - y``. The leader is drawn in orange,
 the ego in green and the adjacent traffic in blue; the on-ramp and off-ramp of a stage are
-added when its leader appears.
+added when its leader appears. The same mirror feeds highway-env's observation types
+(``config={"observation": {...}}``): every vehicle gets its lane, and the ego is an
+``MDPVehicle`` (its speed index is what ``TimeToCollision`` reads).
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 from highway_env.road.lane import LineType, StraightLane
 from highway_env.road.road import Road, RoadNetwork
+from highway_env.vehicle.controller import MDPVehicle
 from highway_env.vehicle.kinematics import Vehicle
 
 from hwp_env.config import ScenarioConfig
@@ -71,11 +74,18 @@ class RenderScene:
         self._ramps_drawn += 1
 
     def _vehicle(self, i: int, x: float, y_iso: float, heading: float, speed: float,
-                 length: float, width: float, color: tuple[int, int, int]) -> Vehicle:
+                 length: float, width: float, color: tuple[int, int, int], lane: int | None) -> Vehicle:
+        """Pooled vehicle ``i`` at a pose; ``lane`` its highway-env main-lane index (None: search)."""
         while len(self._pool) <= i:
-            self._pool.append(Vehicle(self.road, np.zeros(2), 0.0, 0.0))
+            cls = MDPVehicle if not self._pool else Vehicle
+            self._pool.append(cls(self.road, np.zeros(2), 0.0, 0.0))
         v = self._pool[i]
         v.position = np.array([x, self._hw_y(y_iso)])
+        if lane is None:  # off the main lanes (the leader on a ramp): highway-env's search
+            v.lane_index = self.road.network.get_closest_lane_index(v.position, -heading)
+        else:
+            v.lane_index = ("a", "b", lane)
+        v.lane = self.road.network.get_lane(v.lane_index)
         v.heading = -heading
         v.speed = speed
         v.LENGTH, v.WIDTH = length, width
@@ -88,19 +98,24 @@ class RenderScene:
         for ramp in scene.ramps[self._ramps_drawn:]:
             self._add_ramps(ramp)
         ego = scene.ego
+        n, w = self.n, self.width
+        ego_lane = min(max(round(self._hw_y(ego.lateral_m) / w), 0), n - 1)
         vehicles = [self._vehicle(0, ego.x_m, ego.lateral_m, ego.heading_rad, ego.speed_mps, ego.length_m,
-                                  ego.width_m, EGO_COLOR)]
+                                  ego.width_m, EGO_COLOR, ego_lane)]
         vehicles[0].crashed = bool(scene.collision)
+        vehicles[0].speed_index = vehicles[0].speed_to_index(ego.speed_mps)
         k = 1
         leader = scene.leader
         if leader is not None:
+            on_main = leader.lateral_m > -0.5 * w
             vehicles.append(self._vehicle(k, leader.x_m, leader.lateral_m, leader.heading_rad, leader.speed_mps,
-                                          leader.length_m, leader.width_m, LEADER_COLOR))
+                                          leader.length_m, leader.width_m, LEADER_COLOR,
+                                          n - 1 if on_main else None))
             k += 1
         traffic = scene.traffic
         for j in range(len(traffic["x_m"])):
             vehicles.append(self._vehicle(k + j, float(traffic["x_m"][j]), float(traffic["lateral_m"][j]), 0.0,
                                           float(traffic["speed_mps"][j]), traffic["length_m"], traffic["width_m"],
-                                          TRAFFIC_COLOR))
+                                          TRAFFIC_COLOR, n - 1 - int(traffic["lane"][j])))
         self.road.vehicles = vehicles
         return self.road, vehicles[0]
