@@ -22,7 +22,9 @@ file each) per configuration and prints units/s (:func:`bench_runner_scale`).
 
 ``hwp bench env`` measures the single env against the batched simulator
 (:func:`hwp_env.make_batched`) at N = 1, 16, 64 and 256 copies, side by side in one
-process (:func:`bench_batched`), then compares ``hwp/FollowingDriving-v0`` with stock
+process (:func:`bench_batched`), the cost of each observation type (the hwp vector and
+highway-env's ``Kinematics``, ``OccupancyGrid`` and ``TimeToCollision``,
+:func:`bench_observations`), then compares ``hwp/FollowingDriving-v0`` with stock
 highway-env (``highway-v0``) with the same number of vehicles, 50 Hz simulation and
 policy, ``ContinuousAction`` and the ``Kinematics`` observation, in the default scenario
 and in a sparse one (:func:`bench_env`).
@@ -49,7 +51,7 @@ from hwp_env.errors import ConfigError
 if TYPE_CHECKING:
     from experiments.runner import UnitResult, WorkUnit
 
-__all__ = ["register", "bench_env", "bench_batched", "BATCH_SIZES", "bench_runner", "bench_runner_scale", "tiny_unit", "bench_calibration", "bench_highd", "bench_rl",
+__all__ = ["register", "bench_env", "bench_batched", "bench_observations", "BATCH_SIZES", "OBSERVATION_TYPES", "bench_runner", "bench_runner_scale", "tiny_unit", "bench_calibration", "bench_highd", "bench_rl",
            "steps_per_second", "BENCH_RL_TIMESTEPS"]
 
 
@@ -125,6 +127,53 @@ def bench_batched(sizes: tuple[int, ...] = BATCH_SIZES, rounds: int = 3, seconds
         results["batched"][n] = {"frames_per_s": fps, "ratio": ratio}
         out(f"{f'N = {n}':10s} {fps:12.0f} {ratio:15.1f}")
     single.close()
+    return results
+
+
+#: The observations whose cost ``hwp bench env`` reports (None: the hwp vector).
+OBSERVATION_TYPES: dict[str, dict[str, Any] | None] = {
+    "hwp vector": None, "Kinematics": {"type": "Kinematics"}, "OccupancyGrid": {"type": "OccupancyGrid"},
+    "TimeToCollision": {"type": "TimeToCollision"}}
+
+
+def bench_observations(rounds: int = 3, seconds: float = 2.0, seed: int = 0,
+                       out: Callable[[str], None] = print) -> dict[str, dict[str, float]]:
+    """Steps/s of the single env with each observation type, alternating, and the cost per step.
+
+    The highway-env types mirror the scene into highway-env road objects every step and
+    then run highway-env's own observation code; the cost is the extra time per step
+    over the hwp vector, measured in the same rounds.
+    """
+    import hwp_env
+
+    action = np.zeros(2, dtype=np.float32)
+    envs = {name: gym.make(hwp_env.FOLLOWING_DRIVING_ID, config={"observation": obs})
+            for name, obs in OBSERVATION_TYPES.items()}
+    sps: dict[str, list[float]] = {name: [] for name in envs}
+    for r in range(rounds):
+        for name, env in envs.items():
+            sps[name].append(steps_per_second(env, action, seconds, seed + r))
+    base = statistics.median(sps["hwp vector"])
+    results: dict[str, dict[str, float]] = {}
+    out(f"observation types, single env, 50 Hz (median of {rounds} alternating rounds of {seconds:g} s)")
+    for name, env in envs.items():
+        rate = statistics.median(sps[name])
+        shape = tuple(env.observation_space.shape)
+        results[name] = {"steps_per_s": rate, "extra_ms_per_step": 1000.0 * (1.0 / rate - 1.0 / base)}
+        out(f"{name:16s} shape {str(shape):14s} {rate:8.0f} steps/s  "
+            f"+{results[name]['extra_ms_per_step']:6.2f} ms per step over the hwp vector")
+    # The share of the road mirror itself (highway-env objects synced to the scene).
+    lean = envs["hwp vector"].unwrapped
+    lean.reset(seed=seed)
+    lean._mirror_road()
+    calls, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        lean._mirror_road()
+        calls += 1
+    results["road mirror"] = {"ms_per_call": 1000.0 * (time.perf_counter() - start) / calls}
+    out(f"{'of which: the road mirror':42s} {results['road mirror']['ms_per_call']:6.2f} ms per step")
+    for env in envs.values():
+        env.close()
     return results
 
 
@@ -465,6 +514,7 @@ def _bench_rl(args: argparse.Namespace) -> Any:
 
 BENCHMARKS: dict[str, Callable[[argparse.Namespace], Any]] = {
     "env": lambda args: (bench_batched(tuple(args.n_envs), rounds=args.rounds, seconds=args.seconds),
+                         bench_observations(rounds=args.rounds, seconds=args.seconds),
                          bench_env(rounds=args.rounds, seconds=args.seconds) if args.stock else None),
     "calibration": _bench_calibration,
     "highd": _bench_highd,
