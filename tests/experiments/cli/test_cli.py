@@ -47,3 +47,28 @@ def test_bench_env_pairs_each_env_with_its_own_rate_and_takes_medians(monkeypatc
     for r in results.values():
         assert (r["hwp_steps_per_s"], r["stock_steps_per_s"], r["ratio"]) == (1000.0, 10.0, 100.0)
     assert len(lines) == 2 and "ratio  100.0" in lines[0]
+
+
+def test_bench_batched_reports_single_and_batched_frames_side_by_side(monkeypatch):
+    """Fake clocks (no timing): single 1000, 2000, 1000 frames/s; N copies N * 500 per round."""
+    import experiments.bench as bench
+
+    single = iter([1000.0, 2000.0, 1000.0])
+    monkeypatch.setattr(bench, "steps_per_second", lambda env, action, seconds, seed: next(single))
+    monkeypatch.setattr(bench, "batched_frames_per_second", lambda venv, action, seconds: venv.num_envs * 500.0)
+    lines = []
+    results = bench.bench_batched((1, 4), rounds=3, seconds=0.01, config={"stage_speeds_kmh": (90.0,)},
+                                  out=lines.append)
+    assert results["single_frames_per_s"] == 1000.0
+    assert results["batched"][4] == {"frames_per_s": 2000.0, "ratio": 2.0}  # median of 2, 1, 2
+    assert results["batched"][1]["ratio"] == 0.5
+    assert lines[-1].split() == ["N", "=", "4", "2000", "2.0"]
+
+
+def test_batched_frames_per_second_counts_every_copy_and_frame():
+    import hwp_env
+    from experiments.bench import batched_frames_per_second
+
+    venv = hwp_env.make_batched(3, config={"stage_speeds_kmh": (90.0,), "policy_frequency_hz": 10})
+    assert batched_frames_per_second(venv, np.zeros(2, np.float32), 0.05) > 0
+    assert venv.core.steps[0] % 5 == 0 and venv.core.steps[0] >= 50  # 10 steps of 5 frames at least
