@@ -16,7 +16,11 @@ from typing import Any
 import numpy as np
 
 from hwp_env.config import SAFE_BOUNDARY_MARGIN_M, ScenarioConfig
-from hwp_env.dynamics import ARRAY_OPS, bicycle_step_array, lateral_tracking_steering_array
+from hwp_env.dynamics import (
+    ARRAY_OPS,
+    bicycle_step_array,
+    lateral_tracking_steering_array,
+)
 from hwp_env.errors import ConfigError
 from hwp_env.observation import SENSOR_RANGE_M, pack_observation
 from hwp_env.reward import driving_reward_array
