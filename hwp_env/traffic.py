@@ -25,6 +25,11 @@ __all__ = ["AdjacentTraffic", "TrafficBatch", "TRAFFIC_IDM"]
 #: ``a.any()`` without the Python wrapper of the method (this is the hot path).
 _any, _all = np.logical_or.reduce, np.logical_and.reduce
 
+
+def _column(value):
+    """Per-copy ego values as a column against ``(n_copies, count)``; a float (one env) as is."""
+    return value[:, None] if isinstance(value, np.ndarray) else value
+
 #: IDM parameters of the adjacent traffic (desired speed is drawn per vehicle).
 TRAFFIC_IDM = {
     "time_headway_s": 1.2,
@@ -110,15 +115,18 @@ class TrafficBatch:
             self.v[k] = self.v0[k]
             self.accel[k] = 0.0
 
-    def step(self, dt: float, ego_x_m: np.ndarray, ego_y_m: np.ndarray, ego_speed_mps: np.ndarray,
-             ego_width_m: float, active: np.ndarray | None = None) -> None:
-        """Advance one simulation frame and replenish the window (only ``active`` rows, if given)."""
+    def step(self, dt: float, ego_x_m: np.ndarray | float, ego_y_m: np.ndarray | float,
+             ego_speed_mps: np.ndarray | float, ego_width_m: float, active: np.ndarray | None = None) -> None:
+        """Advance one frame and replenish the window (only ``active`` rows, if given).
+
+        The ego values are ``(n_copies,)`` arrays, or floats for a batch of one.
+        """
         if not self.count:
             return
         x, v, length = self.x, self.v, self.length_m
         n_copies = x.shape[0]
         # Sort by x within each lane's block of columns (stable, as a lexsort by lane, x).
-        flat = np.lexsort((x, self._lane_rows[:n_copies]), axis=-1)
+        flat = np.lexsort((x, self._lane_rows), axis=-1)
         if n_copies > 1:
             flat += self._row_base
         xs, vs = x.take(flat), v.take(flat)
@@ -131,13 +139,13 @@ class TrafficBatch:
         rel = vs - v.take(ahead)
         # The ego is an obstacle to vehicles behind it in any lane its body overlaps (the
         # lanes stay in place under the sort; most frames no lane overlaps the ego at all).
-        lane_overlap = np.abs(self.lane_y - ego_y_m[:, None]) < 0.5 * (ego_width_m + self.width_m)
+        lane_overlap = np.abs(self.lane_y - _column(ego_y_m)) < 0.5 * (ego_width_m + self.width_m)
         if _any(lane_overlap, axis=None):
-            ego_x = ego_x_m[:, None]
+            ego_x = _column(ego_x_m)
             ego_gap = ego_x - xs - length
-            closer = np.repeat(lane_overlap, self.per_lane, axis=1) & (xs < ego_x) & (ego_gap < gap)
+            closer = np.repeat(lane_overlap, self.per_lane, axis=-1) & (xs < ego_x) & (ego_gap < gap)
             gap = np.where(closer, ego_gap, gap)
-            rel = np.where(closer, vs - ego_speed_mps[:, None], rel)
+            rel = np.where(closer, vs - _column(ego_speed_mps), rel)
         params = TRAFFIC_IDM
         acc_sorted = idm_acceleration_array(
             vs, gap, rel, self.v0.take(flat), params["time_headway_s"], params["max_accel_mps2"],
@@ -155,8 +163,8 @@ class TrafficBatch:
     def _replenish(self, ego_x_m: np.ndarray, active: np.ndarray | None) -> None:
         """Wrap vehicles that left the window to its other end, as new vehicles."""
         rear = ego_x_m - self.config.traffic_window_behind_m
-        behind = self.x < rear[:, None]
-        ahead = self.x >= (rear + self.window_m)[:, None]
+        behind = self.x < _column(rear)
+        ahead = self.x >= _column(rear + self.window_m)
         if active is not None:
             behind &= active[:, None]
             ahead &= active[:, None]
@@ -182,7 +190,7 @@ class TrafficBatch:
             none, zero = np.zeros(n_copies, dtype=bool), np.zeros(n_copies, dtype=np.int64)
             return none, zero, none, zero
         start = (lane_index - 1) * self.per_lane
-        dx = self.x[:, start:start + self.per_lane] - ego_x_m[:, None]
+        dx = self.x[:, start:start + self.per_lane] - _column(ego_x_m)
         in_front = dx >= 0.0
         i_ahead = np.where(in_front, dx, np.inf).argmin(axis=1)
         i_behind = np.where(in_front, -np.inf, dx).argmax(axis=1)
@@ -204,7 +212,6 @@ class AdjacentTraffic:
         self.config, self.length_m, self.width_m = config, self.batch.length_m, self.batch.width_m
         self.lane, self.y, self.per_lane, self.count = self.batch.lane, self.batch.y, self.batch.per_lane, self.batch.count
         self.window_m, self.spacing_m = self.batch.window_m, self.batch.spacing_m
-        self._ego = np.zeros((3, 1))  # reused one-copy arrays of the ego's x, y and speed
 
     x = property(lambda self: self.batch.x[0])
     v = property(lambda self: self.batch.v[0])
@@ -213,16 +220,13 @@ class AdjacentTraffic:
     vehicle_id = property(lambda self: self.batch.vehicle_id[0])
 
     def reset(self, ego_x_m: float) -> None:
-        self.batch.reset(np.array([ego_x_m]))
+        self.batch.reset([ego_x_m])
 
     def step(self, dt: float, ego_x_m: float, ego_y_m: float, ego_speed_mps: float, ego_width_m: float) -> None:
         """Advance one simulation frame and replenish the window."""
-        ego = self._ego
-        ego[0, 0], ego[1, 0], ego[2, 0] = ego_x_m, ego_y_m, ego_speed_mps
-        self.batch.step(dt, ego[0], ego[1], ego[2], ego_width_m)
+        self.batch.step(dt, ego_x_m, ego_y_m, ego_speed_mps, ego_width_m)
 
     def neighbours(self, lane_index: int, ego_x_m: float) -> tuple[int, int]:
         """Indices of the nearest vehicle ahead of and behind ``ego_x_m`` in a lane (-1: none)."""
-        self._ego[0, 0] = ego_x_m
-        found_ahead, ahead, found_behind, behind = self.batch.neighbour_columns(lane_index, self._ego[0])
+        found_ahead, ahead, found_behind, behind = self.batch.neighbour_columns(lane_index, ego_x_m)
         return int(ahead[0]) if found_ahead[0] else -1, int(behind[0]) if found_behind[0] else -1

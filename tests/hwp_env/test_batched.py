@@ -17,8 +17,9 @@ SHORT = {"stage_speeds_kmh": (100.0,), "offset_magnitudes_m": (0.3, 0.6), "settl
 SEED = 11
 
 
-def _drive_side_by_side(config, n_envs, steps, env_id=hwp_env.FOLLOWING_DRIVING_ID, noise=0.0, api="sb3"):
-    """Drive ``n_envs`` single envs with the pilot (plus noise) and the batch with the same actions.
+def _drive_side_by_side(config, n_envs, steps, env_id=hwp_env.FOLLOWING_DRIVING_ID, noise=0.0, api="sb3",
+                        bias=(0.0, 0.0)):
+    """Drive ``n_envs`` single envs with the pilot (plus bias and noise) and the batch with the same actions.
 
     Returns the number of episode ends seen; asserts equality at every step.
     """
@@ -34,7 +35,7 @@ def _drive_side_by_side(config, n_envs, steps, env_id=hwp_env.FOLLOWING_DRIVING_
     ends = 0
     for _ in range(steps):
         actions = np.array([pilots[k].predict(obs[k], episode_start=starts[k])[0] for k in range(n_envs)])
-        actions = (actions + noise * rng.standard_normal(actions.shape)).astype(np.float32)
+        actions = (actions + np.asarray(bias) + noise * rng.standard_normal(actions.shape)).astype(np.float32)
         expected = [env.step(actions[k]) for k, env in enumerate(singles)]
         if api == "sb3":
             batch.step_async(actions)
@@ -79,6 +80,13 @@ def test_copies_equal_the_single_env_in_reference_mode_with_collisions_and_frame
     config = dict(SHORT, action_mode="reference", policy_frequency_hz=10, traffic_density_veh_per_km=40.0,
                   lanes_count=4)
     assert _drive_side_by_side(config, 3, 400, noise=1.5) >= 3
+
+
+def test_copies_equal_the_single_env_when_the_ego_drifts_into_the_traffic_lanes():
+    # Noisy steering: the ego crosses into the adjacent lanes, where it is an obstacle to
+    # the traffic behind it, and collides or leaves the road.
+    config = dict(SHORT, traffic_density_veh_per_km=40.0, lanes_count=4)
+    assert _drive_side_by_side(config, 2, 500, noise=0.3, bias=(0.0, 0.6)) >= 2
 
 
 def test_free_driving_and_the_gymnasium_vector_env_match_too():
