@@ -96,7 +96,8 @@ class BatchedScenario:
             self._offset_of_case = np.array([c.offset_index for c in self.script.cases] + [-1])
             tl = self.timeline
             # One gather per frame instead of five.
-            self._script_ints = np.stack([tl.stage, tl.phase, tl.segment, tl.spawn, tl.present], axis=1)
+            self._script_ints = np.stack([tl.stage, tl.phase, tl.segment], axis=1)
+            self._script_flags = np.stack([tl.spawn, tl.present], axis=1)
         self._half_safe = 0.5 * config.lane_width_m - SAFE_BOUNDARY_MARGIN_M - 0.5 * config.ego_width_m
         self._left_edge = (config.lanes_count - 0.5) * config.lane_width_m
         self._right_edge = -0.5 * config.lane_width_m
@@ -131,7 +132,7 @@ class BatchedScenario:
             actions: ``(n, 2)`` in [-1, 1] (clipped), as the single env's action.
         """
         act = np.asarray(actions, dtype=np.float64).reshape(self.n, 2)
-        if not np.isfinite(act).all():
+        if not _all(np.isfinite(act), axis=None):
             raise ValueError("actions must be finite")
         u = np.minimum(np.maximum(act, -1.0), 1.0)
         cfg = self.config
@@ -195,8 +196,8 @@ class BatchedScenario:
             self._spawn = self.leader_present = np.zeros(self.n, dtype=bool)
             return
         self._frame = s = np.minimum(self.steps, self.timeline.size - 1)
-        self.stage, self.phase, self.segment, spawn, present = self._script_ints[s].T
-        self._spawn, self.leader_present = spawn.astype(bool), present.astype(bool)
+        self.stage, self.phase, self.segment = self._script_ints[s].T
+        self._spawn, self.leader_present = self._script_flags[s].T
         self._leader_ref = self.timeline.reference[s]
 
     def _update_leader(self, active: np.ndarray | None) -> None:
@@ -234,8 +235,8 @@ class BatchedScenario:
     # -- observation and info -------------------------------------------------------------
     @property
     def off_road(self) -> np.ndarray:
-        y = self.ego.y
-        return ~((self._right_edge <= y) & (y <= self._left_edge))
+        y = self.ego.y  # never NaN: the same as not (right <= y <= left)
+        return (y < self._right_edge) | (y > self._left_edge)
 
     @property
     def safe_boundary_crossed(self) -> np.ndarray:
