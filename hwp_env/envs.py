@@ -445,6 +445,11 @@ _DOC_SECTIONS = """
 
 {table}
 
+    With ``config={{"observation": {{"type": "Kinematics" | "OccupancyGrid" |
+    "TimeToCollision", ...}}}}`` the env returns highway-env's observation of that type
+    (its space and shape) instead, computed on highway-env road objects that mirror the
+    scene each step (slower; ``docs/batched.md``).
+
     ## Rewards
     A generic driving reward per step: ``0.1 * min(v / speed_limit, 1)`` (progress)
     ``- 0.05 * min((y / (lane_width / 2))^2, 4)`` (lane centring) ``- 0.05`` while the
@@ -477,7 +482,8 @@ _DOC_SECTIONS = """
     ``gymnasium.make(ENV_ID, config={{...}}, render_mode=None | "rgb_array" | "human")``;
     ``config`` keys are the fields of :class:`hwp_env.config.ScenarioConfig`; an unknown
     key raises :class:`~hwp_env.errors.ConfigError` naming the closest valid key.
-    ``reset(seed=..., options={{"config": {{...}}}})`` may change the config.
+    ``reset(seed=..., options={{"config": {{...}}}})`` may change the config (not its
+    ``observation``). ``hwp_env.make_batched(n, config, seed)`` runs n copies in numpy.
 
     ## Version History
     * v0: initial release.
