@@ -22,10 +22,14 @@ file each) per configuration and prints units/s (:func:`bench_runner_scale`).
 
 ``hwp bench drive``: frames/s and input latency of ``hwp drive`` (:func:`bench_drive`, docs/drive.md).
 
-``hwp bench env`` compares ``hwp/FollowingDriving-v0`` with stock highway-env
-(``highway-v0``) with the same number of vehicles, 50 Hz simulation and policy,
-``ContinuousAction`` and the ``Kinematics`` observation, in the default scenario and in a
-sparse one (3 to 5 vehicles, the setting in which stock highway-env is fastest).
+``hwp bench env`` measures the single env against the batched simulator
+(:func:`hwp_env.make_batched`) at N = 1, 16, 64 and 256 copies, side by side in one
+process (:func:`bench_batched`), the cost of each observation type (the hwp vector and
+highway-env's ``Kinematics``, ``OccupancyGrid`` and ``TimeToCollision``,
+:func:`bench_observations`), then compares ``hwp/FollowingDriving-v0`` with stock
+highway-env (``highway-v0``) with the same number of vehicles, 50 Hz simulation and
+policy, ``ContinuousAction`` and the ``Kinematics`` observation, in the default scenario
+and in a sparse one (:func:`bench_env`).
 """
 
 from __future__ import annotations
@@ -49,7 +53,7 @@ from hwp_env.errors import ConfigError
 if TYPE_CHECKING:
     from experiments.runner import UnitResult, WorkUnit
 
-__all__ = ["register", "bench_env", "bench_drive", "bench_runner", "bench_runner_scale", "tiny_unit", "bench_calibration", "bench_highd", "bench_rl",
+__all__ = ["register", "bench_env", "bench_batched", "bench_observations", "BATCH_SIZES", "OBSERVATION_TYPES", "bench_drive", "bench_runner", "bench_runner_scale", "tiny_unit", "bench_calibration", "bench_highd", "bench_rl",
            "steps_per_second", "BENCH_RL_TIMESTEPS"]
 
 
@@ -67,6 +71,112 @@ def steps_per_second(env: gym.Env, action: np.ndarray, seconds: float, seed: int
         elapsed = time.perf_counter() - start
         if elapsed >= seconds:
             return steps / elapsed
+
+
+def batched_frames_per_second(venv: Any, action: np.ndarray, seconds: float) -> float:
+    """Step an SB3 ``VecEnv`` with a constant action for about ``seconds``: frames/s of all copies."""
+    venv.reset()
+    actions = np.repeat(action[None, :], venv.num_envs, axis=0)
+    frames_per_step = venv.num_envs * venv.get_attr("scenario_config", indices=0)[0].frames_per_action
+    steps = 0
+    start = time.perf_counter()
+    while True:
+        for _ in range(10):
+            venv.step_async(actions)
+            venv.step_wait()
+            steps += 1
+        elapsed = time.perf_counter() - start
+        if elapsed >= seconds:
+            return steps * frames_per_step / elapsed
+
+
+#: The batch sizes ``hwp bench env`` measures.
+BATCH_SIZES = (1, 16, 64, 256)
+
+
+def bench_batched(sizes: tuple[int, ...] = BATCH_SIZES, rounds: int = 3, seconds: float = 2.0, seed: int = 0,
+                  config: dict[str, Any] | None = None, out: Callable[[str], None] = print) -> dict[str, Any]:
+    """Simulated 50 Hz frames/s of the single env and of the batched simulator, side by side.
+
+    Both run in this process on one core (numpy's element-wise loops are single-threaded),
+    so the ratio is per core. Each round measures the single env, then every batch size,
+    for ``seconds`` each; the figures are medians over the rounds, and each ratio is the
+    median of the per-round ratios against the single env of the same round.
+    """
+    import hwp_env
+
+    single = gym.make(hwp_env.FOLLOWING_DRIVING_ID, config=config)
+    action = np.zeros(2, dtype=np.float32)
+    batches = {n: hwp_env.make_batched(n, config=config, seed=seed) for n in sizes}
+    single_fps: list[float] = []
+    batch_fps: dict[int, list[float]] = {n: [] for n in sizes}
+    for r in range(rounds):
+        single_fps.append(steps_per_second(single, action, seconds, seed + r)
+                          * single.unwrapped.scenario_config.frames_per_action)
+        for n in sizes:
+            batch_fps[n].append(batched_frames_per_second(batches[n], action, seconds))
+    single_median = statistics.median(single_fps)
+    traffic = single.unwrapped._traffic.count
+    out(f"single env vs batched simulator, {traffic} traffic vehicles + ego + leader per copy, 50 Hz, "
+        f"median of {rounds} alternating rounds of {seconds:g} s, one process, "
+        f"{len(os.sched_getaffinity(0)) if hasattr(os, 'sched_getaffinity') else os.cpu_count()} CPUs visible")
+    out(f"{'':10s} {'frames/s':>12s} {'ratio per core':>15s}")
+    out(f"{'single':10s} {single_median:12.0f} {1.0:15.1f}")
+    results: dict[str, Any] = {"single_frames_per_s": single_median, "batched": {}}
+    for n in sizes:
+        fps = statistics.median(batch_fps[n])
+        ratio = statistics.median(b / a for a, b in zip(single_fps, batch_fps[n]))
+        results["batched"][n] = {"frames_per_s": fps, "ratio": ratio}
+        out(f"{f'N = {n}':10s} {fps:12.0f} {ratio:15.1f}")
+    single.close()
+    return results
+
+
+#: The observations whose cost ``hwp bench env`` reports (None: the hwp vector).
+OBSERVATION_TYPES: dict[str, dict[str, Any] | None] = {
+    "hwp vector": None, "Kinematics": {"type": "Kinematics"}, "OccupancyGrid": {"type": "OccupancyGrid"},
+    "TimeToCollision": {"type": "TimeToCollision"}}
+
+
+def bench_observations(rounds: int = 3, seconds: float = 2.0, seed: int = 0,
+                       out: Callable[[str], None] = print) -> dict[str, dict[str, float]]:
+    """Steps/s of the single env with each observation type, alternating, and the cost per step.
+
+    The highway-env types mirror the scene into highway-env road objects every step and
+    then run highway-env's own observation code; the cost is the extra time per step
+    over the hwp vector, measured in the same rounds.
+    """
+    import hwp_env
+
+    action = np.zeros(2, dtype=np.float32)
+    envs = {name: gym.make(hwp_env.FOLLOWING_DRIVING_ID, config={"observation": obs})
+            for name, obs in OBSERVATION_TYPES.items()}
+    sps: dict[str, list[float]] = {name: [] for name in envs}
+    for r in range(rounds):
+        for name, env in envs.items():
+            sps[name].append(steps_per_second(env, action, seconds, seed + r))
+    base = statistics.median(sps["hwp vector"])
+    results: dict[str, dict[str, float]] = {}
+    out(f"observation types, single env, 50 Hz (median of {rounds} alternating rounds of {seconds:g} s)")
+    for name, env in envs.items():
+        rate = statistics.median(sps[name])
+        shape = tuple(env.observation_space.shape)
+        results[name] = {"steps_per_s": rate, "extra_ms_per_step": 1000.0 * (1.0 / rate - 1.0 / base)}
+        out(f"{name:16s} shape {str(shape):14s} {rate:8.0f} steps/s  "
+            f"+{results[name]['extra_ms_per_step']:6.2f} ms per step over the hwp vector")
+    # The share of the road mirror itself (highway-env objects synced to the scene).
+    lean = envs["hwp vector"].unwrapped
+    lean.reset(seed=seed)
+    lean._mirror_road()
+    calls, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        lean._mirror_road()
+        calls += 1
+    results["road mirror"] = {"ms_per_call": 1000.0 * (time.perf_counter() - start) / calls}
+    out(f"{'of which: the road mirror':42s} {results['road mirror']['ms_per_call']:6.2f} ms per step")
+    for env in envs.values():
+        env.close()
+    return results
 
 
 def _make_pair(config: dict[str, Any]) -> tuple[gym.Env, gym.Env, int]:
@@ -495,7 +605,9 @@ def _bench_rl(args: argparse.Namespace) -> Any:
 
 
 BENCHMARKS: dict[str, Callable[[argparse.Namespace], Any]] = {
-    "env": lambda args: bench_env(rounds=args.rounds, seconds=args.seconds),
+    "env": lambda args: (bench_batched(tuple(args.n_envs), rounds=args.rounds, seconds=args.seconds),
+                         bench_observations(rounds=args.rounds, seconds=args.seconds),
+                         bench_env(rounds=args.rounds, seconds=args.seconds) if args.stock else None),
     "drive": lambda args: bench_drive(rounds=args.rounds, seconds=args.seconds),
     "calibration": _bench_calibration,
     "highd": _bench_highd,
@@ -510,6 +622,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("name", choices=sorted(BENCHMARKS), help="which benchmark")
     parser.add_argument("--rounds", type=integer(1), default=3, help="env, highd: rounds (default 3)")
     parser.add_argument("--seconds", type=number(positive=True), default=2.0, help="env: seconds per round and env")
+    parser.add_argument("--n-envs", type=integer(1), nargs="+", default=list(BATCH_SIZES), metavar="N",
+                        help="env: batch sizes of the batched simulator (default 1 16 64 256)")
+    parser.add_argument("--no-stock", dest="stock", action="store_false",
+                        help="env: skip the comparison with stock highway-env")
     parser.add_argument(
         "--data",
         default=None,

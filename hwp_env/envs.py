@@ -22,19 +22,21 @@ import numpy as np
 from gymnasium import spaces
 from highway_env.envs.common.abstract import AbstractEnv
 
+from hwp_env.batched import MAX_REFERENCE_RATE_MPS
 from hwp_env.dynamics import KinematicBicycle, lateral_tracking_steering
 from hwp_env.units import KMH
+from hwp_env.checks import check_known_keys
 from hwp_env.config import SAFE_BOUNDARY_MARGIN_M, ScenarioConfig, make_config
 from hwp_env.errors import ConfigError
-from hwp_env.observation import OBSERVATION_FIELDS, SENSOR_RANGE_M, observation_bounds, observation_table
-from hwp_env.scenario import CaseLabel, LeaderScript
+from hwp_env.observation import (OBSERVATION_FIELDS, SENSOR_RANGE_M, observation_bounds, observation_table,
+                                 pack_observation)
+from hwp_env.reward import driving_reward
+from hwp_env.scenario import PHASES, CaseLabel, LeaderScript
 from hwp_env.scene import RampLayout, SceneState, VehiclePose
 from hwp_env.traffic import AdjacentTraffic
 
 __all__ = ["HighwayScenarioEnv", "FollowingDrivingEnv", "FreeDrivingEnv", "SAFE_BOUNDARY_MARGIN_M"]
 
-#: In reference mode the feed-forward lateral speed of the commanded offset is capped [m/s].
-MAX_REFERENCE_RATE_MPS = 1.5
 
 _RENDER_CONFIG = {
     "screen_width": 1000,
@@ -78,6 +80,13 @@ class HighwayScenarioEnv(AbstractEnv):
         self._frames = config.frames_per_action
         self._dt = config.simulation_dt_s
         self._max_steps = int(round(self.episode_duration_s / self._dt))
+        # The script per frame, once per config; Python lists, read one element per frame.
+        self._timeline = None
+        if self._script is not None:
+            tl = self._script.timeline(self._dt, self._max_steps + 2)
+            self._timeline = (tl.spawn.tolist(), tl.present.tolist(), tl.segment.tolist(), tl.stage.tolist(),
+                              [PHASES[p] for p in tl.phase.tolist()], [tuple(r) for r in tl.reference.tolist()],
+                              tl.spawn_lateral_m.tolist(), tl.spawn_speed_mps.tolist())
         self._ego_half_safe = 0.5 * config.lane_width_m - SAFE_BOUNDARY_MARGIN_M - 0.5 * config.ego_width_m
         self._road_left_edge = (config.lanes_count - 0.5) * config.lane_width_m
         self._road_right_edge = -0.5 * config.lane_width_m
@@ -110,6 +119,9 @@ class HighwayScenarioEnv(AbstractEnv):
         """
         if not getattr(self, "_episode_started", False):
             raise gym.error.ResetNeeded("call reset() before traffic_snapshot()")
+        return self._traffic_snapshot()
+
+    def _traffic_snapshot(self) -> dict[str, np.ndarray | float]:
         t = self._traffic
         return {"vehicle_id": t.vehicle_id.copy(), "x_m": t.x.copy(), "lateral_m": t.y.astype(float),
                 "speed_mps": t.v.copy(), "accel_mps2": t.accel.copy(), "lane": t.lane.copy(),
@@ -119,6 +131,9 @@ class HighwayScenarioEnv(AbstractEnv):
         """The world now, read-only: what every view draws (see :mod:`hwp_env.scene`)."""
         if not getattr(self, "_episode_started", False):
             raise gym.error.ResetNeeded("call reset() before scene()")
+        return self._scene()
+
+    def _scene(self) -> SceneState:
         cfg, ego, leader = self.scenario_config, self._ego, self._leader
         length = cfg.vehicle_length_m
         return SceneState(
@@ -128,7 +143,7 @@ class HighwayScenarioEnv(AbstractEnv):
                                                            cfg.leader_width_m),
             leader_stage=self._leader_stage if leader is not None else -1,
             leader_settled=leader is not None and self._phase == "settled",
-            traffic=self.traffic_snapshot(),
+            traffic=self._traffic_snapshot(),
             ramps=tuple(self._ramps),
             collision=self._collision,
             lanes_count=cfg.lanes_count,
@@ -143,11 +158,24 @@ class HighwayScenarioEnv(AbstractEnv):
         return config
 
     def define_spaces(self) -> None:
-        low, high = observation_bounds()
-        self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
         self.action_type = None
-        self.observation_type = None
+        self.observation_type = _highway_env_observation(self, self.scenario_config)
+        if self.observation_type is None:
+            low, high = observation_bounds()
+            self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        else:
+            self.observation_space = self.observation_type.space()
+
+    def _mirror_road(self):
+        """highway-env's road objects mirroring the scene now (built on first use; see rendering)."""
+        from hwp_env.rendering import RenderScene
+
+        if self._render_scene is None:
+            self._render_scene = RenderScene(self.scenario_config, self.episode_duration_s, self.np_random)
+        self.road, ego = self._render_scene.sync(self._scene())
+        self.controlled_vehicles = [ego]
+        return ego
 
     # -- episode -------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -158,6 +186,9 @@ class HighwayScenarioEnv(AbstractEnv):
             unknown = set(options) - {"config"}
             if unknown:
                 raise ConfigError(f"unknown reset option {sorted(unknown)[0]!r}; the only option is 'config'")
+            if "observation" in options["config"]:
+                raise ConfigError("the observation cannot change at reset (it fixes the observation space); "
+                                  "pass it to gymnasium.make(..., config={'observation': ...})")
             self._set_scenario_config(make_config(self.scenario_config, **options["config"]))
         cfg = self.scenario_config
         self.steps = 0
@@ -178,7 +209,7 @@ class HighwayScenarioEnv(AbstractEnv):
         self._render_scene = None
         self.road = None
         self.controlled_vehicles = []
-        self._update_leader(0.0)
+        self._update_leader(0)
         obs = self._observe()
         self._episode_started = True
         return obs, self._info()
@@ -234,33 +265,25 @@ class HighwayScenarioEnv(AbstractEnv):
             leader.step(0.0, leader_steer, dt, cfg.vehicle_length_m)
         self._traffic.step(dt, ego.x, ego.y, ego.v, cfg.ego_width_m)
         self.steps += 1
-        self._update_leader(self.steps * dt)
+        self._update_leader(self.steps)
         self._collision = self._collision or self._check_collision()
 
-    def _update_leader(self, t: float) -> None:
-        """Advance the leader script to time ``t``: spawn, reference, removal."""
-        if self._script is None:
+    def _update_leader(self, frame: int) -> None:
+        """Advance the leader script to frame ``frame``: spawn, reference, removal."""
+        if self._timeline is None:
             return
-        i = self._script.segment_index_at(t, self._segment)
-        if i < 0:
-            self._leader, self._phase = None, "absent"
-            return
-        self._segment = i
-        seg = self._script.segments[i]
-        self._phase = seg.phase
-        if seg.stage_index != self._leader_stage:
+        spawn, present, segment, stage, phase, reference, spawn_y, spawn_v = self._timeline
+        s = min(frame, len(spawn) - 1)
+        if spawn[s]:
+            cfg = self.scenario_config
+            x = self._ego.x + cfg.vehicle_length_m + spawn_v[s] * cfg.leader_entry_headway_s
+            self._leader = KinematicBicycle(x, spawn_y[s], spawn_v[s])
+            self._leader_stage = stage[s]
+            self._on_leader_spawn(stage[s])
+        elif not present[s]:
             self._leader = None
-            self._leader_stage = seg.stage_index
-            if seg.phase == "ramp":
-                cfg = self.scenario_config
-                speed = self._script.stages[seg.stage_index].speed_kmh * KMH
-                x = self._ego.x + cfg.vehicle_length_m + speed * cfg.leader_entry_headway_s
-                self._leader = KinematicBicycle(x, seg.y_start_m, speed)
-                self._on_leader_spawn(seg.stage_index)
-        if seg.phase == "absent":
-            self._leader = None
-        # One frame of look-ahead compensates the explicit-Euler delay of the bicycle.
-        self._leader_ref = seg.evaluate(t + self._dt)
+        self._segment, self._leader_stage, self._phase = segment[s], stage[s], phase[s]
+        self._leader_ref = reference[s]
 
     def _on_leader_spawn(self, stage_index: int) -> None:
         """Lay out the stage's ramps where its leader appears (a simulator trigger)."""
@@ -289,6 +312,9 @@ class HighwayScenarioEnv(AbstractEnv):
         return self._leader is not None and self._leader.x >= self._ego.x
 
     def _observe(self) -> np.ndarray:
+        if self.observation_type is not None:
+            self._mirror_road()
+            return self.observation_type.observe()
         cfg, ego = self.scenario_config, self._ego
         length = cfg.vehicle_length_m
         obs = [ego.v, ego.a, ego.y, ego.psi, ego.lateral_speed]
@@ -307,9 +333,7 @@ class HighwayScenarioEnv(AbstractEnv):
                 obs += [1.0, gap, traffic.v[idx] - ego.v]
             else:
                 obs += [0.0, SENSOR_RANGE_M, 0.0]
-        out = np.asarray(obs, dtype=np.float32)
-        np.clip(out, self.observation_space.low, self.observation_space.high, out=out)
-        return out
+        return pack_observation(obs)
 
     def _info(self) -> dict[str, Any]:
         cfg, ego, leader = self.scenario_config, self._ego, self._leader
@@ -357,13 +381,8 @@ class HighwayScenarioEnv(AbstractEnv):
 
     def _reward(self, info: dict[str, Any]) -> float:
         """Generic driving reward; see the class docstring (Rewards)."""
-        cfg = self.scenario_config
-        if info["collision"] or info["off_road"]:
-            return -10.0
-        progress = min(self._ego.v / (cfg.speed_limit_kmh * KMH), 1.0)
-        centring = (self._ego.y / (0.5 * cfg.lane_width_m)) ** 2
-        return float(0.1 * progress - 0.05 * min(centring, 4.0)
-                     - 0.05 * float(info["safe_boundary_crossed"]))
+        return driving_reward(self.scenario_config, self._ego.v, self._ego.y, info["safe_boundary_crossed"],
+                              info["collision"] or info["off_road"])
 
     # -- rendering -----------------------------------------------------------------------
     def render(self):
@@ -371,13 +390,31 @@ class HighwayScenarioEnv(AbstractEnv):
             gym.logger.warn("render() was called without a render_mode; "
                             'pass render_mode="rgb_array" to gymnasium.make')
             return None
-        from hwp_env.rendering import RenderScene  # pygame is only needed for frames
-
-        if self._render_scene is None:
-            self._render_scene = RenderScene(self.scenario_config, self.episode_duration_s, self.np_random)
-        self.road, ego = self._render_scene.sync(self.scene())
-        self.controlled_vehicles = [ego]
+        self._mirror_road()
         return super().render()
+
+
+def _highway_env_observation(env: HighwayScenarioEnv, config: ScenarioConfig):
+    """highway-env's observation type named by ``config.observation`` (None for the hwp vector).
+
+    Its arguments are checked against the type's signature (highway-env itself would
+    ignore a misspelt one). The env's highway-env config gets the scenario's rates, which
+    ``TimeToCollision`` reads.
+    """
+    obs_config = config.observation_config
+    if obs_config is None:
+        return None
+    import inspect
+
+    from highway_env.envs.common import observation as hw_obs
+
+    cls = {"Kinematics": hw_obs.KinematicObservation, "OccupancyGrid": hw_obs.OccupancyGridObservation,
+           "TimeToCollision": hw_obs.TimeToCollisionObservation}[obs_config["type"]]
+    known = [name for name in inspect.signature(cls.__init__).parameters if name not in ("self", "env", "kwargs")]
+    check_known_keys([k for k in obs_config if k != "type"], known, f"{obs_config['type']} observation key")
+    env.config.update(observation=obs_config, simulation_frequency=config.simulation_frequency_hz,
+                      policy_frequency=config.policy_frequency_hz)
+    return hw_obs.observation_factory(env, obs_config)
 
 
 _DOC_SECTIONS = """
@@ -407,6 +444,11 @@ _DOC_SECTIONS = """
     (the sensor range) and 0 elsewhere.
 
 {table}
+
+    With ``config={{"observation": {{"type": "Kinematics" | "OccupancyGrid" |
+    "TimeToCollision", ...}}}}`` the env returns highway-env's observation of that type
+    (its space and shape) instead, computed on highway-env road objects that mirror the
+    scene each step (slower; ``docs/batched.md``).
 
     ## Rewards
     A generic driving reward per step: ``0.1 * min(v / speed_limit, 1)`` (progress)
@@ -440,7 +482,8 @@ _DOC_SECTIONS = """
     ``gymnasium.make(ENV_ID, config={{...}}, render_mode=None | "rgb_array" | "human")``;
     ``config`` keys are the fields of :class:`hwp_env.config.ScenarioConfig`; an unknown
     key raises :class:`~hwp_env.errors.ConfigError` naming the closest valid key.
-    ``reset(seed=..., options={{"config": {{...}}}})`` may change the config.
+    ``reset(seed=..., options={{"config": {{...}}}})`` may change the config (not its
+    ``observation``). ``hwp_env.make_batched(n, config, seed)`` runs n copies in numpy.
 
     ## Version History
     * v0: initial release.
