@@ -343,8 +343,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--scenario", default=None,
                         help="ScenarioConfig overrides, JSON object or file (default: the models' scenario)")
     parser.add_argument("--pilot-action-mode", choices=ACTION_MODES, default="control")
+    parser.add_argument("--heldout", default=None, metavar="SESSION_B_DIR",
+                        help="score on each driver's held-out session-B drive against the human's own drive "
+                             "(needs --profiles: the session-A profiles); rows P, C1, C2, human, each method")
 
     def run(args: argparse.Namespace) -> int:
+        if args.heldout is not None:
+            from experiments.rl.heldout_compare import heldout_compare
+
+            if args.profiles is None:
+                raise ConfigError("--heldout needs --profiles: the profiles fitted on session A (hwp personalize)")
+            _, _, markdown = heldout_compare(args.models, profiles=args.profiles, heldout_dir=args.heldout,
+                                             drivers=args.drivers, out=args.out)
+            print(markdown)
+            print(f"wrote {Path(args.out) / 'heldout-comparison.md'}")
+            return 0
         scenario = json_object_option(args.scenario, "--scenario") if args.scenario else None
         report = compare(args.models, profiles=args.profiles, drivers=args.drivers, episodes=args.episodes,
                          seed=args.seed, out=args.out, scenario=scenario,

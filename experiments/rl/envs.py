@@ -24,8 +24,12 @@ from hwp_env.checks import check_scalar
 from hwp_env.errors import ConfigError
 from hwp_env.observation import OBS, OBSERVATION_FIELDS, observation_bounds
 
-__all__ = ["AgentFeatures", "DecisionWrapper", "frames_per_decision", "history_length",
-           "make_agent_env", "SIMULATION_HZ"]
+__all__ = ["AgentFeatures", "InformedFeatures", "InformedObservation", "DecisionWrapper", "ResidualAction",
+           "INPUTS", "frames_per_decision", "history_length", "make_features", "make_agent_env",
+           "make_training_venv", "SIMULATION_HZ"]
+
+#: The agent's inputs: ``informed`` (what P is told, from the driver's profile) or ``blind``.
+INPUTS = ("informed", "blind")
 
 #: The scenario's simulation and policy rate for every compared policy [Hz].
 SIMULATION_HZ = 50
@@ -94,6 +98,117 @@ class AgentFeatures:
         self._previous_action = np.clip(np.asarray(action, dtype=np.float32).reshape(2), -1.0, 1.0)
         return self._previous_action
 
+    def frame(self, obs: np.ndarray) -> None:
+        """See a 50 Hz frame between two decisions (the blind input keeps no per-frame state)."""
+
+
+def _time_headway_s(obs: np.ndarray) -> float:
+    """Net gap over ego speed, as :class:`AgentFeatures` computes it (``_MAX_HEADWAY_S`` without a leader)."""
+    if obs[OBS.leader_present] <= 0.5:
+        return _MAX_HEADWAY_S
+    return min(max(float(obs[OBS.leader_gap_m]), 0.0) / max(float(obs[OBS.ego_speed_mps]), 1.0), _MAX_HEADWAY_S)
+
+
+class InformedFeatures(AgentFeatures):
+    """:class:`AgentFeatures` plus what P is told: T_p, THW - T_p and the preferred offset.
+
+    Appended to the blind input: T_p at the leader's speed (the ego's without a leader)
+    [s], THW - T_p [s], the driver's preferred lateral offset y_pref (Eq. 5 with the
+    profile's alpha and tau, updated at every 50 Hz frame exactly as the personalized
+    reward computes it) [m] and y_pref - ego offset [m]. Call :meth:`frame` on the frames
+    between decisions so y_pref sees every frame.
+
+    Args:
+        history_len: K of :class:`AgentFeatures`.
+        profile: the driver whose preferences are given.
+        scenario: the scenario (its 50 Hz step and safe boundary).
+    """
+
+    EXTRA = ("preferred_headway_s", "headway_minus_preferred_s", "preferred_offset_m", "offset_error_m")
+
+    def __init__(self, history_len: int, profile: DriverProfile, scenario: ScenarioConfig) -> None:
+        from controllers.idm import PersonalHeadway
+        from controllers.lateral import LateralReference, safe_lateral_bound_m
+        from hwp_env.config import SAFE_BOUNDARY_MARGIN_M
+
+        self.headway = PersonalHeadway.from_kph(profile.time_headway_s)
+        bound = safe_lateral_bound_m(scenario.lane_width_m, scenario.ego_width_m, SAFE_BOUNDARY_MARGIN_M)
+        self.preferred = LateralReference(profile.alpha, profile.tau_s, scenario.policy_dt_s, bound_m=bound)
+        self._fresh = True
+        super().__init__(history_len)
+        self.size += len(self.EXTRA)
+
+    @property
+    def space(self) -> spaces.Box:
+        base = super().space
+        low = np.concatenate([base.low, [0.0, -_MAX_HEADWAY_S, -_LEADER_OFFSET_BOUND_M, -2 * _LEADER_OFFSET_BOUND_M]])
+        high = np.concatenate([base.high, [_MAX_HEADWAY_S, _MAX_HEADWAY_S, _LEADER_OFFSET_BOUND_M,
+                                           2 * _LEADER_OFFSET_BOUND_M]])
+        return spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
+
+    def reset(self) -> None:
+        super().reset()
+        self.preferred.reset()
+        self._y_pref = 0.0
+
+    def frame(self, obs: np.ndarray) -> None:
+        present = obs[OBS.leader_present] > 0.5
+        settled = bool(present and obs[OBS.leader_settled] > 0.5)
+        self._y_pref = float(self.preferred.update(float(obs[OBS.leader_lateral_offset_m]) if present else None,
+                                                   settled))
+
+    def preferred_headway_s(self, obs: np.ndarray) -> float:
+        """T_p behind the leader at its speed (``ego speed + relative speed``), else at the ego's speed [s]."""
+        v = float(obs[OBS.ego_speed_mps])
+        if obs[OBS.leader_present] > 0.5:
+            v = v + float(obs[OBS.leader_relative_speed_mps])
+        return float(self.headway.at(max(v, 0.1)))
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        obs = np.asarray(obs, dtype=np.float32)
+        self.frame(obs)
+        t_p = self.preferred_headway_s(obs)
+        extra = np.array([t_p, _time_headway_s(obs) - t_p, self._y_pref,
+                          self._y_pref - float(obs[OBS.ego_lateral_offset_m])], dtype=np.float32)
+        return np.concatenate([super().__call__(obs), extra])
+
+
+def make_features(inputs: str, history_len: int, profile: DriverProfile | None,
+                  scenario: ScenarioConfig) -> AgentFeatures:
+    """The agent's input builder: ``informed`` (needs the profile) or ``blind``."""
+    if inputs == "blind":
+        return AgentFeatures(history_len)
+    if inputs == "informed":
+        if profile is None:
+            raise ConfigError("inputs 'informed' need a driver profile (--profiles P.json --driver ID)")
+        return InformedFeatures(history_len, profile, scenario)
+    raise ConfigError(f"inputs = {inputs!r} must be one of {INPUTS}")
+
+
+class InformedObservation(gym.ObservationWrapper):
+    """Replaces a 50 Hz hwp env's observation by the agent's input at every frame.
+
+    Args:
+        env: an hwp scenario env.
+        features: an :class:`AgentFeatures` (e.g. :class:`InformedFeatures`).
+    """
+
+    def __init__(self, env: gym.Env, features: AgentFeatures) -> None:
+        super().__init__(env)
+        self.features = features
+        self.observation_space = features.space
+
+    def reset(self, **kwargs):
+        self.features.reset()
+        return super().reset(**kwargs)
+
+    def step(self, action):
+        self.features.record_action(action)
+        return super().step(action)
+
+    def observation(self, observation):
+        return self.features(observation)
+
 
 class DecisionWrapper(gym.Wrapper):
     """Holds each action for ``frames`` env steps and returns the agent's input.
@@ -104,15 +219,16 @@ class DecisionWrapper(gym.Wrapper):
     Args:
         env: a (reward-wrapped) hwp scenario env.
         frames: env steps per decision.
-        history_len: see :class:`AgentFeatures`.
+        features: the agent's input (:class:`AgentFeatures`, :class:`InformedFeatures`) or
+            an int, the ``history_len`` of a blind :class:`AgentFeatures`.
     """
 
-    def __init__(self, env: gym.Env, frames: int, history_len: int) -> None:
+    def __init__(self, env: gym.Env, frames: int, features: AgentFeatures | int) -> None:
         super().__init__(env)
         if frames < 1:
             raise ConfigError(f"frames = {frames!r} must be >= 1")
         self.frames = int(frames)
-        self.features = AgentFeatures(history_len)
+        self.features = AgentFeatures(features) if isinstance(features, int) else features
         self.observation_space = self.features.space
 
     def reset(self, **kwargs):
@@ -123,17 +239,56 @@ class DecisionWrapper(gym.Wrapper):
     def step(self, action):
         action = self.features.record_action(action)
         total = 0.0
-        for _ in range(self.frames):
+        for k in range(self.frames):
             obs, reward, terminated, truncated, info = self.env.step(action)
             total += float(reward)
             if terminated or truncated:
                 break
+            if k < self.frames - 1:
+                self.features.frame(obs)
         return self.features(obs), total, terminated, truncated, info
 
 
+class ResidualAction(gym.Wrapper):
+    """The action is a bounded residual on a base policy: ``clip(base(obs) + bound * residual)``.
+
+    The base (a :class:`~controllers.HighwayPilot`, e.g. C1) acts on every 50 Hz frame;
+    the residual is whatever the agent last decided. A zero residual drives the base
+    exactly, so a residual policy whose last layer starts at zero starts at the base.
+
+    Args:
+        env: a 50 Hz hwp scenario env (any wrappers).
+        base: a ``predict``-protocol policy acting on the raw observation.
+        bound: the residual's bound per action component, in the normalised [-1, 1] units.
+    """
+
+    def __init__(self, env: gym.Env, base: Any, bound: tuple[float, float]) -> None:
+        super().__init__(env)
+        self.base = base
+        self.bound = np.asarray(bound, dtype=np.float32).reshape(2)
+        self._obs: np.ndarray | None = None
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self.base.reset()
+        self._obs = obs
+        return obs, info
+
+    def step(self, action):
+        base, _ = self.base.predict(self._obs)
+        combined = np.clip(base + self.bound * np.clip(np.asarray(action, dtype=np.float32), -1.0, 1.0), -1.0, 1.0)
+        obs, reward, terminated, truncated, info = self.env.step(combined)
+        self._obs = obs
+        return obs, reward, terminated, truncated, info
+
+
 def make_agent_env(config: ScenarioConfig | dict[str, Any] | None, *, reward: str,
-                   profile: DriverProfile | None, decision_hz: int, history_len: int) -> gym.Env:
+                   profile: DriverProfile | None, decision_hz: int, history_len: int,
+                   inputs: str = "blind", residual_bound: tuple[float, float] | None = None) -> gym.Env:
     """The training env: FollowingDriving at 50 Hz, the reward wrapper, the decision hold.
+
+    ``inputs`` selects the agent's input (:func:`make_features`); ``residual_bound`` makes
+    the action a residual on the driver's un-personalized pilot C1 (:class:`ResidualAction`).
 
     Raises:
         ConfigError: a scenario whose policy rate is not the 50 Hz of the comparison, or an
@@ -146,4 +301,39 @@ def make_agent_env(config: ScenarioConfig | dict[str, Any] | None, *, reward: st
             f"set decision_hz instead of policy_frequency_hz = {config.policy_frequency_hz}")
     env = gym.make(hwp_env.FOLLOWING_DRIVING_ID, config=config.to_dict())
     env = make_reward_wrapper(env, reward, profile)
-    return DecisionWrapper(env, frames_per_decision(config, decision_hz), history_len)
+    if residual_bound is not None:
+        env = ResidualAction(env, residual_base(profile, config), residual_bound)
+    features = make_features(inputs, history_len, profile, config)
+    return DecisionWrapper(env, frames_per_decision(config, decision_hz), features)
+
+
+def residual_base(profile: DriverProfile | None, config: ScenarioConfig) -> Any:
+    """The residual's base: the driver's C1 (Typical lane keeping, the driver's headways)."""
+    from controllers import HighwayPilot, comparison_algorithms
+
+    if profile is None:
+        raise ConfigError("a residual policy needs the driver's profile for its base pilot C1")
+    return HighwayPilot.from_spec(comparison_algorithms(profile)["C1"], config)
+
+
+class AgentEnvFactory:
+    """Picklable constructor of one training env (subprocess vector envs rebuild it)."""
+
+    def __init__(self, scenario: dict[str, Any], **kwargs: Any) -> None:
+        self.scenario, self.kwargs = scenario, kwargs
+
+    def __call__(self) -> gym.Env:
+        return make_agent_env(self.scenario, **self.kwargs)
+
+
+def make_training_venv(factory: AgentEnvFactory, n_envs: int, seed: int, subprocesses: bool = True):
+    """The SB3 ``VecEnv`` every learned baseline trains on: copy k reset with ``seed + k``.
+
+    The one place to swap in a batched simulator (``hwp_env.make_batched``) later.
+    ``subprocesses``: one process per copy (``SubprocVecEnv``) when ``n_envs > 1``.
+    """
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    return make_vec_env(factory, n_envs=n_envs, seed=seed,
+                        vec_env_cls=SubprocVecEnv if n_envs > 1 and subprocesses else DummyVecEnv)

@@ -25,7 +25,7 @@ import numpy as np
 
 from controllers.policy import PerEnvPolicy
 from controllers.profiles import DriverProfile, load_profiles
-from experiments.rl.envs import AgentFeatures, frames_per_decision
+from experiments.rl.envs import AgentFeatures, frames_per_decision, make_features
 from hwp_env.config import ScenarioConfig, make_config
 from hwp_env.errors import ConfigError, DataFormatError
 from hwp_env.observation import OBSERVATION_FIELDS
@@ -44,7 +44,9 @@ _N_OBS = len(OBSERVATION_FIELDS)
 def _algorithms() -> dict[str, Any]:
     from stable_baselines3 import PPO, SAC
 
-    return {"ppo": PPO, "sac": SAC}
+    from experiments.rl.bc import BCModel
+
+    return {"ppo": PPO, "sac": SAC, "bc": BCModel}
 
 
 ALGORITHMS = ("ppo", "sac")
@@ -53,6 +55,7 @@ ALGORITHMS = ("ppo", "sac")
 @dataclass
 class _EnvState:
     features: AgentFeatures
+    base: Any = None
     calls: int = 0
     action: np.ndarray = field(default_factory=lambda: np.zeros(2, dtype=np.float32))
 
@@ -77,12 +80,17 @@ class RLPolicy(PerEnvPolicy):
         decision_hz: decisions per second; the action is held in between.
         history_len: K of :class:`AgentFeatures`.
         name: a label for reports.
-        profile: the driver it was trained for (informational).
+        profile: the driver it was trained for (the informed inputs and the residual's base
+            need it).
+        inputs: ``blind`` or ``informed`` (:func:`experiments.rl.envs.make_features`).
+        residual_bound: if given, the model's action is a residual of this bound on the
+            driver's C1, as in :class:`experiments.rl.envs.ResidualAction`.
     """
 
     def __init__(self, model: Any, obs_normalizer: Any | None, scenario: ScenarioConfig, *,
                  decision_hz: int, history_len: int, name: str = "rl",
-                 profile: DriverProfile | None = None) -> None:
+                 profile: DriverProfile | None = None, inputs: str = "blind",
+                 residual_bound: tuple[float, float] | None = None) -> None:
         self.model = model
         self.obs_normalizer = obs_normalizer
         self.scenario = make_config(scenario)
@@ -91,10 +99,12 @@ class RLPolicy(PerEnvPolicy):
         self.history_len = history_len
         self.name = name
         self.profile = profile
-        expected = AgentFeatures(history_len).size
+        self.inputs = inputs
+        self.residual_bound = None if residual_bound is None else np.asarray(residual_bound, np.float32).reshape(2)
+        expected = make_features(inputs, history_len, profile, self.scenario).size
         shape = getattr(getattr(model, "observation_space", None), "shape", None)
         if shape is not None and shape != (expected,):
-            raise ConfigError(f"model input shape {shape} does not match the features ({expected},) "
+            raise ConfigError(f"model input shape {shape} does not match the {inputs} features ({expected},) "
                               f"of history_len = {history_len}")
         self._states: list[_EnvState] = []
         self.deterministic = True
@@ -111,9 +121,9 @@ class RLPolicy(PerEnvPolicy):
         params = _read_json(directory / HYPERPARAMETERS_FILE)
         scenario = make_config(_read_json(directory / SCENARIO_FILE))
         algo = params.get("algo")
-        if algo not in ALGORITHMS:
+        if algo not in (*ALGORITHMS, "bc"):
             raise DataFormatError(f"{directory / HYPERPARAMETERS_FILE}: algo = {algo!r} is not one of {ALGORITHMS}")
-        model_path = directory / model_file
+        model_path = directory / (params.get("model_file", MODEL_FILE) if model_file == MODEL_FILE else model_file)
         if not model_path.is_file():
             raise DataFormatError(f"{model_path} not found; train a model with hwp train --out {directory}")
         model = _algorithms()[algo].load(model_path, device="cpu")
@@ -128,15 +138,24 @@ class RLPolicy(PerEnvPolicy):
         profile = None
         if (directory / PROFILE_FILE).is_file():
             profile = load_profiles(directory / PROFILE_FILE)[0]
+        bound = params.get("residual_bound")
         return cls(model, normalizer, scenario, decision_hz=int(params["decision_hz"]),
-                   history_len=int(params["history_len"]), name=name or directory.name, profile=profile)
+                   history_len=int(params["history_len"]), name=name or directory.name, profile=profile,
+                   inputs=params.get("inputs", "blind"), residual_bound=None if bound is None else tuple(bound))
 
     def _new_state(self) -> _EnvState:
-        return _EnvState(AgentFeatures(self.history_len))
+        from experiments.rl.envs import residual_base
+
+        features = make_features(self.inputs, self.history_len, self.profile, self.scenario)
+        base = None if self.residual_bound is None else residual_base(self.profile, self.scenario)
+        return _EnvState(features, base)
 
     def _act_batch(self, batch: np.ndarray, states: list[_EnvState]) -> np.ndarray:
         """One model call for the envs that decide now; the others hold their last action."""
         deciding = [i for i, s in enumerate(states) if s.calls % self.frames == 0]
+        for i, s in enumerate(states):
+            if s.calls % self.frames:
+                s.features.frame(batch[i])
         if deciding:
             inputs = np.stack([states[i].features(batch[i]) for i in deciding])
             if self.obs_normalizer is not None:
@@ -144,9 +163,15 @@ class RLPolicy(PerEnvPolicy):
             actions, _ = self.model.predict(inputs, deterministic=self.deterministic)
             for i, action in zip(deciding, np.asarray(actions, dtype=np.float32).reshape(len(deciding), 2)):
                 states[i].action = states[i].features.record_action(action)
-        for s in states:
+        out = []
+        for obs, s in zip(batch, states):
             s.calls += 1
-        return np.stack([s.action.copy() for s in states])
+            if s.base is None:
+                out.append(s.action.copy())
+            else:  # the residual on the base pilot, which acts on every frame
+                base, _ = s.base.predict(obs)
+                out.append(np.clip(base + self.residual_bound * s.action, -1.0, 1.0).astype(np.float32))
+        return np.stack(out)
 
     def predict(self, observation: np.ndarray, state=None, episode_start=None, deterministic: bool = True):
         """Action for a raw observation (or a batch), stable-baselines3 style (see :class:`PerEnvPolicy`)."""

@@ -32,10 +32,12 @@ from controllers.profiles import (
 )
 from experiments.rl.rewards import REWARDS, GenericRewardWeights, PersonalizedRewardWeights
 from experiments.rl.envs import (
-    AgentFeatures,
+    INPUTS,
+    AgentEnvFactory,
     frames_per_decision,
     history_length,
-    make_agent_env,
+    make_features,
+    make_training_venv,
 )
 from experiments.rl.policy import (
     ALGORITHMS,
@@ -51,7 +53,7 @@ from hwp_env.config import ACTION_MODES, ScenarioConfig, make_config
 from hwp_env.checks import check_scalar
 from hwp_env.errors import ConfigError, DataFormatError
 
-__all__ = ["TrainArgs", "TrainResult", "train", "register",
+__all__ = ["TrainArgs", "TrainResult", "train", "register", "METHODS", "METHOD_PRESETS",
            "read_learning_curve", "CHECKPOINT_DIR"]
 
 CHECKPOINT_DIR = "checkpoints"
@@ -122,6 +124,29 @@ class TrainArgs:
     """SAC: target network update rate"""
     train_freq: int = 1
     gradient_steps: int = 1
+    vec_env: str = "subproc"
+    """``subproc`` (one process per env when n_envs > 1) or ``dummy`` (all envs in this process)"""
+    use_sde: bool = False
+    """gSDE exploration (state-dependent noise), as RL Zoo's PyBullet settings"""
+    # learned baselines (issue 16)
+    method: str | None = None
+    """``bc``, ``dagger``, ``ppo``, ``sac`` or ``residual-ppo`` (None: ``algo``); see METHOD_PRESETS"""
+    inputs: str = "blind"
+    """the agent's input: ``blind`` or ``informed`` (T_p, THW - T_p, preferred offset)"""
+    residual_bound: tuple[float, float] | None = None
+    """residual-ppo: bound of the residual on C1 per action component (normalised units)"""
+    budget_s: float | None = None
+    """wall-clock budget of the whole run (demonstrations included) [s]; None: ``timesteps`` only"""
+    demos: str | None = None
+    """bc/dagger: the session-A folder of ``hwp manual --sessions 2`` (logs and truth.json)"""
+    dagger_iterations: int = 0
+    """dagger: rounds of learner rollouts labelled by the human-driver model (budget-limited)"""
+    dagger_noise: tuple[float, float] = (0.1, 0.1)
+    """dagger: SD of the Gaussian noise injected into the learner's actions (normalised units)"""
+    bc_epochs: int = 30
+    """bc/dagger: epochs over the demonstrations (a third of them after each DAgger round)"""
+    safety_layer: bool = True
+    """bc/dagger: bound the actions by the IDM-at-0.6-s law and the safe boundary (experiments.rl.bc)"""
     # bookkeeping
     checkpoint_every: int = 50_000
     """checkpoint period [agent steps]"""
@@ -131,8 +156,31 @@ class TrainArgs:
     torch_threads: int = 1
     """torch intra-op threads (1 is fastest for these small networks on a shared machine)"""
 
+    @classmethod
+    def for_method(cls, method: str, out: str, **overrides: Any) -> TrainArgs:
+        """The arguments of ``method`` with its preset (:data:`METHOD_PRESETS`), then ``overrides``."""
+        if method not in METHODS:
+            raise ConfigError(f"method = {method!r} must be one of {METHODS}")
+        return cls(out=out, **{**METHOD_PRESETS[method], "method": method, **overrides})
+
+    @property
+    def is_imitation(self) -> bool:
+        return self.method in ("bc", "dagger")
+
     def validate(self) -> None:
         """Raise :class:`ConfigError` on an invalid value (one line naming the field)."""
+        if self.method is not None and self.method not in METHODS:
+            raise ConfigError(f"method = {self.method!r} must be one of {METHODS}")
+        if self.vec_env not in ("subproc", "dummy"):
+            raise ConfigError(f"vec_env = {self.vec_env!r} must be 'subproc' or 'dummy'")
+        if self.inputs not in INPUTS:
+            raise ConfigError(f"inputs = {self.inputs!r} must be one of {INPUTS}")
+        if self.budget_s is not None:
+            check_scalar(self.budget_s, "budget_s", min_val=0.0, include_boundaries="neither", unit="s")
+        if self.is_imitation:
+            if not self.demos:
+                raise ConfigError(f"method {self.method!r} needs --demos SESSION_A_DIR (hwp manual --sessions 2)")
+            return
         if self.algo not in ALGORITHMS:
             raise ConfigError(f"algo = {self.algo!r} must be one of {ALGORITHMS}")
         if self.reward not in REWARDS:
@@ -152,6 +200,25 @@ class TrainArgs:
         if self.algo == "ppo" and (self.n_steps * self.n_envs) % self.batch_size:
             raise ConfigError(f"batch_size = {self.batch_size} must divide n_steps * n_envs = "
                               f"{self.n_steps * self.n_envs} (PPO minibatches)")
+
+
+METHODS = ("bc", "dagger", "ppo", "sac", "residual-ppo")
+_PPO_PRESET: dict[str, Any] = dict(
+    algo="ppo", inputs="informed", decision_hz=5, gamma=0.99, n_envs=8, n_steps=256, batch_size=512,
+    n_epochs=10, learning_rate=3e-4, gae_lambda=0.95, clip_range=0.2, log_std_init=-2.5,
+    normalize_reward=False, timesteps=10_000_000, budget_s=900.0, vec_env="dummy")
+#: Each method's hyperparameters (RL Zoo style; every choice is argued in docs/learned-baselines.md).
+METHOD_PRESETS: dict[str, dict[str, Any]] = {
+    "ppo": _PPO_PRESET,
+    "residual-ppo": {**_PPO_PRESET, "residual_bound": (0.2, 0.3)},
+    "sac": dict(algo="sac", inputs="informed", decision_hz=5, gamma=0.99, n_envs=4, learning_rate=7.3e-4,
+                tau=0.02, train_freq=2, gradient_steps=2, sac_batch_size=256, buffer_size=300_000,
+                learning_starts=2_000, use_sde=True, log_std_init=-3.0, normalize_reward=False,
+                timesteps=10_000_000, budget_s=900.0, vec_env="dummy"),
+    "bc": dict(algo="ppo", inputs="informed", decision_hz=5, action_mode="reference", budget_s=900.0),
+    "dagger": dict(algo="ppo", inputs="informed", decision_hz=5, action_mode="reference", budget_s=900.0,
+                   dagger_iterations=1000),
+}
 
 
 @dataclass(frozen=True)
@@ -176,6 +243,98 @@ class TrainResult:
 # --------------------------------------------------------------------------- helpers
 
 
+class _Clock:
+    """The run's wall budget and its CPU use (this process and its finished subprocesses)."""
+
+    def __init__(self, budget_s: float | None) -> None:
+        import resource
+
+        self.budget_s = budget_s
+        self.start = time.perf_counter()
+        self._cpu0 = self._cpu(resource)
+
+    @staticmethod
+    def _cpu(resource: Any) -> float:
+        own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+        return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+    def remaining_s(self) -> float:
+        return math.inf if self.budget_s is None else self.budget_s - (time.perf_counter() - self.start)
+
+    def spent(self) -> bool:
+        return self.remaining_s() <= 0.0
+
+    def usage(self) -> dict[str, float]:
+        import resource
+
+        return {"wall_s": time.perf_counter() - self.start, "cpu_s": self._cpu(resource) - self._cpu0,
+                "budget_s": self.budget_s if self.budget_s is not None else math.nan}
+
+
+def _zero_last_layer(model: Any) -> None:
+    """Zero the policy's output layer: the residual starts at 0, the policy at its base C1."""
+    import torch
+
+    with torch.no_grad():
+        model.policy.action_net.weight.zero_()
+        model.policy.action_net.bias.zero_()
+
+
+def _train_imitation(args: TrainArgs, clock: _Clock) -> TrainResult:
+    """``bc`` / ``dagger``: :func:`experiments.rl.bc.train_bc` on the driver's session-A drive."""
+    import torch
+
+    from experiments.rl.bc import train_bc
+    from experiments.studies.manual import driver_log_paths
+
+    profile = _resolve_profile(args)
+    demos = Path(args.demos)
+    log_path = driver_log_paths(demos, profile.driver_id)["following"]
+    if not log_path.is_file():
+        raise ConfigError(f"--demos {demos}: no following drive of driver {profile.driver_id!r} ({log_path})")
+    truth = None
+    if args.method == "dagger":
+        truth_path = demos / "truth.json"
+        if not truth_path.is_file():
+            raise ConfigError(f"--demos {demos}: dagger queries the human-driver model but {truth_path} is missing")
+        truth = get_profile(load_profiles(truth_path), profile.driver_id)
+    out = check_output_folder(args.out)
+    if (out / "model.pt").exists():
+        raise ConfigError(f"--out {out} already holds a run; choose another folder")
+    ensure_folder(out)
+    torch.set_num_threads(args.torch_threads)
+    history_len = history_length(args.history_s, args.decision_hz)
+    model, record = train_bc(log_path=log_path, profile=profile, inputs=args.inputs, history_len=history_len,
+                             decision_hz=args.decision_hz, seed=args.seed,
+                             budget_s=clock.remaining_s() if args.budget_s else 1e9, truth=truth,
+                             dagger_iterations=args.dagger_iterations if truth is not None else 0,
+                             noise=tuple(args.dagger_noise), epochs=args.bc_epochs, safety=args.safety_layer)
+    scenario = make_config(load_episode_config(log_path), action_mode="reference")
+    model.save(out / "model.pt")
+    params = {**json_ready(asdict(args)), "algo": "bc", "model_file": "model.pt", "normalize_obs": False,
+              "history_len": history_len, "frames_per_decision": frames_per_decision(scenario, args.decision_hz),
+              "input_size": model.observation_space.shape[0], "driver_id": profile.driver_id,
+              "demonstrations": str(log_path)}
+    _write_json(params, out / HYPERPARAMETERS_FILE)
+    _write_json(scenario.to_dict(), out / SCENARIO_FILE)
+    save_profiles([profile], out / PROFILE_FILE)
+    _write_json({"curve": record["curve"]}, out / "bc_curve.json")
+    samples = record["samples"]
+    result = TrainResult(out=out, model_path=out / "model.pt", timesteps=samples, steps_this_run=samples,
+                         seconds=record["wall_s"], steps_per_s=math.nan, frames_per_s=math.nan, model=model)
+    _write_json({**_summary(result), **clock.usage(),
+                 "data": {k: record[k] for k in ("log_frames", "demonstrator_frames", "env_frames")}},
+                out / SUMMARY_FILE)
+    return result
+
+
+def load_episode_config(path: Path) -> dict[str, Any]:
+    """The scenario config a logged episode was driven on."""
+    from hwp_env.logs import load_episode
+
+    return dict(load_episode(path).metadata["config"])
+
+
 def _resolve_profile(args: TrainArgs) -> DriverProfile:
     profiles = load_profiles(args.profiles) if args.profiles else table2_profiles()
     return get_profile(profiles, args.driver)
@@ -194,6 +353,8 @@ def _algo_kwargs(args: TrainArgs) -> dict[str, Any]:
     policy_kwargs: dict[str, Any] = {"net_arch": list(args.net_arch), "log_std_init": args.log_std_init}
     common = {"learning_rate": args.learning_rate, "gamma": args.gamma, "seed": args.seed,
               "device": "cpu", "verbose": 0}
+    if args.use_sde:
+        common["use_sde"] = True
     if args.algo == "ppo":
         return {**common, "n_steps": args.n_steps, "batch_size": args.batch_size, "n_epochs": args.n_epochs,
                 "gae_lambda": args.gae_lambda, "clip_range": args.clip_range, "ent_coef": args.ent_coef,
@@ -213,32 +374,25 @@ def _hyperparameters(args: TrainArgs, scenario: ScenarioConfig, profile: DriverP
         **json_ready(asdict(args)),
         "frames_per_decision": frames_per_decision(scenario, args.decision_hz),
         "history_len": history_len,
-        "input_size": AgentFeatures(history_len).size,
+        "input_size": make_features(args.inputs, history_len, profile, scenario).size,
         "reward_weights": asdict(weights),
         "algo_kwargs": json_ready(_algo_kwargs(args)),
         "driver_id": profile.driver_id,
-        "vec_env": "SubprocVecEnv" if args.n_envs > 1 else "DummyVecEnv",
+        "vec_env_class": "SubprocVecEnv" if args.n_envs > 1 and args.vec_env == "subproc" else "DummyVecEnv",
         "loggers": ["csv", "tensorboard"] if _tensorboard_available() else ["csv"],
         "versions": {"stable_baselines3": stable_baselines3.__version__, "torch": torch.__version__,
                      "numpy": np.__version__, "python": platform.python_version()},
     }
 
 
-class _EnvFactory:
-    """Picklable env constructor for ``make_vec_env`` (subprocesses need to rebuild it)."""
-
-    def __init__(self, scenario: dict[str, Any], reward: str, profile: DriverProfile,
-                 decision_hz: int, history_len: int) -> None:
-        self.scenario, self.reward, self.profile = scenario, reward, profile
-        self.decision_hz, self.history_len = decision_hz, history_len
-
-    def __call__(self):
-        return make_agent_env(self.scenario, reward=self.reward, profile=self.profile,
-                              decision_hz=self.decision_hz, history_len=self.history_len)
-
-
-def _make_callbacks(args: TrainArgs, out: Path, total: int, done: int):
+def _make_callbacks(args: TrainArgs, out: Path, total: int, done: int, clock: _Clock):
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+
+    class BudgetCallback(BaseCallback):
+        """Stops learning when the run's wall budget is spent."""
+
+        def _on_step(self) -> bool:
+            return not clock.spent()
 
     class EpisodeTermsCallback(BaseCallback):
         """Logs the reward wrapper's per-episode diagnostics (``info["episode_terms"]``).
@@ -296,7 +450,8 @@ def _make_callbacks(args: TrainArgs, out: Path, total: int, done: int):
         def _on_training_end(self) -> None:
             self.bar.close()
 
-    callbacks = [EpisodeTermsCallback(), CheckpointCallback(args.checkpoint_every, out / CHECKPOINT_DIR)]
+    callbacks = [EpisodeTermsCallback(), CheckpointCallback(args.checkpoint_every, out / CHECKPOINT_DIR),
+                 BudgetCallback()]
     if args.progress_bar:
         callbacks.append(TqdmCallback())
     return CallbackList(callbacks)
@@ -438,12 +593,13 @@ def _build_model(args: TrainArgs, venv: Any, out: Path, checkpoint: dict[str, An
 def train(args: TrainArgs) -> TrainResult:
     """Train one model; see the module docstring for what lands in ``args.out``."""
     import torch
-    from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.logger import configure
-    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     # 1. arguments, driver, scenario
     args.validate()
+    clock = _Clock(args.budget_s)
+    if args.is_imitation:
+        return _train_imitation(args, clock)
     profile = _resolve_profile(args)
     scenario = make_config(args.scenario, action_mode=args.action_mode)
     history_len = history_length(args.history_s, args.decision_hz)
@@ -462,12 +618,15 @@ def train(args: TrainArgs) -> TrainResult:
     _write_json(scenario.to_dict(), out / SCENARIO_FILE)
     save_profiles([profile], out / PROFILE_FILE)
 
-    # 3. vectorised, normalised envs
-    factory = _EnvFactory(scenario.to_dict(), args.reward, profile, args.decision_hz, history_len)
-    venv = make_vec_env(factory, n_envs=args.n_envs, seed=args.seed,
-                        vec_env_cls=SubprocVecEnv if args.n_envs > 1 else DummyVecEnv)
+    # 3. vectorised, normalised envs (the one factory: experiments.rl.envs.make_training_venv)
+    factory = AgentEnvFactory(scenario.to_dict(), reward=args.reward, profile=profile,
+                              decision_hz=args.decision_hz, history_len=history_len, inputs=args.inputs,
+                              residual_bound=args.residual_bound)
+    venv = make_training_venv(factory, args.n_envs, args.seed, subprocesses=args.vec_env == "subproc")
     try:
         model, venv = _build_model(args, venv, out, checkpoint if args.resume else None)
+        if args.residual_bound is not None and not args.resume:
+            _zero_last_layer(model)
 
         # 4. logger (CSV, TensorBoard if installed) and callbacks
         if args.resume:
@@ -476,7 +635,7 @@ def train(args: TrainArgs) -> TrainResult:
         model.set_logger(configure(str(out), loggers))
         done = int(model.num_timesteps)
         remaining = max(args.timesteps - done, 0)
-        callbacks = _make_callbacks(args, out, args.timesteps, done)
+        callbacks = _make_callbacks(args, out, args.timesteps, done, clock)
 
         # 5. learn
         start = time.perf_counter()
@@ -499,7 +658,8 @@ def train(args: TrainArgs) -> TrainResult:
                          steps_this_run=steps, seconds=seconds,
                          steps_per_s=steps / seconds if seconds > 0 else math.nan,
                          frames_per_s=steps * frames / seconds if seconds > 0 else math.nan, model=model)
-    _write_json(_summary(result), out / SUMMARY_FILE)
+    _write_json({**_summary(result), **clock.usage(), "data": {"env_frames": steps * frames, "log_frames": 0,
+                                                                "demonstrator_frames": 0}}, out / SUMMARY_FILE)
     if (out / "progress.csv").is_file() and (out / "progress.csv").stat().st_size:
         plot_learning_curve(out, title=f"{args.algo.upper()}, {args.reward} reward, {args.action_mode} "
                                        f"actions, driver {profile.driver_id}")
@@ -510,29 +670,46 @@ def train(args: TrainArgs) -> TrainResult:
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("train", help="train a PPO or SAC baseline (stable-baselines3)")
-    parser.add_argument("--algo", choices=ALGORITHMS, default="ppo")
-    parser.add_argument("--timesteps", type=integer(1), default=TrainArgs.timesteps, help="total agent steps")
+    parser = subparsers.add_parser(
+        "train", help="train a learned baseline: bc, dagger, ppo, sac or residual-ppo",
+        description="--method selects a baseline with its stated preset (docs/learned-baselines.md); options "
+                    "given explicitly override the preset. Without --method: --algo with the plain defaults.")
+    parser.add_argument("--method", choices=METHODS, default=None)
+    parser.add_argument("--algo", choices=ALGORITHMS, default=None)
+    parser.add_argument("--timesteps", type=integer(1), default=None, help="total agent steps")
+    parser.add_argument("--budget-s", type=float, default=None, metavar="S",
+                        help="wall budget of the run, demonstrations included (a --method's default: 900)")
     parser.add_argument("--out", required=True, help="output folder")
     add_seed_option(parser, "seed of the model and the env resets")
     parser.add_argument("--profiles", default=None, help="hwp.profiles/1 file (default: Table 2)")
     parser.add_argument("--driver", default=TrainArgs.driver, help="driver id (default: 1)")
-    parser.add_argument("--reward", choices=REWARDS, default=TrainArgs.reward)
-    parser.add_argument("--action-mode", choices=ACTION_MODES, default=TrainArgs.action_mode)
-    parser.add_argument("--n-envs", type=integer(1), default=1)
-    parser.add_argument("--decision-hz", type=integer(1), default=TrainArgs.decision_hz)
-    parser.add_argument("--checkpoint-every", type=integer(1), default=TrainArgs.checkpoint_every)
+    parser.add_argument("--demos", default=None, metavar="SESSION_A_DIR",
+                        help="bc/dagger: the session-A folder of hwp manual --sessions 2")
+    parser.add_argument("--inputs", choices=INPUTS, default=None,
+                        help="informed (what P is told) or blind (a --method's default: informed)")
+    parser.add_argument("--reward", choices=REWARDS, default=None)
+    parser.add_argument("--action-mode", choices=ACTION_MODES, default=None)
+    parser.add_argument("--n-envs", type=integer(1), default=None)
+    parser.add_argument("--decision-hz", type=integer(1), default=None)
+    parser.add_argument("--checkpoint-every", type=integer(1), default=None)
     parser.add_argument("--scenario", default=None, help="ScenarioConfig overrides: JSON object or file")
     parser.add_argument("--resume", action="store_true", help="continue from the latest checkpoint in --out")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     def run(args: argparse.Namespace) -> int:
-        result = train(TrainArgs(
-            out=args.out, algo=args.algo, timesteps=args.timesteps, seed=args.seed, profiles=args.profiles,
-            driver=args.driver, reward=args.reward, action_mode=args.action_mode, n_envs=args.n_envs,
-            decision_hz=args.decision_hz, checkpoint_every=args.checkpoint_every,
-            scenario=json_object_option(args.scenario, '--scenario'), resume=args.resume, progress_bar=not args.no_progress))
-        print(f"wrote {result.model_path} ({result.timesteps} steps; {result.steps_per_s:.0f} agent steps/s)")
+        given = {"algo": args.algo, "timesteps": args.timesteps, "budget_s": args.budget_s,
+                 "inputs": args.inputs, "reward": args.reward, "action_mode": args.action_mode,
+                 "n_envs": args.n_envs, "decision_hz": args.decision_hz, "checkpoint_every": args.checkpoint_every}
+        given = {k: v for k, v in given.items() if v is not None}
+        common = dict(seed=args.seed, profiles=args.profiles, driver=args.driver, demos=args.demos,
+                      scenario=json_object_option(args.scenario, '--scenario'), resume=args.resume,
+                      progress_bar=not args.no_progress)
+        if args.method is not None:
+            train_args = TrainArgs.for_method(args.method, args.out, **common, **given)
+        else:
+            train_args = TrainArgs(out=args.out, **common, **given)
+        result = train(train_args)
+        print(f"wrote {result.model_path} ({result.timesteps} steps or samples in {result.seconds:.0f} s)")
         return 0
 
     parser.set_defaults(func=run)

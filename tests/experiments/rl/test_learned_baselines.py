@@ -1,0 +1,152 @@
+"""Learned baselines of issue 16: informed inputs, BC/DAgger, the residual on C1, the held-out comparison."""
+
+from __future__ import annotations
+
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import hwp_env
+from controllers import HighwayPilot, comparison_algorithms
+from controllers.profiles import DriverProfile, get_profile, load_profiles, table2_profiles
+from experiments.cli import main
+from experiments.rl.bc import MLP, SafetyLayer, fit, log_demonstrations
+from experiments.rl.envs import (AgentEnvFactory, AgentFeatures, InformedFeatures, InformedObservation,
+                                 make_features, make_training_venv)
+from experiments.rl.policy import RLPolicy
+from experiments.rl.train import TrainArgs, _build_model, _zero_last_layer
+from experiments.studies.manual import run_manual_experiment
+from experiments.studies.reproduce import QUICK_CONFIGS
+from hwp_env.config import make_config
+from hwp_env.errors import ConfigError
+from hwp_env.observation import OBS, OBSERVATION_FIELDS
+
+SHORT = {"stage_speeds_kmh": (90.0, 120.0), "settle_s": 5.0, "offset_hold_s": 1.0,
+         "offset_pause_s": 3.0, "leaderless_s": 4.0}
+PROFILE = DriverProfile("7", "affected", {90: 1.0, 120: 2.0}, 0.8, 1.0)
+
+
+def _obs(**values):
+    obs = np.zeros(len(OBSERVATION_FIELDS), dtype=np.float32)
+    for name, value in values.items():
+        obs[getattr(OBS, name)] = value
+    return obs
+
+
+def test_informed_inputs_give_thw_minus_tp_in_closed_form():
+    features = InformedFeatures(0, PROFILE, make_config(SHORT))
+    # ego 30 m/s, leader 105 km/h (T_p = 1.5 s, linear between 1.0 s at 90 and 2.0 s at 120), gap 60 m: THW 2 s.
+    leader = 105 / 3.6
+    x = features(_obs(ego_speed_mps=30.0, leader_present=1.0, leader_gap_m=60.0,
+                      leader_relative_speed_mps=leader - 30.0))
+    extra = dict(zip(InformedFeatures.EXTRA, x[-4:]))
+    assert x.shape == (features.size,) and features.size == AgentFeatures(0).size + 4
+    assert extra["preferred_headway_s"] == pytest.approx(1.5, abs=1e-5)
+    assert extra["headway_minus_preferred_s"] == pytest.approx(0.5, abs=1e-5)
+    assert extra["preferred_offset_m"] == 0.0  # no settled leader yet: the preferred path is the centre
+    free = features(_obs(ego_speed_mps=25.0))  # no leader: T_p at the ego's speed, THW reads 10 s
+    assert free[-4] == pytest.approx(float(np.interp(90.0, [90, 120], [1.0, 2.0])))
+    assert free[-3] == pytest.approx(10.0 - free[-4])
+    with pytest.raises(ConfigError, match="inputs 'informed' need a driver profile"):
+        make_features("informed", 0, None, make_config(SHORT))
+
+
+def test_informed_wrapper_matches_the_personalized_reward_preferred_offset():
+    config = make_config(SHORT)
+    env = gym.make(hwp_env.FOLLOWING_DRIVING_ID, config=config.to_dict())
+    from experiments.rl.rewards import PersonalizedReward
+
+    env = InformedObservation(PersonalizedReward(env, PROFILE), InformedFeatures(0, PROFILE, config))
+    pilot = HighwayPilot.from_spec(comparison_algorithms(PROFILE)["C1"], config)
+    obs, _ = env.reset(seed=3)
+    seen = 0
+    for _ in range(1500):
+        action, _ = pilot.predict(obs[: len(OBSERVATION_FIELDS)])
+        obs, _, terminated, truncated, info = env.step(action)
+        assert obs[-2] == pytest.approx(info["preferred_lateral_offset_m"], abs=1e-6)
+        seen += abs(info["preferred_lateral_offset_m"]) > 0.05
+        if terminated or truncated:
+            break
+    assert seen > 10  # the leader moved and the preferred offset followed it
+
+
+def test_bc_fit_reduces_the_loss_and_the_safety_layer_brakes_when_too_close():
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(256, 5)).astype(np.float32)
+    y = np.tanh(x[:, :2] * 0.5).astype(np.float32)
+    torch.manual_seed(0)
+    net = MLP(5)
+    net.set_normalisation(x)
+    losses = fit(net, x, y, epochs=8, seed=0)
+    assert losses[-1] < 0.5 * losses[0]
+    safety = SafetyLayer.for_scenario(make_config(None, action_mode="reference"))
+    close = _obs(ego_speed_mps=30.0, leader_present=1.0, leader_gap_m=8.0, leader_relative_speed_mps=-2.0)
+    far = _obs(ego_speed_mps=30.0, leader_present=1.0, leader_gap_m=150.0)
+    out = safety(np.stack([close, far]), np.array([[1.0, 0.9], [0.2, -0.1]], dtype=np.float32))
+    assert out[0, 0] < 0.0 and out[1, 0] == pytest.approx(0.2)  # brake when closer than an IDM at 0.6 s
+    assert out[0, 1] == pytest.approx(safety.bound_m / safety.reference_range_m)  # inside the safe boundary
+
+
+def test_untrained_residual_policy_drives_exactly_like_c1(tmp_path):
+    args = TrainArgs.for_method("residual-ppo", str(tmp_path / "r"), scenario=SHORT, n_envs=1, n_steps=64,
+                                batch_size=64, net_arch=(16,), profiles=None, driver="1")
+
+    profile = get_profile(table2_profiles(), "1")
+    config = make_config(SHORT, action_mode="reference")
+    factory = AgentEnvFactory(config.to_dict(), reward="personalized", profile=profile, decision_hz=5,
+                              history_len=10, inputs="informed", residual_bound=args.residual_bound)
+    venv = make_training_venv(factory, 1, 0)
+    model, venv = _build_model(args, venv, tmp_path, None)
+    _zero_last_layer(model)
+    residual = RLPolicy(model, model.get_vec_normalize_env(), config, decision_hz=5, history_len=10,
+                        profile=profile, inputs="informed", residual_bound=args.residual_bound)
+    c1 = HighwayPilot.from_spec(comparison_algorithms(profile)["C1"], config)
+    venv.close()
+    runs = []
+    for policy in (residual, c1):
+        env = gym.make(hwp_env.FOLLOWING_DRIVING_ID, config=config.to_dict())
+        obs, _ = env.reset(seed=5)
+        actions = []
+        for k in range(400):
+            action, _ = policy.predict(obs, episode_start=k == 0)
+            actions.append(action)
+            obs, *_ = env.step(action)
+        runs.append(np.array(actions))
+    np.testing.assert_array_equal(runs[0], runs[1])
+
+
+@pytest.fixture(scope="module")
+def sessions(tmp_path_factory):
+    """Two short sessions of one driver (driver 0 of Table 2), profiled on A."""
+    root = tmp_path_factory.mktemp("sessions")
+    run_manual_experiment(root, "table2", 0, progress=False, scenario_configs=QUICK_CONFIGS, max_drivers=2,
+                          sessions=2)
+    assert main(["personalize", str(root / "session-a"), "--out", str(root / "profiles.json")]) == 0
+    return root
+
+
+def test_log_replay_reproduces_the_manual_drive(sessions):
+    x, y, config, frames = log_demonstrations(sessions / "session-a" / "logs" / "driver-0" / "following.parquet",
+                                              lambda c: AgentFeatures(0), 5)
+    assert frames > 100 and len(x) == len(y) == -(-(frames - 1) // 10)
+    assert np.all(np.abs(y) <= 1.0) and config.stage_speeds_kmh == (90.0, 120.0)
+
+
+def test_dagger_trains_through_hwp_train_and_compare_heldout_produces_every_row(sessions, tmp_path, capsys):
+    model = tmp_path / "dagger"
+    assert main(["train", "--method", "dagger", "--demos", str(sessions / "session-a"), "--profiles",
+                 str(sessions / "profiles.json"), "--driver", "0", "--budget-s", "25", "--out", str(model),
+                 "--no-progress"]) == 0
+    summary = json.loads((model / "training_summary.json").read_text())
+    assert summary["data"]["log_frames"] > 0 and summary["cpu_s"] > 0 and summary["wall_s"] < 60
+    assert json.loads((model / "hyperparameters.json").read_text())["method"] == "dagger"
+    out = tmp_path / "cmp"
+    assert main(["compare", "--heldout", str(sessions / "session-b"), "--profiles", str(sessions / "profiles.json"),
+                 "--models", str(model), "--out", str(out)]) == 0
+    text = (out / "heldout-comparison.md").read_text()
+    for row in ("| P |", "| C1 |", "| C2 |", "| human |", "| dagger (informed) |"):
+        assert row in text, row
+    assert load_profiles(model / "profile.json")[0].driver_id == "0"
