@@ -346,6 +346,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--heldout", default=None, metavar="SESSION_B_DIR",
                         help="score on each driver's held-out session-B drive against the human's own drive "
                              "(needs --profiles: the session-A profiles); rows P, C1, C2, human, each method")
+    parser.add_argument("--curves", action="store_true", help="--heldout: also plot the models' learning curves")
 
     def run(args: argparse.Namespace) -> int:
         if args.heldout is not None:
@@ -357,6 +358,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                                              drivers=args.drivers, out=args.out)
             print(markdown)
             print(f"wrote {Path(args.out) / 'heldout-comparison.md'}")
+            if args.curves and args.models:
+                from experiments.rl.heldout_compare import plot_learning_curves
+
+                print(f"wrote {plot_learning_curves(args.models, Path(args.out) / 'learning-curves.png')}")
             return 0
         scenario = json_object_option(args.scenario, "--scenario") if args.scenario else None
         report = compare(args.models, profiles=args.profiles, drivers=args.drivers, episodes=args.episodes,

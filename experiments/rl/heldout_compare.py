@@ -32,7 +32,7 @@ from hwp_env.errors import ConfigError, DataFormatError
 from hwp_env.io import atomic_write_json, atomic_write_text, check_output_folder, ensure_folder, json_ready
 from hwp_env.logs import load_episode
 
-__all__ = ["heldout_compare", "method_label", "MEASURES"]
+__all__ = ["heldout_compare", "method_label", "plot_learning_curves", "MEASURES"]
 
 #: The columns of the table: (key, header, format).
 MEASURES = (("heldout_distance", "held-out distance", "{:.2f}"),
@@ -191,3 +191,54 @@ def heldout_compare(models: Sequence[str | os.PathLike[str]], *, profiles: str |
     atomic_write_json(out / "heldout-comparison.json", json_ready({"drivers": list(drivers),
                                                                    "summary": summary.to_dict("records")}))
     return table, summary, markdown
+
+
+def _rl_curve(directory: Path) -> pd.DataFrame | None:
+    from experiments.rl.train import read_learning_curve
+
+    try:
+        data = read_learning_curve(directory)
+    except DataFormatError:
+        return None
+    return data if "hwp/wall_s" in data.columns else None
+
+
+def plot_learning_curves(models: Sequence[str | os.PathLike[str]], path: str | os.PathLike[str]) -> Path:
+    """Learning curves of every model folder, one colour per method, against wall seconds.
+
+    RL rows: the personalized reward per decision (mean over each logging interval) and
+    the finished training episodes' mean |THW - T_p| against the fitted preference;
+    BC/DAgger: the regression loss after each round (a round per labelled learner rollout).
+    """
+    from experiments.analysis.figures import plt, save_figure
+
+    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
+    colours: dict[str, Any] = {}
+    for directory in map(Path, models):
+        label = method_label(json.loads((directory / "hyperparameters.json").read_text(encoding="utf-8")))
+        colour = colours.setdefault(label, f"C{len(colours)}")
+        bc = directory / "bc_curve.json"
+        if bc.is_file():
+            curve = pd.DataFrame(json.loads(bc.read_text(encoding="utf-8"))["curve"])
+            axes[2].plot(curve["wall_s"], curve["loss"], marker=".", color=colour, lw=1, label=label)
+            continue
+        data = _rl_curve(directory)
+        if data is None:
+            continue
+        for ax, key in zip(axes[:2], ("hwp/reward_per_decision", "hwp/headway_error_s")):
+            if key in data.columns:
+                rows = data[["hwp/wall_s", key]].dropna()
+                ax.plot(rows["hwp/wall_s"], rows[key], marker=".", color=colour, lw=1, label=label)
+    titles = ("RL: personalized reward per decision", "RL: finished episodes' mean |THW - T_p| [s]",
+              "BC / DAgger: regression loss")
+    for ax, title in zip(axes, titles):
+        ax.set_title(title, fontsize=9)
+        ax.set_xlabel("wall time of the run [s]")
+        ax.grid(alpha=0.3)
+        handles, labels = ax.get_legend_handles_labels()
+        unique = dict(zip(labels, handles))
+        if unique:
+            ax.legend(unique.values(), unique.keys(), fontsize=7)
+    axes[2].set_yscale("log")
+    fig.tight_layout()
+    return save_figure(fig, path)

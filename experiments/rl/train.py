@@ -402,6 +402,13 @@ def _make_callbacks(args: TrainArgs, out: Path, total: int, done: int, clock: _C
         """
 
         def _on_step(self) -> bool:
+            rewards = self.locals.get("rewards")
+            if rewards is not None:  # a learning curve before the first (488 s) episode ends
+                self.logger.record_mean("hwp/reward_per_decision", float(np.mean(rewards)))
+            self.logger.record("hwp/wall_s", clock.usage()["wall_s"])
+            if args.algo == "sac" and self.n_calls % 500 == 0:  # SAC dumps only after episodes
+                self.logger.record("time/total_timesteps", self.num_timesteps)
+                self.logger.dump(step=self.num_timesteps)
             for info, finished in zip(self.locals["infos"], self.locals["dones"]):
                 if finished and "episode_terms" in info:
                     for key, value in info["episode_terms"].items():

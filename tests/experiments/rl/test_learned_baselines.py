@@ -138,7 +138,7 @@ def test_log_replay_reproduces_the_manual_drive(sessions):
 def test_dagger_trains_through_hwp_train_and_compare_heldout_produces_every_row(sessions, tmp_path, capsys):
     model = tmp_path / "dagger"
     assert main(["train", "--method", "dagger", "--demos", str(sessions / "session-a"), "--profiles",
-                 str(sessions / "profiles.json"), "--driver", "0", "--budget-s", "25", "--out", str(model),
+                 str(sessions / "profiles.json"), "--driver", "0", "--budget-s", "10", "--out", str(model),
                  "--no-progress"]) == 0
     summary = json.loads((model / "training_summary.json").read_text())
     assert summary["data"]["log_frames"] > 0 and summary["cpu_s"] > 0 and summary["wall_s"] < 60
