@@ -347,6 +347,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="score on each driver's held-out session-B drive against the human's own drive "
                              "(needs --profiles: the session-A profiles); rows P, C1, C2, human, each method")
     parser.add_argument("--curves", action="store_true", help="--heldout: also plot the models' learning curves")
+    parser.add_argument("--workers", type=integer(1), default=1, help="--heldout: drivers scored in parallel")
 
     def run(args: argparse.Namespace) -> int:
         if args.heldout is not None:
@@ -355,7 +356,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             if args.profiles is None:
                 raise ConfigError("--heldout needs --profiles: the profiles fitted on session A (hwp personalize)")
             _, _, markdown = heldout_compare(args.models, profiles=args.profiles, heldout_dir=args.heldout,
-                                             drivers=args.drivers, out=args.out)
+                                             drivers=args.drivers, out=args.out, workers=args.workers)
             print(markdown)
             print(f"wrote {Path(args.out) / 'heldout-comparison.md'}")
             if args.curves and args.models:

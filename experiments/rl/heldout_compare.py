@@ -112,6 +112,18 @@ def _reference_rows(profiles: dict[str, DriverProfile], truth: dict[str, DriverP
     return rows
 
 
+def _model_driver(directory: str | os.PathLike[str]) -> str:
+    return load_profiles(Path(directory) / "profile.json")[0].driver_id
+
+
+def _driver_rows(job: tuple) -> list[dict]:
+    """Every row of one driver (a picklable unit of work)."""
+    driver, fitted, truth, heldout_dir, models, human_seeds = job
+    logs = _b_logs(heldout_dir, [driver])
+    with tempfile.TemporaryDirectory(prefix="hwp-heldout-compare-") as tmp:
+        return _reference_rows(fitted, truth, logs, Path(tmp), human_seeds) + _model_rows(models, logs, Path(tmp))
+
+
 def _aggregate(table: pd.DataFrame) -> pd.DataFrame:
     from scipy import stats
 
@@ -161,8 +173,10 @@ def comparison_markdown(summary: pd.DataFrame, drivers: Sequence[str]) -> str:
 def heldout_compare(models: Sequence[str | os.PathLike[str]], *, profiles: str | os.PathLike[str],
                     heldout_dir: str | os.PathLike[str], drivers: Sequence[str] | None = None,
                     out: str | os.PathLike[str] = "results/heldout-compare", human_seeds: int = 3,
-                    ) -> tuple[pd.DataFrame, pd.DataFrame, str]:
+                    workers: int = 1) -> tuple[pd.DataFrame, pd.DataFrame, str]:
     """Score P, C1, C2, the human and every model on the held-out drives (module docstring).
+
+    ``workers`` > 1 scores the drivers in that many processes (identical results).
 
     Returns ``(per-run table, per-row summary, markdown)``.
 
@@ -174,16 +188,23 @@ def heldout_compare(models: Sequence[str | os.PathLike[str]], *, profiles: str |
     truth_path = heldout_dir / "truth.json"
     truth = {p.driver_id: p for p in load_profiles(truth_path)} if truth_path.is_file() else {}
     if drivers is None:
-        drivers = sorted({load_profiles(Path(m) / "profile.json")[0].driver_id for m in models})
+        drivers = sorted({_model_driver(m) for m in models})
     if not drivers:
         raise ConfigError("nothing to compare: pass --models DIR... or --drivers ID...")
     for driver in drivers:
         get_profile(list(fitted.values()), driver)
     out = ensure_folder(check_output_folder(out))
-    logs = _b_logs(heldout_dir, drivers)
-    with tempfile.TemporaryDirectory(prefix="hwp-heldout-compare-") as tmp:
-        rows = _reference_rows(fitted, truth, logs, Path(tmp), human_seeds) + _model_rows(models, logs, Path(tmp))
-    table = pd.DataFrame(rows)
+    _b_logs(heldout_dir, drivers)  # every driver has a held-out drive, before anything runs
+    jobs = [(driver, fitted, truth, heldout_dir, [m for m in models if _model_driver(m) == driver], human_seeds)
+            for driver in drivers]
+    if workers > 1:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            parts = list(pool.map(_driver_rows, jobs))
+    else:
+        parts = [_driver_rows(job) for job in jobs]
+    table = pd.DataFrame([row for part in parts for row in part])
     summary = _aggregate(table)
     markdown = comparison_markdown(summary, list(drivers))
     atomic_write_text(out / "heldout-comparison.md", markdown)

@@ -264,11 +264,11 @@ class _Clock:
     def spent(self) -> bool:
         return self.remaining_s() <= 0.0
 
-    def usage(self) -> dict[str, float]:
+    def usage(self) -> dict[str, float | None]:
         import resource
 
         return {"wall_s": time.perf_counter() - self.start, "cpu_s": self._cpu(resource) - self._cpu0,
-                "budget_s": self.budget_s if self.budget_s is not None else math.nan}
+                "budget_s": self.budget_s}
 
 
 def _zero_last_layer(model: Any) -> None:
@@ -405,7 +405,7 @@ def _make_callbacks(args: TrainArgs, out: Path, total: int, done: int, clock: _C
             rewards = self.locals.get("rewards")
             if rewards is not None:  # a learning curve before the first (488 s) episode ends
                 self.logger.record_mean("hwp/reward_per_decision", float(np.mean(rewards)))
-            self.logger.record("hwp/wall_s", clock.usage()["wall_s"])
+            self.logger.record("hwp/wall_s", time.perf_counter() - clock.start)
             if args.algo == "sac" and self.n_calls % 500 == 0:  # SAC dumps only after episodes
                 self.logger.record("time/total_timesteps", self.num_timesteps)
                 self.logger.dump(step=self.num_timesteps)
