@@ -131,6 +131,7 @@ def _aggregate(table: pd.DataFrame) -> pd.DataFrame:
     for row, group in table.groupby("row", sort=False):
         entry: dict[str, Any] = {"row": row, "kind": group["kind"].iloc[0], "drivers": group["driver_id"].nunique(),
                                  "seeds": group["seed"].nunique(), "runs": len(group),
+                                 "scored": int(group["heldout_distance"].notna().sum()),
                                  "collisions": int(group["collision"].sum()),
                                  "min_ttc_s": float(group["min_ttc_s"].min()),
                                  "rms_jerk_mps3": float(group["rms_jerk_mps3"].mean())}
@@ -156,7 +157,9 @@ def comparison_markdown(summary: pd.DataFrame, drivers: Sequence[str]) -> str:
     head = " | ".join(h for _, h, _ in MEASURES)
     lines = [f"Drivers {', '.join(drivers)}; each run drives the driver's session-B realisation and is scored "
              "against the human's own session-B drive. Mean over drivers, +- the 95 % t interval over seeds.", "",
-             f"| row | runs (seeds) | {head} | collisions | min TTC [s] | RMS jerk [m/s^3] | CPU s / run | "
+             "A run that ended early without a steady headway in every stage (a collision, or never closing "
+             "up on the leader) has no distance: its row averages the scored runs only; see the collisions.", "",
+             f"| row | runs (seeds), scored | {head} | collisions | min TTC [s] | RMS jerk [m/s^3] | CPU s / run | "
              "data: log / demonstrator / env frames |", "|---" * (len(MEASURES) + 7) + "|"]
     for r in summary.itertuples():
         cells = [f"{_fmt(getattr(r, k), spec)}" + (f" +- {_fmt(getattr(r, k + '_ci'), spec)}"
@@ -164,7 +167,7 @@ def comparison_markdown(summary: pd.DataFrame, drivers: Sequence[str]) -> str:
                  for k, _, spec in MEASURES]
         data = "-" if not np.isfinite(r.log_frames) else \
             f"{r.log_frames:.0f} / {r.demonstrator_frames:.0f} / {r.env_frames:.0f}"
-        lines.append(f"| {r.row} | {r.runs} ({r.seeds}) | " + " | ".join(cells) + f" | {r.collisions} | "
+        lines.append(f"| {r.row} | {r.runs} ({r.seeds}), {r.scored} | " + " | ".join(cells) + f" | {r.collisions} | "
                      f"{_fmt(r.min_ttc_s, '{:.1f}')} | {_fmt(r.rms_jerk_mps3, '{:.2f}')} | "
                      f"{_fmt(r.cpu_s, '{:.0f}')} | {data} |")
     return "\n".join(lines) + "\n"
@@ -248,7 +251,7 @@ def plot_learning_curves(models: Sequence[str | os.PathLike[str]], path: str | o
             continue
         for ax, key in zip(axes[:2], ("hwp/reward_per_decision", "hwp/headway_error_s")):
             if key in data.columns:
-                rows = data[["hwp/wall_s", key]].dropna()
+                rows = data[["hwp/wall_s", key]].dropna().sort_values("hwp/wall_s")
                 ax.plot(rows["hwp/wall_s"], rows[key], marker=".", color=colour, lw=1, label=label)
     titles = ("RL: personalized reward per decision", "RL: finished episodes' mean |THW - T_p| [s]",
               "BC / DAgger: regression loss")
