@@ -5,7 +5,9 @@ and its action is held outside the env (:class:`DecisionWrapper` in training,
 :class:`experiments.rl.policy.RLPolicy` in evaluation), so every policy is simulated,
 logged and scored on the same scenario. :class:`AgentFeatures` builds the agent's input
 from the raw observation: the observation, the time headway, the settled leader's offset
-over the last ``history_s`` and the previous action. Layout: ``docs/rl-baselines.md``.
+over the last ``history_s`` and the previous action; :class:`InformedFeatures` adds what P
+is told (T_p, THW - T_p, the preferred offset). :func:`make_training_venv` is the one
+vector-env factory of training. Layout: ``docs/rl-baselines.md``, ``docs/learned-baselines.md``.
 """
 
 from __future__ import annotations

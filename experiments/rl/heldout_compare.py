@@ -155,12 +155,13 @@ def _fmt(value: Any, spec: str = "{:.3g}") -> str:
 def comparison_markdown(summary: pd.DataFrame, drivers: Sequence[str]) -> str:
     """The comparison table (one row per method) as Markdown."""
     head = " | ".join(h for _, h, _ in MEASURES)
-    lines = [f"Drivers {', '.join(drivers)}; each run drives the driver's session-B realisation and is scored "
-             "against the human's own session-B drive. Mean over drivers, +- the 95 % t interval over seeds.", "",
-             "A run that ended early without a steady headway in every stage (a collision, or never closing "
-             "up on the leader) has no distance: its row averages the scored runs only; see the collisions.", "",
-             f"| row | runs (seeds), scored | {head} | collisions | min TTC [s] | RMS jerk [m/s^3] | CPU s / run | "
-             "data: log / demonstrator / env frames |", "|---" * (len(MEASURES) + 7) + "|"]
+    intro = (f"Drivers {', '.join(drivers)}; each run drives the driver's session-B realisation and is scored "
+             "against the human's own session-B drive. Mean over drivers, +- the 95 % t interval over seeds.")
+    early = ("A run that ended early without a steady headway in every stage (a collision, or never closing "
+             "up on the leader) has no distance: its row averages the scored runs only; see the collisions.")
+    header = (f"| row | runs (seeds), scored | {head} | collisions | min TTC [s] | RMS jerk [m/s^3] | CPU s / run | "
+              "data: log / demonstrator / env frames |")
+    lines = [intro, "", early, "", header, "|---" * (len(MEASURES) + 7) + "|"]
     for r in summary.itertuples():
         cells = [f"{_fmt(getattr(r, k), spec)}" + (f" +- {_fmt(getattr(r, k + '_ci'), spec)}"
                                                    if np.isfinite(getattr(r, k + "_ci")) else "")
