@@ -154,3 +154,41 @@ def test_headway_just_inside_the_limit_is_kept() -> None:
     t, gap, v, v_lead = _steady(headway=5.9)
     rule = SteadyFollowingRule(settle_time_s=0.0)
     assert steady_following_mask(t, gap, v, v_lead, follower_accel_mps2=np.zeros_like(t), rule=rule).all()
+
+
+@pytest.mark.parametrize(
+    ("field", "bad", "message"),
+    [
+        ("settle_time_s", -0.1, r"SteadyFollowingRule.settle_time_s = -0.1 is out of range \[0, inf\) s"),
+        ("exclusion_margin_s", -1.0, r"SteadyFollowingRule.exclusion_margin_s = -1.0 is out of range \[0, inf\) s"),
+        ("min_follower_speed_mps", -2.0, r"SteadyFollowingRule.min_follower_speed_mps = -2.0 is out of range \[0, inf\) m/s"),
+        ("max_abs_accel_mps2", -0.5, r"SteadyFollowingRule.max_abs_accel_mps2 = -0.5 is out of range \[0, inf\) m/s\^2"),
+        ("max_time_headway_s", 0.0, r"SteadyFollowingRule.max_time_headway_s = 0.0 is out of range \(0, inf\) s"),
+        ("min_samples", 0, r"SteadyFollowingRule.min_samples = 0 is out of range \[1, inf\)"),
+    ],
+)
+def test_each_rule_field_is_checked_with_its_name_range_and_unit(field, bad, message) -> None:
+    with pytest.raises(ConfigError, match=f"^{message}"):
+        SteadyFollowingRule(**{field: bad})
+    SteadyFollowingRule(**{field: 0.0 if field != "max_time_headway_s" and field != "min_samples" else 1})
+
+
+def test_mask_input_errors_name_the_argument() -> None:
+    t, gap, v, v_lead = _steady(n=5)
+    with pytest.raises(ValueError, match=r"^time_s must be strictly increasing$"):
+        steady_following_mask(np.r_[0.0, 0.1, 0.1, 0.2, 0.3], gap, v, v_lead)
+    with pytest.raises(ValueError, match=r"^time_s must be one-dimensional, got shape \(1, 5\)$"):
+        steady_following_mask(t[None, :], gap, v, v_lead)
+    with pytest.raises(ValueError, match=r"^gap_m has 4 samples, expected 5$"):
+        steady_following_mask(t, gap[:4], v, v_lead)
+    with pytest.raises(ValueError, match=r"^follower_speed_mps has 4 samples, expected 5$"):
+        steady_following_mask(t, gap, v[:4], v_lead)
+    with pytest.raises(ValueError, match=r"^leader_speed_mps has 6 samples, expected 5$"):
+        steady_following_mask(t, gap, v, np.r_[v_lead, 1.0])
+    with pytest.raises(ValueError, match=r"^follower_accel_mps2 has 4 samples, expected 5$"):
+        steady_following_mask(t, gap, v, v_lead, follower_accel_mps2=np.zeros(4))
+    for name in ("leader_present", "same_lane", "exclude"):
+        with pytest.raises(ValueError, match=rf"^{name} has shape \(4,\), expected \(5,\)$"):
+            steady_following_mask(t, gap, v, v_lead, **{name: np.ones(4, bool)})
+    # One sample is a valid input (no order to check), and so are two equal-speed samples.
+    assert steady_following_mask(t[:1], gap[:1], v[:1], v_lead[:1]).shape == (1,)
