@@ -127,3 +127,42 @@ def test_json_ready_makes_plain_json():
     assert json_ready(value) == {"a": 1.5, "b": [0, 1, 2], "c": [1, 2], "d": None, "e": [None, 4], "f": "x/y",
                                  "3": True}
     assert json.dumps(json_ready(value), allow_nan=False)
+
+
+@pytest.mark.parametrize("mask, expected", [(0o022, 0o644), (0o077, 0o600), (0o027, 0o640)])
+def test_the_umask_fallback_without_proc_gives_the_same_mode(umask, monkeypatch, mask, expected):
+    """Where /proc/self/status cannot be read, the umask is read by setting and restoring it."""
+    import builtins
+
+    real_open = builtins.open
+
+    def no_proc(file, *args, **kwargs):
+        if str(file) == "/proc/self/status":
+            raise OSError("no /proc here")
+        return real_open(file, *args, **kwargs)
+
+    umask(mask)
+    monkeypatch.setattr(builtins, "open", no_proc)
+    assert new_file_mode() == expected
+    assert os.umask(mask) == mask  # the fallback put the process umask back
+
+
+def test_each_output_error_is_one_exact_line(tmp_path):
+    from hwp_env.io import output_error
+
+    folder, afile = tmp_path / "dir", tmp_path / "afile"
+    folder.mkdir()
+    afile.write_text("x")
+    assert str(output_error(folder, IsADirectoryError(21, "Is a directory"))) == (
+        f"cannot write {folder}: it is a folder; give a file name")
+    assert str(output_error(afile / "x.json", NotADirectoryError(20, "Not a directory"))) == (
+        f"cannot write {afile / 'x.json'}: {afile} is a file, not a folder; choose another path")
+    assert str(output_error(afile, FileExistsError(17, "File exists"), "create")) == (
+        f"cannot create {afile}: it is a file, not a folder; choose another path")
+    assert str(output_error(tmp_path / "gone" / "x", NotADirectoryError(20, "Not a directory"))) == (
+        f"cannot write {tmp_path / 'gone' / 'x'}: a parent is not a folder; choose another path")
+    assert str(output_error(tmp_path / "x", PermissionError(13, "Permission denied"))) == (
+        f"cannot write {tmp_path / 'x'}: permission denied; choose a folder you can write to")
+    assert str(output_error(tmp_path / "x", OSError(28, "No space left on device"), "read")) == (
+        f"cannot read {tmp_path / 'x'}: No space left on device")
+    assert str(output_error(tmp_path / "x", OSError())) == f"cannot write {tmp_path / 'x'}: OSError"
