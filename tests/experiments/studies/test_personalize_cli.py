@@ -31,10 +31,12 @@ def test_personalize_writes_profiles_tables_and_a_recovery_report(manual_run, tm
     assert main(["personalize", str(manual_run), "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "Personalization recovery (4 drivers" in printed
-    # 4 cases on two sides: even a driver affected in every case cannot pass the test.
-    assert "the permutation test cannot find this driver a responder" in printed
+    # The quick scenario's 8 cases are enough for the permutation test to find the two true
+    # responders of Table 2's first four drivers (1 and 3), and nobody else.
+    assert "2 responders at FDR 0.05" in printed
     profiles = load_profiles(out)
     assert [p.driver_id for p in profiles] == ["0", "1", "2", "3"]
+    assert [p.style for p in profiles] == ["unaffected", "affected", "unaffected", "affected"]
     for suffix in ("-cases.csv", "-drivers.csv", ".md", "-recovery.md", "-recovery.json"):
         assert (tmp_path / f"profiles{suffix}").stat().st_size > 50, suffix
     recovery = json.loads((tmp_path / "profiles-recovery.json").read_text())
@@ -98,7 +100,8 @@ def test_a_lane_centring_pilots_own_log_is_affected_in_no_case(tmp_path, capsys)
     assert "0 affected" in capsys.readouterr().out
     [profile] = load_profiles(out)
     details = profile.extra["personalization"]
-    assert details["n_cases"] == 4 and list(details["affected_cases"]) == []
+    assert details["n_cases"] == 8  # the quick scenario: 2 stages x 4 offsets
+    assert list(details["affected_cases"]) == []
     assert details["pc_a"] == 0.0 and details["pc_a_paper"] == 100.0
     assert details["response_test"]["p_value"] == 1.0 and not details["response_test"]["responder"]
     assert (profile.style, profile.alpha, profile.tau_s) == ("unaffected", 0.0, 0.0)
