@@ -68,6 +68,16 @@ def reference(tmp_path_factory):
     return config, folder / "reference"
 
 
+def _complete(out) -> int:
+    """Units the run's journal records as complete (0 before it exists)."""
+    if not (out / "manifest.json").exists():
+        return 0
+    try:
+        return [e["status"] for e in load_manifest(out / "manifest.json")["units"]].count("complete")
+    except Exception:  # caught mid-write by the poll: count it at the next one
+        return 0
+
+
 def test_repeated_sigkill_and_restart_give_the_bytes_of_an_uninterrupted_run(reference, tmp_path):
     config, clean = reference
     out = tmp_path / "killed"
@@ -77,12 +87,13 @@ def test_repeated_sigkill_and_restart_give_the_bytes_of_an_uninterrupted_run(ref
         workers = str(1 + attempt % 2)  # serial and two worker processes (which must die with the run)
         process = subprocess.Popen(_hwp("sweep", str(config), "--out", str(out), "--workers", workers,
                                         "--no-progress"), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        # A random moment of the run proper (after start-up, which takes seconds on a busy machine):
-        # during a unit, between units, while a manifest or a log is being written.
-        deadline = time.monotonic() + 60
-        while not (out / LOCK_FILE).exists() and process.poll() is None and time.monotonic() < deadline:
+        # A random moment of the run proper, after this attempt completed a unit (however slow
+        # the machine): during a unit, between units, while a manifest or a log is written.
+        done_before = _complete(out)
+        deadline = time.monotonic() + 120
+        while _complete(out) <= done_before and process.poll() is None and time.monotonic() < deadline:
             time.sleep(0.02)
-        time.sleep(float(rng.uniform(0.0, 2.5)))
+        time.sleep(float(rng.uniform(0.0, 0.5)))
         if process.poll() is not None:
             break  # finished before the kill
         process.send_signal(signal.SIGKILL)
