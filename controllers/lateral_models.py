@@ -1,23 +1,18 @@
 """Human lateral models that are not Eq. 5: two-point steering, intermittent and nonlinear response.
 
-Each model is a :class:`controllers.human.HumanDriverBase` subclass, so it shares the
-longitudinal Human Driver Model and the lane-keeping path (own lane centre plus wander) of
-the paper-analog :class:`controllers.human.HumanDriver`, and differs only in how it
-steers and in how (if at all) it responds to the leader's lateral motion:
+Each is a :class:`controllers.human.HumanDriverBase` subclass: it shares the longitudinal
+Human Driver Model and the lane keeping (own lane centre plus wander) of the paper-analog
+:class:`controllers.human.HumanDriver` and differs only in how it steers and responds to
+the leader's lateral motion:
 
-* :class:`TwoPointDriver`: Salvucci and Gray's (2004) two-point visual control of
-  steering, with the leader as the far point in car following (Salvucci 2006). Nothing in
-  it follows the leader's offset; a response emerges from the far-point gain, the weight
-  of the leader in the far point and the perception delay.
-* :class:`IntermittentDriver`: the intended offset is updated from the leader only while
-  the driver's gaze (the logged 25 Hz sequence, sample-and-hold) is on the ``front`` AOI.
-* :class:`NonlinearDriver`: a dead band, a saturation and different gains for leader
-  moves to the left and to the right.
+* :class:`TwoPointDriver`: two-point visual steering (Salvucci and Gray 2004) with the
+  leader as the far point (Salvucci 2006); a response emerges from gains and delay.
+* :class:`IntermittentDriver`: corrects towards the leader only while the gaze is on the
+  ``front`` AOI.
+* :class:`NonlinearDriver`: dead band, saturation, left/right asymmetry.
 
-Their parameters are frozen, validated dataclasses (:class:`TwoPointParams`,
-:class:`IntermittentParams`, :class:`NonlinearParams`) with ``to_dict``/``from_dict``;
-:data:`LATERAL_MODELS` maps each model name to its parameter and driver classes.
-Equations, parameter distributions and sources: ``docs/human-driver-model.md``.
+:data:`LATERAL_MODELS` maps each name to its parameter and driver classes. Equations,
+distributions and sources: ``docs/human-driver-model.md``.
 """
 
 from __future__ import annotations

@@ -3,33 +3,15 @@
 Timings on shared 2-core machines are noisy, so every benchmark measures against a
 baseline run in the same process, alternating the two, and reports the ratio.
 
-``hwp bench calibration`` runs ``hwp calibrate-idm`` on the FHWA car-following pairs and
-prints the issue-6 figures (:func:`bench_calibration`).
-
-``hwp bench highd`` loads, extracts and analyses a synthesised highD-size recording
-(about 350,000 track rows, 1,000 vehicles; :func:`bench_highd`).
-
-``hwp bench rl`` trains PPO with the personalised reward in the reference action mode for
-the documented budget (about 15 minutes on 2 cores) and compares it with P, C1 and C2
-(:func:`bench_rl`, docs/rl-baselines.md).
-
-``hwp bench runner`` runs the same 24 short FollowingDriving validation units (8 drivers x
-P/C1/C2) through the experiment runner with 1 and 2 local workers and, if Ray is
-installed, 2 Ray workers on a local Ray, and prints episodes per minute, the scaling
-efficiency and the Ray overhead per unit (see :func:`bench_runner`, docs/runner.md).
-``hwp bench runner --units 1000 10000`` instead runs that many tiny units (one small JSON
-file each) per configuration and prints units/s (:func:`bench_runner_scale`).
-
-``hwp bench drive``: frames/s and input latency of ``hwp drive`` (:func:`bench_drive`, docs/drive.md).
-
-``hwp bench env`` measures the single env against the batched simulator
-(:func:`hwp_env.make_batched`) at N = 1, 16, 64 and 256 copies, side by side in one
-process (:func:`bench_batched`), the cost of each observation type (the hwp vector and
-highway-env's ``Kinematics``, ``OccupancyGrid`` and ``TimeToCollision``,
-:func:`bench_observations`), then compares ``hwp/FollowingDriving-v0`` with stock
-highway-env (``highway-v0``) with the same number of vehicles, 50 Hz simulation and
-policy, ``ContinuousAction`` and the ``Kinematics`` observation, in the default scenario
-and in a sparse one (:func:`bench_env`).
+* ``env``: the single env against the batched simulator at N = 1, 16, 64, 256
+  (:func:`bench_batched`), each observation type (:func:`bench_observations`), and stock
+  highway-env with the same vehicles and rate (:func:`bench_env`).
+* ``drive``: frames/s and input latency of ``hwp drive`` (:func:`bench_drive`).
+* ``calibration``: ``hwp calibrate-idm`` on the FHWA pairs (:func:`bench_calibration`).
+* ``highd``: a synthesised highD-size recording, loaded and analysed (:func:`bench_highd`).
+* ``rl``: PPO with the personalised reward for its budget, against P, C1, C2 (:func:`bench_rl`).
+* ``runner``: validation units through the runner's backends, or ``--units N`` tiny units
+  (:func:`bench_runner`, :func:`bench_runner_scale`). Details: the docs of each command.
 """
 
 from __future__ import annotations

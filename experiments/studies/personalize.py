@@ -1,19 +1,14 @@
 """``hwp personalize``: driving styles and personal T_p, alpha, tau from logged driving.
 
-Reads every driver's following-driving episode log and gaze logs under ``LOGDIR`` (found
-from the files' metadata, e.g. the output of ``hwp manual``), runs
+Reads every driver's following-driving episode and gaze logs under ``LOGDIR`` (found from
+the files' metadata, e.g. the output of ``hwp manual``), runs
 :func:`personalization.pipeline.personalize` and writes, next to ``--out``:
 
-* ``FILE``: the profiles (``hwp.profiles/1``); per-driver details under
-  ``extra["personalization"]``,
-* ``<stem>-cases.csv``: the per-case table (the Hausdorff distances, lag, affected flag of
-  the default and of the paper-literal test, per-case grid alpha, tau and fit error),
-* ``<stem>-drivers.csv``: one row per driver (pc_a of both tests, the permutation p- and
-  q-value, responder flag, both styles, pc_g, T_p, both lateral fits),
-* ``<stem>.md``: a Markdown summary (styles, the FDR and gap-statistic settings and
-  decisions, the AOI ANOVA, skipped cases, notes),
-* with a ``truth.json`` in ``LOGDIR``: ``<stem>-recovery.md`` and ``<stem>-recovery.json``,
-  the recovery of the true styles and parameters (also printed).
+* ``FILE``: the profiles (``hwp.profiles/1``), details under ``extra["personalization"]``;
+* ``<stem>-cases.csv``: per case the Hausdorff distances, lag, both affected tests, fits;
+* ``<stem>-drivers.csv``: per driver pc_a of both tests, p/q-values, styles, T_p, fits;
+* ``<stem>.md``: a summary (styles, FDR and gap-statistic decisions, AOI ANOVA, notes);
+* with a ``truth.json`` in ``LOGDIR``: ``<stem>-recovery.md`` / ``.json`` (also printed).
 """
 
 from __future__ import annotations

@@ -1,22 +1,18 @@
 """Simulated driver populations with known ground truth: ``table2``, ``random:N``, ``null:N``.
 
-A population is a list of truth profiles (``hwp.profiles/1``, so fitted profiles can be
-scored against them) whose ``extra["truth"]`` holds every true parameter of the
-human-driver model (``"human"``) and of the gaze model (``"gaze"``). ``table2`` is the
-paper's 16 drivers with Table 2's values exactly, the rest drawn from
-:data:`DISTRIBUTIONS`; ``random:N`` draws everything; ``null:N`` is ``random:N`` with
-nobody responding to the leader and one gaze distribution for all.
+A population is a list of truth profiles (``hwp.profiles/1``) whose ``extra["truth"]``
+holds every true parameter of the human-driver and gaze models. ``table2`` is the paper's
+16 drivers with Table 2's values exactly, the rest drawn from :data:`DISTRIBUTIONS`;
+``random:N`` draws everything; ``null:N`` is ``random:N`` with nobody responding to the
+leader and one gaze distribution for all.
 
-The human lateral model (``human_model``) is the paper's Eq. 5 (``"eq5"``, the
-paper-analog population, unchanged) or one of :data:`controllers.lateral_models.HUMAN_MODELS`
-that are not Eq. 5, or ``"mixed"`` (one of those per driver, seeded). Populations of
-the non-Eq. 5 models draw their imperfections at literature sizes
-(:data:`LITERATURE_DISTRIBUTIONS`), their lateral parameters from
-:data:`LATERAL_DISTRIBUTIONS` and every driver's gaze from one distribution
-(:data:`POOLED_GAZE_MEANS`); their truth adds ``human_model``, ``responds`` and
-``lateral``. :func:`human_driver` builds the right driver for any truth profile.
-Driver ``i`` comes from its own ``SeedSequence((seed, i, stream))``. Distributions and
-sources: ``docs/human-driver-model.md``.
+The lateral model (``human_model``) is Eq. 5 (``"eq5"``, the paper-analog population), one
+of :data:`controllers.lateral_models.HUMAN_MODELS`, or ``"mixed"`` (one per driver).
+Non-Eq. 5 populations draw imperfections at literature sizes
+(:data:`LITERATURE_DISTRIBUTIONS`) and gaze from one distribution
+(:data:`POOLED_GAZE_MEANS`). :func:`human_driver` builds the driver of any truth profile;
+driver ``i`` is seeded by ``SeedSequence((seed, i, stream))``. Sources:
+``docs/human-driver-model.md``.
 """
 
 from __future__ import annotations
