@@ -378,7 +378,7 @@ def load_table(path: str | os.PathLike[str], schema: TableSchema) -> TableLog:
     metadata = _decode_metadata((table.schema.metadata or {}).get(_METADATA_KEY), path)
     _check_metadata(metadata, schema, path)
     _check_columns(table, schema, path)
-    data = table.select(list(schema.names)).to_pandas()
+    data = table.select(list(schema.names)).to_pandas(use_threads=False)
     return TableLog(path=path, data=data, metadata=metadata)
 
 
@@ -394,9 +394,14 @@ def _read_parquet(path: Path) -> pa.Table:
     # Opening above separates file-system errors from format errors: once the file is
     # open, every OSError/ArrowException pyarrow raises (bad magic bytes, undecodable
     # thrift footer, short page, failed page checksum) means a damaged file.
+    # One thread, no pre-buffering: pq.read_table and multi-threaded to_pandas start
+    # pyarrow's global thread pools, whose teardown at interpreter exit races
+    # (apache/arrow#34314) and ended about 1 in 100 hwp commands with SIGABRT (exit 134)
+    # after their work was done. Logs are small; one thread costs nothing measurable.
     try:
         with file:
-            table = pq.read_table(file, page_checksum_verification=True)
+            parquet = pq.ParquetFile(file, pre_buffer=False, page_checksum_verification=True)
+            table = parquet.read(use_threads=False)
             table.column_names  # decoding a damaged name fails here
     except (pa.ArrowException, OSError, UnicodeDecodeError) as exc:
         raise LogFormatError(

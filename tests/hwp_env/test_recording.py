@@ -556,3 +556,19 @@ def test_background_checkpoints_are_loadable_and_the_final_write_waits_for_them(
     env.step(np.zeros(2, dtype=np.float32))  # the last step: the final write joins the writer first
     final = load_episode(env.written_paths[0])
     assert (final.metadata["complete"], final.metadata["n_steps"]) == (True, 40)
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="counts threads through Linux /proc")
+def test_loading_a_log_starts_no_pyarrow_threads(episode_file: Path):
+    # pyarrow's global thread pools race at interpreter exit (apache/arrow#34314): a command
+    # that had started them ended with SIGABRT (exit 134) about once in 100 runs.
+    import subprocess
+    import sys
+
+    script = ("import os, sys; from hwp_env.logs import load_episode, read_metadata\n"
+              "count = lambda: len(os.listdir('/proc/self/task'))\n"
+              "before = count(); load_episode(sys.argv[1]); read_metadata(sys.argv[1]); print(count() - before)")
+    done = subprocess.run([sys.executable, "-c", script, str(episode_file)], capture_output=True, text=True,
+                          env={**os.environ, "PYTHONPATH": str(REPO)}, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "0"
