@@ -16,9 +16,11 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+# One pytest process per core; --dist loadfile keeps a module (and its module-scoped
+# fixtures) on one worker.
 test: $(STAMP)
 	.ci/install-xvfb
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n auto --dist loadfile
 
 reproduce: $(STAMP)
 	$(VENV)/bin/hwp reproduce --out results
