@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -184,8 +185,8 @@ def _main(namespace: argparse.Namespace) -> int:
           f"({args.styles} styles; {sum(result.responders)} responders at FDR {args.fdr}; "
           f"{separable}), {len(result.skipped)} cases skipped; profiles "
           f"({args.method}) written to {args.out} in {time.perf_counter() - start:.2f} s")
-    for note in result.notes:
-        print(f"hwp personalize: note: {note}")
+    for note in result.notes:  # also in each profile's "notes"; a warning, so on stderr
+        print(f"hwp personalize: warning: {note}", file=sys.stderr)
     if report is not None:
         print(report.to_markdown(), end="")
     return 0

@@ -105,3 +105,19 @@ def test_a_lane_centring_pilots_own_log_is_affected_in_no_case(tmp_path, capsys)
     assert details["pc_a"] == 0.0 and details["pc_a_paper"] == 100.0
     assert details["response_test"]["p_value"] == 1.0 and not details["response_test"]["responder"]
     assert (profile.style, profile.alpha, profile.tau_s) == ("unaffected", 0.0, 0.0)
+
+
+def test_a_missing_free_drive_is_a_warning_on_stderr_and_in_the_profile(manual_run, tmp_path, capsys):
+    import shutil
+
+    logs = tmp_path / "logs"
+    shutil.copytree(manual_run, logs)
+    for free in (logs / "logs" / "driver-2").glob("free*.parquet"):
+        free.unlink()
+    assert main(["personalize", str(logs), "--out", str(tmp_path / "p.json")]) == 0
+    printed = capsys.readouterr()
+    note = "driver 2: no free-driving gaze log; its AOI proportions are not reported"
+    assert printed.err.splitlines() == [f"hwp personalize: warning: {note}"]
+    assert "no free-driving" not in printed.out
+    notes = {p.driver_id: p.extra["personalization"].get("notes") for p in load_profiles(tmp_path / "p.json")}
+    assert list(notes["2"]) == [note.removeprefix("driver 2: ")] and notes["0"] is None
