@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from synthetic_trajectories import ou_noise, raised_cosine_offset
 
-from hwp_env.errors import ConfigError, DataFormatError
+from hwp_env.errors import ConfigError, DataFormatError, HwpError
 from personalization.similarity import (
     TIE_TOLERANCE_M,
     AffectedTest,
@@ -139,6 +139,7 @@ def test_point_rate_only_thins_the_points():
         ({"max_lag_s": -1.0}, r"AffectedTest.max_lag_s = -1.0 is out of range \[0, 5\] s"),
         ({"lag_step_s": 0.0}, r"AffectedTest.lag_step_s = 0.0 is out of range \(0, inf\) s"),
         ({"point_rate_hz": float("nan")}, r"AffectedTest.point_rate_hz = nan must be finite"),
+        ({"point_rate_hz": 0.0}, r"AffectedTest.point_rate_hz = 0.0 is out of range \(0, inf\) Hz$"),
         ({"tie_tolerance_m": 0.1}, r"AffectedTest.tie_tolerance_m = 0.1 is out of range \[0, 0.05\] m"),
     ],
 )
@@ -283,3 +284,25 @@ def test_cross_case_verdicts_pair_every_ego_case_with_every_leader():
 def test_cross_case_verdicts_reject_unequal_lists():
     with pytest.raises(DataFormatError, match="got 2 ego cases, 1 leader cases and 2 speeds"):
         cross_case_verdicts([np.zeros(5)] * 2, [np.zeros(5)], [1.0, 1.0], sample_time_s=TS)
+
+
+@pytest.mark.parametrize("speeds, sample_time_s, error, message", [
+    ([-1.0], TS, DataFormatError, "mean_speed_mps = -1.0 is out of range [0, inf) m/s"),
+    ([float("nan")], TS, DataFormatError, "mean_speed_mps = nan must be finite"),
+    ([25.0], 0.0, ConfigError, "sample_time_s = 0.0 is out of range (0, inf) s"),
+    ([25.0], -0.02, ConfigError, "sample_time_s = -0.02 is out of range (0, inf) s"),
+])
+def test_cross_case_verdicts_reject_bad_speeds_and_sample_times(speeds, sample_time_s, error, message):
+    with pytest.raises(HwpError) as caught:
+        cross_case_verdicts([np.zeros(5)], [np.zeros(5)], speeds, sample_time_s=sample_time_s)
+    assert type(caught.value) is error and str(caught.value) == message
+
+
+def test_the_smallest_valid_inputs_are_accepted():
+    # Two samples make a case; a speed below 1 m/s and a tiny sample time are valid.
+    assert cross_case_verdicts([[0.0, 0.1]], [[0.0, 0.1]], [0.5], sample_time_s=1e-3).shape == (1, 1)
+    assert case_similarity([0.0, 0.1], [0.0, 0.1], 25.0, sample_time_s=TS).affected
+    with pytest.raises(DataFormatError, match="^a case needs at least 2 samples, got 1$"):
+        case_similarity([0.0], [0.0], 25.0, sample_time_s=TS)
+    with pytest.raises(DataFormatError, match="^ego or leader offsets contain NaN or inf values$"):
+        case_similarity([0.0, np.inf], [0.0, 0.1], 25.0, sample_time_s=TS)
