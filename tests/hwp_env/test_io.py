@@ -166,3 +166,74 @@ def test_each_output_error_is_one_exact_line(tmp_path):
     assert str(output_error(tmp_path / "x", OSError(28, "No space left on device"), "read")) == (
         f"cannot read {tmp_path / 'x'}: No space left on device")
     assert str(output_error(tmp_path / "x", OSError())) == f"cannot write {tmp_path / 'x'}: OSError"
+
+
+def test_json_is_written_as_given_with_two_space_indent_and_refuses_nan(tmp_path):
+    document = {"b": 1, "a": [1.5, None]}
+    path = atomic_write_json(tmp_path / "d.json", document)
+    assert path.read_text() == '{\n  "b": 1,\n  "a": [\n    1.5,\n    null\n  ]\n}\n'
+    assert atomic_write_json(tmp_path / "s.json", document, indent=None, sort_keys=True).read_text() \
+        == '{"a": [1.5, null], "b": 1}\n'
+    for bad in (math.nan, math.inf):
+        with pytest.raises(ValueError, match="^Out of range float values are not JSON compliant"):
+            atomic_write_json(tmp_path / "nan.json", {"x": bad})
+    assert not (tmp_path / "nan.json").exists()
+
+
+def test_a_folder_that_is_a_file_and_a_folder_that_refuses_files(tmp_path, monkeypatch):
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(OutputError) as caught:
+        check_output_folder(tmp_path / "file")
+    assert str(caught.value) == f"cannot create {tmp_path / 'file'}: it is a file, not a folder; choose another path"
+
+    def refuse(*args, **kwargs):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr("hwp_env.io.tempfile.mkstemp", refuse)  # what a read-only mount does
+    with pytest.raises(OutputError) as caught:
+        check_output_folder(tmp_path)
+    assert str(caught.value) == (f"cannot write into {tmp_path}: permission denied; "
+                                 "choose a folder you can write to")
+
+
+def test_a_failed_move_or_mkdir_is_one_exact_line(tmp_path, monkeypatch):
+    source = atomic_write_text(tmp_path / "src.txt", "data")
+
+    def refuse(*args, **kwargs):
+        raise PermissionError(13, "Permission denied")
+
+    with monkeypatch.context() as patch:
+        patch.setattr("hwp_env.io.os.replace", refuse)
+        with pytest.raises(OutputError) as caught:
+            atomic_move(source, tmp_path / "out.txt")
+    assert str(caught.value) == (f"cannot write {tmp_path / 'out.txt'}: permission denied; "
+                                 "choose a folder you can write to")
+    assert source.read_text() == "data" and not (tmp_path / "out.txt").exists()
+    with monkeypatch.context() as patch:
+        patch.setattr(Path, "mkdir", refuse)
+        with pytest.raises(OutputError) as caught:
+            ensure_folder(tmp_path / "new")
+    assert str(caught.value) == (f"cannot create {tmp_path / 'new'}: permission denied; "
+                                 "choose a folder you can write to")
+    with monkeypatch.context() as patch:  # a file appearing where the folder was just made
+        patch.setattr(Path, "mkdir", lambda self, *args, **kwargs: None)
+        with pytest.raises(OutputError) as caught:
+            ensure_folder(source)
+    assert str(caught.value) == f"cannot create {source}: it is a file, not a folder; choose another path"
+
+
+@pytest.mark.skipif(os.name != "posix", reason="directories are fsynced on POSIX only")
+def test_the_rename_is_made_durable_by_fsyncing_the_folder(tmp_path, monkeypatch):
+    synced: list[bool] = []
+    real_fsync = os.fsync
+
+    def fsync(fd):
+        synced.append(stat.S_ISDIR(os.fstat(fd).st_mode))
+        real_fsync(fd)
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    source = atomic_write_text(tmp_path / "a.txt", "x")
+    assert synced[-1] is True  # the file, then its folder
+    synced.clear()
+    atomic_move(source, tmp_path / "b.txt")
+    assert synced == [True]
