@@ -209,6 +209,14 @@ def test_a_failed_move_or_mkdir_is_one_exact_line(tmp_path, monkeypatch):
     assert str(caught.value) == (f"cannot write {tmp_path / 'out.txt'}: permission denied; "
                                  "choose a folder you can write to")
     assert source.read_text() == "data" and not (tmp_path / "out.txt").exists()
+    (tmp_path / "old.txt").write_text("old")  # an existing target is not "a file in the way"
+    with monkeypatch.context() as patch:
+        patch.setattr("hwp_env.io.os.replace", refuse)
+        with pytest.raises(OutputError) as caught:
+            atomic_move(source, tmp_path / "old.txt")
+    assert str(caught.value) == (f"cannot write {tmp_path / 'old.txt'}: permission denied; "
+                                 "choose a folder you can write to")
+    assert (tmp_path / "old.txt").read_text() == "old"
     with monkeypatch.context() as patch:
         patch.setattr(Path, "mkdir", refuse)
         with pytest.raises(OutputError) as caught:
