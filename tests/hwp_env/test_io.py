@@ -180,16 +180,17 @@ def test_json_is_written_as_given_with_two_space_indent_and_refuses_nan(tmp_path
     assert not (tmp_path / "nan.json").exists()
 
 
+def _refuse(*args, **kwargs):
+    raise PermissionError(13, "Permission denied")
+
+
 def test_a_folder_that_is_a_file_and_a_folder_that_refuses_files(tmp_path, monkeypatch):
     (tmp_path / "file").write_text("x")
     with pytest.raises(OutputError) as caught:
         check_output_folder(tmp_path / "file")
     assert str(caught.value) == f"cannot create {tmp_path / 'file'}: it is a file, not a folder; choose another path"
 
-    def refuse(*args, **kwargs):
-        raise PermissionError(13, "Permission denied")
-
-    monkeypatch.setattr("hwp_env.io.tempfile.mkstemp", refuse)  # what a read-only mount does
+    monkeypatch.setattr("hwp_env.io.tempfile.mkstemp", _refuse)  # what a read-only mount does
     with pytest.raises(OutputError) as caught:
         check_output_folder(tmp_path)
     assert str(caught.value) == (f"cannot write into {tmp_path}: permission denied; "
@@ -199,26 +200,17 @@ def test_a_folder_that_is_a_file_and_a_folder_that_refuses_files(tmp_path, monke
 def test_a_failed_move_or_mkdir_is_one_exact_line(tmp_path, monkeypatch):
     source = atomic_write_text(tmp_path / "src.txt", "data")
 
-    def refuse(*args, **kwargs):
-        raise PermissionError(13, "Permission denied")
-
-    with monkeypatch.context() as patch:
-        patch.setattr("hwp_env.io.os.replace", refuse)
-        with pytest.raises(OutputError) as caught:
-            atomic_move(source, tmp_path / "out.txt")
-    assert str(caught.value) == (f"cannot write {tmp_path / 'out.txt'}: permission denied; "
-                                 "choose a folder you can write to")
-    assert source.read_text() == "data" and not (tmp_path / "out.txt").exists()
     (tmp_path / "old.txt").write_text("old")  # an existing target is not "a file in the way"
-    with monkeypatch.context() as patch:
-        patch.setattr("hwp_env.io.os.replace", refuse)
-        with pytest.raises(OutputError) as caught:
-            atomic_move(source, tmp_path / "old.txt")
-    assert str(caught.value) == (f"cannot write {tmp_path / 'old.txt'}: permission denied; "
-                                 "choose a folder you can write to")
+    for target in (tmp_path / "out.txt", tmp_path / "old.txt"):
+        with monkeypatch.context() as patch:
+            patch.setattr("hwp_env.io.os.replace", _refuse)
+            with pytest.raises(OutputError) as caught:
+                atomic_move(source, target)
+        assert str(caught.value) == f"cannot write {target}: permission denied; choose a folder you can write to"
+    assert source.read_text() == "data" and not (tmp_path / "out.txt").exists()
     assert (tmp_path / "old.txt").read_text() == "old"
     with monkeypatch.context() as patch:
-        patch.setattr(Path, "mkdir", refuse)
+        patch.setattr(Path, "mkdir", _refuse)
         with pytest.raises(OutputError) as caught:
             ensure_folder(tmp_path / "new")
     assert str(caught.value) == (f"cannot create {tmp_path / 'new'}: permission denied; "
