@@ -6,6 +6,8 @@ import dataclasses
 import json
 import os
 import re
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -562,9 +564,6 @@ def test_background_checkpoints_are_loadable_and_the_final_write_waits_for_them(
 def test_loading_a_log_starts_no_pyarrow_threads(episode_file: Path):
     # pyarrow's global thread pools race at interpreter exit (apache/arrow#34314): a command
     # that had started them ended with SIGABRT (exit 134) about once in 100 runs.
-    import subprocess
-    import sys
-
     script = ("import os, sys; from hwp_env.logs import load_episode, read_metadata\n"
               "count = lambda: len(os.listdir('/proc/self/task'))\n"
               "before = count(); load_episode(sys.argv[1]); read_metadata(sys.argv[1]); print(count() - before)")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 
 import gymnasium as gym
 import numpy as np
@@ -108,8 +109,6 @@ def test_a_lane_centring_pilots_own_log_is_affected_in_no_case(tmp_path, capsys)
 
 
 def test_a_missing_free_drive_is_a_warning_on_stderr_and_in_the_profile(manual_run, tmp_path, capsys):
-    import shutil
-
     logs = tmp_path / "logs"
     shutil.copytree(manual_run, logs)
     for free in (logs / "logs" / "driver-2").glob("free*.parquet"):
