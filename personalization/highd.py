@@ -243,10 +243,11 @@ def _read_csv(path: Path, what: str, columns: Mapping[str, str]) -> pd.DataFrame
         )
     strings = [c for c, kind in columns.items() if kind == "str"]
     try:
-        # The pyarrow parser is multi-threaded: a 350,000-row tracks file in well under 1 s.
-        frame = pd.read_csv(path, usecols=list(columns), engine="pyarrow",
-                            dtype={c: str for c in strings} or None)
-    except Exception as exc:  # pyarrow raises its own ArrowInvalid for malformed rows
+        # pandas' C parser, not its pyarrow engine: pyarrow's thread pools race at interpreter
+        # exit (apache/arrow#34314, SIGABRT about once in 100 commands; see hwp_env/logs.py).
+        # Every column is parsed (no usecols), or the C parser accepts rows with extra fields.
+        frame = pd.read_csv(path, engine="c", dtype={c: str for c in strings} or None)[list(columns)]
+    except (pd.errors.ParserError, ValueError, UnicodeDecodeError, OSError) as exc:
         raise DataFormatError(
             f"{path.name}: malformed CSV ({' '.join(str(exc).split())[:200]}); re-export the file"
         ) from exc

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -165,6 +168,8 @@ def _edit(path: Path, old: str, new: str) -> None:
         (lambda p: p["recording_meta"].write_text(p["recording_meta"].read_text() + p["recording_meta"].read_text().splitlines()[1] + "\n"),
          r"must hold exactly one row, found 2"),
         (lambda p: _edit(p["tracks_meta"], ",2,", ",3,"), r"drivingDirection of vehicle 1 is 3"),
+        (lambda p: _edit(p["tracks"], "\n2,1,", "\n2,1,7,7,"),
+         r"01_tracks.csv: malformed CSV \(Error tokenizing data. C error: Expected \d+ fields in line 3, saw \d+\); re-export"),
     ],
 )
 def test_loader_errors_name_the_file_and_the_problem(tmp_path: Path, mutate, match: str) -> None:
@@ -172,6 +177,21 @@ def test_loader_errors_name_the_file_and_the_problem(tmp_path: Path, mutate, mat
     mutate(paths)
     with pytest.raises(DataFormatError, match=match):
         load_recording(tmp_path, "01")
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="counts threads through Linux /proc")
+def test_loading_a_recording_starts_no_pyarrow_threads(tmp_path: Path) -> None:
+    # pandas' pyarrow CSV engine starts pyarrow's thread pools, which race at interpreter
+    # exit (apache/arrow#34314: SIGABRT about once in 100 commands); the loader must not.
+    write_small_recording(tmp_path)
+    script = ("import os, sys; from personalization.highd import load_recording\n"
+              "count = lambda: len(os.listdir('/proc/self/task'))\n"
+              "before = count(); load_recording(sys.argv[1], '01'); print(count() - before)")
+    repo = Path(__file__).resolve().parents[2]
+    done = subprocess.run([sys.executable, "-c", script, str(tmp_path)], capture_output=True, text=True,
+                          env={**os.environ, "PYTHONPATH": str(repo)}, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "0"
 
 
 def test_loader_rejects_lane_ids_that_contradict_the_direction(tmp_path: Path) -> None:
