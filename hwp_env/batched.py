@@ -125,11 +125,14 @@ class BatchedScenario:
         mask[rows] = True
         self._update_leader(mask)
 
-    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def step(self, actions: np.ndarray, rows: np.ndarray | None = None
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """One action per copy: ``(obs, reward, terminated, truncated)``, no auto-reset.
 
         Args:
             actions: ``(n, 2)`` in [-1, 1] (clipped), as the single env's action.
+            rows: a bool mask of the copies that move (default: all); the others keep their
+                vehicles, traffic and frame (a copy whose episode ended inside a held action).
         """
         act = np.asarray(actions, dtype=np.float64).reshape(self.n, 2)
         if not _all(np.isfinite(act), axis=None):
@@ -145,7 +148,7 @@ class BatchedScenario:
             rate = np.where(self.steps > 0, (reference - self.reference) / cfg.policy_dt_s, 0.0)
             self.reference_rate = np.minimum(np.maximum(rate, -MAX_REFERENCE_RATE_MPS), MAX_REFERENCE_RATE_MPS)
             self.reference = reference
-        active = None
+        active = None if rows is None or _all(rows) else np.asarray(rows, dtype=bool).copy()
         for _ in range(cfg.frames_per_action):
             if reference_mode:
                 ego = self.ego

@@ -7,7 +7,7 @@ logged and scored on the same scenario. :class:`AgentFeatures` builds the agent'
 from the raw observation: the observation, the time headway, the settled leader's offset
 over the last ``history_s`` and the previous action; :class:`InformedFeatures` adds what P
 is told (T_p, THW - T_p, the preferred offset). :func:`make_training_venv` is the one
-vector-env factory of training. Layout: ``docs/rl-baselines.md``, ``docs/learned-baselines.md``.
+vector-env factory of training (the batched simulator by default). Layout: ``docs/rl-baselines.md``, ``docs/learned-baselines.md``.
 """
 
 from __future__ import annotations
@@ -28,10 +28,12 @@ from hwp_env.observation import OBS, OBSERVATION_FIELDS, observation_bounds
 
 __all__ = ["AgentFeatures", "InformedFeatures", "InformedObservation", "DecisionWrapper", "ResidualAction",
            "INPUTS", "frames_per_decision", "history_length", "make_features", "make_agent_env",
-           "make_training_venv", "SIMULATION_HZ"]
+           "make_training_venv", "SIMULATION_HZ", "VEC_ENVS"]
 
 #: The agent's inputs: ``informed`` (what P is told, from the driver's profile) or ``blind``.
 INPUTS = ("informed", "blind")
+#: How the training copies are stepped (:func:`make_training_venv`).
+VEC_ENVS = ("batched", "dummy", "subproc")
 
 #: The scenario's simulation and policy rate for every compared policy [Hz].
 SIMULATION_HZ = 50
@@ -328,14 +330,22 @@ class AgentEnvFactory:
         return make_agent_env(self.scenario, **self.kwargs)
 
 
-def make_training_venv(factory: AgentEnvFactory, n_envs: int, seed: int, subprocesses: bool = True):
+def make_training_venv(factory: AgentEnvFactory, n_envs: int, seed: int, vec_env: str = "batched",
+                       stagger: bool = False):
     """The SB3 ``VecEnv`` every learned baseline trains on: copy k reset with ``seed + k``.
 
-    The one place to swap in a batched simulator (``hwp_env.make_batched``) later.
-    ``subprocesses``: one process per copy (``SubprocVecEnv``) when ``n_envs > 1``.
+    ``vec_env``: ``batched`` (all copies in one numpy step, :class:`experiments.rl.batched.BatchedAgentVecEnv`;
+    ``stagger`` spreads their first episodes), ``dummy`` (one env object per copy, in this
+    process) or ``subproc`` (one process per copy). All three give the same transitions.
     """
+    if vec_env == "batched":
+        from experiments.rl.batched import BatchedAgentVecEnv
+
+        return BatchedAgentVecEnv(factory.scenario, n_envs=n_envs, seed=seed, stagger=stagger, **factory.kwargs)
+    if vec_env not in VEC_ENVS:
+        raise ConfigError(f"vec_env = {vec_env!r} must be one of {VEC_ENVS}")
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     return make_vec_env(factory, n_envs=n_envs, seed=seed,
-                        vec_env_cls=SubprocVecEnv if n_envs > 1 and subprocesses else DummyVecEnv)
+                        vec_env_cls=SubprocVecEnv if n_envs > 1 and vec_env == "subproc" else DummyVecEnv)

@@ -15,6 +15,7 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 
 from controllers.idm import PersonalHeadway
 from controllers.lateral import LateralReference, safe_lateral_bound_m
@@ -59,13 +60,13 @@ _MAX_DIAGNOSTIC_HEADWAY_ERROR_S = 10.0
 REWARDS = ("generic", "personalized")
 
 
-def tent(error: float, scale: float, width: float = TENT_WIDTH, floor: float = 0.0) -> float:
-    """``max(1 - |error| / (width * scale), floor)``: 1 on target, 0 at ``width`` scales."""
-    return max(1.0 - abs(error) / (width * scale), floor)
+def tent(error, scale: float, width: float = TENT_WIDTH, floor: float = 0.0):
+    """``max(1 - |error| / (width * scale), floor)``: 1 on target, 0 at ``width`` scales (floats or arrays)."""
+    return np.maximum(1.0 - np.abs(error) / (width * scale), floor)
 
 
-def _lateral_accel_cost(lateral_accel_mps2: float) -> float:
-    return min((lateral_accel_mps2 / _LATERAL_ACCEL_REF_MPS2) ** 2, _LATERAL_ACCEL_CAP)
+def _lateral_accel_cost(lateral_accel_mps2):
+    return np.minimum((lateral_accel_mps2 / _LATERAL_ACCEL_REF_MPS2) ** 2, _LATERAL_ACCEL_CAP)
 
 
 @dataclass(frozen=True)
@@ -108,7 +109,7 @@ def generic_reward(*, speed_mps: float, desired_speed_mps: float, lateral_offset
                    accel_change_mps2: float, lateral_accel_mps2: float, boundary_crossed: bool,
                    crashed: bool, dt_s: float,
                    weights: GenericRewardWeights = GenericRewardWeights()) -> tuple[float, dict[str, float]]:
-    """The generic reward of one simulation step and its terms.
+    """The generic reward of one simulation step and its terms (floats, or arrays over copies).
 
     Args:
         speed_mps: ego speed [m/s]; desired_speed_mps: the progress target [m/s].
@@ -126,14 +127,24 @@ def generic_reward(*, speed_mps: float, desired_speed_mps: float, lateral_offset
     progress = tent(speed_mps - desired_speed_mps, SPEED_JND_MPS, floor=-1.0)
     terms = {
         "progress": w.progress_per_s * progress,
-        "centring": w.centring_per_s * max(progress, 0.0) * tent(lateral_offset_m, LATERAL_JND_M),
+        "centring": w.centring_per_s * np.maximum(progress, 0.0) * tent(lateral_offset_m, LATERAL_JND_M),
         "lateral_accel": -w.lateral_accel_per_s * _lateral_accel_cost(lateral_accel_mps2),
-        "boundary": -w.boundary_per_s * float(boundary_crossed),
-        "jerk": -w.jerk_per_mps2 * abs(accel_change_mps2),
-        "crash": -w.crash * float(crashed),
+        "boundary": -w.boundary_per_s * np.asarray(boundary_crossed, dtype=float),
+        "jerk": -w.jerk_per_mps2 * np.abs(accel_change_mps2),
+        "crash": -w.crash * np.asarray(crashed, dtype=float),
     }
-    rate = terms["progress"] + terms["centring"] + terms["lateral_accel"] + terms["boundary"]
-    return rate * dt_s + terms["jerk"] + terms["crash"], terms
+    return _total(terms, ("progress", "centring", "lateral_accel", "boundary"), dt_s)
+
+
+def _total(terms: dict, rates: tuple[str, ...], dt_s: float):
+    """``sum(rates) * dt + jerk + crash``; Python floats for scalar inputs, arrays for arrays."""
+    rate = terms[rates[0]]
+    for name in rates[1:]:
+        rate = rate + terms[name]
+    total = rate * dt_s + terms["jerk"] + terms["crash"]
+    if np.ndim(total) == 0:
+        return float(total), {k: float(v) for k, v in terms.items()}
+    return total, terms
 
 
 def personalized_reward(*, targeted: bool, time_headway_s: float | None, preferred_headway_s: float,
@@ -142,11 +153,11 @@ def personalized_reward(*, targeted: bool, time_headway_s: float | None, preferr
                         crashed: bool, dt_s: float,
                         weights: PersonalizedRewardWeights = PersonalizedRewardWeights(),
                         ) -> tuple[float, dict[str, float]]:
-    """The personalized reward of one simulation step and its terms.
+    """The personalized reward of one simulation step and its terms (floats, or arrays over copies).
 
     Args:
         targeted: a leader is present with its body over the ego lane.
-        time_headway_s: net gap over ego speed [s] (``None`` without a leader or when stopped).
+        time_headway_s: net gap over ego speed [s] (``None`` or NaN without a leader or when stopped).
         preferred_headway_s: the driver's T_p at the leader's speed [s].
         speed_mps, desired_speed_mps: ego speed and its target without a targeted leader [m/s].
         lateral_error_m: ego offset minus the driver's preferred offset [m].
@@ -157,23 +168,22 @@ def personalized_reward(*, targeted: bool, time_headway_s: float | None, preferr
         ``(reward, terms)`` as in :func:`generic_reward`.
     """
     w = weights
-    following = targeted and time_headway_s is not None
-    if following:
-        longitudinal = tent(time_headway_s - preferred_headway_s, HEADWAY_JND_S, floor=-1.0)
-    else:
-        longitudinal = tent(speed_mps - desired_speed_mps, SPEED_JND_MPS, floor=-1.0)
+    thw = np.asarray(np.nan if time_headway_s is None else time_headway_s, dtype=float)
+    following = np.asarray(targeted, dtype=bool) & ~np.isnan(thw)
+    with np.errstate(invalid="ignore"):
+        longitudinal = np.where(following, tent(thw - preferred_headway_s, HEADWAY_JND_S, floor=-1.0),
+                                tent(speed_mps - desired_speed_mps, SPEED_JND_MPS, floor=-1.0))
+        close = following & (thw < MIN_SAFE_HEADWAY_S)
     terms = {
         "headway": w.headway_per_s * longitudinal,
-        "lateral": w.lateral_per_s * max(longitudinal, 0.0) * tent(lateral_error_m, LATERAL_JND_M),
+        "lateral": w.lateral_per_s * np.maximum(longitudinal, 0.0) * tent(lateral_error_m, LATERAL_JND_M),
         "lateral_accel": -w.lateral_accel_per_s * _lateral_accel_cost(lateral_accel_mps2),
-        "boundary": -w.boundary_per_s * float(boundary_crossed),
-        "close_following": -w.close_following_per_s * float(following and time_headway_s < MIN_SAFE_HEADWAY_S),
-        "jerk": -w.jerk_per_mps2 * abs(accel_change_mps2),
-        "crash": -w.crash * float(crashed),
+        "boundary": -w.boundary_per_s * np.asarray(boundary_crossed, dtype=float),
+        "close_following": -w.close_following_per_s * close.astype(float),
+        "jerk": -w.jerk_per_mps2 * np.abs(accel_change_mps2),
+        "crash": -w.crash * np.asarray(crashed, dtype=float),
     }
-    rate = (terms["headway"] + terms["lateral"] + terms["lateral_accel"] + terms["boundary"]
-            + terms["close_following"])
-    return rate * dt_s + terms["jerk"] + terms["crash"], terms
+    return _total(terms, ("headway", "lateral", "lateral_accel", "boundary", "close_following"), dt_s)
 
 
 class _RewardWrapper(gym.Wrapper):

@@ -33,6 +33,7 @@ from controllers.profiles import (
 from experiments.rl.rewards import REWARDS, GenericRewardWeights, PersonalizedRewardWeights
 from experiments.rl.envs import (
     INPUTS,
+    VEC_ENVS,
     AgentEnvFactory,
     frames_per_decision,
     history_length,
@@ -125,7 +126,10 @@ class TrainArgs:
     train_freq: int = 1
     gradient_steps: int = 1
     vec_env: str = "subproc"
-    """``subproc`` (one process per env when n_envs > 1) or ``dummy`` (all envs in this process)"""
+    """``batched`` (every copy in one numpy step), ``subproc`` (one process per env when n_envs > 1)
+    or ``dummy`` (one env object per copy, in this process); the same transitions either way"""
+    stagger: bool = False
+    """batched: cut copy k's first episode after (k + 1) / n_envs of it, so the copies spread over the scenario"""
     use_sde: bool = False
     """gSDE exploration (state-dependent noise), as RL Zoo's PyBullet settings"""
     # learned baselines (issue 16)
@@ -171,8 +175,8 @@ class TrainArgs:
         """Raise :class:`ConfigError` on an invalid value (one line naming the field)."""
         if self.method is not None and self.method not in METHODS:
             raise ConfigError(f"method = {self.method!r} must be one of {METHODS}")
-        if self.vec_env not in ("subproc", "dummy"):
-            raise ConfigError(f"vec_env = {self.vec_env!r} must be 'subproc' or 'dummy'")
+        if self.vec_env not in VEC_ENVS:
+            raise ConfigError(f"vec_env = {self.vec_env!r} must be one of {VEC_ENVS}")
         if self.inputs not in INPUTS:
             raise ConfigError(f"inputs = {self.inputs!r} must be one of {INPUTS}")
         if self.budget_s is not None:
@@ -204,17 +208,18 @@ class TrainArgs:
 
 METHODS = ("bc", "dagger", "ppo", "sac", "residual-ppo")
 _PPO_PRESET: dict[str, Any] = dict(
-    algo="ppo", inputs="informed", decision_hz=5, gamma=0.99, n_envs=8, n_steps=256, batch_size=512,
+    algo="ppo", inputs="informed", decision_hz=5, gamma=0.99, n_envs=64, n_steps=128, batch_size=1024,
     n_epochs=10, learning_rate=3e-4, gae_lambda=0.95, clip_range=0.2, log_std_init=-2.5,
-    normalize_reward=False, timesteps=10_000_000, budget_s=900.0, vec_env="dummy")
+    normalize_reward=False, timesteps=100_000_000, budget_s=900.0, vec_env="batched", stagger=True,
+    checkpoint_every=1_000_000)
 #: Each method's hyperparameters (RL Zoo style; every choice is argued in docs/learned-baselines.md).
 METHOD_PRESETS: dict[str, dict[str, Any]] = {
     "ppo": _PPO_PRESET,
     "residual-ppo": {**_PPO_PRESET, "residual_bound": (0.2, 0.3)},
-    "sac": dict(algo="sac", inputs="informed", decision_hz=5, gamma=0.99, n_envs=4, learning_rate=7.3e-4,
-                tau=0.02, train_freq=2, gradient_steps=2, sac_batch_size=256, buffer_size=300_000,
-                learning_starts=2_000, use_sde=True, log_std_init=-3.0, normalize_reward=False,
-                timesteps=10_000_000, budget_s=900.0, vec_env="dummy"),
+    "sac": dict(algo="sac", inputs="informed", decision_hz=5, gamma=0.99, n_envs=16, learning_rate=7.3e-4,
+                tau=0.02, train_freq=1, gradient_steps=4, sac_batch_size=256, buffer_size=300_000,
+                learning_starts=5_000, use_sde=True, log_std_init=-3.0, normalize_reward=False,
+                timesteps=100_000_000, budget_s=900.0, vec_env="batched", stagger=True, checkpoint_every=1_000_000),
     "bc": dict(algo="ppo", inputs="informed", decision_hz=5, action_mode="reference", budget_s=900.0),
     "dagger": dict(algo="ppo", inputs="informed", decision_hz=5, action_mode="reference", budget_s=900.0,
                    dagger_iterations=1000),
@@ -364,6 +369,9 @@ def _algo_kwargs(args: TrainArgs) -> dict[str, Any]:
             "gradient_steps": args.gradient_steps, "policy_kwargs": policy_kwargs}
 
 
+_VEC_ENV_CLASSES = {"batched": "BatchedAgentVecEnv", "subproc": "SubprocVecEnv", "dummy": "DummyVecEnv"}
+
+
 def _hyperparameters(args: TrainArgs, scenario: ScenarioConfig, profile: DriverProfile) -> dict[str, Any]:
     import stable_baselines3
     import torch
@@ -378,7 +386,8 @@ def _hyperparameters(args: TrainArgs, scenario: ScenarioConfig, profile: DriverP
         "reward_weights": asdict(weights),
         "algo_kwargs": json_ready(_algo_kwargs(args)),
         "driver_id": profile.driver_id,
-        "vec_env_class": "SubprocVecEnv" if args.n_envs > 1 and args.vec_env == "subproc" else "DummyVecEnv",
+        "vec_env_class": _VEC_ENV_CLASSES[args.vec_env] if args.n_envs > 1 or args.vec_env == "batched"
+        else "DummyVecEnv",
         "loggers": ["csv", "tensorboard"] if _tensorboard_available() else ["csv"],
         "versions": {"stable_baselines3": stable_baselines3.__version__, "torch": torch.__version__,
                      "numpy": np.__version__, "python": platform.python_version()},
@@ -629,7 +638,7 @@ def train(args: TrainArgs) -> TrainResult:
     factory = AgentEnvFactory(scenario.to_dict(), reward=args.reward, profile=profile,
                               decision_hz=args.decision_hz, history_len=history_len, inputs=args.inputs,
                               residual_bound=args.residual_bound)
-    venv = make_training_venv(factory, args.n_envs, args.seed, subprocesses=args.vec_env == "subproc")
+    venv = make_training_venv(factory, args.n_envs, args.seed, vec_env=args.vec_env, stagger=args.stagger)
     try:
         model, venv = _build_model(args, venv, out, checkpoint if args.resume else None)
         if args.residual_bound is not None and not args.resume:
