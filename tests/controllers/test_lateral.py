@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -251,3 +253,139 @@ def test_trajectory_validation() -> None:
         lateral_reference_trajectory(leader, 0.5, 0.5, bound_m=-1.0)
     with pytest.raises(ConfigError, match=r"sample_time_s = -0.02 is out of range"):
         lateral_reference_trajectory(leader, 0.5, 0.5, sample_time_s=-0.02)
+
+
+def _message(call: Callable[[], object], error: type[Exception]) -> str:
+    with pytest.raises(error) as excinfo:
+        call()
+    return str(excinfo.value)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        ((3.75, 0.0), "vehicle_width_m = 0.0 is out of range (0, inf) m"),
+        (
+            (2.5, 2.1, 0.25),
+            "vehicle does not fit: lane_width_m = 2.5 m leaves no room for vehicle_width_m = 2.1 m "
+            "with margin_m = 0.25 m on each side (need lane_width_m > 2.6 m)",
+        ),
+    ],
+)
+def test_safe_bound_whole_messages(args: tuple[float, ...], message: str) -> None:
+    assert _message(lambda: safe_lateral_bound_m(*args), ConfigError) == message
+
+
+def test_safe_bound_narrow_vehicle() -> None:
+    # A 0.8 m motorcycle: any positive width is allowed, 3.75 / 2 - 0.2 - 0.4.
+    assert safe_lateral_bound_m(3.75, 0.8) == pytest.approx(1.275)
+
+
+@pytest.mark.parametrize(
+    ("leader", "kwargs", "error", "message"),
+    [
+        (np.zeros((2, 5)), {}, DataFormatError,
+         "leader_offset_m must be a 1-D array of offsets per sample, got shape (2, 5)"),
+        ([0.0, np.inf], {}, DataFormatError, "leader_offset_m contains NaN or inf values"),
+        ([0.0, None], {}, DataFormatError, "leader_offset_m contains NaN or inf values"),  # a missing sample
+        ([0.0], {"alpha": 1.2}, ConfigError, "alpha = 1.2 is out of range [-1, 1] (dimensionless)"),
+        ([0.0], {"alpha": [0.5, -1.2]}, ConfigError, "alpha = -1.2 is out of range [-1, 1] (dimensionless)"),
+        ([0.0], {"tau_s": -0.1}, ConfigError, "tau_s = -0.1 is out of range [0, 2] s"),
+        ([0.0], {"tau_s": [0.5, 3.0]}, ConfigError, "tau_s = 3.0 is out of range [0, 2] s"),
+        ([0.0], {"alpha": np.zeros(3), "tau_s": np.zeros(2)}, ConfigError,
+         "alpha (shape (3,)) and tau_s (shape (2,)) do not broadcast together"),
+        ([0.0], {"alpha": np.zeros((2, 2))}, ConfigError,
+         "alpha and tau_s must be scalars or 1-D arrays, got shape (2, 2)"),
+        ([0.0], {"bound_m": -1.0}, ConfigError, "bound_m = -1.0 is out of range (0, inf) m"),
+        ([0.0], {"sample_time_s": -0.02}, ConfigError, "sample_time_s = -0.02 is out of range (0, inf) s"),
+        ([0.0], {"initial_offset_m": float("nan")}, ConfigError, "initial_offset_m = nan must be finite"),
+    ],
+)
+def test_trajectory_whole_messages(
+    leader: object, kwargs: dict[str, object], error: type[Exception], message: str
+) -> None:
+    args = {"alpha": 0.5, "tau_s": 0.5, **kwargs}
+    assert _message(lambda: lateral_reference_trajectory(leader, **args), error) == message  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"return_accel_mps2": 0.0}, "return_accel_mps2 = 0.0 is out of range (0, inf) m/s^2 (or None)"),
+        ({"initial_offset_m": float("inf")}, "initial_offset_m = inf must be finite"),
+    ],
+)
+def test_reference_whole_messages(kwargs: dict[str, object], message: str) -> None:
+    args = {"alpha": 0.5, "tau_s": 0.5, **kwargs}
+    assert _message(lambda: LateralReference(**args), ConfigError) == message  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("settled", [True, False])
+@pytest.mark.parametrize("value", [float("nan"), float("inf")])
+def test_update_rejects_non_finite_offset_settled_or_not(settled: bool, value: float) -> None:
+    ref = LateralReference(0.5, 0.5)
+    message = _message(lambda: ref.update(value, leader_settled=settled), DataFormatError)
+    assert message == f"leader_offset_m = {value} must be finite"
+
+
+def test_defaults_are_the_papers_values() -> None:
+    ref = LateralReference(0.5, 0.5)
+    assert (ref.bound_m, ref.return_speed_mps) == (0.625, 0.3)
+    assert ref.bound_m == pytest.approx(safe_lateral_bound_m(3.75, 2.1))
+    explicit = LateralReference(0.5, 0.5, bound_m=0.625, return_speed_mps=0.3, return_accel_mps2=0.5)
+    leader = np.concatenate([_leader_weave(100, amplitude_m=0.8), np.full(50, np.nan)])
+    for y in leader:
+        offset = None if np.isnan(y) else float(y)
+        assert ref.update(offset) == explicit.update(offset)
+
+
+@pytest.mark.parametrize("start_m", [0.5, -0.5])
+@pytest.mark.parametrize(("accel_kwargs", "a_max"), [({}, 0.5), ({"return_accel_mps2": 1.5}, 1.5)])
+def test_return_from_rest_starts_with_one_acceleration_step(
+    start_m: float, accel_kwargs: dict[str, float], a_max: float
+) -> None:
+    # At rest, far from the centre: the lateral speed grows by a_max * Ts in the first sample.
+    ref = LateralReference(1.0, 0.0, initial_offset_m=start_m, **accel_kwargs)
+    assert ref.update(None) == pytest.approx(start_m - np.sign(start_m) * a_max * TS**2, rel=0, abs=1e-15)
+    assert ref.lateral_speed_mps == pytest.approx(-np.sign(start_m) * a_max * TS)
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_return_snaps_to_centre_just_below_threshold(sign: float) -> None:
+    # At 1e-4 m the exponential approach still runs: y (1 - a_max Ts / (2 v_max)) from rest.
+    at_threshold = LateralReference(1.0, 0.0, initial_offset_m=sign * 1e-4)
+    assert at_threshold.update(None) == pytest.approx(sign * 1e-4 * (1.0 - 0.5 * TS / 0.6))
+    below = LateralReference(1.0, 0.0, initial_offset_m=sign * 0.99e-4)
+    assert below.update(None) == 0.0
+
+
+def test_fast_return_stops_at_centre_without_crossing() -> None:
+    ref = LateralReference(1.0, 0.0)
+    for y in (0.0, 0.2, 0.01):  # the reference rushes towards the centre at 9.5 m/s
+        ref.update(y)
+    assert ref.update(None) == pytest.approx(0.01 - (0.3 - 0.5 * TS) * TS)  # 0.29 m/s
+    assert ref.update(None) == 0.0  # 0.28 m/s would cross the centre-line: it stops there
+    assert ref.update(None) == 0.0
+
+
+def test_initial_offset_outside_bound_is_clipped_but_remembered() -> None:
+    ref = LateralReference(1.0, 0.0, bound_m=0.3, initial_offset_m=0.5)
+    assert ref.offset_m == 0.3
+    leader = np.array([0.0, -0.4, -0.5])
+    expected = lateral_reference_trajectory(leader, 1.0, 0.0, bound_m=0.3, initial_offset_m=0.5)
+    np.testing.assert_allclose(expected, [0.3, 0.1, 0.0], atol=1e-12)
+    np.testing.assert_allclose(_online(ref, leader), expected, atol=1e-12)
+    ref.reset()
+    np.testing.assert_allclose(_online(ref, leader), expected, atol=1e-12)
+
+
+def test_tracking_flag_is_a_bool() -> None:
+    ref = LateralReference(1.0, 0.0)
+    assert ref.tracking is False
+    ref.update(0.1)
+    assert ref.tracking is True
+    ref.update(0.1, leader_settled=False)
+    assert ref.tracking is False
+    ref.update(0.1)
+    ref.update(None)
+    assert ref.tracking is False
