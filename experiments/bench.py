@@ -114,6 +114,66 @@ def bench_batched(sizes: tuple[int, ...] = BATCH_SIZES, rounds: int = 3, seconds
     return results
 
 
+def _decisions_per_second(venv: Any, seconds: float) -> float:
+    """Agent decisions/s of a training ``VecEnv`` driven by small random actions (seeded)."""
+    rng = np.random.default_rng(0)
+    venv.reset()
+    decisions, start = 0, time.perf_counter()
+    while True:
+        venv.step_async(rng.normal(0.0, 0.1, (venv.num_envs, 2)).astype(np.float32))
+        venv.step_wait()
+        decisions += venv.num_envs
+        elapsed = time.perf_counter() - start
+        if elapsed >= seconds:
+            return decisions / elapsed
+
+
+#: ``hwp bench training``: (label, vec_env, n_envs, residual) of the training envs it compares.
+TRAINING_ENVS = (("per-env, 8 copies (old preset)", "dummy", 8, False),
+                 ("batched, 16 copies", "batched", 16, False), ("batched, 64 copies", "batched", 64, False),
+                 ("batched, 256 copies", "batched", 256, False),
+                 ("residual, per-env, 8 copies", "dummy", 8, True), ("residual, batched, 64", "batched", 64, True))
+
+
+def bench_training(rounds: int = 3, seconds: float = 2.0, driver: str = "1",
+                   out: Callable[[str], None] = print) -> dict[str, Any]:
+    """Decisions/s the learned baselines' training loop gets from its env, per-env against batched.
+
+    The env of ``hwp train --method ppo``: informed input, personalized reward of a Table 2
+    driver, 5 decisions/s on the 50 Hz scenario, reference actions; alternating rounds in
+    this process, medians; the ratio is against the per-env rows of the same round.
+    """
+    from controllers import table2_profiles
+    from controllers.profiles import get_profile
+    from experiments.rl.envs import AgentEnvFactory, history_length, make_training_venv
+    from hwp_env.config import make_config
+
+    profile = get_profile(table2_profiles(), driver)
+    scenario = make_config({}, action_mode="reference").to_dict()
+    envs = {}
+    for label, kind, n, residual in TRAINING_ENVS:
+        factory = AgentEnvFactory(scenario, reward="personalized", profile=profile, decision_hz=5,
+                                  history_len=history_length(2.0, 5), inputs="informed",
+                                  residual_bound=(0.2, 0.3) if residual else None)
+        envs[label] = make_training_venv(factory, n, 0, vec_env=kind)
+    rates: dict[str, list[float]] = {label: [] for label in envs}
+    for _ in range(rounds):
+        for label, venv in envs.items():
+            rates[label].append(_decisions_per_second(venv, seconds))
+    out(f"training env of hwp train (informed input, personalized reward, 5 Hz decisions on the 50 Hz "
+        f"scenario), median of {rounds} alternating rounds of {seconds:g} s, one process")
+    out(f"{'':32s} {'decisions/s':>12s} {'ratio':>7s}")
+    results: dict[str, Any] = {}
+    for label, kind, n, residual in TRAINING_ENVS:
+        base = TRAINING_ENVS[4][0] if residual else TRAINING_ENVS[0][0]
+        ratio = statistics.median(b / a for a, b in zip(rates[base], rates[label]))
+        results[label] = {"decisions_per_s": statistics.median(rates[label]), "ratio": ratio}
+        out(f"{label:32s} {results[label]['decisions_per_s']:12.0f} {ratio:7.1f}")
+    for venv in envs.values():
+        venv.close()
+    return results
+
+
 #: The observations whose cost ``hwp bench env`` reports (None: the hwp vector).
 OBSERVATION_TYPES: dict[str, dict[str, Any] | None] = {
     "hwp vector": None, "Kinematics": {"type": "Kinematics"}, "OccupancyGrid": {"type": "OccupancyGrid"},
@@ -591,6 +651,7 @@ BENCHMARKS: dict[str, Callable[[argparse.Namespace], Any]] = {
                          bench_observations(rounds=args.rounds, seconds=args.seconds),
                          bench_env(rounds=args.rounds, seconds=args.seconds) if args.stock else None),
     "drive": lambda args: bench_drive(rounds=args.rounds, seconds=args.seconds),
+    "training": lambda args: bench_training(rounds=args.rounds, seconds=args.seconds),
     "calibration": _bench_calibration,
     "highd": _bench_highd,
     "rl": _bench_rl,

@@ -65,6 +65,32 @@ def test_bench_batched_reports_single_and_batched_frames_side_by_side(monkeypatc
     assert lines[-1].split() == ["N", "=", "4", "2000", "2.0"]
 
 
+def test_bench_training_pairs_each_row_with_its_own_baseline_round(monkeypatch):
+    """Fake rates (no timing): per-env rows 100, 200, 100 per round; batched rows n * 50, residual n * 10."""
+    import experiments.bench as bench
+
+    rounds = {}
+
+    def fake(venv, seconds):
+        residual = getattr(venv, "base", None) is not None or "ResidualAction" in repr(getattr(venv, "envs", [""])[0])
+        if venv.__class__.__name__ == "DummyVecEnv":
+            rounds[residual] = rounds.get(residual, 0) + 1
+            return [100.0, 200.0, 100.0][rounds[residual] - 1]
+        return venv.num_envs * (10.0 if residual else 50.0)
+
+    monkeypatch.setattr(bench, "_decisions_per_second", fake)
+    monkeypatch.setattr(bench, "TRAINING_ENVS", (("per-env", "dummy", 2, False), ("batched", "batched", 4, False),
+                                                  ("x", "batched", 2, False), ("y", "batched", 2, False),
+                                                  ("residual per-env", "dummy", 2, True),
+                                                  ("residual batched", "batched", 4, True)))
+    lines = []
+    results = bench.bench_training(rounds=3, seconds=0.01, out=lines.append)
+    assert results["per-env"] == {"decisions_per_s": 100.0, "ratio": 1.0}
+    assert results["batched"] == {"decisions_per_s": 200.0, "ratio": 2.0}  # median of 2, 1, 2
+    assert results["residual batched"] == {"decisions_per_s": 40.0, "ratio": 0.4}  # median of 0.4, 0.2, 0.4
+    assert lines[-1].split() == ["residual", "batched", "40", "0.4"]
+
+
 def test_batched_frames_per_second_counts_every_copy_and_frame():
     import hwp_env
     from experiments.bench import batched_frames_per_second
