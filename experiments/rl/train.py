@@ -706,6 +706,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--reward", choices=REWARDS, default=None)
     parser.add_argument("--action-mode", choices=ACTION_MODES, default=None)
     parser.add_argument("--n-envs", type=integer(1), default=None)
+    parser.add_argument("--vec-env", choices=VEC_ENVS, default=None,
+                        help="how the copies are stepped: batched (one numpy step; a --method's default), "
+                             "dummy or subproc (one env object per copy)")
+    parser.add_argument("--stagger", action=argparse.BooleanOptionalAction, default=None,
+                        help="batched: spread the copies' first episodes over the scenario (a --method's default)")
     parser.add_argument("--decision-hz", type=integer(1), default=None)
     parser.add_argument("--checkpoint-every", type=integer(1), default=None)
     parser.add_argument("--scenario", default=None, help="ScenarioConfig overrides: JSON object or file")
@@ -715,7 +720,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     def run(args: argparse.Namespace) -> int:
         given = {"algo": args.algo, "timesteps": args.timesteps, "budget_s": args.budget_s,
                  "inputs": args.inputs, "reward": args.reward, "action_mode": args.action_mode,
-                 "n_envs": args.n_envs, "decision_hz": args.decision_hz, "checkpoint_every": args.checkpoint_every}
+                 "n_envs": args.n_envs, "decision_hz": args.decision_hz, "checkpoint_every": args.checkpoint_every,
+                 "vec_env": args.vec_env, "stagger": args.stagger}
         given = {k: v for k, v in given.items() if v is not None}
         common = dict(seed=args.seed, profiles=args.profiles, driver=args.driver, demos=args.demos,
                       scenario=json_object_option(args.scenario, '--scenario'), resume=args.resume,
