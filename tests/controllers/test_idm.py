@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -27,6 +28,11 @@ from hwp_env.errors import ConfigError
 TABLE1 = IDMParams()
 PILOT = IDMParams(desired_speed_mps=PILOT_DESIRED_SPEED_MPS)
 STAGE_SPEEDS_MPS = [kph * KMH for kph in (90, 100, 110, 120)]
+
+
+def _exactly(message: str) -> str:
+    """A ``match`` pattern for the whole one-line message."""
+    return f"^{re.escape(message)}$"
 
 
 def test_table1_defaults() -> None:
@@ -261,3 +267,132 @@ def test_personal_headway_from_kph() -> None:
     assert headway.at(130 * KMH) == pytest.approx(1.25)
     with pytest.raises(ConfigError, match=r"headways_s = \[1.0, -2.0\]"):
         PersonalHeadway((25.0, 30.0), (1.0, -2.0))
+
+
+@pytest.mark.parametrize(
+    ("field", "bad", "inside", "message"),
+    [
+        ("desired_speed_mps", -1.0, 1e-9, "desired_speed_mps = -1.0 is out of range (0, inf) m/s"),
+        ("time_headway_s", 0.0, 1e-9, "time_headway_s = 0.0 is out of range (0, inf) s"),
+        ("max_accel_mps2", 0.0, 1e-9, "max_accel_mps2 = 0.0 is out of range (0, inf) m/s2"),
+        ("comfort_decel_mps2", -1.67, 1e-9,
+         "comfort_decel_mps2 = -1.67 is out of range (0, inf) m/s2"),
+        ("accel_exponent", -4.0, 1e-9,
+         "accel_exponent = -4.0 is out of range (0, inf) (dimensionless)"),
+        ("jam_distance_m", -2.0, 0.0, "jam_distance_m = -2.0 is out of range [0, inf) m"),
+        ("jam_distance_nonlinear_m", -0.1, 0.0,
+         "jam_distance_nonlinear_m = -0.1 is out of range [0, inf) m"),
+    ],
+)
+def test_each_param_is_checked_with_its_name_range_and_unit(
+    field: str, bad: float, inside: float, message: str
+) -> None:
+    with pytest.raises(ConfigError, match=_exactly(message)):
+        IDMParams(**{field: bad})
+    assert getattr(IDMParams(**{field: inside}), field) == inside  # just inside the range
+
+
+def test_scalar_inputs_give_a_float_and_arrays_an_array() -> None:
+    v0 = TABLE1.desired_speed_mps
+    assert type(idm_acceleration(20.0, 50.0, 0.0, TABLE1)) is float
+    assert type(equilibrium_gap_m(25.0, TABLE1)) is float
+    assert type(equilibrium_gap_m(v0, TABLE1)) is float
+    assert type(interpolate_headway([25.0, 30.0], [1.0, 2.0], 26.0)) is float
+    assert type(PersonalHeadway((25.0, 30.0), (1.0, 2.0)).at(26.0)) is float
+    speeds = np.array([20.0, 25.0])
+    accel = idm_acceleration(speeds, np.array([50.0, np.inf]), 1.0, TABLE1)
+    assert isinstance(accel, np.ndarray) and accel.shape == (2,)
+    assert accel.tolist() == [idm_acceleration(20.0, 50.0, 1.0, TABLE1),
+                              idm_acceleration(25.0, None, 1.0, TABLE1)]
+    one = idm_acceleration(np.array([20.0]), 50.0, 1.0, TABLE1)  # one vehicle stays an array
+    assert isinstance(one, np.ndarray) and one.shape == (1,)
+    gaps = equilibrium_gap_m(np.array([25.0]), TABLE1)
+    assert isinstance(gaps, np.ndarray) and gaps.shape == (1,)
+    assert PersonalHeadway((25.0, 30.0), (1.0, 2.0)).at([26.0]).shape == (1,)
+
+
+@pytest.mark.parametrize(
+    ("call", "message"),
+    [
+        (lambda: idm_time_headway_for(1.5, 25.0, PILOT, mode="paper"),
+         "mode = 'paper' is not one of ('realised', 'literal')"),
+        (lambda: idm_time_headway_for(0.0, 25.0, PILOT),
+         "desired_headway_s = 0.0 is out of range (0, inf) s"),
+        (lambda: idm_time_headway_for(1.5, math.nan, PILOT), "speed_mps = nan must be finite"),
+        (lambda: idm_time_headway_for(1.5, "25", PILOT), "speed_mps = '25' must be a real number"),
+        (lambda: idm_time_headway_for(1.5, 30.0, IDMParams(desired_speed_mps=30.0)),
+         "speed_mps = 30.0 is out of range (0, 30.0) m/s: no IDM equilibrium exists at or above "
+         "the desired speed; raise desired_speed_mps (the pilot uses PILOT_DESIRED_SPEED_MPS = "
+         "41.667 m/s)"),
+        (lambda: idm_time_headway_for(1.5, 45.0, IDMParams(desired_speed_mps=30.0)),
+         "speed_mps = 45.0 is out of range (0, 30.0) m/s: no IDM equilibrium exists at or above "
+         "the desired speed; raise desired_speed_mps (the pilot uses PILOT_DESIRED_SPEED_MPS = "
+         "41.667 m/s)"),
+        (lambda: realised_time_headway_s(1.5, -1.0, PILOT),
+         "speed_mps = -1.0 is out of range (0, inf) m/s"),
+    ],
+)
+def test_each_mapping_error_is_one_exact_line(call, message: str) -> None:
+    with pytest.raises(ConfigError, match=_exactly(message)):
+        call()
+
+
+@pytest.mark.parametrize("speed", [1e-3, 0.5, 1.0, 1.5])
+def test_mapping_without_jam_distance_is_not_floored_at_low_speed(speed: float) -> None:
+    # With s0 = s1 = 0 only the free-road factor shortens T, at any speed > 0.
+    no_jam = IDMParams(desired_speed_mps=PILOT_DESIRED_SPEED_MPS, jam_distance_m=0.0)
+    expected = 1.5 * math.sqrt(1.0 - (speed / PILOT_DESIRED_SPEED_MPS) ** 4)
+    idm_t = idm_time_headway_for(1.5, speed, no_jam)
+    assert idm_t == pytest.approx(expected, rel=1e-12)
+    assert realised_time_headway_s(idm_t, speed, no_jam) == pytest.approx(1.5, rel=1e-12)
+
+
+@pytest.mark.parametrize("speed", STAGE_SPEEDS_MPS)
+def test_mapped_headway_is_realised_with_nonlinear_jam_distance(speed: float) -> None:
+    params = IDMParams(desired_speed_mps=PILOT_DESIRED_SPEED_MPS, jam_distance_nonlinear_m=3.0)
+    rel = speed / PILOT_DESIRED_SPEED_MPS
+    expected = (speed * 1.5 * math.sqrt(1 - rel**4) - 2.0 - 3.0 * math.sqrt(rel)) / speed
+    idm_t = idm_time_headway_for(1.5, speed, params)
+    assert idm_t == pytest.approx(expected, rel=1e-12)
+    assert realised_time_headway_s(idm_t, speed, params) == pytest.approx(1.5, rel=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("speeds", "headways", "message"),
+    [
+        ([], [], "band_speeds_mps (shape (0,)) and headways_s (shape (0,)) must be non-empty 1-D "
+                 "arrays of the same length"),
+        ([[25.0, 30.0]], [[1.0, 2.0]], "band_speeds_mps (shape (1, 2)) and headways_s "
+                                       "(shape (1, 2)) must be non-empty 1-D arrays of the same length"),
+        (25.0, 1.0, "band_speeds_mps (shape ()) and headways_s (shape ()) must be non-empty 1-D "
+                    "arrays of the same length"),
+        # Integer input is reported as the floats it is read as.
+        ([30, 25], [1, 2], "band_speeds_mps = [30.0, 25.0] must be finite and strictly increasing"),
+        ([25, 25], [1, 2], "band_speeds_mps = [25.0, 25.0] must be finite and strictly increasing"),
+        ([25, 30], [1, 0], "headways_s = [1.0, 0.0] must be finite and in (0, inf) s"),
+    ],
+)
+def test_each_band_error_is_one_exact_line(speeds, headways, message: str) -> None:
+    with pytest.raises(ConfigError, match=_exactly(message)):
+        interpolate_headway(speeds, headways, 26.0)
+
+
+def test_band_edge_cases_that_are_valid() -> None:
+    # Bands 0.5 m/s apart are strictly increasing; one band is a constant headway.
+    assert interpolate_headway([25.0, 25.5], [1.0, 2.0], 25.25) == pytest.approx(1.5)
+    for speed in (0.0, 25.0, 40.0):
+        assert interpolate_headway([25.0], [1.2], speed) == 1.2
+        assert PersonalHeadway((25.0,), (1.2,)).at(speed) == 1.2
+
+
+def test_personal_headway_errors_and_stored_types() -> None:
+    message = ("band_speeds_mps (shape (0,)) and headways_s (shape (0,)) must be non-empty 1-D "
+               "arrays of the same length")
+    with pytest.raises(ConfigError, match=_exactly(message)):
+        PersonalHeadway((), ())
+    headway = PersonalHeadway([25, 30], [1, 2])  # type: ignore[arg-type]
+    assert headway.band_speeds_mps == (25.0, 30.0) and headway.headways_s == (1.0, 2.0)
+    for stored in (headway.band_speeds_mps, headway.headways_s):
+        assert type(stored) is tuple and all(type(x) is float for x in stored)
+    assert headway == PersonalHeadway((25.0, 30.0), (1.0, 2.0))
+    assert hash(headway) == hash(PersonalHeadway((25.0, 30.0), (1.0, 2.0)))
