@@ -154,13 +154,13 @@ def equilibrium_gap_m(speed_mps: ArrayLike, params: IDMParams) -> float | np.nda
         + params.jam_distance_nonlinear_m * np.sqrt(rel)
         + v * params.time_headway_s
     )
-    with np.errstate(divide="ignore", invalid="ignore"):
-        gap = np.where(free > 0.0, numerator / np.sqrt(np.where(free > 0.0, free, 1.0)), np.inf)
+    # Where free <= 0 the quotient is discarded; dividing by sqrt(1) there keeps it warning-free.
+    gap = np.where(free > 0.0, numerator / np.sqrt(np.where(free > 0.0, free, 1.0)), np.inf)
     return _as_output(gap)
 
 
-def _check_speed_below_v0(speed_mps: float, params: IDMParams) -> float:
-    speed = _positive("speed_mps", speed_mps, "m/s")
+def _check_speed_below_v0(speed: float, params: IDMParams) -> float:
+    """``speed`` (already finite and > 0) if it is below ``v0``, else a ConfigError."""
     if speed >= params.desired_speed_mps:
         raise ConfigError(
             f"speed_mps = {speed} is out of range (0, {params.desired_speed_mps}) m/s: no IDM "

@@ -2,6 +2,7 @@ from __future__ import annotations
 
 import math
 import re
+import warnings
 
 import numpy as np
 import pytest
@@ -114,6 +115,15 @@ def test_equilibrium_gap_infinite_at_or_above_desired_speed() -> None:
     assert equilibrium_gap_m(TABLE1.desired_speed_mps, TABLE1) == math.inf
     assert equilibrium_gap_m(40.0, TABLE1) == math.inf
     assert equilibrium_gap_m(0.0, TABLE1) == pytest.approx(2.0)
+
+
+def test_equilibrium_gap_at_and_above_desired_speed_warns_nothing() -> None:
+    v0 = TABLE1.desired_speed_mps
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert equilibrium_gap_m(v0, TABLE1) == math.inf  # 1 - (v/v0)^4 is exactly 0 here
+        assert equilibrium_gap_m([0.0, v0, 40.0], TABLE1).tolist() == [2.0, math.inf, math.inf]
+        assert realised_time_headway_s(1.5, v0, TABLE1) == math.inf
 
 
 def _simulate_follow(params: IDMParams, leader_speed: float, gap: float, speed: float,
