@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hwp_env.checks import check_scalar
+from hwp_env.checks import check_scalar, show_value
 from hwp_env.units import MPS_TO_KMH, PAPER_SPEED_BANDS_KMH
 
 __all__ = [
@@ -205,7 +205,7 @@ def assign_speed_bands(
         known = np.isnan(labels) | np.isin(labels, bands)
         if not known.all():
             bad = labels[~known][0]
-            raise ValueError(f"band label {bad!r} is not one of bands_kmh {tuple(bands_kmh)}")
+            raise ValueError(f"band label {show_value(bad)} is not one of bands_kmh {tuple(bands_kmh)}")
         return labels
     check_scalar(half_width_kmh, "half_width_kmh", min_val=0.0, include_boundaries="neither", unit="km/h")
     speed_kmh = _as_1d("speed_mps", speed_mps) * MPS_TO_KMH
