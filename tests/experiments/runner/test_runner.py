@@ -5,12 +5,15 @@ import os
 import subprocess
 import sys
 import textwrap
+import time
+import zlib
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from experiments.runner.core import UnitResult, WorkUnit, load_manifest, run_units
+from experiments.runner.backends import LocalBackend
+from experiments.runner.core import RunReport, UnitResult, WorkUnit, load_manifest, run_units
 from experiments.runner.manifest import journal_path
 from hwp_env.errors import ConfigError, LogFormatError
 
@@ -39,13 +42,47 @@ class _Counting:
         return _toy(unit, out_dir)
 
 
+def _raise_empty_key_error() -> None:
+    raise KeyError()  # str() is empty: the message falls back to the type's name
+
+
+def _fails_two_frames_deep(unit: WorkUnit, out_dir: Path) -> UnitResult:
+    _raise_empty_key_error()
+    return _toy(unit, out_dir)
+
+
+class _Bar:
+    """Stands in for tqdm: records how the runner builds and drives its progress bar."""
+
+    def __init__(self, **kwargs) -> None:
+        self.kwargs = kwargs
+        self.calls: list = []
+
+    def update(self) -> None:
+        self.calls.append("update")
+
+    def set_postfix(self, **kwargs) -> None:
+        self.calls.append(("postfix", kwargs))
+
+    def close(self) -> None:
+        self.calls.append("close")
+
+
+class _OtherBackend(LocalBackend):
+    name = "other"
+
+
 def _snapshot(folder: Path) -> dict[str, bytes]:
     return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
 def test_manifest_records_every_unit_in_order(tmp_path) -> None:
+    before = time.perf_counter()
     report = run_units(UNITS, _toy, tmp_path, run_info={"name": "toy"}, progress=False)
+    after = time.perf_counter()
     assert report.ok and report.executed == [u.key for u in UNITS] and report.skipped == []
+    assert report.manifest_path == tmp_path / "manifest.json" and report.backend == "local"
+    assert 0.0 < report.elapsed_s <= after - before
     manifest = load_manifest(tmp_path / "manifest.json")
     assert manifest["run"] == {"name": "toy"}
     assert [e["key"] for e in manifest["units"]] == [u.key for u in UNITS]
@@ -53,6 +90,9 @@ def test_manifest_records_every_unit_in_order(tmp_path) -> None:
     assert entry["status"] == "complete" and entry["error"] is None
     assert entry["files"][0]["path"] == "0-free.bin" and entry["files"][0]["bytes"] == 1000
     assert len(entry["files"][0]["sha256"]) == 64 and "first_byte" in entry["summary"]
+    assert {k: v for k, v in entry.items() if k not in ("files", "summary")} == {
+        "key": "0/free/toy/7", "driver_id": "0", "driver_index": 0, "scenario": "free", "algorithm": "toy",
+        "seed": 7, "status": "complete", "error": None}
 
 
 def test_seeds_come_from_the_unit_not_the_order(tmp_path) -> None:
@@ -108,6 +148,9 @@ def test_failed_units_are_recorded_and_redone(tmp_path) -> None:
     assert report.failed["1/free/toy/7"].startswith("ValueError: simulated failure second line (test_runner.py:")
     entry = load_manifest(tmp_path / "manifest.json")["units"][2]
     assert entry["status"] == "failed" and entry["files"] == []
+    assert entry == {"key": "1/free/toy/7", "driver_id": "1", "driver_index": 1, "scenario": "free",
+                     "algorithm": "toy", "seed": 7, "status": "failed", "files": [], "summary": {},
+                     "error": report.failed["1/free/toy/7"]}
     assert not journal_path(tmp_path / "manifest.json").exists()  # compacted although a unit failed
     retry = _Counting()
     assert run_units(UNITS, retry, tmp_path, progress=False).ok
@@ -130,6 +173,124 @@ def test_errors(tmp_path) -> None:
     (tmp_path / "bad" / "manifest.json").write_text("{not json")
     with pytest.raises(LogFormatError, match=r"unreadable manifest .* delete it to redo every unit"):
         run_units(UNITS, _toy, tmp_path / "bad", progress=False)
+
+
+
+@pytest.mark.parametrize("args, message", [
+    (("", 0, "free", "toy", 0), "driver_id = '' must be a non-empty name of letters, digits, '_', '.' or '-'"),
+    (("a", 0, "free lane", "toy", 0),
+     "scenario = 'free lane' must be a non-empty name of letters, digits, '_', '.' or '-'"),
+    (("a", 0, "free", 3, 0), "algorithm = 3 must be a non-empty name of letters, digits, '_', '.' or '-'"),
+    (("a", True, "free", "toy", 0), "driver_index = True must be a non-negative integer"),
+    (("a", 0, "free", "toy", 1.5), "seed = 1.5 must be a non-negative integer"),
+    (("a", 0, "free", "toy", "3"), "seed = '3' must be a non-negative integer"),
+    (("a", 0, "free", "toy", -1), "seed = -1 must be a non-negative integer"),
+])
+def test_work_unit_fields_are_checked_in_one_line(args, message) -> None:
+    with pytest.raises(ConfigError) as caught:
+        WorkUnit(*args)
+    assert str(caught.value) == message
+
+
+def test_work_unit_accepts_numpy_integers_and_zero_and_seeds_from_its_fields() -> None:
+    unit = WorkUnit("d-1.x", np.int64(4), "free", "toy", np.uint32(0))
+    assert type(unit.driver_index) is int and type(unit.seed) is int
+    assert unit.key == "d-1.x/free/toy/0"
+    assert unit.seed_sequence().entropy == (0, 4, zlib.crc32(b"free"), zlib.crc32(b"toy"))
+
+
+@pytest.mark.parametrize("executed, skipped, failed, elapsed_s, line", [
+    (["a", "b", "c"], ["d"], {"a": "x"}, 30.0,
+     "4 units: 3 run now (1 failed), 1 already complete, 1 remaining; 6.0 units/min (local)"),
+    (["a"], [], {}, 0.5, "1 units: 1 run now (0 failed), 0 already complete, 0 remaining; 120.0 units/min (local)"),
+    ([], ["a", "b"], {}, 0.0, "2 units: 0 run now (0 failed), 2 already complete, 0 remaining; 0.0 units/min (local)"),
+])
+def test_summary_line_counts_units_and_rate(executed, skipped, failed, elapsed_s, line) -> None:
+    report = RunReport(Path("manifest.json"), executed=executed, skipped=skipped, failed=failed,
+                       elapsed_s=elapsed_s)
+    assert report.summary_line() == line
+
+
+def test_run_argument_errors_name_the_value(tmp_path) -> None:
+    run_units(UNITS[:1], _toy, tmp_path, run_info={"seed": 1}, progress=False)
+    with pytest.raises(ConfigError) as caught:
+        run_units(UNITS[:1], _toy, tmp_path, run_info={"seed": 2}, progress=False)
+    assert str(caught.value) == (f"{tmp_path} holds another run (manifest.json records run {{'seed': 1}}); "
+                                 "rerun with the same arguments to resume, or choose another output folder")
+    with pytest.raises(ConfigError) as caught:
+        run_units([UNITS[0], UNITS[1], UNITS[1]], _toy, tmp_path / "x", progress=False)
+    assert str(caught.value) == ("duplicate work unit '0/following/toy/7'; "
+                                 "every (driver, scenario, algorithm, seed) once")
+    for workers in (True, 1.5, "2"):
+        with pytest.raises(ConfigError) as caught:
+            run_units(UNITS, _toy, tmp_path / "x", workers=workers, progress=False)
+        assert str(caught.value) == f"workers = {workers!r} must be a positive integer"
+    with pytest.raises(ConfigError) as caught:
+        run_units(UNITS, _toy, tmp_path / "x", ray_address="10.0.0.1:6379", progress=False)
+    assert str(caught.value) == "--ray-address 10.0.0.1:6379 needs --backend ray"
+    assert not (tmp_path / "x").exists()
+
+
+def test_unit_errors_are_one_line_and_recorded(tmp_path) -> None:
+    unit = UNITS[0]
+    report = run_units([unit], _fails_two_frames_deep, tmp_path / "deep", progress=False)
+    line = _raise_empty_key_error.__code__.co_firstlineno + 1  # the innermost frame, not the execute call
+    assert report.failed == {unit.key: f"KeyError: KeyError (test_runner.py:{line})"}
+    report = run_units([unit], lambda u, out: {"files": []}, tmp_path / "dict", progress=False)
+    assert report.failed == {unit.key: "execute returned dict, expected UnitResult"}
+    report = run_units([unit], lambda u, out: UnitResult(files=("ghost.bin",)), tmp_path / "ghost", progress=False)
+    message = (f"execute reported ghost.bin but {tmp_path / 'ghost' / 'ghost.bin'} does not exist; "
+               "fix the unit function")
+    assert report.failed == {unit.key: message} and report.executed == [unit.key]
+    assert load_manifest(tmp_path / "ghost" / "manifest.json")["units"][0]["error"] == message
+
+
+def test_a_unit_without_files_or_with_files_verify_rejects_is_redone(tmp_path) -> None:
+    empty = _Counting()
+    run_units(UNITS[:1], lambda u, out: UnitResult(files=()), tmp_path / "empty", progress=False)
+    assert run_units(UNITS[:1], empty, tmp_path / "empty", progress=False).executed == [UNITS[0].key]
+    assert empty.calls == [UNITS[0].key]
+    run_units(UNITS[:2], _toy, tmp_path, progress=False)
+    seen = []
+
+    def verify(unit, out, files):
+        seen.append((unit.key, out, files))
+        if unit.scenario == "following":
+            raise LogFormatError("the file does not load")  # a damaged file: redo, do not skip
+        return True
+
+    counting = _Counting()
+    report = run_units(UNITS[:2], counting, tmp_path, progress=False, verify=verify)
+    assert seen == [("0/free/toy/7", tmp_path, ["0-free.bin"]), ("0/following/toy/7", tmp_path, ["0-following.bin"])]
+    assert counting.calls == ["0/following/toy/7"] and report.skipped == ["0/free/toy/7"]
+
+
+def test_priority_orders_execution_not_output(tmp_path) -> None:
+    counting = _Counting()
+    report = run_units(UNITS, counting, tmp_path, progress=False, priority=lambda u: u.driver_index)
+    assert counting.calls == [f"{d}/{s}/toy/7" for d in (2, 1, 0) for s in ("free", "following")]  # ties: unit order
+    assert report.executed == [u.key for u in UNITS]
+    assert [e["key"] for e in load_manifest(tmp_path / "manifest.json")["units"]] == [u.key for u in UNITS]
+
+
+def test_progress_bar_counts_every_unit_from_the_complete_ones(tmp_path, monkeypatch) -> None:
+    bars: list[_Bar] = []
+    monkeypatch.setattr("experiments.runner.core.tqdm", lambda **kwargs: bars.append(_Bar(**kwargs)) or bars[-1])
+    run_units(UNITS, _Counting(fail="1/free/toy/7"), tmp_path)
+    assert bars[0].kwargs == {"total": 6, "initial": 0, "desc": "units", "unit": "unit", "disable": None,
+                              "dynamic_ncols": True}  # disable=None: shown on a terminal only
+    postfix = ("postfix", {"failed": 1, "refresh": False})
+    assert bars[0].calls == ["update"] * 3 + [postfix, "update", postfix, "update", postfix, "update", postfix,
+                                              "close"]
+    run_units(UNITS, _toy, tmp_path, progress=False, description="episodes")
+    assert bars[1].kwargs == {"total": 6, "initial": 5, "desc": "episodes", "unit": "unit", "disable": True,
+                              "dynamic_ncols": True}
+    assert bars[1].calls == ["update", "close"]
+
+
+def test_the_report_names_the_backend_that_ran(tmp_path, monkeypatch) -> None:
+    monkeypatch.setattr("experiments.runner.core.make_backend", lambda options: _OtherBackend(options.workers))
+    assert run_units(UNITS[:1], _toy, tmp_path, progress=False).backend == "other"
 
 
 _KILLED_RUN = textwrap.dedent("""
