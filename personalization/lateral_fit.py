@@ -143,7 +143,8 @@ def _check_grid(name: str, values: ArrayLike, limits: tuple[float, float], unit:
         raise ConfigError(f"{name} must be a non-empty 1-D array, got shape {grid.shape}")
     bad = ~np.isfinite(grid) | (grid < low) | (grid > high)
     if bad.any():
-        raise ConfigError(f"{name} value {grid[bad][0]} is out of range [{low}, {high}] {unit}")
+        suffix = f" {unit}" if unit else ""
+        raise ConfigError(f"{name} value {grid[bad][0]} is out of range [{low}, {high}]{suffix}")
     return grid
 
 
