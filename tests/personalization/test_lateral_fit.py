@@ -110,7 +110,7 @@ def test_grid_errors_equal_brute_force_at_every_grid_point(seed, bound_m):
         assert not np.allclose(unclipped, fast)  # the clip matters in this case
 
 
-@pytest.mark.parametrize("start_m", [-0.5, 0.0, 0.5, 0.7])
+@pytest.mark.parametrize("start_m", [-0.7, -0.5, 0.0, 0.5, 0.7])
 @pytest.mark.parametrize("seed", range(2))
 def test_grid_errors_equal_brute_force_on_short_wide_cases(seed, start_m):
     """Cases of 30 samples at Ts = 0.04 s (so delays of n - 1, n and more are on the grid),
@@ -277,6 +277,19 @@ def test_pooled_alpha_is_limited_to_alpha_range(alpha, alpha_range, expected):
     assert fit.tau_s == pytest.approx(0.7, abs=1e-12)
 
 
+def test_pooled_fit_compares_the_delays_at_their_limited_alpha():
+    """A leader step of 0.1 m answered fully 20 samples later (alpha 1, limited to 0.5)
+    and one of 0.2 m answered by 0.093 m at once (alpha 0.372). At its limited alpha the
+    late answer's error is s_rr - 0.0075 m^2 and beats the immediate one's s_rr - 0.0069
+    m^2; the error off the least-squares alpha is where a wrong quadratic form would show
+    (it would pick tau = 0)."""
+    k = np.arange(40)
+    leader, ego = 0.1 * (k >= 5) + 0.2 * (k >= 30), 0.1 * (k >= 25) + 0.093 * (k >= 30)
+    fit = fit_pooled([LateralCase(ego, leader)], sample_time_s=0.04, tau_grid_s=[0.0, 0.8],
+                     alpha_range=(0.0, 0.5), increment_s=0.04)
+    assert (fit.alpha, fit.tau_s) == (0.5, pytest.approx(0.8, abs=1e-12))
+
+
 @pytest.mark.parametrize(
     ("ts", "increment_s", "bound_m", "tau_grid_s", "alpha_range"),
     [
@@ -383,6 +396,8 @@ def test_lateral_case_keeps_read_only_float_copies():
         (lambda c: fit_cases_grid(c, alpha_grid=[0.5, np.nan]), whole("alpha_grid value nan is out of range [-1.0, 1.0]")),
         (lambda c: fit_cases_grid(c, tau_grid_s=[2.0000001]),
          whole("tau_grid_s value 2.0000001 is out of range [0.0, 2.0] s")),
+        (lambda c: fit_cases_grid(c, tau_grid_s=[1, 3]),  # read as floats
+         whole("tau_grid_s value 3.0 is out of range [0.0, 2.0] s")),
         (lambda c: fit_cases_grid(c, tau_grid_s=np.zeros((2, 2))),
          whole("tau_grid_s must be a non-empty 1-D array, got shape (2, 2)")),
         (lambda c: fit_pooled(c, tau_grid_s=[2.5]), whole("tau_grid_s value 2.5 is out of range [0.0, 2.0] s")),
