@@ -219,7 +219,9 @@ def test_fine_tau_grid_is_every_sample_delay():
     assert grid[0] == pytest.approx(TS) and grid[-1] == pytest.approx(2.0)
 
 
-@pytest.mark.parametrize(("sample_time_s", "expected"), [(2.0, [2.0]), (0.9, [0.9, 1.8]), (0.5, [0.5, 1.0, 1.5, 2.0])])
+@pytest.mark.parametrize(
+    ("sample_time_s", "expected"), [(2.0, [2.0]), (0.9, [0.9, 1.8]), (0.5, [0.5, 1.0, 1.5, 2.0])]
+)
 def test_fine_tau_grid_down_to_a_single_delay(sample_time_s, expected):
     np.testing.assert_allclose(fine_tau_grid_s(sample_time_s), expected)
 
@@ -393,7 +395,8 @@ def test_lateral_case_keeps_read_only_float_copies():
          whole("tau_grid_s value -0.1 is out of range [0.0, 2.0] s")),
         (lambda c: fit_cases_grid(c, alpha_grid=[-1.0000001]),
          whole("alpha_grid value -1.0000001 is out of range [-1.0, 1.0]")),
-        (lambda c: fit_cases_grid(c, alpha_grid=[0.5, np.nan]), whole("alpha_grid value nan is out of range [-1.0, 1.0]")),
+        (lambda c: fit_cases_grid(c, alpha_grid=[0.5, np.nan]),
+         whole("alpha_grid value nan is out of range [-1.0, 1.0]")),
         (lambda c: fit_cases_grid(c, tau_grid_s=[2.0000001]),
          whole("tau_grid_s value 2.0000001 is out of range [0.0, 2.0] s")),
         (lambda c: fit_cases_grid(c, tau_grid_s=[1, 3]),  # read as floats
