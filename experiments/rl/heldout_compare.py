@@ -264,6 +264,8 @@ def plot_learning_curves(models: Sequence[str | os.PathLike[str]], path: str | o
         unique = dict(zip(labels, handles))
         if unique:
             ax.legend(unique.values(), unique.keys(), fontsize=7)
+    axes[0].set_ylim(bottom=max(axes[0].get_ylim()[0], -1.0))  # crash spikes (-100 a crash) off the scale
+    axes[1].set_yscale("log")
     axes[2].set_yscale("log")
     fig.tight_layout()
     return save_figure(fig, path)
