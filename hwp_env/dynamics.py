@@ -7,7 +7,6 @@ live above, in :mod:`controllers`. Derivations: ``docs/dynamics.md``.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from types import SimpleNamespace
 
@@ -30,13 +29,21 @@ __all__ = [
 #: Speeds are clipped to [0, MAX_SPEED_MPS]: highway-env's 40 m/s cap, no reversing.
 MAX_SPEED_MPS = 40.0
 
-# Each law below is written once, on an ``ops`` namespace: ``math`` and the builtins for
-# the single env's Python floats (fast), numpy ufuncs for the batched simulator's arrays.
-# Both evaluate the same IEEE operations in the same order (numpy's float64 sin, cos, tan,
-# arctan and arcsin agree bit for bit with the C library on the machines tested, see
-# docs/batched.md), so a batched copy reproduces the single env exactly.
-SCALAR_OPS = SimpleNamespace(sin=math.sin, cos=math.cos, tan=math.tan, atan=math.atan, asin=math.asin,
-                              minimum=min, maximum=max)
+# Each law below is written once, on an ``ops`` namespace: the builtins and numpy's own
+# trigonometric kernels on Python floats for the single env, numpy ufuncs on arrays for the
+# batched simulator. Both evaluate the same IEEE operations in the same order with the same
+# kernels, so a batched copy reproduces the single env exactly on every CPU (``math``'s C
+# library differs from numpy's SIMD kernels by an ulp on AVX-512 machines, docs/batched.md).
+
+
+def _on_floats(ufunc):
+    def call(x: float, _ufunc=ufunc) -> float:
+        return float(_ufunc(x))
+    return call
+
+
+SCALAR_OPS = SimpleNamespace(sin=_on_floats(np.sin), cos=_on_floats(np.cos), tan=_on_floats(np.tan),
+                             atan=_on_floats(np.arctan), asin=_on_floats(np.arcsin), minimum=min, maximum=max)
 ARRAY_OPS = SimpleNamespace(sin=np.sin, cos=np.cos, tan=np.tan, atan=np.arctan, asin=np.arcsin,
                              minimum=np.minimum, maximum=np.maximum)
 
@@ -86,7 +93,7 @@ class KinematicBicycle:
     @property
     def lateral_speed(self) -> float:
         """Lateral speed [m/s], + left."""
-        return self.v * math.sin(self.psi + self.beta)
+        return self.v * SCALAR_OPS.sin(self.psi + self.beta)
 
 
 #: Largest deceleration the IDM returns [m/s^2] (about 0.92 g, a dry-road full brake); a
