@@ -28,7 +28,7 @@ class LateralReferenceBatch:
     """
 
     def __init__(self, n: int, *args, **kwargs) -> None:
-        self._law = law = LateralReference(*args, **kwargs)  # validates and holds the parameters
+        law = LateralReference(*args, **kwargs)  # validates and holds the parameters
         self.n = int(n)
         self._alpha, self._bound = law.alpha, law.bound_m
         self._dt, self._v_max = law.sample_time_s, law.return_speed_mps

@@ -25,6 +25,8 @@ from controllers.profiles import DriverProfile
 from experiments.rl.envs import (
     _MAX_HEADWAY_S,
     SIMULATION_HZ,
+    AgentFeatures,
+    InformedFeatures,
     frames_per_decision,
     make_features,
     residual_base,
@@ -147,16 +149,15 @@ class BatchedFeatures:
     """:class:`~experiments.rl.envs.AgentFeatures` / ``InformedFeatures`` for ``n`` copies.
 
     Args:
-        n: copies; history_len: K past leader offsets.
-        profile: the driver (informed input) or ``None`` (blind).
-        scenario: the scenario (informed input).
+        n: copies.
+        single: the one-copy input builder (:func:`~experiments.rl.envs.make_features`) whose
+            layout, space and parameters the batch takes.
     """
 
-    def __init__(self, n: int, history_len: int, profile: DriverProfile | None, scenario: ScenarioConfig) -> None:
-        self.n, self.history_len = n, int(history_len)
-        single = make_features("informed" if profile is not None else "blind", history_len, profile, scenario)
+    def __init__(self, n: int, single: AgentFeatures) -> None:
+        self.n, self.history_len = n, single.history_len
         self.space, self.size = single.space, single.size
-        self.informed = profile is not None
+        self.informed = isinstance(single, InformedFeatures)
         if self.informed:
             self.headway = single.headway
             law = single.preferred
@@ -233,8 +234,7 @@ class BatchedAgentVecEnv(VecEnv):
         self.core, self.scenario_config = self.inner.core, config
         n = self.inner.num_envs
         self.frames = frames_per_decision(config, decision_hz)
-        make_features(inputs, history_len, profile, config)  # an unknown input, or informed without a profile
-        self.features = BatchedFeatures(n, history_len, profile if inputs == "informed" else None, config)
+        self.features = BatchedFeatures(n, make_features(inputs, history_len, profile, config))
         self.reward = BatchedReward(n, reward, profile, config)
         self.base = residual_base(profile, config) if residual_bound is not None else None
         self.bound = None if residual_bound is None else np.asarray(residual_bound, dtype=np.float32).reshape(2)
@@ -311,11 +311,12 @@ class BatchedAgentVecEnv(VecEnv):
         cut = running & (self._limit > 0) & (self._decisions >= self._limit)
         truncated |= cut
         done = terminated | truncated
+        info = self.core.info_arrays() if cut.any() else None
         for k in np.flatnonzero(done):
             infos[k]["terminal_observation"] = out[k].copy()
             infos[k]["TimeLimit.truncated"] = bool(truncated[k] and not terminated[k])
             if cut[k]:
-                infos[k]["episode_terms"] = self.reward.episode_terms(k, self.core.info_arrays())
+                infos[k]["episode_terms"] = self.reward.episode_terms(k, info)
         for k in np.flatnonzero(~done):
             infos[k]["TimeLimit.truncated"] = False
         rows = np.flatnonzero(done)
