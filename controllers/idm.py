@@ -22,7 +22,7 @@ from hwp_env.checks import check_scalar
 from hwp_env.errors import ConfigError
 
 __all__ = ["IDMParams", "idm_acceleration", "idm_acceleration_array", "equilibrium_gap_m",
-           "realised_time_headway_s", "idm_time_headway_for", "interpolate_headway", "PersonalHeadway",
+           "realised_time_headway_s", "idm_time_headway_for", "idm_time_headway_array", "interpolate_headway", "PersonalHeadway",
            "HEADWAY_MODES", "IDM_MIN_TIME_HEADWAY_S", "PILOT_DESIRED_SPEED_MPS"]
 
 PILOT_DESIRED_SPEED_MPS = 150.0 * KMH
@@ -226,11 +226,24 @@ def idm_time_headway_for(
         # Limit v -> 0+: the jam distance alone exceeds any gap v * T_des.
         return IDM_MIN_TIME_HEADWAY_S
     speed = _check_speed_below_v0(speed, params)
+    return float(idm_time_headway_array(desired, speed, params))
+
+
+def idm_time_headway_array(desired_headway_s: ArrayLike, speed_mps: ArrayLike, params: IDMParams) -> np.ndarray:
+    """:func:`idm_time_headway_for` in mode ``"realised"`` over arrays, without validation.
+
+    The hot path of the pilot on many copies (``HighwayPilot.predict`` on a batch); element
+    for element bit for bit :func:`idm_time_headway_for`, which calls it. ``speed_mps`` must
+    be below ``v0``; entries ``<= 0`` give the floor.
+    """
+    speed = np.asarray(speed_mps, dtype=float)
+    moving = speed > 0.0
+    speed = np.where(moving, speed, 1.0)
     rel = speed / params.desired_speed_mps
-    free = math.sqrt(1.0 - rel**params.accel_exponent)
-    jam = params.jam_distance_m + params.jam_distance_nonlinear_m * math.sqrt(rel)
-    headway = (speed * desired * free - jam) / speed
-    return max(headway, IDM_MIN_TIME_HEADWAY_S)
+    free = np.sqrt(1.0 - np.power(rel, params.accel_exponent))
+    jam = params.jam_distance_m + params.jam_distance_nonlinear_m * np.sqrt(rel)
+    headway = (speed * desired_headway_s * free - jam) / speed
+    return np.where(moving, np.maximum(headway, IDM_MIN_TIME_HEADWAY_S), IDM_MIN_TIME_HEADWAY_S)
 
 
 def interpolate_headway(

@@ -5,7 +5,8 @@ stable-baselines3's ``predict`` protocol (:class:`~controllers.policy.PerEnvPoli
 the pilot, the human-driver models and RL agents go through one evaluation path. Speed:
 the IDM with the driver's T_p at the leader's speed, mapped to the IDM T that realises it,
 under a cruise cap. Lane keeping: Eq. 5 bounded inside the safe boundaries, tracked by
-:func:`hwp_env.dynamics.lateral_tracking_steering`. Design: ``docs/pilot.md``.
+:func:`hwp_env.dynamics.lateral_tracking_steering`. On a batch of many copies (the batched
+simulator) the same laws run over arrays, giving the same actions. Design: ``docs/pilot.md``.
 """
 
 from __future__ import annotations
@@ -23,11 +24,13 @@ from controllers.idm import (
     IDMParams,
     PersonalHeadway,
     idm_acceleration_array,
+    idm_time_headway_array,
     idm_time_headway_for,
 )
 from controllers.lateral import LateralReference, safe_lateral_bound_m
+from controllers.lateral_batch import LateralReferenceBatch
 from controllers.policy import PerEnvPolicy
-from hwp_env.dynamics import lateral_tracking_steering
+from hwp_env.dynamics import lateral_tracking_steering, lateral_tracking_steering_array
 from hwp_env.units import KMH, PAPER_SPEED_BANDS_KMH
 from hwp_env.config import SAFE_BOUNDARY_MARGIN_M, ScenarioConfig, make_config
 from hwp_env.checks import check_scalar
@@ -46,10 +49,21 @@ _CRUISE_GAIN_PER_S = 0.5
 _MAX_FF_ACCEL_MPS2 = 1.0
 
 
+#: From this many envs on, :meth:`HighwayPilot.predict` acts on the batch over arrays: one
+#: numpy pass costs about four per-env Python passes (``docs/pilot.md``).
+_ARRAY_MIN_ENVS = 4
+
+
 @dataclass
 class _EnvState:
     reference: LateralReference
     rate_mps: float = 0.0
+
+
+@dataclass
+class _ArrayState:
+    reference: LateralReferenceBatch
+    rate_mps: np.ndarray
 
 
 class HighwayPilot(PerEnvPolicy):
@@ -113,12 +127,23 @@ class HighwayPilot(PerEnvPolicy):
         kwargs.setdefault("name", spec.name)
         return cls(spec.lateral, spec.time_headway_s, scenario, **kwargs)
 
+    _array_min_envs = _ARRAY_MIN_ENVS
+
     def _new_state(self) -> _EnvState:
         return _EnvState(self.lateral.make_reference(self._dt, bound_m=self.bound_m))
+
+    def _new_array_state(self, n: int) -> _ArrayState:
+        return _ArrayState(self.lateral.make_reference(self._dt, bound_m=self.bound_m, n=n), np.zeros(n))
+
+    def _reset_array_rows(self, state: _ArrayState, rows: np.ndarray) -> None:
+        state.reference.reset(rows)
+        state.rate_mps[rows] = 0.0
 
     @property
     def lateral_reference_m(self) -> tuple[float, ...]:
         """The desired lateral offset of the last :meth:`predict`, one per env [m]."""
+        if self._array_state is not None:
+            return tuple(float(y) for y in self._array_state.reference.offset_m)
         return tuple(state.reference.offset_m for state in self._states)
 
     # -- control -------------------------------------------------------------------------
@@ -148,6 +173,50 @@ class HighwayPilot(PerEnvPolicy):
         a_cruise = min(max(_CRUISE_GAIN_PER_S * (self.cruise_speed_mps - v), -p.comfort_decel_mps2),
                        p.max_accel_mps2)
         return min(a_idm, a_cruise)
+
+    def accelerations(self, batch: np.ndarray) -> np.ndarray:
+        """:meth:`acceleration` of every row of ``(n, n_obs)`` observations, over arrays [m/s^2]."""
+        column = lambda field: batch[:, field].astype(float)  # noqa: E731 - the float() of the scalar law
+        v = column(OBS.ego_speed_mps)
+        relative = column(OBS.leader_relative_speed_mps)
+        targeted = (batch[:, OBS.leader_present] > 0.5) & \
+            (np.abs(column(OBS.leader_lane_position_m)) < self._target_lane_half_width)
+        stage_speed = np.where(targeted, np.maximum(np.maximum(v + relative, 0.0), 0.1), np.maximum(v, 0.1))
+        headway = self.headway.at(stage_speed)
+        if self.headway_mode != "literal":
+            headway = idm_time_headway_array(headway, stage_speed, self.idm_params)
+        gap = np.where(targeted, column(OBS.leader_gap_m), math.inf)
+        approach = np.where(targeted, -relative, 0.0)
+        p = self.idm_params
+        a_idm = idm_acceleration_array(v, gap, approach, p.desired_speed_mps, headway, *self._idm_fixed)
+        a_cruise = np.minimum(np.maximum(_CRUISE_GAIN_PER_S * (self.cruise_speed_mps - v), -p.comfort_decel_mps2),
+                              p.max_accel_mps2)
+        return np.minimum(a_idm, a_cruise)
+
+    def _act_arrays(self, batch: np.ndarray, state: _ArrayState) -> np.ndarray:
+        """:meth:`_act` for every row at once (the batched simulator's copies)."""
+        cfg = self.scenario
+        present = batch[:, OBS.leader_present] > 0.5
+        settled = present & (batch[:, OBS.leader_settled] > 0.5)
+        leader = np.where(present, batch[:, OBS.leader_lateral_offset_m].astype(float), np.nan)
+        y_ref = state.reference.update(leader, settled)
+        rate = state.reference.lateral_speed_mps
+        rate_change = np.minimum(np.maximum((rate - state.rate_mps) / self._dt, -_MAX_FF_ACCEL_MPS2),
+                                 _MAX_FF_ACCEL_MPS2)
+        state.rate_mps = rate.copy()
+        accel = self.accelerations(batch) / cfg.accel_range_mps2
+        if cfg.action_mode == "reference":
+            lateral = y_ref / cfg.reference_range_m
+        else:
+            steering = lateral_tracking_steering_array(
+                batch[:, OBS.ego_lateral_offset_m].astype(float), batch[:, OBS.ego_heading_rad].astype(float),
+                batch[:, OBS.ego_speed_mps].astype(float), y_ref + rate * self._dt, rate, rate_change,
+                length_m=cfg.vehicle_length_m)
+            lateral = steering / cfg.steering_range_rad
+        actions = np.empty((batch.shape[0], 2), dtype=np.float32)
+        actions[:, 0] = np.minimum(np.maximum(accel, -1.0), 1.0)
+        actions[:, 1] = np.minimum(np.maximum(lateral, -1.0), 1.0)
+        return actions
 
     def _act(self, obs: np.ndarray, state: _EnvState) -> np.ndarray:
         cfg = self.scenario

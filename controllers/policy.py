@@ -4,7 +4,10 @@
 human-driver model and trained RL agents: it accepts one observation or a batch
 ``(n_envs, n_obs)``, keeps one state object per env (created by ``_new_state``), starts a
 fresh state where ``episode_start`` is true, and calls ``_act_batch(batch, states)``
-(by default ``_act(obs, state)`` per env).
+(by default ``_act(obs, state)`` per env). A subclass whose law also exists on arrays sets
+``_array_min_envs`` and defines ``_new_array_state(n)``, ``_reset_array_rows(state, rows)``
+and ``_act_arrays(batch, state)``: batches of at least that many envs then take one state
+object for all of them and one numpy pass (the same actions, faster on many copies).
 """
 
 from __future__ import annotations
@@ -24,8 +27,21 @@ class PerEnvPolicy:
     """Mixin: subclasses define ``_new_state()`` and ``_act(obs, state) -> action``."""
 
     _states: list[Any]
+    #: Batches of at least this many envs act through ``_act_arrays`` (``None``: never).
+    _array_min_envs: int | None = None
+    _array_state: Any = None
+    _array_state_n: int = 0
 
     def _new_state(self) -> Any:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _new_array_state(self, n: int) -> Any:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _reset_array_rows(self, state: Any, rows: np.ndarray) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _act_arrays(self, batch: np.ndarray, state: Any) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
 
     def _act(self, obs: np.ndarray, state: Any) -> np.ndarray:  # pragma: no cover - abstract
@@ -38,6 +54,7 @@ class PerEnvPolicy:
     def reset(self) -> None:
         """Forget all per-episode state (a new state is made at the next ``predict``)."""
         self._states = []
+        self._array_state = None
 
     def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
                 deterministic: bool = True) -> tuple[np.ndarray, None]:
@@ -59,12 +76,20 @@ class PerEnvPolicy:
         if batch.ndim != 2 or batch.shape[1] != _N_OBS:
             raise ValueError(f"observation must have shape ({_N_OBS},) or (n_envs, {_N_OBS}), got {obs.shape}")
         n = batch.shape[0]
-        fresh = len(self._states) != n
-        if fresh:
+        starts = None if episode_start is None else np.flatnonzero(
+            np.broadcast_to(np.asarray(episode_start, dtype=bool), (n,)))
+        if self._array_min_envs is not None and n >= self._array_min_envs:
+            self._states = []
+            if self._array_state is None or self._array_state_n != n:
+                self._array_state, self._array_state_n = self._new_array_state(n), n
+            elif starts is not None and starts.size:
+                self._reset_array_rows(self._array_state, starts)
+            return self._act_arrays(batch, self._array_state), None
+        self._array_state = None
+        if len(self._states) != n:
             self._states = [self._new_state() for _ in range(n)]
-        elif episode_start is not None:
-            starts = np.broadcast_to(np.asarray(episode_start, dtype=bool), (n,))
-            for i in np.flatnonzero(starts):
+        elif starts is not None:
+            for i in starts:
                 self._states[i] = self._new_state()
         actions = self._act_batch(batch, self._states)
         return (actions[0] if single else actions), None

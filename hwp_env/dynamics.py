@@ -140,7 +140,9 @@ def idm_acceleration_array(
     # A floor on the divisor avoids overflow for vanishing gaps (such entries end at the
     # emergency clip anyway); gap <= 0 entries are overwritten below.
     safe_gap = np.maximum(gap, _MIN_DIVISOR_GAP_M)
-    accel = max_accel_mps2 * (1.0 - rel**accel_exponent - (s_star / safe_gap) ** 2)
+    # Ufuncs, not ``**``: on a numpy scalar ``**`` is the C library's pow, on an array numpy's
+    # SIMD kernel, which differ by an ulp on AVX-512 machines (docs/batched.md).
+    accel = max_accel_mps2 * (1.0 - np.power(rel, accel_exponent) - np.square(s_star / safe_gap))
     accel = np.where(gap > 0.0, accel, -IDM_EMERGENCY_DECEL_MPS2)
     return np.maximum(accel, -IDM_EMERGENCY_DECEL_MPS2)
 

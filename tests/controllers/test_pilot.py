@@ -84,6 +84,54 @@ def test_episode_start_gives_a_fresh_lateral_history():
     assert pilot.lateral_reference_m[0] == pytest.approx(0.0)
 
 
+SHORT = {"stage_speeds_kmh": (100.0,), "offset_magnitudes_m": (0.3, 0.6), "settle_s": 0.5, "ramp_run_s": 0.5,
+         "lane_change_s": 1.5, "offset_ramp_s": 0.5, "offset_hold_s": 0.5, "offset_pause_s": 2.0,
+         "exit_hold_s": 0.5, "exit_run_s": 0.5}
+
+
+@pytest.mark.parametrize("lateral, action_mode, headway_mode", [
+    (LateralBehaviour.following(0.8, 0.5), "control", "realised"),
+    (LateralBehaviour.opposite(-0.6, 0.3), "control", "literal"),
+    (LateralBehaviour.typical(), "reference", "realised"),
+])
+def test_a_batch_acts_over_arrays_exactly_as_one_pilot_per_env(lateral, action_mode, headway_mode):
+    # Six copies of the batched simulator through an episode and into the next (auto-reset):
+    # the pilot on the whole batch (the array path) and one pilot per copy (the per-env path)
+    # give bit-for-bit the same actions.
+    n, config = 6, {**SHORT, "action_mode": action_mode}
+    venv = hwp_env.make_batched(n, config=config, seed=3)
+    batch_pilot = HighwayPilot(lateral, scenario=config, headway_mode=headway_mode)
+    singles = [HighwayPilot(lateral, scenario=config, headway_mode=headway_mode) for _ in range(n)]
+    obs, starts, resets = venv.reset(), np.ones(n, dtype=bool), 0
+    for _ in range(venv.core.max_steps + 60):
+        actions, _ = batch_pilot.predict(obs, episode_start=starts)
+        assert batch_pilot._array_state is not None
+        expected = np.stack([p.predict(o, episode_start=s)[0] for p, o, s in zip(singles, obs, starts)])
+        np.testing.assert_array_equal(actions, expected)
+        assert batch_pilot.lateral_reference_m == tuple(p.lateral_reference_m[0] for p in singles)
+        obs, _, starts, _ = venv.step(actions)
+        resets += int(starts.sum())
+    assert resets >= n
+
+
+def test_a_batch_of_a_new_size_starts_fresh_on_either_path():
+    pilot = HighwayPilot(LateralBehaviour.following(1.0, 0.0))
+    obs = observation(ego_speed_mps=25.0, leader_present=1.0, leader_settled=1.0)
+    batch = np.repeat(obs[None], 5, axis=0)
+    pilot.predict(batch)
+    batch[:, OBS.leader_lateral_offset_m] = 0.3
+    pilot.predict(batch)
+    assert pilot.lateral_reference_m == pytest.approx((0.3,) * 5)
+    pilot.predict(batch, episode_start=np.array([False, True, False, False, False]))
+    assert pilot.lateral_reference_m == pytest.approx((0.3, 0.0, 0.3, 0.3, 0.3))
+    pilot.predict(batch[:2])  # two envs: the per-env path, fresh histories
+    assert pilot.lateral_reference_m == pytest.approx((0.0, 0.0)) and pilot._array_state is None
+    pilot.predict(batch)  # back to five: fresh again
+    assert pilot.lateral_reference_m == pytest.approx((0.0,) * 5)
+    pilot.reset()
+    assert pilot.lateral_reference_m == ()
+
+
 def test_bad_pilot_settings_raise_config_errors():
     with pytest.raises(ConfigError, match="headway_mode = 'paper' must be one of"):
         HighwayPilot(headway_mode="paper")

@@ -32,7 +32,7 @@ def _actions(n: int, steps: int) -> np.ndarray:
     ("informed", "personalized", None), ("blind", "generic", None), ("informed", "personalized", (0.2, 0.3)),
 ])
 def test_each_copy_equals_make_agent_env_with_its_auto_reset(inputs, reward, residual):
-    n, steps = 3, 150  # 60 decisions an episode: two auto-resets each, and a crash in copy 0
+    n, steps = 4, 150  # 60 decisions an episode: two auto-resets each, a crash in copy 0; C1 on arrays
     kwargs = dict(reward=reward, profile=PROFILE, decision_hz=5, history_len=10, inputs=inputs,
                   residual_bound=residual)
     batched = BatchedAgentVecEnv(SHORT, n_envs=n, seed=SEED, **kwargs)
@@ -58,6 +58,7 @@ def test_each_copy_equals_make_agent_env_with_its_auto_reset(inputs, reward, res
                     assert infos[k]["episode_terms"][key] == pytest.approx(value, rel=1e-12, nan_ok=True), key
                 o, _ = env.reset()
             single_obs[k] = o
+    assert (batched.base is None) == (residual is None) and (residual is None or batched.base._array_state is not None)
     # C1 under a bounded residual keeps its distance: only the free policies crash copy 0
     assert ends["truncated"] >= 4 and (ends["terminated"] >= 1) == (residual is None), ends
 
