@@ -41,14 +41,19 @@ _any, _all = np.logical_or.reduce, np.logical_and.reduce  # ndarray.any/all with
 
 
 class _Bicycles:
-    """Arrays of kinematic-bicycle states (one element per copy)."""
+    """Kinematic-bicycle states of the egos (row 0) and the leaders (row 1): ``(2, n)`` arrays.
+
+    Both rows step in one numpy pass (one call per law instead of two); :class:`_Vehicle`
+    gives each row the single env's attribute names.
+    """
 
     def __init__(self, n: int) -> None:
         for name in _BICYCLE + ("steering",):
-            setattr(self, name, np.zeros(n))
+            setattr(self, name, np.zeros((2, n)))
 
-    def step(self, accel, steering: np.ndarray, dt: float, length: float, mask: np.ndarray | None) -> None:
-        """One step of every bicycle (of those in ``mask``, if given; the others keep their state)."""
+    def step(self, accel: np.ndarray, steering: np.ndarray, dt: float, length: float,
+             mask: np.ndarray | None) -> None:
+        """One step of every bicycle (of the copies in ``mask``, if given; the others keep their state)."""
         new = bicycle_step_array(self.x, self.y, self.psi, self.v, accel, steering, dt, length) + (steering,)
         names = _BICYCLE + ("steering",)
         if mask is None:
@@ -58,15 +63,29 @@ class _Bicycles:
             for name, value in zip(names, new):
                 setattr(self, name, np.where(mask, value, getattr(self, name)))
 
-    def place(self, rows, x, y, v) -> None:
-        """A vehicle at rest on its course: ``x``, ``y``, speed ``v``, heading and inputs 0."""
-        for name in _BICYCLE + ("steering",):
-            getattr(self, name)[rows] = 0.0
-        self.x[rows], self.y[rows], self.v[rows] = x, y, v
-
     @property
     def lateral_speed(self) -> np.ndarray:
         return self.v * ARRAY_OPS.sin(self.psi + self.beta)
+
+
+def _row_view(name: str) -> property:
+    return property(lambda self: getattr(self.pair, name)[self.row])
+
+
+class _Vehicle:
+    """One row of a :class:`_Bicycles` (every copy's ego, or every copy's leader) as ``(n,)`` views."""
+
+    def __init__(self, pair: _Bicycles, row: int) -> None:
+        self.pair, self.row = pair, row
+
+    x, y, psi, v, a, beta, steering = (_row_view(name) for name in _BICYCLE + ("steering",))
+
+    def place(self, rows, x, y, v) -> None:
+        """A vehicle at rest on its course: ``x``, ``y``, speed ``v``, heading and inputs 0."""
+        pair, i = self.pair, self.row
+        for name in _BICYCLE + ("steering",):
+            getattr(pair, name)[i, rows] = 0.0
+        pair.x[i, rows], pair.y[i, rows], pair.v[i, rows] = x, y, v
 
 
 class BatchedScenario:
@@ -103,7 +122,10 @@ class BatchedScenario:
         self._right_edge = -0.5 * config.lane_width_m
         self.traffic = TrafficBatch(config, rngs)
         n = self.n
-        self.ego, self.leader = _Bicycles(n), _Bicycles(n)
+        self.vehicles = _Bicycles(n)
+        self.ego, self.leader = _Vehicle(self.vehicles, 0), _Vehicle(self.vehicles, 1)
+        self._accel = np.zeros((2, n))  # row 1, the leaders' acceleration, stays 0
+        self._steering = np.zeros((2, n))
         self.steps = np.zeros(n, dtype=np.int64)
         self.collision = np.zeros(n, dtype=bool)
         self.reference = np.zeros(n)
@@ -170,15 +192,18 @@ class BatchedScenario:
     def _simulate_frame(self, accel: np.ndarray, steering: np.ndarray, active: np.ndarray | None) -> None:
         cfg, dt = self.config, self.dt
         length = cfg.vehicle_length_m
-        self.ego.step(accel, steering, dt, length, active)
+        self._accel[0] = accel
+        self._steering[0] = steering
         if _any(self.leader_present):
             leader = self.leader
             ref = self._leader_ref
-            leader_steer = lateral_tracking_steering_array(leader.y, leader.psi, leader.v, ref[:, 0], ref[:, 1],
-                                                           ref[:, 2], length_m=length)
-            # Every copy's leader bicycle moves (exactly as the single env's where one exists);
-            # where none exists its state is unused and reset when the next one appears.
-            leader.step(0.0, leader_steer, dt, length, active)
+            self._steering[1] = lateral_tracking_steering_array(leader.y, leader.psi, leader.v, ref[:, 0],
+                                                                ref[:, 1], ref[:, 2], length_m=length)
+        else:
+            self._steering[1] = 0.0
+        # Every copy's leader bicycle moves with the egos (exactly as the single env's where one
+        # exists); where none exists its state is unused and reset when the next one appears.
+        self.vehicles.step(self._accel, self._steering.copy(), dt, length, active)
         ego = self.ego
         self.traffic.step(dt, ego.x, ego.y, ego.v, cfg.ego_width_m, active)
         if active is None:
@@ -255,12 +280,13 @@ class BatchedScenario:
         length = cfg.vehicle_length_m
         present = self.leader_present
         out = np.empty((18, self.n))
-        out[0], out[1], out[2], out[3], out[4] = ego.v, ego.a, ego.y, ego.psi, ego.lateral_speed
+        lateral_speed = self.vehicles.lateral_speed
+        out[0], out[1], out[2], out[3], out[4] = ego.v, ego.a, ego.y, ego.psi, lateral_speed[0]
         out[5] = present
         out[6] = leader.x - ego.x - length
         out[7] = leader.v - ego.v
         out[8] = leader.y - self._leader_lane_y()
-        out[9] = leader.lateral_speed
+        out[9] = lateral_speed[1]
         out[10] = self.phase == _SETTLED
         out[11] = leader.y
         if not _all(present):

@@ -28,6 +28,7 @@ __all__ = [
 
 #: Speeds are clipped to [0, MAX_SPEED_MPS]: highway-env's 40 m/s cap, no reversing.
 MAX_SPEED_MPS = 40.0
+_all = np.logical_and.reduce  # ndarray.all without its Python wrapper (hot path)
 
 # Each law below is written once, on an ``ops`` namespace: the builtins and numpy's own
 # trigonometric kernels on Python floats for the single env, numpy ufuncs on arrays for the
@@ -136,14 +137,20 @@ def idm_acceleration_array(
     dynamic = v * time_headway_s + v * approach_rate_mps / (
         2.0 * np.sqrt(np.multiply(max_accel_mps2, comfort_decel_mps2))
     )
-    s_star = jam_distance_m + jam_distance_nonlinear_m * np.sqrt(rel) + np.maximum(dynamic, 0.0)
+    s_star = np.maximum(dynamic, 0.0)
+    if np.ndim(jam_distance_nonlinear_m) or jam_distance_nonlinear_m != 0.0:
+        s_star = jam_distance_m + jam_distance_nonlinear_m * np.sqrt(rel) + s_star
+    else:  # the traffic's s1 = 0: s0 + 0 * sqrt(rel) is s0 exactly, without the square root
+        s_star = jam_distance_m + s_star
     # A floor on the divisor avoids overflow for vanishing gaps (such entries end at the
-    # emergency clip anyway); gap <= 0 entries are overwritten below.
-    safe_gap = np.maximum(gap, _MIN_DIVISOR_GAP_M)
-    # Ufuncs, not ``**``: on a numpy scalar ``**`` is the C library's pow, on an array numpy's
-    # SIMD kernel, which differ by an ulp on AVX-512 machines (docs/batched.md).
-    accel = max_accel_mps2 * (1.0 - np.power(rel, accel_exponent) - np.square(s_star / safe_gap))
-    accel = np.where(gap > 0.0, accel, -IDM_EMERGENCY_DECEL_MPS2)
+    # emergency clip anyway); gap <= 0 entries are overwritten below. Ufuncs, not ``**``: on
+    # a numpy scalar ``**`` is the C library's pow, on an array numpy's SIMD kernel, which
+    # differ by an ulp on AVX-512 machines (docs/batched.md).
+    interaction = np.square(s_star / np.maximum(gap, _MIN_DIVISOR_GAP_M))
+    accel = max_accel_mps2 * (1.0 - np.power(rel, accel_exponent) - interaction)
+    positive = gap > 0.0  # False for NaN too: an unknown gap brakes
+    if not _all(positive, axis=None):
+        accel = np.where(positive, accel, -IDM_EMERGENCY_DECEL_MPS2)
     return np.maximum(accel, -IDM_EMERGENCY_DECEL_MPS2)
 
 

@@ -79,8 +79,9 @@ class TrafficBatch:
         self._wrap_shift = np.zeros(count)
         if per_lane:
             self._wrap_shift[self._lane_last_sorted] = self.window_m
-        self._lane_rows = np.tile(self.lane, (n_copies, 1))
         self._row_base = (np.arange(n_copies) * count)[:, None]
+        # Flat index of the first column of each column's lane block.
+        self._sorted_base = self._row_base + np.repeat(np.arange(n_lanes) * per_lane, per_lane)
         # Flat index of each lane's first column in each copy.
         self._flat_lane_start = [self._row_base[:, 0] + lane * per_lane for lane in range(n_lanes)]
         self.y = self.lane * config.lane_width_m
@@ -125,10 +126,10 @@ class TrafficBatch:
             return
         x, v, length = self.x, self.v, self.length_m
         n_copies = x.shape[0]
-        # Sort by x within each lane's block of columns (stable, as a lexsort by lane, x).
-        flat = np.lexsort((x, self._lane_rows), axis=-1)
-        if n_copies > 1:
-            flat += self._row_base
+        # Sort by x within each lane's block of columns (stable, as a lexsort by lane, x),
+        # as flat indices into the (n_copies, count) arrays.
+        flat = np.argsort(x.reshape(n_copies, self.n_lanes, self.per_lane), axis=-1, kind="stable")
+        flat = flat.reshape(n_copies, self.count) + self._sorted_base
         xs, vs = x.take(flat), v.take(flat)
         # Each lane is periodic with the window length: the frontmost vehicle follows the
         # rearmost one shifted by a window length, so gaps are kept across the wrap.
