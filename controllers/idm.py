@@ -144,7 +144,7 @@ def equilibrium_gap_m(speed_mps: ArrayLike, params: IDMParams) -> float | np.nda
         params: IDM parameters.
 
     Returns:
-        Gap [m]; ``np.inf`` where ``v >= v0`` (no equilibrium exists).
+        Gap [m]; ``np.inf`` where ``v >= v0`` (no equilibrium exists), NaN where ``v`` is NaN.
     """
     v = np.maximum(np.asarray(speed_mps, dtype=float), 0.0)
     rel = v / params.desired_speed_mps
@@ -155,7 +155,8 @@ def equilibrium_gap_m(speed_mps: ArrayLike, params: IDMParams) -> float | np.nda
         + v * params.time_headway_s
     )
     # Where free <= 0 the quotient is discarded; dividing by sqrt(1) there keeps it warning-free.
-    gap = np.where(free > 0.0, numerator / np.sqrt(np.where(free > 0.0, free, 1.0)), np.inf)
+    # A NaN speed stays NaN (it is not "at or above v0").
+    gap = np.where(free <= 0.0, np.inf, numerator / np.sqrt(np.where(free > 0.0, free, 1.0)))
     return _as_output(gap)
 
 

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hwp_env.checks import check_scalar, show_value
+from hwp_env.errors import ConfigError, DataFormatError
 from hwp_env.units import MPS_TO_KMH, PAPER_SPEED_BANDS_KMH
 
 __all__ = [
@@ -89,9 +90,9 @@ class BandHeadways:
 def _as_1d(name: str, values: object, n: int | None = None) -> np.ndarray:
     array = np.asarray(values, dtype=float)
     if array.ndim != 1:
-        raise ValueError(f"{name} must be one-dimensional, got shape {array.shape}")
+        raise DataFormatError(f"{name} must be one-dimensional, got shape {array.shape}")
     if n is not None and len(array) != n:
-        raise ValueError(f"{name} has {len(array)} samples, expected {n}")
+        raise DataFormatError(f"{name} has {len(array)} samples, expected {n}")
     return array
 
 
@@ -140,7 +141,7 @@ def steady_following_mask(
     t = _as_1d("time_s", time_s)
     n = len(t)
     if n > 1 and (np.diff(t) <= 0).any():
-        raise ValueError("time_s must be strictly increasing")
+        raise DataFormatError("time_s must be strictly increasing")
     gap = _as_1d("gap_m", gap_m, n)
     v = _as_1d("follower_speed_mps", follower_speed_mps, n)
     v_lead = _as_1d("leader_speed_mps", leader_speed_mps, n)
@@ -155,7 +156,7 @@ def steady_following_mask(
     excluded = np.zeros(n, bool) if exclude is None else np.asarray(exclude, dtype=bool)
     for name, mask in (("leader_present", present), ("same_lane", lane), ("exclude", excluded)):
         if mask.shape != (n,):
-            raise ValueError(f"{name} has shape {mask.shape}, expected ({n},)")
+            raise DataFormatError(f"{name} has shape {mask.shape}, expected ({n},)")
 
     following = present & lane & np.isfinite(gap) & np.isfinite(v_lead)
     following &= ~_dilate(excluded, t, rule.exclusion_margin_s)
@@ -197,15 +198,15 @@ def assign_speed_bands(
     """
     bands = np.asarray(sorted(bands_kmh), dtype=float)
     if bands.size == 0:
-        raise ValueError("bands_kmh is empty; give at least one band centre in km/h")
+        raise ConfigError("bands_kmh is empty; give at least one band centre in km/h")
     if (band_labels is None) == (speed_mps is None):
-        raise ValueError("give exactly one of speed_mps or band_labels")
+        raise ConfigError("give exactly one of speed_mps or band_labels")
     if band_labels is not None:
         labels = _as_1d("band_labels", band_labels)
         known = np.isnan(labels) | np.isin(labels, bands)
         if not known.all():
             bad = labels[~known][0]
-            raise ValueError(f"band label {show_value(bad)} is not one of bands_kmh {tuple(bands_kmh)}")
+            raise DataFormatError(f"band label {show_value(bad)} is not one of bands_kmh {tuple(bands_kmh)}")
         return labels
     check_scalar(half_width_kmh, "half_width_kmh", min_val=0.0, include_boundaries="neither", unit="km/h")
     speed_kmh = _as_1d("speed_mps", speed_mps) * MPS_TO_KMH
@@ -236,7 +237,7 @@ def time_headway_per_band(
     band = _as_1d("bands", bands, n)
     selected = np.asarray(mask, dtype=bool)
     if selected.shape != (n,):
-        raise ValueError(f"mask has shape {selected.shape}, expected ({n},)")
+        raise DataFormatError(f"mask has shape {selected.shape}, expected ({n},)")
     selected = selected & np.isfinite(band) & (v > 0.0)
     result = BandHeadways()
     for centre in np.unique(band[np.isfinite(band)]):
@@ -288,10 +289,10 @@ def fill_missing_bands(
     measured speeds.
 
     Raises:
-        ValueError: if no band is measured.
+        DataFormatError: if no band is measured.
     """
     if not measured:
-        raise ValueError("no band has a measured time headway; nothing to fill from")
+        raise DataFormatError("no band has a measured time headway; nothing to fill from")
     known = sorted(measured)
     return {
         int(band): float(measured[min(known, key=lambda k: (abs(k - band), k))])

@@ -126,6 +126,14 @@ def test_equilibrium_gap_at_and_above_desired_speed_warns_nothing() -> None:
         assert realised_time_headway_s(1.5, v0, TABLE1) == math.inf
 
 
+def test_equilibrium_gap_of_a_nan_speed_is_nan_not_infinite() -> None:
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        gaps = equilibrium_gap_m([math.nan, 0.0, TABLE1.desired_speed_mps], TABLE1)
+    assert math.isnan(gaps[0]) and gaps[1:].tolist() == [2.0, math.inf]
+    assert math.isnan(equilibrium_gap_m(math.nan, TABLE1))
+
+
 def _simulate_follow(params: IDMParams, leader_speed: float, gap: float, speed: float,
                      duration_s: float, dt: float = 0.02) -> tuple[float, float, float]:
     """Semi-implicit Euler follower behind a constant-speed leader."""

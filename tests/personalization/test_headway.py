@@ -7,7 +7,7 @@ import warnings
 import numpy as np
 import pytest
 
-from hwp_env.errors import ConfigError
+from hwp_env.errors import ConfigError, DataFormatError
 from personalization.headway import (
     SteadyFollowingRule,
     assign_speed_bands,
@@ -92,9 +92,9 @@ def test_bands_nearest_centre_within_half_width() -> None:
     bands = assign_speed_bands(speed_mps=speeds)
     np.testing.assert_array_equal(bands[:3], [90.0, 90.0, 100.0])
     assert np.isnan(bands[3:]).all()
-    with pytest.raises(ValueError, match="not one of bands_kmh"):
+    with pytest.raises(DataFormatError, match="not one of bands_kmh"):
         assign_speed_bands(band_labels=[95.0])
-    with pytest.raises(ValueError, match="exactly one"):
+    with pytest.raises(ConfigError, match="exactly one"):
         assign_speed_bands()
 
 
@@ -105,7 +105,7 @@ def test_sparse_band_is_left_out_and_fill_holds_nearest() -> None:
     )
     assert est.time_headway_s == {90: 2.0} and est.n_samples == {90: 12, 100: 3}
     assert fill_missing_bands({100: 2.0, 120: 3.0}) == {90: 2.0, 100: 2.0, 110: 2.0, 120: 3.0}
-    with pytest.raises(ValueError, match="no band"):
+    with pytest.raises(DataFormatError, match="no band"):
         fill_missing_bands({})
 
 
@@ -178,20 +178,20 @@ def test_each_rule_field_is_checked_with_its_name_range_and_unit(field, bad, mes
 
 def test_mask_input_errors_name_the_argument() -> None:
     t, gap, v, v_lead = _steady(n=5)
-    with pytest.raises(ValueError, match=r"^time_s must be strictly increasing$"):
+    with pytest.raises(DataFormatError, match=r"^time_s must be strictly increasing$"):
         steady_following_mask(np.r_[0.0, 0.1, 0.1, 0.2, 0.3], gap, v, v_lead)
-    with pytest.raises(ValueError, match=r"^time_s must be one-dimensional, got shape \(1, 5\)$"):
+    with pytest.raises(DataFormatError, match=r"^time_s must be one-dimensional, got shape \(1, 5\)$"):
         steady_following_mask(t[None, :], gap, v, v_lead)
-    with pytest.raises(ValueError, match=r"^gap_m has 4 samples, expected 5$"):
+    with pytest.raises(DataFormatError, match=r"^gap_m has 4 samples, expected 5$"):
         steady_following_mask(t, gap[:4], v, v_lead)
-    with pytest.raises(ValueError, match=r"^follower_speed_mps has 4 samples, expected 5$"):
+    with pytest.raises(DataFormatError, match=r"^follower_speed_mps has 4 samples, expected 5$"):
         steady_following_mask(t, gap, v[:4], v_lead)
-    with pytest.raises(ValueError, match=r"^leader_speed_mps has 6 samples, expected 5$"):
+    with pytest.raises(DataFormatError, match=r"^leader_speed_mps has 6 samples, expected 5$"):
         steady_following_mask(t, gap, v, np.r_[v_lead, 1.0])
-    with pytest.raises(ValueError, match=r"^follower_accel_mps2 has 4 samples, expected 5$"):
+    with pytest.raises(DataFormatError, match=r"^follower_accel_mps2 has 4 samples, expected 5$"):
         steady_following_mask(t, gap, v, v_lead, follower_accel_mps2=np.zeros(4))
     for name in ("leader_present", "same_lane", "exclude"):
-        with pytest.raises(ValueError, match=rf"^{name} has shape \(4,\), expected \(5,\)$"):
+        with pytest.raises(DataFormatError, match=rf"^{name} has shape \(4,\), expected \(5,\)$"):
             steady_following_mask(t, gap, v, v_lead, **{name: np.ones(4, bool)})
     # One sample is a valid input (no order to check), and so are two equal-speed samples.
     assert steady_following_mask(t[:1], gap[:1], v[:1], v_lead[:1]).shape == (1,)
@@ -200,7 +200,7 @@ def test_mask_input_errors_name_the_argument() -> None:
 def test_two_samples_are_checked_for_order_and_differentiated() -> None:
     t = np.r_[0.0, DT]
     rule = SteadyFollowingRule(settle_time_s=0.0)
-    with pytest.raises(ValueError, match=r"^time_s must be strictly increasing$"):
+    with pytest.raises(DataFormatError, match=r"^time_s must be strictly increasing$"):
         steady_following_mask(np.r_[0.0, 0.0], np.r_[30.0, 30.0], np.r_[25.0, 25.0], np.r_[25.0, 25.0])
     # Equal speeds: no acceleration, both kept; 25 -> 26 m/s in 0.1 s is 10 m/s^2, both dropped.
     assert steady_following_mask(t, np.r_[30.0, 30.0], np.r_[25.0, 25.0], np.r_[25.0, 25.0], rule=rule).all()
@@ -339,7 +339,7 @@ def test_band_input_errors_say_what_to_give(kwargs, error, message) -> None:
     ],
 )
 def test_per_band_input_errors_name_the_argument(gap, v, bands, mask, message) -> None:
-    with pytest.raises(ValueError, match=f"^{message}$"):
+    with pytest.raises(DataFormatError, match=f"^{message}$"):
         time_headway_per_band(gap, v, bands, mask)
 
 
@@ -380,5 +380,5 @@ def test_personal_time_headway_passes_its_options_on(speed_kmh, kwargs, expected
 
 
 def test_fill_without_any_measured_band_says_so() -> None:
-    with pytest.raises(ValueError, match=r"^no band has a measured time headway; nothing to fill from$"):
+    with pytest.raises(DataFormatError, match=r"^no band has a measured time headway; nothing to fill from$"):
         fill_missing_bands({})
