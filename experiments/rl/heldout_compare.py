@@ -17,6 +17,7 @@ import json
 import math
 import os
 import tempfile
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -228,32 +229,57 @@ def _rl_curve(directory: Path) -> pd.DataFrame | None:
     return data if "hwp/wall_s" in data.columns else None
 
 
+def _median_curve(series: list[tuple[np.ndarray, np.ndarray]], points: int = 120) -> tuple[np.ndarray, np.ndarray]:
+    """The median over runs on a common time grid, where at least half the runs have reached it."""
+    ends = [t[-1] for t, _ in series]
+    if all(len(t) == 1 for t, _ in series):  # one point a run (BC): the median point
+        return np.array([np.median(ends)]), np.array([np.median([y[0] for _, y in series])])
+    grid = np.linspace(0.0, max(ends), points)
+    values = np.array([np.where((grid >= t[0]) & (grid <= t[-1]), np.interp(grid, t, y), np.nan) for t, y in series])
+    enough = np.isfinite(values).sum(axis=0) * 2 >= len(series)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns (masked below)
+        median = np.nanmedian(values, axis=0)
+    return grid[enough], median[enough]
+
+
 def plot_learning_curves(models: Sequence[str | os.PathLike[str]], path: str | os.PathLike[str]) -> Path:
     """Learning curves of every model folder, one colour per method, against wall seconds.
 
     RL rows: the personalized reward per decision (mean over each logging interval) and
     the finished training episodes' mean |THW - T_p| against the fitted preference;
     BC/DAgger: the regression loss after each round (a round per labelled learner rollout).
+    Each run is a thin line; the thick line is the method's median over its runs.
     """
     from experiments.analysis.figures import plt, save_figure
 
     fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
     colours: dict[str, Any] = {}
+    curves: dict[tuple[int, str], list[tuple[np.ndarray, np.ndarray]]] = {}
     for directory in map(Path, models):
         label = method_label(json.loads((directory / "hyperparameters.json").read_text(encoding="utf-8")))
-        colour = colours.setdefault(label, f"C{len(colours)}")
+        colours.setdefault(label, f"C{len(colours)}")
         bc = directory / "bc_curve.json"
         if bc.is_file():
             curve = pd.DataFrame(json.loads(bc.read_text(encoding="utf-8"))["curve"])
-            axes[2].plot(curve["wall_s"], curve["loss"], marker=".", color=colour, lw=1, label=label)
+            curves.setdefault((2, label), []).append((curve["wall_s"].to_numpy(float), curve["loss"].to_numpy(float)))
             continue
         data = _rl_curve(directory)
         if data is None:
             continue
-        for ax, key in zip(axes[:2], ("hwp/reward_per_decision", "hwp/headway_error_s")):
+        for panel, key in enumerate(("hwp/reward_per_decision", "hwp/headway_error_s")):
             if key in data.columns:
                 rows = data[["hwp/wall_s", key]].dropna().sort_values("hwp/wall_s")
-                ax.plot(rows["hwp/wall_s"], rows[key], marker=".", color=colour, lw=1, label=label)
+                if len(rows):
+                    curves.setdefault((panel, label), []).append((rows["hwp/wall_s"].to_numpy(float),
+                                                                  rows[key].to_numpy(float)))
+    for (panel, label), series in curves.items():
+        ax, colour = axes[panel], colours[label]
+        for t, y in series:
+            ax.plot(t, y, color=colour, lw=0.6, alpha=0.3, marker="." if len(t) < 3 else None)
+        t, y = _median_curve(series)
+        ax.plot(t, y, color=colour, lw=2.0, marker="o" if len(t) < 3 else None,
+                label=f"{label}, median of {len(series)}")
     titles = ("RL: personalized reward per decision", "RL: finished episodes' mean |THW - T_p| [s]",
               "BC / DAgger: regression loss")
     for ax, title in zip(axes, titles):

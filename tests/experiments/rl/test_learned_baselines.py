@@ -150,3 +150,19 @@ def test_dagger_trains_through_hwp_train_and_compare_heldout_produces_every_row(
     for row in ("| P |", "| C1 |", "| C2 |", "| human |", "| dagger (informed) |"):
         assert row in text, row
     assert load_profiles(model / "profile.json")[0].driver_id == "0"
+
+
+def test_learning_curve_median_is_taken_where_half_the_runs_have_data():
+    from experiments.rl.heldout_compare import _median_curve
+
+    a = (np.array([0.0, 10.0]), np.array([0.0, 10.0]))  # y = t on [0, 10]
+    b = (np.array([0.0, 5.0]), np.array([2.0, 7.0]))  # y = t + 2 on [0, 5]
+    c = (np.array([0.0, 5.0]), np.array([4.0, 9.0]))  # y = t + 4 on [0, 5]
+    t, y = _median_curve([a, b, c], points=11)
+    np.testing.assert_allclose(t, np.arange(6.0))  # from t = 6 on only one run of three has data
+    np.testing.assert_allclose(y, t + 2.0)
+    t, y = _median_curve([a, b], points=11)  # one of two is half
+    np.testing.assert_allclose(y, np.r_[np.arange(6.0) + 1.0, np.arange(6.0, 11.0)])
+    t, y = _median_curve([(np.array([4.0]), np.array([0.3])), (np.array([6.0]), np.array([0.1])),
+                          (np.array([5.0]), np.array([0.2]))])
+    assert t.tolist() == [5.0] and y.tolist() == [0.2]
