@@ -226,18 +226,20 @@ def idm_time_headway_for(
     if speed <= 0.0:
         # Limit v -> 0+: the jam distance alone exceeds any gap v * T_des.
         return IDM_MIN_TIME_HEADWAY_S
-    speed = _check_speed_below_v0(speed, params)
     return float(idm_time_headway_array(desired, speed, params))
 
 
 def idm_time_headway_array(desired_headway_s: ArrayLike, speed_mps: ArrayLike, params: IDMParams) -> np.ndarray:
-    """:func:`idm_time_headway_for` in mode ``"realised"`` over arrays, without validation.
+    """:func:`idm_time_headway_for` in mode ``"realised"`` over arrays (the pilot on a batch).
 
-    The hot path of the pilot on many copies (``HighwayPilot.predict`` on a batch); element
-    for element bit for bit :func:`idm_time_headway_for`, which calls it. ``speed_mps`` must
-    be below ``v0``; entries ``<= 0`` give the floor.
+    Element for element bit for bit :func:`idm_time_headway_for`, which calls it. Entries
+    ``<= 0`` give the floor; the only check is the same ConfigError for a speed at or above
+    ``v0`` (the hot path does not validate the headways).
     """
     speed = np.asarray(speed_mps, dtype=float)
+    top = float(np.max(speed))
+    if top >= params.desired_speed_mps:
+        _check_speed_below_v0(top, params)
     moving = speed > 0.0
     speed = np.where(moving, speed, 1.0)
     rel = speed / params.desired_speed_mps

@@ -132,6 +132,17 @@ def test_a_batch_of_a_new_size_starts_fresh_on_either_path():
     assert pilot.lateral_reference_m == ()
 
 
+def test_a_leader_above_the_idm_desired_speed_fails_alike_on_both_paths():
+    params = IDMParams(desired_speed_mps=30.0)
+    pilot = HighwayPilot(idm_params=params, cruise_speed_mps=25.0)
+    obs = observation(ego_speed_mps=30.0, leader_present=1.0, leader_relative_speed_mps=2.0, leader_gap_m=60.0)
+    message = r"^speed_mps = 32.0 is out of range \(0, 30.0\) m/s: no IDM equilibrium exists"
+    with pytest.raises(ConfigError, match=message):
+        pilot.predict(obs)
+    with pytest.raises(ConfigError, match=message):
+        pilot.predict(np.repeat(obs[None], 4, axis=0))
+
+
 def test_bad_pilot_settings_raise_config_errors():
     with pytest.raises(ConfigError, match="headway_mode = 'paper' must be one of"):
         HighwayPilot(headway_mode="paper")
