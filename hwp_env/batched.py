@@ -252,9 +252,8 @@ class BatchedScenario:
         traffic = self.traffic
         if traffic.count:
             # The lateral overlap depends on the lane only: test the lanes, then their vehicles.
-            half_width = 0.5 * (cfg.ego_width_m + traffic.width_m)
-            lanes = np.abs(traffic.lane_y - ego.y[:, None]) < half_width
-            if _any(lanes, axis=None):
+            lanes = traffic.lanes_overlapping(ego.y, cfg.ego_width_m)
+            if lanes is not None:
                 near = (np.abs(traffic.x - ego.x[:, None]) < 0.5 * (length + traffic.length_m)) & \
                        np.repeat(lanes, traffic.per_lane, axis=1)
                 hit = hit | near.any(axis=1)
@@ -293,11 +292,15 @@ class BatchedScenario:
             out[6:12, ~present] = _ABSENT_LEADER
         traffic = self.traffic
         found_front, col_front, found_rear, col_rear = traffic.neighbour_columns(1, ego.x)
-        for row, found, col, sign in ((12, found_front, col_front, 1.0), (15, found_rear, col_rear, -1.0)):
+        half = 0.5 * (length + traffic.length_m)
+        ego_x, ego_v = ego.x, ego.v
+        for row, found, col, ahead in ((12, found_front, col_front, True), (15, found_rear, col_rear, False)):
             out[row] = found
             if traffic.count:
-                out[row + 1] = sign * (traffic.x.take(col) - ego.x) - 0.5 * (length + traffic.length_m)
-                out[row + 2] = traffic.v.take(col) - ego.v
+                x = traffic.x.take(col)
+                # (x - ego) ahead and (ego - x) behind: -(a - b) is b - a exactly in IEEE.
+                out[row + 1] = (x - ego_x if ahead else ego_x - x) - half
+                out[row + 2] = traffic.v.take(col) - ego_v
             if not _all(found):
                 out[row + 1:row + 3, ~found] = _ABSENT_VEHICLE
         return pack_observation(out)

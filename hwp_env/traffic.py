@@ -30,6 +30,10 @@ def _column(value):
     """Per-copy ego values as a column against ``(n_copies, count)``; a float (one env) as is."""
     return value[:, None] if isinstance(value, np.ndarray) else value
 
+#: :meth:`TrafficBatch.lanes_overlapping` runs the exact test from this far right of a lane's
+#: reach [m] (a pre-check that can only err towards running it).
+_OVERLAP_MARGIN_M = 1e-6
+
 #: IDM parameters of the adjacent traffic (desired speed is drawn per vehicle).
 TRAFFIC_IDM = {
     "time_headway_s": 1.2,
@@ -140,8 +144,8 @@ class TrafficBatch:
         rel = vs - v.take(ahead)
         # The ego is an obstacle to vehicles behind it in any lane its body overlaps (the
         # lanes stay in place under the sort; most frames no lane overlaps the ego at all).
-        lane_overlap = np.abs(self.lane_y - _column(ego_y_m)) < 0.5 * (ego_width_m + self.width_m)
-        if _any(lane_overlap, axis=None):
+        lane_overlap = self.lanes_overlapping(ego_y_m, ego_width_m)
+        if lane_overlap is not None:
             ego_x = _column(ego_x_m)
             ego_gap = ego_x - xs - length
             closer = np.repeat(lane_overlap, self.per_lane, axis=-1) & (xs < ego_x) & (ego_gap < gap)
@@ -178,6 +182,19 @@ class TrafficBatch:
                 n_new = cols.size
                 self.vehicle_id[k, cols] = np.arange(self._next_id[k], self._next_id[k] + n_new)
                 self._next_id[k] += n_new
+
+    def lanes_overlapping(self, ego_y_m: np.ndarray | float, ego_width_m: float) -> np.ndarray | None:
+        """``(n_copies, n_lanes)`` mask of the traffic lanes the ego bodies overlap; None if none does.
+
+        The lanes lie left of the ego lane, so no ego reaching left of the first lane's
+        right edge (with a margin for rounding) overlaps any: most frames skip the test.
+        """
+        half = 0.5 * (ego_width_m + self.width_m)
+        top = ego_y_m if not isinstance(ego_y_m, np.ndarray) else np.maximum.reduce(ego_y_m)
+        if not top > self.lane_y[0] - half - _OVERLAP_MARGIN_M:
+            return None
+        overlap = np.abs(self.lane_y - _column(ego_y_m)) < half
+        return overlap if _any(overlap, axis=None) else None
 
     def neighbour_columns(self, lane_index: int, ego_x_m: np.ndarray):
         """Per copy, the nearest vehicle ahead of and behind ``ego_x_m`` in a lane.
