@@ -9,7 +9,6 @@ the realised-headway table: ``docs/dynamics.md``.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, replace
 from typing import Mapping
 

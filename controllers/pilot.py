@@ -80,6 +80,8 @@ class HighwayPilot(PerEnvPolicy):
         name: a label for reports.
     """
 
+    _array_min_envs = _ARRAY_MIN_ENVS
+
     def __init__(
         self,
         lateral: LateralBehaviour | None = None,
@@ -126,8 +128,6 @@ class HighwayPilot(PerEnvPolicy):
         """The pilot of one compared algorithm (``comparison_algorithms(profile)[name]``)."""
         kwargs.setdefault("name", spec.name)
         return cls(spec.lateral, spec.time_headway_s, scenario, **kwargs)
-
-    _array_min_envs = _ARRAY_MIN_ENVS
 
     def _new_state(self) -> _EnvState:
         return _EnvState(self.lateral.make_reference(self._dt, bound_m=self.bound_m))

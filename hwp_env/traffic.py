@@ -184,7 +184,8 @@ class TrafficBatch:
                 self._next_id[k] += n_new
 
     def lanes_overlapping(self, ego_y_m: np.ndarray | float, ego_width_m: float) -> np.ndarray | None:
-        """``(n_copies, n_lanes)`` mask of the traffic lanes the ego bodies overlap; None if none does.
+        """Mask of the traffic lanes the egos overlap, ``(n_copies, n_lanes)`` (``(n_lanes,)`` for a
+        float ``ego_y_m``); None if no ego overlaps any.
 
         The lanes lie left of the ego lane, so no ego reaching left of the first lane's
         right edge (with a margin for rounding) overlaps any: most frames skip the test.
