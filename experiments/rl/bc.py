@@ -4,8 +4,9 @@ BC: the driver's own session-A manual log is replayed (its logged control action
 config and seed reproduce the drive exactly), giving the agent's input at every decision;
 labels are the human's acceleration and, as the lateral reference, the ego's offset 0.5 s
 later (the env's tracker lag, 1 / k_y). DAgger adds noise-injected rollouts of the current
-learner (DART-style) on new seeds, labelled by querying the human-driver model with the
-driver's true parameters (``truth.json``), and retrains on the aggregate. The network is a
+learner (DART-style) on new seeds, many copies at a time on the batched simulator,
+labelled by querying the human-driver model with the driver's true parameters
+(``truth.json``), and retrains on the aggregate. The network is a
 2x64 tanh MLP on standardised inputs; :class:`SafetyLayer` bounds its acceleration by an
 IDM law at a 0.6 s headway and its reference by the safe boundary. Everything, the
 demonstrations included, runs inside one wall budget. Design: ``docs/learned-baselines.md``.
@@ -30,6 +31,7 @@ import hwp_env
 from controllers.idm import IDMParams, idm_acceleration_array
 from controllers.lateral import safe_lateral_bound_m
 from controllers.profiles import DriverProfile
+from experiments.rl.batched import BatchedFeatures
 from experiments.rl.envs import AgentFeatures, frames_per_decision, make_features
 from hwp_env.config import SAFE_BOUNDARY_MARGIN_M, ScenarioConfig, make_config
 from hwp_env.errors import DataFormatError
@@ -211,38 +213,56 @@ class DemonstratorLabels:
         return np.array([action[0], min(max(self.desired_m, -bound), bound) / self.reference_range_m], np.float32)
 
 
-def learner_rollout(model: BCModel | None, demonstrator: DemonstratorLabels, features: AgentFeatures,
+def learner_rollout(model: BCModel | None, demonstrators: list[DemonstratorLabels], features: AgentFeatures,
                     config: ScenarioConfig, decision_hz: int, seed: int, noise: tuple[float, float],
-                    rng: np.random.Generator, deadline: float) -> tuple[np.ndarray, np.ndarray, int]:
-    """One reference-mode episode driven by the learner (the demonstrator if ``model`` is None)
-    plus Gaussian action noise, labelled by the demonstrator at every decision.
+                    rngs: list[np.random.Generator], deadline: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """One reference-mode episode in each of ``len(demonstrators)`` copies of the batched
+    simulator, driven by the learner (the demonstrator if ``model`` is None) plus Gaussian
+    action noise, labelled by copy k's demonstrator at every decision.
 
-    Returns ``(inputs, labels, frames)``; stops early at the wall-clock ``deadline``.
+    Copy ``k`` is seeded ``seed + k`` and draws its noise from ``rngs[k]``, so it gives
+    exactly the data of a single env reset with that seed (the demonstrator labels every
+    50 Hz frame; the learner's action is held between decisions). Returns ``(inputs,
+    labels, frames)``, the copies' decisions one copy after another and the frames
+    simulated; stops early at the wall-clock ``deadline``.
     """
+    n = len(demonstrators)
     config = _reference_config(config)
     frames = frames_per_decision(config, decision_hz)
-    env = gym.make(hwp_env.FOLLOWING_DRIVING_ID, config=config.to_dict())
-    obs, _ = env.reset(seed=seed)
-    features.reset()
-    demonstrator.reset()
-    inputs, labels, t, action = [], [], 0, np.zeros(2, np.float32)
-    while time.perf_counter() < deadline:
-        label = demonstrator(obs)
+    venv = hwp_env.make_batched(n, config=config, seed=seed)
+    venv.reset()
+    core = venv.core
+    obs = core.observe()
+    batch = BatchedFeatures(n, features)
+    batch.reset(np.arange(n))
+    for demonstrator in demonstrators:
+        demonstrator.reset()
+    inputs: list[list[np.ndarray]] = [[] for _ in range(n)]
+    labels: list[list[np.ndarray]] = [[] for _ in range(n)]
+    action = np.zeros((n, 2), np.float32)
+    running = np.ones(n, dtype=bool)
+    t = simulated = 0
+    while running.any() and time.perf_counter() < deadline:
+        rows = np.flatnonzero(running)
+        label = {k: demonstrators[k](obs[k]) for k in rows}
         if t % frames == 0:
-            x = features(obs)
-            chosen = label if model is None else model.predict(x[None])[0][0]
-            action = np.clip(chosen + rng.normal(0.0, noise), -1.0, 1.0).astype(np.float32)
-            inputs.append(x)
-            labels.append(label)
-            features.record_action(action)
+            x = batch.decide(obs, rows)
+            chosen = np.stack([label[k] for k in rows]) if model is None else model.predict(x)[0]
+            for i, k in enumerate(rows):
+                action[k] = np.clip(chosen[i] + rngs[k].normal(0.0, noise), -1.0, 1.0)
+                inputs[k].append(x[i])
+                labels[k].append(label[k])
+            batch.record_action(action)
         else:
-            features.frame(obs)
-        obs, _, terminated, truncated, _ = env.step(action)
+            batch.frame(obs, running)
+        obs, _, terminated, truncated = core.step(action, rows=running)
+        simulated += rows.size
+        running &= ~(terminated | truncated)
         t += 1
-        if terminated or truncated:
-            break
-    env.close()
-    return np.asarray(inputs, np.float32).reshape(-1, features.size), np.asarray(labels, np.float32).reshape(-1, 2), t
+    venv.close()
+    x = [np.asarray(rows_of_k, np.float32).reshape(-1, features.size) for rows_of_k in inputs]
+    y = [np.asarray(rows_of_k, np.float32).reshape(-1, 2) for rows_of_k in labels]
+    return np.concatenate(x), np.concatenate(y), simulated
 
 
 # --------------------------------------------------------------------------- fitting
@@ -273,10 +293,13 @@ def fit(net: MLP, x: np.ndarray, y: np.ndarray, *, epochs: int, lr: float = 1e-3
 
 def train_bc(*, log_path: str | Path, profile: DriverProfile | None, inputs: str, history_len: int,
              decision_hz: int, seed: int, budget_s: float, truth: DriverProfile | None = None,
-             dagger_iterations: int = 0, noise: tuple[float, float] = (0.1, 0.1), epochs: int = 30,
-             safety: bool = True) -> tuple[BCModel, dict[str, Any]]:
+             dagger_iterations: int = 0, dagger_envs: int = 16, noise: tuple[float, float] = (0.1, 0.1),
+             epochs: int = 30, safety: bool = True) -> tuple[BCModel, dict[str, Any]]:
     """BC on the session-A log, then ``dagger_iterations`` rounds of noisy learner rollouts
     labelled by the demonstrator (``truth``), all within ``budget_s`` of wall time.
+
+    A round drives ``dagger_envs`` copies of the batched simulator (one episode each, new
+    seeds, one child generator per copy for its demonstrator and its noise), then refits.
 
     Returns the model and its record: the learning curve (one row per round), data used.
     """
@@ -294,12 +317,14 @@ def train_bc(*, log_path: str | Path, profile: DriverProfile | None, inputs: str
     curve, queries, env_frames = [], 0, 0
     losses = fit(net, x, y, epochs=epochs, seed=seed, deadline=deadline)
     curve.append({"round": 0, "wall_s": time.perf_counter() - start, "samples": len(x), "loss": losses[-1]})
-    demonstrator = DemonstratorLabels(truth, config, rng) if dagger_iterations and truth is not None else None
     for k in range(1, dagger_iterations + 1):
-        if demonstrator is None or time.perf_counter() > deadline:
+        if truth is None or time.perf_counter() > deadline:
             break
-        xi, yi, frames = learner_rollout(model, demonstrator, make(_reference_config(config)), config, decision_hz,
-                                         seed=10_000 * (seed + 1) + k, noise=noise, rng=rng, deadline=deadline)
+        rngs = rng.spawn(dagger_envs)
+        demonstrators = [DemonstratorLabels(truth, config, child) for child in rngs]
+        xi, yi, frames = learner_rollout(model, demonstrators, make(_reference_config(config)), config, decision_hz,
+                                         seed=10_000 * (seed + 1) + (k - 1) * dagger_envs, noise=noise, rngs=rngs,
+                                         deadline=deadline)
         queries += frames
         env_frames += frames
         x, y = np.concatenate([x, xi]), np.concatenate([y, yi])

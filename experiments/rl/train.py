@@ -85,7 +85,7 @@ class TrainArgs:
     action_mode: str = "reference"
     """``control`` ([accel, steering]) or ``reference`` ([accel, lateral offset])"""
     n_envs: int = 1
-    """parallel envs; more than one runs them in subprocesses (SubprocVecEnv)"""
+    """parallel envs (copies of the scenario; see ``vec_env``); dagger: copies per round"""
     scenario: dict[str, Any] = field(default_factory=dict)
     """overrides of the ScenarioConfig (e.g. a shortened leader script for tests)"""
     decision_hz: int = 10
@@ -184,6 +184,10 @@ class TrainArgs:
         if self.is_imitation:
             if not self.demos:
                 raise ConfigError(f"method {self.method!r} needs --demos SESSION_A_DIR (hwp manual --sessions 2)")
+            check_scalar(self.n_envs, "n_envs", min_val=1, integer=True)
+            if self.method == "dagger" and self.vec_env != "batched":
+                raise ConfigError(f"vec_env = {self.vec_env!r}: dagger rolls out on the batched simulator only; "
+                                  "drop --vec-env or pass --vec-env batched")
             return
         if self.algo not in ALGORITHMS:
             raise ConfigError(f"algo = {self.algo!r} must be one of {ALGORITHMS}")
@@ -222,7 +226,7 @@ METHOD_PRESETS: dict[str, dict[str, Any]] = {
                 timesteps=100_000_000, budget_s=900.0, vec_env="batched", stagger=True, checkpoint_every=1_000_000),
     "bc": dict(algo="ppo", inputs="informed", decision_hz=5, action_mode="reference", budget_s=900.0),
     "dagger": dict(algo="ppo", inputs="informed", decision_hz=5, action_mode="reference", budget_s=900.0,
-                   dagger_iterations=1000),
+                   dagger_iterations=1000, n_envs=16, vec_env="batched"),
 }
 
 
@@ -313,7 +317,7 @@ def _train_imitation(args: TrainArgs, clock: _Clock) -> TrainResult:
                              decision_hz=args.decision_hz, seed=args.seed,
                              budget_s=clock.remaining_s() if args.budget_s else 1e9, truth=truth,
                              dagger_iterations=args.dagger_iterations if truth is not None else 0,
-                             noise=tuple(args.dagger_noise), epochs=args.bc_epochs, safety=args.safety_layer)
+                             dagger_envs=args.n_envs, noise=tuple(args.dagger_noise), epochs=args.bc_epochs, safety=args.safety_layer)
     scenario = make_config(load_episode_config(log_path), action_mode="reference")
     model.save(out / "model.pt")
     params = {**json_ready(asdict(args)), "algo": "bc", "model_file": "model.pt", "normalize_obs": False,

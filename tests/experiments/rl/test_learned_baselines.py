@@ -13,11 +13,11 @@ import hwp_env
 from controllers import HighwayPilot, comparison_algorithms
 from controllers.profiles import DriverProfile, get_profile, load_profiles, table2_profiles
 from experiments.cli import main
-from experiments.rl.bc import MLP, SafetyLayer, fit, log_demonstrations
+from experiments.rl.bc import MLP, DemonstratorLabels, SafetyLayer, fit, learner_rollout, log_demonstrations
 from experiments.rl.envs import (AgentEnvFactory, AgentFeatures, InformedFeatures, InformedObservation,
-                                 make_features, make_training_venv)
+                                 frames_per_decision, make_features, make_training_venv)
 from experiments.rl.policy import RLPolicy
-from experiments.rl.train import TrainArgs, _build_model, _zero_last_layer
+from experiments.rl.train import TrainArgs, _build_model, _zero_last_layer, load_episode_config
 from experiments.studies.manual import run_manual_experiment
 from experiments.studies.reproduce import QUICK_CONFIGS
 from hwp_env.config import make_config
@@ -133,6 +133,62 @@ def test_log_replay_reproduces_the_manual_drive(sessions):
                                               lambda c: AgentFeatures(0), 5)
     assert frames > 100 and len(x) == len(y) == -(-(frames - 1) // 10)
     assert np.all(np.abs(y) <= 1.0) and config.stage_speeds_kmh == (90.0, 120.0)
+
+
+def _one_env_rollout(model, demonstrator, features, config, decision_hz, seed, noise, rng):
+    """DAgger's rollout on one gymnasium env: the definition the batched rollout must reproduce."""
+    frames = frames_per_decision(config, decision_hz)
+    env = gym.make(hwp_env.FOLLOWING_DRIVING_ID, config=make_config(config, action_mode="reference").to_dict())
+    obs, _ = env.reset(seed=seed)
+    features.reset()
+    demonstrator.reset()
+    inputs, labels, t, action, done = [], [], 0, np.zeros(2, np.float32), False
+    while not done:
+        label = demonstrator(obs)
+        if t % frames == 0:
+            x = features(obs)
+            chosen = label if model is None else model.predict(x[None])[0][0]
+            action = np.clip(chosen + rng.normal(0.0, noise), -1.0, 1.0).astype(np.float32)
+            inputs.append(x)
+            labels.append(label)
+            features.record_action(action)
+        else:
+            features.frame(obs)
+        obs, _, terminated, truncated, _ = env.step(action)
+        t += 1
+        done = terminated or truncated
+    return np.array(inputs), np.array(labels), t
+
+
+class _RowWiseLearner:
+    """A learner acting on each input row alone (a torch batch may round differently from one row)."""
+
+    def predict(self, x):
+        speed = x[:, OBS.ego_speed_mps].astype(np.float64)
+        return np.stack([np.tanh(0.1 * (27.0 - speed)), 0.2 * np.tanh(x[:, OBS.leader_lateral_offset_m])], 1), None
+
+
+@pytest.mark.parametrize("learner", [None, _RowWiseLearner()], ids=["demonstrator-drives", "learner-drives"])
+def test_dagger_rollout_copy_k_equals_one_env_with_seed_plus_k(sessions, learner):
+    log = sessions / "session-a" / "logs" / "driver-0" / "following.parquet"
+    config = make_config(load_episode_config(log), action_mode="reference")
+    truth = get_profile(load_profiles(sessions / "session-a" / "truth.json"), "0")
+    profile = get_profile(load_profiles(sessions / "profiles.json"), "0")
+    rngs = np.random.default_rng(4).spawn(3)
+    x, y, frames = learner_rollout(learner, [DemonstratorLabels(truth, config, g) for g in rngs],
+                                   make_features("informed", 10, profile, config), config, 5, seed=70,
+                                   noise=(0.1, 0.1), rngs=rngs, deadline=float("inf"))
+    parts, total = [], 0
+    for k, g in enumerate(np.random.default_rng(4).spawn(3)):
+        xk, yk, tk = _one_env_rollout(learner, DemonstratorLabels(truth, config, g),
+                                      make_features("informed", 10, profile, config), config, 5, 70 + k,
+                                      (0.1, 0.1), g)
+        parts.append((xk, yk))
+        total += tk
+    assert frames == total > 3 * 1000
+    np.testing.assert_array_equal(x, np.concatenate([p[0] for p in parts]))
+    np.testing.assert_array_equal(y, np.concatenate([p[1] for p in parts]))
+    assert len(parts[0][0]) != len(parts[1][0]) or not np.array_equal(parts[0][0], parts[1][0])
 
 
 def test_dagger_trains_through_hwp_train_and_compare_heldout_produces_every_row(sessions, tmp_path, capsys):

@@ -87,6 +87,11 @@ def test_resume_without_a_checkpoint_and_bad_arguments_are_config_errors(tmp_pat
         train(TrainArgs(out=str(tmp_path), resume=True, **TINY))
     with pytest.raises(ConfigError, match=r"decision_hz = 7 must be a positive integer dividing"):
         make_agent_env(SHORT, reward="generic", profile=None, decision_hz=7, history_len=0)
+    with pytest.raises(ConfigError, match=r"vec_env = 'dummy': dagger rolls out on the batched simulator only; "
+                                          r"drop --vec-env or pass --vec-env batched"):
+        train(TrainArgs.for_method("dagger", str(tmp_path), demos="d", vec_env="dummy"))
+    with pytest.raises(ConfigError, match=r"n_envs = 0 is out of range \[1, inf\)"):
+        train(TrainArgs.for_method("dagger", str(tmp_path), demos="d", n_envs=0))
 
 
 def test_agent_features_shift_the_settled_leader_offset_history():
