@@ -244,16 +244,23 @@ def _median_curve(series: list[tuple[np.ndarray, np.ndarray]], points: int = 120
 
 
 def plot_learning_curves(models: Sequence[str | os.PathLike[str]], path: str | os.PathLike[str]) -> Path:
+    """Save :func:`learning_curve_figure` of the model folders to ``path``."""
+    from experiments.analysis.figures import save_figure
+
+    return save_figure(learning_curve_figure(models), path)
+
+
+def learning_curve_figure(models: Sequence[str | os.PathLike[str]]) -> Any:
     """Learning curves of every model folder, one colour per method, against wall seconds.
 
     RL rows: the personalized reward per decision (mean over each logging interval) and
     the finished training episodes' mean |THW - T_p| against the fitted preference;
     BC/DAgger: the regression loss after each round (a round per labelled learner rollout).
-    Each run is a thin line; the thick line is the method's median over its runs.
+    Each run is a thin line; the thick line is the method's median over its runs. A panel
+    no run has data for (no BC/DAgger run, say) is left out.
     """
-    from experiments.analysis.figures import plt, save_figure
+    from experiments.analysis.figures import plt
 
-    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
     colours: dict[str, Any] = {}
     curves: dict[tuple[int, str], list[tuple[np.ndarray, np.ndarray]]] = {}
     for directory in map(Path, models):
@@ -273,8 +280,11 @@ def plot_learning_curves(models: Sequence[str | os.PathLike[str]], path: str | o
                 if len(rows):
                     curves.setdefault((panel, label), []).append((rows["hwp/wall_s"].to_numpy(float),
                                                                   rows[key].to_numpy(float)))
+    panels = sorted({panel for panel, _ in curves}) or [0, 1, 2]
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.7 * len(panels), 3.8), squeeze=False)
+    axis_of = dict(zip(panels, axes[0]))
     for (panel, label), series in curves.items():
-        ax, colour = axes[panel], colours[label]
+        ax, colour = axis_of[panel], colours[label]
         for t, y in series:
             ax.plot(t, y, color=colour, lw=0.6, alpha=0.3, marker="." if len(t) < 3 else None)
         t, y = _median_curve(series)
@@ -282,16 +292,18 @@ def plot_learning_curves(models: Sequence[str | os.PathLike[str]], path: str | o
                 label=f"{label}, median of {len(series)}")
     titles = ("RL: personalized reward per decision", "RL: finished episodes' mean |THW - T_p| [s]",
               "BC / DAgger: regression loss")
-    for ax, title in zip(axes, titles):
-        ax.set_title(title, fontsize=9)
+    for panel, ax in axis_of.items():
+        ax.set_title(titles[panel], fontsize=9)
         ax.set_xlabel("wall time of the run [s]")
         ax.grid(alpha=0.3)
         handles, labels = ax.get_legend_handles_labels()
         unique = dict(zip(labels, handles))
         if unique:
             ax.legend(unique.values(), unique.keys(), fontsize=7)
-    axes[0].set_ylim(bottom=max(axes[0].get_ylim()[0], -1.0))  # crash spikes (-100 a crash) off the scale
-    axes[1].set_yscale("log")
-    axes[2].set_yscale("log")
+    if 0 in axis_of:  # crash spikes (-100 a crash) off the scale
+        axis_of[0].set_ylim(bottom=max(axis_of[0].get_ylim()[0], -1.0))
+    for panel in (1, 2):
+        if panel in axis_of:
+            axis_of[panel].set_yscale("log")
     fig.tight_layout()
-    return save_figure(fig, path)
+    return fig

@@ -222,3 +222,29 @@ def test_learning_curve_median_is_taken_where_half_the_runs_have_data():
     t, y = _median_curve([(np.array([4.0]), np.array([0.3])), (np.array([6.0]), np.array([0.1])),
                           (np.array([5.0]), np.array([0.2]))])
     assert t.tolist() == [5.0] and y.tolist() == [0.2]
+
+
+def test_learning_curve_figure_leaves_out_the_panels_no_run_has_data_for(tmp_path):
+    import matplotlib.pyplot as plt
+    import pandas as pd
+
+    from experiments.rl.heldout_compare import learning_curve_figure
+
+    def run(name, method, bc_curve=None, progress=None):
+        folder = tmp_path / name
+        folder.mkdir()
+        (folder / "hyperparameters.json").write_text(json.dumps({"method": method, "inputs": "informed"}))
+        if bc_curve is not None:
+            (folder / "bc_curve.json").write_text(json.dumps({"curve": bc_curve}))
+        if progress is not None:
+            progress.to_csv(folder / "progress.csv", index=False)
+        return folder
+
+    rl = run("ppo", "ppo", progress=pd.DataFrame({"hwp/wall_s": [1.0, 2.0], "hwp/reward_per_decision": [0.1, 0.2],
+                                                  "hwp/headway_error_s": [0.5, 0.3]}))
+    dagger = run("dagger", "dagger", bc_curve=[{"wall_s": 1.0, "loss": 0.1}, {"wall_s": 3.0, "loss": 0.05}])
+    titles = [[ax.get_title() for ax in learning_curve_figure(models).axes] for models in ([rl], [dagger], [rl, dagger])]
+    assert titles[0] == ["RL: personalized reward per decision", "RL: finished episodes' mean |THW - T_p| [s]"]
+    assert titles[1] == ["BC / DAgger: regression loss"]
+    assert len(titles[2]) == 3
+    plt.close("all")
