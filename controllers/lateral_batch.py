@@ -52,7 +52,7 @@ class LateralReferenceBatch:
         self._start[rows] = self._initial
         self.lateral_speed_mps[rows] = 0.0
         self.tracking[rows] = False
-        self._count[rows] = 0
+        self._count[rows] = 0  # the delay buffer is not cleared: no slot is read before it is rewritten
         self._baseline[rows] = 0.0
         self._first[rows] = True
 

@@ -110,6 +110,12 @@ class HighwayPilot(PerEnvPolicy):
         self.cruise_speed_mps = cruise_speed_mps
         self.name = name
         cfg = self.scenario
+        fastest_kmh = max(cfg.stage_speeds_kmh, default=0.0)
+        if self.idm_params.desired_speed_mps <= fastest_kmh * KMH:
+            raise ConfigError(
+                f"idm_params.desired_speed_mps = {self.idm_params.desired_speed_mps:.3g} m/s must exceed the "
+                f"scenario's fastest stage, {fastest_kmh * KMH:.3g} m/s ({fastest_kmh:g} km/h): no IDM "
+                "equilibrium exists behind that leader")
         safe = safe_lateral_bound_m(cfg.lane_width_m, cfg.ego_width_m, SAFE_BOUNDARY_MARGIN_M)
         check_scalar(tracking_margin_m, "tracking_margin_m", min_val=0.0, max_val=safe, include_boundaries="left",
                      unit="m")

@@ -134,7 +134,11 @@ def test_a_batch_of_a_new_size_starts_fresh_on_either_path():
 
 def test_a_leader_above_the_idm_desired_speed_fails_alike_on_both_paths():
     params = IDMParams(desired_speed_mps=30.0)
-    pilot = HighwayPilot(idm_params=params, cruise_speed_mps=25.0)
+    with pytest.raises(ConfigError, match=r"^idm_params.desired_speed_mps = 30 m/s must exceed the scenario's "
+                                          r"fastest stage, 33.3 m/s \(120 km/h\): no IDM equilibrium"):
+        HighwayPilot(idm_params=params, cruise_speed_mps=25.0)
+    # A scenario whose stages stay below v0 builds; a leader faster than its stages still fails.
+    pilot = HighwayPilot(idm_params=params, cruise_speed_mps=25.0, scenario={"stage_speeds_kmh": (80.0, 100.0)})
     obs = observation(ego_speed_mps=30.0, leader_present=1.0, leader_relative_speed_mps=2.0, leader_gap_m=60.0)
     message = r"^speed_mps = 32.0 is out of range \(0, 30.0\) m/s: no IDM equilibrium exists"
     with pytest.raises(ConfigError, match=message):
