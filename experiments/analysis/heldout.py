@@ -64,7 +64,8 @@ def heldout_metrics(run: pd.DataFrame, human: pd.DataFrame, cases: Sequence[Mapp
     """Score ``run`` against the human's drive ``human`` of the same scenario realisation.
 
     Samples are matched by their ``step``; an episode that ended early is scored on the
-    part both drove.
+    part both drove. A run without a steady headway in a stage where the human has one
+    has a NaN mean headway error and distance (unscored).
 
     Raises:
         DataFormatError: a table is not a following episode, or the two share no
@@ -90,7 +91,11 @@ def heldout_metrics(run: pd.DataFrame, human: pd.DataFrame, cases: Sequence[Mapp
     kept = np.asarray(steady_headways_s(run, cases, n_stages))
     wanted = np.asarray(steady_headways_s(human, cases, n_stages))
     errors = tuple(float(e) for e in np.abs(kept - wanted))
-    mean_error = float(np.nanmean(errors)) if np.isfinite(errors).any() else float("nan")
+    # A stage the human followed in but the run has no steady headway for (it never closed
+    # up, or it ended early) is a failure, not a stage to skip: the run gets no mean error
+    # and so no distance, rather than a distance from its easy stages alone.
+    missed = bool(np.any(np.isfinite(wanted) & ~np.isfinite(kept)))
+    mean_error = float(np.nanmean(errors)) if np.isfinite(errors).any() and not missed else float("nan")
     gates = safety_and_comfort(run, run_settled)
     distance = preference_distance(centred, mean_error, gates["collision"], gates["boundary_crossing_share"])
     return HeldoutMetrics(

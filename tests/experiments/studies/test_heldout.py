@@ -64,6 +64,15 @@ def test_heldout_metrics_in_closed_form():
     y = 0.1 + 0.3 * np.sin(t - 0.5)
     assert c.lateral_rms_m == pytest.approx(np.sqrt(np.mean(y ** 2)))
     assert c.lateral_rms_centred_m == pytest.approx(np.sqrt(np.mean((y - y.mean()) ** 2)))
+    gone, _ = _table("d", leader, 0.1 + 0.3 * np.sin(t - 0.5), settled, headway=2.3)
+    gone.loc[gone["time_s"] >= 5.0, "time_headway_s"] = np.nan  # never a headway in stage 1
+    two = [dict(cases[0], end_s=5.0), dict(cases[0], index=1, stage_index=1, start_s=5.0)]
+    missed = heldout_metrics(gone, human, two, 2)
+    assert missed.headway_error_s[0] == pytest.approx(0.3) and np.isnan(missed.headway_error_s[1])
+    assert np.isnan(missed.mean_headway_error_s) and np.isnan(missed.heldout_distance)
+    human_gone, _ = _table("d", leader, 0.1 + 0.3 * np.sin(t - 0.5), settled)
+    human_gone.loc[human_gone["time_s"] >= 5.0, "time_headway_s"] = np.nan  # neither has stage 1: scored on 0
+    assert heldout_metrics(gone, human_gone, two, 2).heldout_distance == pytest.approx(1.0)
     other, _ = _table("d", leader + 0.2, np.zeros(n), settled)
     with pytest.raises(DataFormatError, match="not the same scenario realisation"):
         heldout_metrics(other, human, cases, 1)
