@@ -137,7 +137,9 @@ def _aggregate(table: pd.DataFrame) -> pd.DataFrame:
                                  "min_ttc_s": float(group["min_ttc_s"].min()),
                                  "rms_jerk_mps3": float(group["rms_jerk_mps3"].mean())}
         for key, _, _ in MEASURES:
-            per_seed = group.groupby("seed")[key].mean().dropna()
+            # Mean over drivers per seed, and only over seeds whose every driver was scored: a
+            # seed missing a driver would otherwise stand for the others alone.
+            per_seed = group.groupby("seed")[key].agg(lambda v: v.mean(skipna=False)).dropna()
             entry[key] = float(per_seed.mean()) if len(per_seed) else math.nan
             half = math.nan
             if len(per_seed) > 1:
@@ -158,8 +160,9 @@ def comparison_markdown(summary: pd.DataFrame, drivers: Sequence[str]) -> str:
     head = " | ".join(h for _, h, _ in MEASURES)
     intro = (f"Drivers {', '.join(drivers)}; each run drives the driver's session-B realisation and is scored "
              "against the human's own session-B drive. Mean over drivers, +- the 95 % t interval over seeds.")
-    early = ("A run that ended early without a steady headway in every stage (a collision, or never closing "
-             "up on the leader) has no distance: its row averages the scored runs only; see the collisions.")
+    early = ("A run without a steady headway in every stage the human followed in (a collision, or never "
+             "closing up on the leader) has no distance; a row's mean and interval are over the seeds whose "
+             "runs were all scored (column 'scored' counts the runs), n/a if none was.")
     header = (f"| row | runs (seeds), scored | {head} | collisions | min TTC [s] | RMS jerk [m/s^3] | CPU s / run | "
               "data: log / demonstrator / env frames |")
     lines = [intro, "", early, "", header, "|---" * (len(MEASURES) + 7) + "|"]

@@ -6,6 +6,7 @@ import json
 
 import gymnasium as gym
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 
@@ -226,7 +227,6 @@ def test_learning_curve_median_is_taken_where_half_the_runs_have_data():
 
 def test_learning_curve_figure_leaves_out_the_panels_no_run_has_data_for(tmp_path):
     import matplotlib.pyplot as plt
-    import pandas as pd
 
     from experiments.rl.heldout_compare import learning_curve_figure
 
@@ -248,3 +248,17 @@ def test_learning_curve_figure_leaves_out_the_panels_no_run_has_data_for(tmp_pat
     assert titles[1] == ["BC / DAgger: regression loss"]
     assert len(titles[2]) == 3
     plt.close("all")
+
+
+def test_a_row_is_averaged_over_the_seeds_whose_every_driver_was_scored():
+    from experiments.rl.heldout_compare import MEASURES, _aggregate
+
+    rows = []
+    for seed, d0, d1 in ((0, 1.0, 2.0), (1, 1.2, np.nan), (2, 1.4, 2.4)):  # seed 1: driver 1 unscored
+        for driver, distance in (("0", d0), ("1", d1)):
+            row = {key: distance for key, _, _ in MEASURES}
+            rows.append(dict(row, row="x", kind="model", driver_id=driver, seed=seed, collision=False,
+                             min_ttc_s=5.0, rms_jerk_mps3=1.0, cpu_s=1.0, wall_s=1.0))
+    summary = _aggregate(pd.DataFrame(rows)).iloc[0]
+    assert summary["scored"] == 5 and summary["runs"] == 6
+    assert summary["heldout_distance"] == pytest.approx(1.7)  # seeds 0 and 2: (1.5 + 1.9) / 2, not 1.2 for seed 1
