@@ -110,7 +110,7 @@ class HighwayPilot(PerEnvPolicy):
         self.cruise_speed_mps = cruise_speed_mps
         self.name = name
         cfg = self.scenario
-        fastest_kmh = max(cfg.stage_speeds_kmh, default=0.0)
+        fastest_kmh = max(cfg.stage_speeds_kmh)  # the config holds at least one stage
         if self.idm_params.desired_speed_mps <= fastest_kmh * KMH:
             raise ConfigError(
                 f"idm_params.desired_speed_mps = {self.idm_params.desired_speed_mps:.3g} m/s must exceed the "

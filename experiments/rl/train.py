@@ -317,7 +317,8 @@ def _train_imitation(args: TrainArgs, clock: _Clock) -> TrainResult:
                              decision_hz=args.decision_hz, seed=args.seed,
                              budget_s=clock.remaining_s() if args.budget_s else 1e9, truth=truth,
                              dagger_iterations=args.dagger_iterations if truth is not None else 0,
-                             dagger_envs=args.n_envs, noise=tuple(args.dagger_noise), epochs=args.bc_epochs, safety=args.safety_layer)
+                             dagger_envs=args.n_envs, noise=tuple(args.dagger_noise), epochs=args.bc_epochs,
+                             safety=args.safety_layer)
     scenario = make_config(load_episode_config(log_path), action_mode="reference")
     model.save(out / "model.pt")
     params = {**json_ready(asdict(args)), "algo": "bc", "model_file": "model.pt", "normalize_obs": False,

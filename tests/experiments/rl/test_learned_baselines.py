@@ -243,7 +243,8 @@ def test_learning_curve_figure_leaves_out_the_panels_no_run_has_data_for(tmp_pat
     rl = run("ppo", "ppo", progress=pd.DataFrame({"hwp/wall_s": [1.0, 2.0], "hwp/reward_per_decision": [0.1, 0.2],
                                                   "hwp/headway_error_s": [0.5, 0.3]}))
     dagger = run("dagger", "dagger", bc_curve=[{"wall_s": 1.0, "loss": 0.1}, {"wall_s": 3.0, "loss": 0.05}])
-    titles = [[ax.get_title() for ax in learning_curve_figure(models).axes] for models in ([rl], [dagger], [rl, dagger])]
+    titles = [[ax.get_title() for ax in learning_curve_figure(models).axes]
+              for models in ([rl], [dagger], [rl, dagger])]
     assert titles[0] == ["RL: personalized reward per decision", "RL: finished episodes' mean |THW - T_p| [s]"]
     assert titles[1] == ["BC / DAgger: regression loss"]
     assert len(titles[2]) == 3
