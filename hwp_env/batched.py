@@ -36,54 +36,57 @@ _SETTLED = PHASES.index("settled")
 #: What the observation reads for an absent leader (its fields 6-11) and vehicle (gap, speed).
 _ABSENT_LEADER = np.array([[SENSOR_RANGE_M], [0.0], [0.0], [0.0], [0.0], [0.0]])
 _ABSENT_VEHICLE = np.array([[SENSOR_RANGE_M], [0.0]])
-_BICYCLE = ("x", "y", "psi", "v", "a", "beta")
+_STATE = ("x", "y", "psi", "v", "a", "beta", "steering")  # of a bicycle, and its input
 _any, _all = np.logical_or.reduce, np.logical_and.reduce  # ndarray.any/all without their wrappers
 
 
 class _Bicycles:
     """Kinematic-bicycle states of the egos (row 0) and the leaders (row 1): ``(2, n)`` arrays.
 
-    Both rows step in one numpy pass (one call per law instead of two); :class:`_Vehicle`
-    gives each row the single env's attribute names.
+    Both rows step in one numpy pass (one call per law instead of two); ``rows`` gives each
+    row the single env's attribute names (:class:`_Vehicle`).
     """
 
     def __init__(self, n: int) -> None:
-        for name in _BICYCLE + ("steering",):
-            setattr(self, name, np.zeros((2, n)))
+        self.rows = (_Vehicle(self, 0), _Vehicle(self, 1))
+        for name in _STATE:
+            self._set(name, np.zeros((2, n)))
+
+    def _set(self, name: str, value: np.ndarray) -> None:
+        # The rows' views are plain attributes, rebound here: a step reads them about 30
+        # times, and a property making the view on each read cost more than the rebinding.
+        setattr(self, name, value)
+        ego, leader = self.rows
+        setattr(ego, name, value[0])
+        setattr(leader, name, value[1])
 
     def step(self, accel: np.ndarray, steering: np.ndarray, dt: float, length: float,
              mask: np.ndarray | None) -> None:
         """One step of every bicycle (of the copies in ``mask``, if given; the others keep their state)."""
         new = bicycle_step_array(self.x, self.y, self.psi, self.v, accel, steering, dt, length) + (steering,)
-        names = _BICYCLE + ("steering",)
         if mask is None:
-            for name, value in zip(names, new):
-                setattr(self, name, value)
+            for name, value in zip(_STATE, new):
+                self._set(name, value)
         else:
-            for name, value in zip(names, new):
-                setattr(self, name, np.where(mask, value, getattr(self, name)))
+            for name, value in zip(_STATE, new):
+                self._set(name, np.where(mask, value, getattr(self, name)))
 
     @property
     def lateral_speed(self) -> np.ndarray:
         return self.v * ARRAY_OPS.sin(self.psi + self.beta)
 
 
-def _row_view(name: str) -> property:
-    return property(lambda self: getattr(self.pair, name)[self.row])
-
-
 class _Vehicle:
-    """One row of a :class:`_Bicycles` (every copy's ego, or every copy's leader) as ``(n,)`` views."""
+    """One row of a :class:`_Bicycles` (every copy's ego, or every copy's leader) as ``(n,)`` views:
+    ``x``, ``y``, ``psi``, ``v``, ``a``, ``beta``, ``steering``, set by the pair."""
 
     def __init__(self, pair: _Bicycles, row: int) -> None:
         self.pair, self.row = pair, row
 
-    x, y, psi, v, a, beta, steering = (_row_view(name) for name in _BICYCLE + ("steering",))
-
     def place(self, rows, x, y, v) -> None:
         """A vehicle at rest on its course: ``x``, ``y``, speed ``v``, heading and inputs 0."""
         pair, i = self.pair, self.row
-        for name in _BICYCLE + ("steering",):
+        for name in _STATE:
             getattr(pair, name)[i, rows] = 0.0
         pair.x[i, rows], pair.y[i, rows], pair.v[i, rows] = x, y, v
 
@@ -123,7 +126,7 @@ class BatchedScenario:
         self.traffic = TrafficBatch(config, rngs)
         n = self.n
         self.vehicles = _Bicycles(n)
-        self.ego, self.leader = _Vehicle(self.vehicles, 0), _Vehicle(self.vehicles, 1)
+        self.ego, self.leader = self.vehicles.rows
         self._accel = np.zeros((2, n))  # row 1, the leaders' acceleration, stays 0
         self._steering = np.zeros((2, n))
         self.steps = np.zeros(n, dtype=np.int64)

@@ -28,7 +28,7 @@ __all__ = [
 
 #: Speeds are clipped to [0, MAX_SPEED_MPS]: highway-env's 40 m/s cap, no reversing.
 MAX_SPEED_MPS = 40.0
-_all = np.logical_and.reduce  # ndarray.all without its Python wrapper (hot path)
+_any, _all = np.logical_or.reduce, np.logical_and.reduce  # ndarray.any/all without their wrappers (hot path)
 
 # Each law below is written once, on an ``ops`` namespace: the builtins and numpy's own
 # trigonometric kernels on Python floats for the single env, numpy ufuncs on arrays for the
@@ -103,6 +103,22 @@ IDM_EMERGENCY_DECEL_MPS2 = 9.0
 _MIN_DIVISOR_GAP_M = 1e-9
 
 
+def _speed_ratio_power(rel: np.ndarray, delta: ArrayLike) -> np.ndarray:
+    """``rel ** delta``, with IDM's usual delta = 4 as two squarings wherever it occurs.
+
+    Two exact IEEE products give the same on every CPU (numpy's SIMD ``power`` does not,
+    docs/batched.md) in a third of the time; chosen per element, so a delta given as a
+    scalar or inside an array gives the same value.
+    """
+    if isinstance(delta, float):
+        return np.square(np.square(rel)) if delta == 4.0 else np.power(rel, delta)
+    four = np.equal(delta, 4.0)
+    if _all(four, axis=None):
+        return np.square(np.square(rel))
+    power = np.power(rel, delta)
+    return np.where(four, np.square(np.square(rel)), power) if _any(four, axis=None) else power
+
+
 def idm_acceleration_array(
     speed_mps: ArrayLike,
     gap_m: ArrayLike,
@@ -147,7 +163,7 @@ def idm_acceleration_array(
     # a numpy scalar ``**`` is the C library's pow, on an array numpy's SIMD kernel, which
     # differ by an ulp on AVX-512 machines (docs/batched.md).
     interaction = np.square(s_star / np.maximum(gap, _MIN_DIVISOR_GAP_M))
-    accel = max_accel_mps2 * (1.0 - np.power(rel, accel_exponent) - interaction)
+    accel = max_accel_mps2 * (1.0 - _speed_ratio_power(rel, accel_exponent) - interaction)
     positive = gap > 0.0  # False for NaN too: an unknown gap brakes
     if not _all(positive, axis=None):
         accel = np.where(positive, accel, -IDM_EMERGENCY_DECEL_MPS2)

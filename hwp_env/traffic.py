@@ -50,7 +50,9 @@ class TrafficBatch:
     """State and dynamics of the adjacent traffic of ``len(rngs)`` scenario copies.
 
     Per-vehicle arrays have shape ``(n_copies, count)``; ``lane`` and ``y`` (``count``,)
-    are shared. Columns are grouped by lane (lane 1 first), ``per_lane`` each. Lateral
+    are shared. Columns are grouped by lane (lane 1 first), ``per_lane`` each, and kept in
+    x order within a lane: a column is a place in the lane's order, ``vehicle_id`` names the
+    vehicle in it (a wrap moves a vehicle to the other end of its lane). Lateral
     positions are relative to the ego-lane centre, + left: lane ``i`` to the left of the
     ego lane has its centre at ``i * lane_width_m``. Copy ``k`` draws from ``rngs[k]``
     exactly what a single env seeded like it draws.
@@ -72,9 +74,10 @@ class TrafficBatch:
         self.window_m = config.traffic_window_behind_m + config.traffic_window_ahead_m
         #: Vehicles per copy.
         self.count = count = int(self.lane.size)
-        # Sorted (lane, then x) position of each lane's frontmost vehicle, and of each
-        # vehicle's leader: the next one, wrapping at the lane end.
+        # Columns are grouped by lane and kept in x order within each lane: each lane's
+        # frontmost column, and each column's leader (the next one, wrapping at the lane end).
         starts = np.arange(n_lanes) * per_lane
+        self._lane_first = np.repeat(starts, per_lane)
         self._lane_last_sorted = starts + per_lane - 1
         self._next_sorted = np.arange(count) + 1
         if per_lane:
@@ -84,10 +87,9 @@ class TrafficBatch:
         if per_lane:
             self._wrap_shift[self._lane_last_sorted] = self.window_m
         self._row_base = (np.arange(n_copies) * count)[:, None]
-        # Flat index of the first column of each column's lane block.
-        self._sorted_base = self._row_base + np.repeat(np.arange(n_lanes) * per_lane, per_lane)
         # Flat index of each lane's first column in each copy.
         self._flat_lane_start = [self._row_base[:, 0] + lane * per_lane for lane in range(n_lanes)]
+        self._flat_lane_last = [start + (per_lane - 1) for start in self._flat_lane_start]
         self.y = self.lane * config.lane_width_m
         self.lane_y = np.arange(1, n_lanes + 1) * config.lane_width_m
         shape = (n_copies, count)
@@ -129,41 +131,55 @@ class TrafficBatch:
         if not self.count:
             return
         x, v, length = self.x, self.v, self.length_m
-        n_copies = x.shape[0]
-        # Sort by x within each lane's block of columns (stable, as a lexsort by lane, x),
-        # as flat indices into the (n_copies, count) arrays.
-        flat = np.argsort(x.reshape(n_copies, self.n_lanes, self.per_lane), axis=-1, kind="stable")
-        flat = flat.reshape(n_copies, self.count) + self._sorted_base
-        xs, vs = x.take(flat), v.take(flat)
-        # Each lane is periodic with the window length: the frontmost vehicle follows the
-        # rearmost one shifted by a window length, so gaps are kept across the wrap.
-        ahead = flat.take(self._next_sorted, axis=1)
-        x_ahead = x.take(ahead)
+        # Each lane's columns are kept in x order (:meth:`_restore_order`), so a vehicle's
+        # leader is the next column; the frontmost follows the rearmost one shifted by a window
+        # length (each lane is periodic), so gaps are kept across the wrap.
+        x_ahead = x.take(self._next_sorted, axis=1)
         x_ahead += self._wrap_shift
-        gap = x_ahead - xs - length
-        rel = vs - v.take(ahead)
-        # The ego is an obstacle to vehicles behind it in any lane its body overlaps (the
-        # lanes stay in place under the sort; most frames no lane overlaps the ego at all).
+        gap = x_ahead - x - length
+        rel = v - v.take(self._next_sorted, axis=1)
+        # The ego is an obstacle to vehicles behind it in any lane its body overlaps (most
+        # frames no lane overlaps the ego at all).
         lane_overlap = self.lanes_overlapping(ego_y_m, ego_width_m)
         if lane_overlap is not None:
             ego_x = _column(ego_x_m)
-            ego_gap = ego_x - xs - length
-            closer = np.repeat(lane_overlap, self.per_lane, axis=-1) & (xs < ego_x) & (ego_gap < gap)
+            ego_gap = ego_x - x - length
+            closer = np.repeat(lane_overlap, self.per_lane, axis=-1) & (x < ego_x) & (ego_gap < gap)
             gap = np.where(closer, ego_gap, gap)
-            rel = np.where(closer, vs - _column(ego_speed_mps), rel)
+            rel = np.where(closer, v - _column(ego_speed_mps), rel)
         params = TRAFFIC_IDM
-        acc_sorted = idm_acceleration_array(
-            vs, gap, rel, self.v0.take(flat), params["time_headway_s"], params["max_accel_mps2"],
+        acc = idm_acceleration_array(
+            v, gap, rel, self.v0, params["time_headway_s"], params["max_accel_mps2"],
             params["comfort_decel_mps2"], params["accel_exponent"], params["jam_distance_m"],
             params["jam_distance_nonlinear_m"])
-        acc = np.empty_like(x)
-        acc.reshape(-1)[flat] = acc_sorted
         new_x, new_v = x + v * dt, np.maximum(v + acc * dt, 0.0)
         if active is not None:
             keep = ~active[:, None]
             new_x, new_v, acc = np.where(keep, x, new_x), np.where(keep, v, new_v), np.where(keep, self.accel, acc)
         self.x, self.v, self.accel = new_x, new_v, acc
         self._replenish(ego_x_m, active)
+        self._restore_order()
+
+    def _restore_order(self) -> None:
+        """Stable-sort by x the lanes of the copies whose vehicles left x order.
+
+        A wrap moves a vehicle to the other end of its lane; a pass, which the IDM never
+        lets happen short of an overlap of more than a vehicle length, would too. Most frames
+        no copy needs it, so the step uses the order without sorting (the former per-frame
+        ``argsort`` and its gathers cost more in a batch than this test).
+        """
+        x = self.x
+        x_ahead = x.take(self._next_sorted, axis=1)
+        x_ahead += self._wrap_shift
+        out_of_order = x_ahead < x
+        if not _any(out_of_order, axis=None):
+            return
+        rows = np.flatnonzero(_any(out_of_order, axis=1))
+        order = np.argsort(x[rows].reshape(rows.size, self.n_lanes, self.per_lane), axis=-1, kind="stable")
+        order = order.reshape(rows.size, self.count) + self._lane_first
+        for name in ("x", "v", "v0", "accel", "vehicle_id"):
+            values = getattr(self, name)
+            values[rows] = np.take_along_axis(values[rows], order, axis=1)
 
     def _replenish(self, ego_x_m: np.ndarray, active: np.ndarray | None) -> None:
         """Wrap vehicles that left the window to its other end, as new vehicles."""
@@ -208,13 +224,14 @@ class TrafficBatch:
         if not (1 <= lane_index <= self.n_lanes) or not self.per_lane:
             none, zero = np.zeros(n_copies, dtype=bool), np.zeros(n_copies, dtype=np.int64)
             return none, zero, none, zero
-        start = (lane_index - 1) * self.per_lane
-        dx = self.x[:, start:start + self.per_lane] - _column(ego_x_m)
-        in_front = dx >= 0.0
-        i_ahead = np.where(in_front, dx, np.inf).argmin(axis=1)
-        i_behind = np.where(in_front, -np.inf, dx).argmax(axis=1)
+        per_lane = self.per_lane
+        start = (lane_index - 1) * per_lane
+        # A lane's columns are in x order: the vehicles behind come first, and their number is
+        # the place of the nearest one ahead (x < ego exactly where x - ego < 0).
+        n_behind = np.add.reduce(self.x[:, start:start + per_lane] < _column(ego_x_m), axis=1)
         base = self._flat_lane_start[lane_index - 1]
-        return _any(in_front, axis=1), i_ahead + base, ~_all(in_front, axis=1), i_behind + base
+        ahead = base + n_behind
+        return n_behind < per_lane, np.minimum(ahead, self._flat_lane_last[lane_index - 1]), n_behind > 0, ahead - 1
 
     def neighbours(self, lane_index: int, ego_x_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per copy, the column of the nearest vehicle ahead of and behind ``ego_x_m`` in a lane (-1: none)."""

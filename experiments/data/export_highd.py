@@ -134,9 +134,6 @@ class TrafficRecorder(gymnasium.Wrapper):
     def _clear(self) -> None:
         self._chunks: list[tuple[int, float, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
                                  np.ndarray, np.ndarray]] = []
-        self._ids: np.ndarray | None = None
-        self._last_x: np.ndarray | None = None
-        self._next_id = 0
         self._window_m = 0.0
         self._length_m = 0.0
         self._width_m = 0.0
@@ -145,23 +142,12 @@ class TrafficRecorder(gymnasium.Wrapper):
         traffic = self.env.unwrapped._traffic
         if traffic is None or not traffic.count:
             return
-        x = np.array(traffic.x, dtype=float)
-        if self._ids is None or self._ids.shape != x.shape:
-            self._ids = np.arange(x.size, dtype=np.int64) + self._next_id
-            self._next_id += x.size
-        else:
-            # A wrap moves a vehicle by a whole window length within one step.
-            wrapped = np.abs(x - self._last_x) > 0.5 * traffic.window_m
-            if wrapped.any():
-                k = int(wrapped.sum())
-                self._ids = self._ids.copy()
-                self._ids[wrapped] = np.arange(k) + self._next_id
-                self._next_id += k
-        self._last_x = x
         self._window_m = float(traffic.window_m)
         self._length_m = float(traffic.length_m)
         self._width_m = float(traffic.width_m)
-        self._chunks.append((step, time_s, self._ids, np.asarray(traffic.lane).copy(), x,
+        # The env's own ids: a vehicle that wraps around the window comes back as a new one.
+        self._chunks.append((step, time_s, np.array(traffic.vehicle_id, dtype=np.int64),
+                             np.asarray(traffic.lane).copy(), np.array(traffic.x, dtype=float),
                              np.array(traffic.y, dtype=float), np.array(traffic.v, dtype=float),
                              np.array(traffic.accel, dtype=float)))
 

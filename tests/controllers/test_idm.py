@@ -414,3 +414,18 @@ def test_personal_headway_errors_and_stored_types() -> None:
         assert type(stored) is tuple and all(type(x) is float for x in stored)
     assert headway == PersonalHeadway((25.0, 30.0), (1.0, 2.0))
     assert hash(headway) == hash(PersonalHeadway((25.0, 30.0), (1.0, 2.0)))
+
+
+def test_delta_four_is_two_squarings_as_a_scalar_or_inside_an_array() -> None:
+    rng = np.random.default_rng(0)
+    v, v0 = rng.uniform(0.0, 20.0, 2000), rng.uniform(20.0, 40.0, 2000)  # below v0: no clip
+    rel = v / v0
+    free_road = (v, np.inf, 0.0, v0, 1.2, 1.0, 2.0)  # gap inf: only the free-road term is left
+    scalar = idm_acceleration_array(*free_road, 4.0, 2.0, 0.0)
+    np.testing.assert_array_equal(scalar, 1.0 * (1.0 - np.square(np.square(rel)) - 0.0))
+    np.testing.assert_array_equal(idm_acceleration_array(*free_road, np.full(2000, 4.0), 2.0, 0.0), scalar)
+    mixed = np.where(np.arange(2000) % 2 == 0, 4.0, 3.5)  # chosen per element
+    out = idm_acceleration_array(*free_road, mixed, 2.0, 0.0)
+    np.testing.assert_array_equal(out[::2], scalar[::2])
+    np.testing.assert_array_equal(out[1::2], 1.0 * (1.0 - np.power(rel[1::2], 3.5) - 0.0))
+    assert idm_acceleration_array(v[7], np.inf, 0.0, v0[7], 1.2, 1.0, 2.0, 4.0, 2.0, 0.0) == scalar[7]

@@ -363,10 +363,19 @@ def test_traffic_snapshot_gives_new_ids_to_vehicles_that_wrap():
     for _ in range(1500):  # 30 s: slower traffic falls out of the window behind the ego
         env.step(np.zeros(2, np.float32))
         now = env.unwrapped.traffic_snapshot()
-        jumped = np.abs(now["x_m"] - previous["x_m"]) > 0.5 * window
-        renewed = now["vehicle_id"] != previous["vehicle_id"]
-        np.testing.assert_array_equal(jumped, renewed)
-        wraps += int(jumped.sum())
+        before = {int(i): (x, lane) for i, x, lane in zip(previous["vehicle_id"], previous["x_m"], previous["lane"])}
+        after = {int(i): (x, lane) for i, x, lane in zip(now["vehicle_id"], now["x_m"], now["lane"])}
+        for i in before.keys() & after.keys():  # a vehicle keeps its id (and lane) while it drives on
+            assert abs(after[i][0] - before[i][0]) < 1.0 and after[i][1] == before[i][1]
+        # One that left the window comes back at its other end, in its lane, with a new id.
+        new = sorted((after[i][1], after[i][0]) for i in after.keys() - before.keys())
+        gone = sorted((before[i][1], before[i][0]) for i in before.keys() - after.keys())
+        assert len(new) == len(gone)
+        for (lane_new, x_new), (lane_gone, x_gone) in zip(new, gone):
+            assert lane_new == lane_gone and abs(abs(x_new - x_gone) - window) < 1.0
+        wraps += len(new)
+        for lane in (1, 2):  # columns stay in x order within each lane
+            assert np.all(np.diff(now["x_m"][now["lane"] == lane]) >= 0.0)
         previous = now
     assert wraps > 0 and previous["vehicle_id"].max() == previous["x_m"].size + wraps - 1
 
