@@ -117,12 +117,17 @@ class BatchedScenario:
             self._case_of_segment = np.array([g.case_index for g in self.script.segments])
             self._offset_of_case = np.array([c.offset_index for c in self.script.cases] + [-1])
             tl = self.timeline
-            # One gather per frame instead of five.
-            self._script_ints = np.stack([tl.stage, tl.phase, tl.segment], axis=1)
-            self._script_flags = np.stack([tl.spawn, tl.present], axis=1)
+            # Contiguous per-frame tables: ``take`` from each is cheaper than one gather of rows
+            # from a stacked table (and its rows come out contiguous).
+            self._script_tables = tuple(np.ascontiguousarray(a) for a in (tl.stage, tl.phase, tl.segment,
+                                                                          tl.spawn, tl.present))
+            self._reference_table = np.ascontiguousarray(tl.reference.T)  # (3, frames)
         self._half_safe = 0.5 * config.lane_width_m - SAFE_BOUNDARY_MARGIN_M - 0.5 * config.ego_width_m
         self._left_edge = (config.lanes_count - 0.5) * config.lane_width_m
         self._right_edge = -0.5 * config.lane_width_m
+        # The leader's lane: the ego lane (centre 0) left of this line, else the ramp lane.
+        self._lane_split = -0.5 * config.lane_width_m
+        self._lane_centres = np.array([-config.lane_width_m, 0.0])
         self.traffic = TrafficBatch(config, rngs)
         n = self.n
         self.vehicles = _Bicycles(n)
@@ -200,8 +205,8 @@ class BatchedScenario:
         if _any(self.leader_present):
             leader = self.leader
             ref = self._leader_ref
-            self._steering[1] = lateral_tracking_steering_array(leader.y, leader.psi, leader.v, ref[:, 0],
-                                                                ref[:, 1], ref[:, 2], length_m=length)
+            self._steering[1] = lateral_tracking_steering_array(leader.y, leader.psi, leader.v, ref[0],
+                                                                ref[1], ref[2], length_m=length)
         else:
             self._steering[1] = 0.0
         # Every copy's leader bicycle moves with the egos (exactly as the single env's where one
@@ -223,13 +228,14 @@ class BatchedScenario:
             self.stage = np.full(self.n, -1)
             self.phase = np.zeros(self.n, dtype=np.int64)
             self.segment = np.zeros(self.n, dtype=np.int64)
-            self._leader_ref = np.zeros((self.n, 3))
+            self._leader_ref = np.zeros((3, self.n))
             self._spawn = self.leader_present = np.zeros(self.n, dtype=bool)
             return
         self._frame = s = np.minimum(self.steps, self.timeline.size - 1)
-        self.stage, self.phase, self.segment = self._script_ints[s].T
-        self._spawn, self.leader_present = self._script_flags[s].T
-        self._leader_ref = self.timeline.reference[s]
+        stage, phase, segment, spawn, present = self._script_tables
+        self.stage, self.phase, self.segment = stage.take(s), phase.take(s), segment.take(s)
+        self._spawn, self.leader_present = spawn.take(s), present.take(s)
+        self._leader_ref = self._reference_table.take(s, axis=1)  # offset, rate, acceleration: (3, n)
 
     def _update_leader(self, active: np.ndarray | None) -> None:
         """The leader script at each copy's frame: spawn (``active`` copies only) and removal."""
@@ -273,8 +279,8 @@ class BatchedScenario:
         return np.abs(self.ego.y) > self._half_safe
 
     def _leader_lane_y(self) -> np.ndarray:
-        w = self.config.lane_width_m
-        return np.where(self.leader.y > -0.5 * w, 0.0, -w)
+        # np.where(y > -w / 2, 0.0, -w) as a lookup (NaN included), without where's broadcasting.
+        return self._lane_centres.take((self.leader.y > self._lane_split).view(np.int8))
 
     def observe(self) -> np.ndarray:
         """``(n, 18)`` float32 observations, each the single env's (:mod:`hwp_env.observation`)."""
@@ -337,7 +343,7 @@ class BatchedScenario:
             "leader_speed_mps": np.where(present, leader.v, nan),
             "leader_accel_mps2": np.where(present, leader.a, nan),
             "leader_settled": present & (self.phase == _SETTLED),
-            "leader_offset_reference_m": np.where(present, self._leader_ref[:, 0] - lane_y, nan),
+            "leader_offset_reference_m": np.where(present, self._leader_ref[0] - lane_y, nan),
             "gap_m": np.where(present, gap, nan), "time_headway_s": headway,
         }
         return info

@@ -64,8 +64,8 @@ class _Batch:
         """Step every copy, reset the finished ones: obs, reward, terminated, truncated, final obs."""
         obs, reward, terminated, truncated = self.core.step(actions)
         self.info_arrays = self.core.info_arrays() if self.infos_mode != "minimal" else None
-        done = np.flatnonzero(terminated | truncated)
-        final_obs = obs[done].copy()
+        done = (terminated | truncated).nonzero()[0]
+        final_obs = obs[done]  # a copy: fancy indexing
         if done.size:
             self.core.reset(done)
             obs[done] = self.core.observe()[done]
