@@ -270,14 +270,18 @@ def learner_rollout(model: BCModel | None, demonstrators: list[DemonstratorLabel
 
 def fit(net: MLP, x: np.ndarray, y: np.ndarray, *, epochs: int, lr: float = 1e-3, batch_size: int = 256,
         seed: int = 0, deadline: float = math.inf) -> list[float]:
-    """Mean-squared-error regression of the labels; returns the loss of every epoch."""
+    """Mean-squared-error regression of the labels; returns the loss of every epoch.
+
+    Stops after the batch that passes the wall-clock ``deadline`` (an epoch over DAgger's
+    millions of samples takes seconds); a cut epoch's loss is over the batches it saw.
+    """
     gen = torch.Generator().manual_seed(seed)
     xt, yt = torch.as_tensor(x, dtype=torch.float32), torch.as_tensor(y, dtype=torch.float32)
     optimiser = torch.optim.Adam(net.parameters(), lr=lr)
     losses = []
     for _ in range(epochs):
         order = torch.randperm(len(xt), generator=gen)
-        total = 0.0
+        total, seen = 0.0, 0
         for start in range(0, len(xt), batch_size):
             batch = order[start: start + batch_size]
             loss = nn.functional.mse_loss(net(xt[batch]), yt[batch])
@@ -285,7 +289,10 @@ def fit(net: MLP, x: np.ndarray, y: np.ndarray, *, epochs: int, lr: float = 1e-3
             loss.backward()
             optimiser.step()
             total += float(loss.detach()) * len(batch)
-        losses.append(total / len(xt))
+            seen += len(batch)
+            if time.perf_counter() > deadline:
+                break
+        losses.append(total / seen)
         if time.perf_counter() > deadline:
             break
     return losses

@@ -83,6 +83,11 @@ def test_bc_fit_reduces_the_loss_and_the_safety_layer_brakes_when_too_close():
     net.set_normalisation(x)
     losses = fit(net, x, y, epochs=8, seed=0)
     assert losses[-1] < 0.5 * losses[0]
+    # A passed deadline stops the fit after one batch of its 64, not after the epoch (DAgger's budget).
+    batches = []
+    net.register_forward_hook(lambda *_: batches.append(1))
+    assert len(fit(net, np.repeat(x, 64, axis=0), np.repeat(y, 64, axis=0), epochs=5, seed=1, deadline=0.0)) == 1
+    assert len(batches) == 1
     safety = SafetyLayer.for_scenario(make_config(None, action_mode="reference"))
     close = _obs(ego_speed_mps=30.0, leader_present=1.0, leader_gap_m=8.0, leader_relative_speed_mps=-2.0)
     far = _obs(ego_speed_mps=30.0, leader_present=1.0, leader_gap_m=150.0)
