@@ -134,9 +134,7 @@ class TrafficBatch:
         # Each lane's columns are kept in x order (:meth:`_restore_order`), so a vehicle's
         # leader is the next column; the frontmost follows the rearmost one shifted by a window
         # length (each lane is periodic), so gaps are kept across the wrap.
-        x_ahead = x.take(self._next_sorted, axis=1)
-        x_ahead += self._wrap_shift
-        gap = x_ahead - x - length
+        gap = self._leader_x(x) - x - length
         rel = v - v.take(self._next_sorted, axis=1)
         # The ego is an obstacle to vehicles behind it in any lane its body overlaps (most
         # frames no lane overlaps the ego at all).
@@ -160,6 +158,12 @@ class TrafficBatch:
         self._replenish(ego_x_m, active)
         self._restore_order()
 
+    def _leader_x(self, x: np.ndarray) -> np.ndarray:
+        """Each column's leader's x: the next column, the frontmost's one window ahead of the rearmost."""
+        x_ahead = x.take(self._next_sorted, axis=1)
+        x_ahead += self._wrap_shift
+        return x_ahead
+
     def _restore_order(self) -> None:
         """Stable-sort by x the lanes of the copies whose vehicles left x order.
 
@@ -169,9 +173,7 @@ class TrafficBatch:
         ``argsort`` and its gathers cost more in a batch than this test).
         """
         x = self.x
-        x_ahead = x.take(self._next_sorted, axis=1)
-        x_ahead += self._wrap_shift
-        out_of_order = x_ahead < x
+        out_of_order = self._leader_x(x) < x
         if not _any(out_of_order, axis=None):
             return
         rows = np.flatnonzero(_any(out_of_order, axis=1))
