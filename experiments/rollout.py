@@ -1,19 +1,34 @@
 """Drive one episode with any policy that speaks stable-baselines3's ``predict`` protocol.
 
-The one rollout loop of hwp: the main job, the validation experiment, the manual-driving
-experiment and the RL comparison all drive episodes through :func:`drive_episode`, so the
-rule-based pilot, the human-driver models and trained agents are evaluated alike.
+The rollout loops of hwp: :func:`drive_episode` drives one Gymnasium env (a real-time
+drive, a wrapped env, an RL agent's evaluation); :func:`drive_copies` drives one episode in
+each of N copies of the batched simulator with one policy over all of them (the studies:
+a whole population of drivers at once). Both go through ``predict``, so the rule-based
+pilot, the human-driver models and trained agents are evaluated alike.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
+import pandas as pd
+from gymnasium.utils.seeding import np_random
 
-__all__ = ["EpisodeOutcome", "drive_episode"]
+from hwp_env.batched import BatchedScenario
+from hwp_env.config import ScenarioConfig, make_config
+from hwp_env.errors import ConfigError
+from hwp_env.envs import HighwayScenarioEnv
+from hwp_env.recording import episode_frame, episode_metadata
+
+__all__ = ["EpisodeOutcome", "drive_episode", "CopyEpisode", "drive_copies"]
+
+# TODO(one-world): read the scenario registry of hwp_env once it exists.
+SCENARIO_VERSION = HighwayScenarioEnv.SCENARIO_VERSION
+_HAS_LEADER = {"hwp/FollowingDriving-v0": True, "hwp/FreeDriving-v0": False}
 
 
 @dataclass(frozen=True)
@@ -59,3 +74,95 @@ def drive_episode(env: gym.Env, policy: Any, *, seed: int | None = None, determi
         if max_steps is not None and steps >= max_steps:
             break
     return EpisodeOutcome(steps, bool(terminated), bool(truncated), info)
+
+
+@dataclass(frozen=True)
+class CopyEpisode:
+    """One copy's episode of :func:`drive_copies`.
+
+    Attributes:
+        seed: the copy's reset seed.
+        frame: the episode as an ``hwp.episode/1`` table (the reset row, then one row per step).
+        terminated, truncated: the flags of the copy's last step.
+    """
+
+    seed: int
+    frame: pd.DataFrame
+    terminated: bool
+    truncated: bool
+    env_id: str
+    config: ScenarioConfig
+    cases: tuple[Any, ...]
+
+    @property
+    def n_steps(self) -> int:
+        return len(self.frame) - 1
+
+    def metadata(self, extra: Mapping[str, Any] | None = None, *, episode_index: int = 0) -> dict[str, Any]:
+        """The log metadata :class:`~hwp_env.recording.EpisodeRecorder` writes for this episode."""
+        return episode_metadata(dict(extra or {}), scenario_version=SCENARIO_VERSION, env_id=self.env_id,
+                                seed=self.seed, config=self.config.to_dict(), episode_index=episode_index,
+                                complete=self.terminated or self.truncated, terminated=self.terminated,
+                                truncated=self.truncated, n_steps=self.n_steps, cases=self.cases)
+
+
+def drive_copies(env_id: str, config: ScenarioConfig | Mapping[str, Any] | None, seeds: Sequence[int],
+                 policy: Any, *, deterministic: bool = True, max_steps: int | None = None) -> list[CopyEpisode]:
+    """One episode in each of ``len(seeds)`` copies of a scenario, all stepped together.
+
+    Copy ``k`` is the episode of ``gymnasium.make(env_id, config=config)`` reset with
+    ``seeds[k]`` and driven by row ``k`` of ``policy``'s actions, bit for bit (the batched
+    simulator is the env's own core). A copy whose episode ends stops moving while the
+    others go on; ``policy.predict`` always sees every row (the policy's state for a
+    finished copy is never read again).
+
+    Args:
+        env_id: ``hwp/FollowingDriving-v0`` or ``hwp/FreeDriving-v0``.
+        config: the scenario config shared by every copy.
+        seeds: one reset seed per copy.
+        policy: ``predict(obs (n, 18), state=None, episode_start=None, deterministic=True)``.
+        deterministic: passed to ``predict``.
+        max_steps: stop every copy after this many steps (``complete`` logs need the end).
+    """
+    if env_id not in _HAS_LEADER:
+        raise ConfigError(f"env_id = {env_id!r} must be one of {sorted(_HAS_LEADER)}")
+    if not seeds:
+        raise ConfigError("drive_copies needs at least one seed")
+    cfg = make_config(config)
+    core = BatchedScenario(cfg, [np_random(int(s))[0] for s in seeds], has_leader=_HAS_LEADER[env_id])
+    core.reset()
+    n = core.n
+    obs = core.observe()
+    infos = [core.info_arrays()]
+    actions: list[np.ndarray] = [np.full((n, 2), np.nan, dtype=np.float32)]
+    rewards: list[np.ndarray] = [np.full(n, np.nan)]
+    active = np.ones(n, dtype=bool)
+    last = np.zeros(n, dtype=np.int64)  # each copy's last recorded row
+    terminated = np.zeros(n, dtype=bool)
+    truncated = np.zeros(n, dtype=bool)
+    start = True
+    while active.any():
+        action, _ = policy.predict(obs, episode_start=start, deterministic=deterministic)
+        start = False
+        action = np.asarray(action, dtype=np.float32).reshape(n, 2)
+        obs, reward, term, trunc = core.step(action, rows=active)
+        infos.append(core.info_arrays())
+        actions.append(action.copy())
+        rewards.append(reward)
+        last[active] = len(infos) - 1
+        terminated |= active & term
+        truncated |= active & trunc
+        active &= ~(term | trunc)
+        if max_steps is not None and len(infos) - 1 >= max_steps:
+            break
+    columns = {key: np.stack([info[key] for info in infos]) for key in infos[0]}
+    columns["action_0"] = np.stack([a[:, 0] for a in actions])
+    columns["action_1"] = np.stack([a[:, 1] for a in actions])
+    columns["reward"] = np.stack(rewards)
+    cases = core.script.cases if core.script is not None else ()
+    out = []
+    for k, seed in enumerate(seeds):
+        rows = slice(0, int(last[k]) + 1)
+        frame = episode_frame({key: values[rows, k] for key, values in columns.items()})
+        out.append(CopyEpisode(int(seed), frame, bool(terminated[k]), bool(truncated[k]), env_id, cfg, cases))
+    return out

@@ -43,7 +43,7 @@ from hwp_env.logs import (
     write_table,
 )
 
-__all__ = ["EpisodeRecorder", "EPISODE_SCHEMA", "EPISODE_INFO_KEYS", "GAZE_AOIS", "GAZE_SCHEMA",
+__all__ = ["EpisodeRecorder", "episode_metadata", "episode_frame", "EPISODE_SCHEMA", "EPISODE_INFO_KEYS", "GAZE_AOIS", "GAZE_SCHEMA",
            "EpisodeLog", "TableLog", "load_episode", "load_episodes", "load_table", "write_table"]
 
 # --------------------------------------------------------------------------- recorder
@@ -277,20 +277,11 @@ class EpisodeRecorder(gymnasium.Wrapper):
         frame = self._frame()
         unwrapped = self.env.unwrapped
         spec = unwrapped.spec
-        metadata = {
-            **self.extra_metadata,
-            "schema": EPISODE_SCHEMA.id,
-            "scenario_version": str(getattr(unwrapped, "SCENARIO_VERSION", "unknown")),
-            "env_id": spec.id if spec is not None else None,
-            "seed": self._seed,
-            "config": self._config,
-            "episode_index": self._episode_index,
-            "complete": complete,
-            "terminated": terminated,
-            "truncated": truncated,
-            "n_steps": len(frame) - 1,
-            "cases": [dataclasses.asdict(case) for case in getattr(unwrapped, "cases", None) or ()],
-        }
+        metadata = episode_metadata(
+            self.extra_metadata, scenario_version=getattr(unwrapped, "SCENARIO_VERSION", "unknown"),
+            env_id=spec.id if spec is not None else None, seed=self._seed, config=self._config,
+            episode_index=self._episode_index, complete=complete, terminated=terminated, truncated=truncated,
+            n_steps=len(frame) - 1, cases=getattr(unwrapped, "cases", None) or ())
         return frame, self.episode_path, metadata
 
     def _frame(self) -> pd.DataFrame:
@@ -320,6 +311,44 @@ def _checked_extra(extra_metadata: Mapping[str, Any]) -> dict[str, Any]:
             f"extra_metadata is not JSON serialisable ({exc}); pass plain numbers, strings, lists and dicts"
         ) from exc
     return extra
+
+
+def episode_metadata(extra: Mapping[str, Any], *, scenario_version: Any, env_id: str | None, seed: int | None,
+                     config: Mapping[str, Any], episode_index: int, complete: bool, terminated: bool,
+                     truncated: bool, n_steps: int, cases: Sequence[Any]) -> dict[str, Any]:
+    """The metadata of an ``hwp.episode/1`` log (:data:`EPISODE_SCHEMA`), in its key order.
+
+    The one place that lays it out: :class:`EpisodeRecorder` (one env) and the batched
+    rollouts (``experiments.rollout.drive_copies``) both write through it.
+    """
+    return {
+        **extra,
+        "schema": EPISODE_SCHEMA.id,
+        "scenario_version": str(scenario_version),
+        "env_id": env_id,
+        "seed": seed,
+        "config": dict(config),
+        "episode_index": int(episode_index),
+        "complete": bool(complete),
+        "terminated": bool(terminated),
+        "truncated": bool(truncated),
+        "n_steps": int(n_steps),
+        "cases": [dataclasses.asdict(case) for case in cases],
+    }
+
+
+def episode_frame(columns: Mapping[str, np.ndarray]) -> pd.DataFrame:
+    """An ``hwp.episode/1`` table from one array per column (NaN where the env says None).
+
+    The batched rollouts record the info keys as arrays (``BatchedScenario.info_arrays``);
+    each column is cast to its schema dtype, refusing lossy casts, exactly as
+    :class:`EpisodeRecorder` converts its buffered Python values.
+    """
+    missing = [c.name for c in EPISODE_SCHEMA.columns if c.name not in columns]
+    if missing:
+        raise LogFormatError(f"episode columns {missing} are missing (schema {EPISODE_SCHEMA.id})")
+    return pd.DataFrame({c.name: _to_array(c, np.asarray(columns[c.name])) for c in EPISODE_SCHEMA.columns},
+                        copy=False)
 
 
 def _first_bad(values: Sequence[Any], ok: Any) -> int:

@@ -263,7 +263,7 @@ def _execute_one(execute: Callable[[WorkUnit, Path], UnitResult], unit: WorkUnit
 
 def run_units(
     units: Sequence[WorkUnit],
-    execute: Callable[[WorkUnit, Path], UnitResult],
+    execute: Callable[[WorkUnit, Path], UnitResult] | None,
     out_dir: str | os.PathLike[str],
     *,
     run_info: Mapping[str, Any] | None = None,
@@ -276,6 +276,9 @@ def run_units(
     progress: bool = True,
     description: str = "units",
     manifest_name: str = "manifest.json",
+    execute_chunk: Callable[[Sequence[WorkUnit], Path], Sequence[UnitResult]] | None = None,
+    chunk_size: int = 1,
+    chunk_key: Callable[[WorkUnit], Any] | None = None,
 ) -> RunReport:
     """Runs every unit not already complete in ``out_dir`` and keeps the manifest.
 
@@ -297,6 +300,13 @@ def run_units(
         progress: Show a tqdm progress bar (on a terminal).
         description: Label of the progress bar.
         manifest_name: File name of the manifest in ``out_dir``.
+        execute_chunk: Instead of ``execute`` (pass ``None`` there): ``execute_chunk(units,
+            out_dir) -> [UnitResult per unit]`` runs several pending units together (one
+            batched simulation of all of them). Each unit must still derive everything from
+            its own seed, so the files do not depend on the chunking; a chunk that raises
+            fails all its units.
+        chunk_size: Pending units per chunk (``execute_chunk`` only); stated in the manifest.
+        chunk_key: Units of one chunk share this key (default: scenario and algorithm).
 
     Returns:
         A :class:`RunReport`; failed units are recorded in the manifest with their error.
@@ -308,6 +318,10 @@ def run_units(
         LogFormatError: An existing manifest is unreadable.
     """
     units = list(units)
+    if (execute is None) == (execute_chunk is None):
+        raise ConfigError("pass exactly one of execute and execute_chunk")
+    if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
+        raise ConfigError(f"chunk_size = {chunk_size!r} must be a positive integer")
     keys = [u.key for u in units]
     if len(set(keys)) != len(keys):
         duplicate = next(k for k in keys if keys.count(k) > 1)
@@ -319,15 +333,46 @@ def run_units(
     runner = make_backend(options)  # a missing Ray fails here, before anything is written
     run = json.loads(json.dumps(dict(run_info or {})))  # normalise (tuples -> lists) and check
     with output_lock(out_dir) as out:
+        chunking = None if execute_chunk is None else (execute_chunk, chunk_size, chunk_key or _default_chunk_key)
         return _run_locked(units, keys, execute, out, run, runner, verify, priority, progress, description,
-                           manifest_name)
+                           manifest_name, chunking)
+
+
+def _default_chunk_key(unit: WorkUnit) -> tuple[str, str]:
+    return unit.scenario, unit.algorithm
+
+
+def _chunks(pending: Sequence[WorkUnit], size: int, key: Callable[[WorkUnit], Any]) -> list[tuple[WorkUnit, ...]]:
+    """Pending units in chunks of at most ``size`` with one key each, in pending order."""
+    groups: dict[Any, list[WorkUnit]] = {}
+    for unit in pending:
+        groups.setdefault(key(unit), []).append(unit)
+    chunks = [tuple(g[i:i + size]) for g in groups.values() for i in range(0, len(g), size)]
+    order = {u.key: i for i, u in enumerate(pending)}
+    return sorted(chunks, key=lambda c: order[c[0].key])
+
+
+def _execute_chunk(execute_chunk: Callable[[Sequence[WorkUnit], Path], Sequence[UnitResult]],
+                   chunk: tuple[WorkUnit, ...], out_dir: Path) -> list[tuple[UnitResult | None, str | None]]:
+    """Runs one chunk; an exception fails every unit of it with the one-line error."""
+    try:
+        results = list(execute_chunk(chunk, out_dir))
+    except Exception as exc:  # recorded as failed units and reported, never swallowed
+        where = traceback.extract_tb(exc.__traceback__)[-1]
+        message = " ".join(str(exc).split()) or type(exc).__name__
+        error = f"{type(exc).__name__}: {message} ({Path(where.filename).name}:{where.lineno})"
+        return [(None, error)] * len(chunk)
+    if len(results) != len(chunk):
+        return [(None, f"execute_chunk returned {len(results)} results for {len(chunk)} units")] * len(chunk)
+    return [(r, None) if isinstance(r, UnitResult) else
+            (None, f"execute_chunk returned {type(r).__name__}, expected UnitResult") for r in results]
 
 
 def _run_locked(units: list[WorkUnit], keys: list[str], execute: Callable[[WorkUnit, Path], UnitResult],
                 out: Path, run: dict[str, Any], runner: Backend,
                 verify: Callable[[WorkUnit, Path, Sequence[str]], bool] | None,
                 priority: Callable[[WorkUnit], float] | None, progress: bool, description: str,
-                manifest_name: str) -> RunReport:
+                manifest_name: str, chunking: tuple[Any, int, Any] | None = None) -> RunReport:
     started = time.perf_counter()
     manifest_path = out / manifest_name
     old_entries: dict[str, Mapping[str, Any]] = {}
@@ -352,7 +397,7 @@ def _run_locked(units: list[WorkUnit], keys: list[str], execute: Callable[[WorkU
     if priority is not None:
         pending.sort(key=lambda u: -float(priority(u)))  # stable: ties keep unit order
 
-    manifest = ManifestWriter(manifest_path, run, keys)
+    manifest = ManifestWriter(manifest_path, run, keys, chunk_size=None if chunking is None else chunking[1])
     manifest.start(entries)  # every unit, in unit order; then one journal line per finished unit
 
     def record(unit: WorkUnit, result: UnitResult | None, error: str | None) -> None:
@@ -370,12 +415,20 @@ def _run_locked(units: list[WorkUnit], keys: list[str], execute: Callable[[WorkU
     bar = tqdm(total=len(units), initial=len(units) - len(pending), desc=description, unit="unit",
                disable=None if progress else True, dynamic_ncols=True)
     executed: set[str] = set()
-    task = functools.partial(_execute_one, execute, out_dir=out)
+    if chunking is None:
+        task = functools.partial(_execute_one, execute, out_dir=out)
+        work: list[Any] = pending
+    else:
+        execute_chunk, size, key = chunking
+        task = functools.partial(_execute_chunk, execute_chunk, out_dir=out)
+        work = _chunks(pending, size, key)
     try:
-        for unit, (result, error) in runner.run(task, pending):
-            record(unit, result, error)
-            executed.add(unit.key)
-            bar.update()
+        for item, outcome in runner.run(task, work):
+            done = zip((item,), (outcome,)) if chunking is None else zip(item, outcome)
+            for unit, (result, error) in done:
+                record(unit, result, error)
+                executed.add(unit.key)
+                bar.update()
             if report.failed:
                 bar.set_postfix(failed=len(report.failed), refresh=False)
     finally:

@@ -110,12 +110,15 @@ class ManifestWriter:
         path: The manifest file.
         run: The run's JSON description (the document's ``"run"``).
         keys: The unit keys in manifest order.
+        chunk_size: Units per batched execution (stated in the document), or ``None``.
         fsync: Make every journal line durable before :meth:`record` returns (a crash of
             the machine then loses no finished unit; a killed process never loses one).
     """
 
-    def __init__(self, path: Path, run: Mapping[str, Any], keys: Sequence[str], *, fsync: bool = True) -> None:
+    def __init__(self, path: Path, run: Mapping[str, Any], keys: Sequence[str], *, fsync: bool = True,
+                 chunk_size: int | None = None) -> None:
         self.path = Path(path)
+        self.chunk_size = chunk_size
         self.journal = journal_path(self.path)
         self.run = run
         self.keys = list(keys)
@@ -169,8 +172,12 @@ class ManifestWriter:
             raise output_error(self.journal, exc) from None
 
     def _write_document(self) -> None:
-        atomic_write_json(self.path, {"schema": MANIFEST_SCHEMA, "run": self.run,
-                                      "units": [self.entries[k] for k in self.keys]}, indent=1)
+        document: dict[str, Any] = {"schema": MANIFEST_SCHEMA, "run": self.run}
+        if self.chunk_size is not None:
+            # How the units were grouped into batched runs; results do not depend on it.
+            document["chunk_size"] = self.chunk_size
+        document["units"] = [self.entries[k] for k in self.keys]
+        atomic_write_json(self.path, document, indent=1)
 
 
 def _fsync_folder(folder: Path) -> None:

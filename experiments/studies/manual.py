@@ -45,14 +45,15 @@ from experiments.studies.population import (
     make_population,
     parse_population,
 )
-from experiments.rollout import drive_episode
+from experiments.rollout import drive_copies
 from experiments.runner import RunReport, UnitResult, WorkUnit, output_lock, run_units
 from hwp_env.config import ScenarioConfig, make_config
 from hwp_env.checks import check_known_keys
 from hwp_env.errors import ConfigError, HwpError
 from hwp_env.io import atomic_move, check_output_file, ensure_folder
 from hwp_env.logs import GAZE_SCHEMA, load_episode, load_table, write_table
-from hwp_env.recording import EpisodeRecorder
+from hwp_env.recording import EPISODE_SCHEMA
+from hwp_env.scenario import LeaderScript
 
 __all__ = [
     "SCENARIO_ENV_IDS",
@@ -68,6 +69,8 @@ __all__ = [
     "session_folder",
     "session_seeds",
     "manual_units",
+    "execute_manual_units",
+    "DEFAULT_CHUNK_SIZE",
     "run_manual_experiment",
     "replicate_drive",
     "register",
@@ -84,6 +87,8 @@ LOGS_DIR = "logs"
 SESSION_PREFIX = "session-"
 #: At most this many sessions (``a`` to ``z``).
 MAX_SESSIONS = 26
+#: Drivers driven together in one batched simulation (a runner unit of ``hwp manual``).
+DEFAULT_CHUNK_SIZE = 32
 #: Spawn-key offset of the seeds of sessions b, c, ... (session a uses the unit's own seeds).
 _SESSION_SPAWN_KEY = 1000
 
@@ -158,63 +163,91 @@ class _Drive:
     trials: list[dict[str, float]]
 
 
-def _drive_and_write(profile: DriverProfile, scenario: str, config: Mapping[str, Any], env_seed: int,
-                     driver_seq: np.random.SeedSequence, gaze_seq: np.random.SeedSequence,
-                     episode_path: Path, gaze_path: Path, extra_metadata: Mapping[str, Any]) -> _Drive:
-    """Drives one episode and writes its episode and gaze logs atomically.
+@dataclass(frozen=True)
+class _DriveJob:
+    """One drive of a chunk: who, on which seeds, into which files."""
 
-    The gaze is drawn first, over the whole planned episode, and given to the driver
-    (the intermittent model steers by it); the gaze log holds the samples of the time
-    actually driven. Everything is written into a fresh hidden folder next to the logs and
-    renamed into place at the end, so a killed drive leaves only a ``.tmp-*`` folder
-    (removed by the next attempt) and never a log that could be taken for complete.
+    profile: DriverProfile
+    env_seed: int
+    driver_seq: np.random.SeedSequence
+    gaze_seq: np.random.SeedSequence
+    episode_path: Path
+    gaze_path: Path
+    extra_metadata: Mapping[str, Any]
+
+
+class _PerCopyDrivers:
+    """One policy over the copies of a chunk, copy ``k`` driven by ``drivers[k]``."""
+
+    def __init__(self, drivers: Sequence[Any]) -> None:
+        self.drivers = list(drivers)
+
+    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, None]:
+        actions = [d.predict(obs, episode_start=episode_start, deterministic=deterministic)[0]
+                   for d, obs in zip(self.drivers, observation)]
+        return np.stack(actions), None
+
+    def trial_log(self, k: int) -> list[dict[str, float]]:
+        return self.drivers[k].trial_log()
+
+
+def _drive_and_write(jobs: Sequence[_DriveJob], scenario: str, config: Mapping[str, Any]) -> list[_Drive]:
+    """Drives the jobs' episodes together (one batched simulation) and writes their logs atomically.
+
+    Each driver's gaze is drawn first, over the whole planned episode, and given to the
+    driver (the intermittent model steers by it); the gaze log holds the samples of the
+    time actually driven. A driver's two logs are written into a fresh hidden folder next
+    to them and renamed into place, so a killed run leaves only ``.tmp-*`` folders (removed
+    by the next attempt) and never a log that could be taken for complete. Copy ``k``'s
+    logs are those of driving the job alone (its own seeds only).
     """
-    folder = episode_path.parent
-    ensure_folder(folder)
-    prefix = f".tmp-{episode_path.name[: -len('.parquet')]}-"
-    for stale in folder.glob(f"{prefix}*"):
-        shutil.rmtree(stale, ignore_errors=True)
-    tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=folder))
-    try:
-        env = gym.make(SCENARIO_ENV_IDS[scenario], config=dict(config))
-        cfg = env.unwrapped.scenario_config
-        planned_steps = int(round(env.unwrapped.episode_duration_s / cfg.policy_dt_s))
-        time_s, aoi = gaze_sequence(gaze_params(profile), scenario,
-                                    planned_steps * cfg.simulation_dt_s * cfg.frames_per_action,
-                                    np.random.default_rng(gaze_seq))
-        recorder = EpisodeRecorder(env, tmp, name_prefix=scenario, extra_metadata=dict(extra_metadata))
-        driver = human_driver(profile, cfg, np.random.default_rng(driver_seq), gaze=(time_s, aoi))
-        try:
-            flags = {"crossed": 0, "collision": False}
-
-            def count(info: Mapping[str, Any]) -> None:
-                flags["crossed"] += bool(info["safe_boundary_crossed"])
-                flags["collision"] = flags["collision"] or bool(info["collision"])
-
-            outcome = drive_episode(recorder, driver, seed=env_seed, on_step=count)
-            steps, terminated = outcome.n_steps, outcome.terminated
-            trials = driver.trial_log()
-        finally:
-            recorder.close()
-        if len(recorder.written_paths) != 1:
-            raise HwpError(f"driver {profile.driver_id} {scenario}: the recorder wrote "
-                           f"{len(recorder.written_paths)} episode logs instead of one")
+    cfg = make_config(config)
+    script_s = _episode_duration_s(scenario, cfg)
+    planned_s = int(round(script_s / cfg.policy_dt_s)) * cfg.simulation_dt_s * cfg.frames_per_action
+    gazes, drivers = [], []
+    for job in jobs:
+        time_s, aoi = gaze_sequence(gaze_params(job.profile), scenario, planned_s, np.random.default_rng(job.gaze_seq))
+        gazes.append((time_s, aoi))
+        drivers.append(human_driver(job.profile, cfg, np.random.default_rng(job.driver_seq), gaze=(time_s, aoi)))
+    policy = _PerCopyDrivers(drivers)
+    episodes = drive_copies(SCENARIO_ENV_IDS[scenario], cfg, [job.env_seed for job in jobs], policy)
+    out = []
+    for k, (job, episode, (time_s, aoi)) in enumerate(zip(jobs, episodes, gazes)):
+        steps = episode.n_steps
         duration_s = steps * cfg.simulation_dt_s * cfg.frames_per_action
         # The samples gaze_sequence(duration_s) would have: the gaze of the time driven.
         kept = int(math.floor(duration_s * GAZE_SAMPLE_RATE_HZ + 1e-9)) + 1
         time_s, aoi = time_s[:kept], aoi[:kept]
-        gaze_tmp = tmp / "gaze.parquet"
-        gaze_metadata = {"driver_id": profile.driver_id, "scenario": scenario,
-                         "sample_rate_hz": GAZE_SAMPLE_RATE_HZ, "episode_file": episode_path.name}
-        gaze_metadata.update({k: v for k, v in extra_metadata.items() if k not in gaze_metadata})
-        write_table(pd.DataFrame({"time_s": time_s, "aoi": aoi}), gaze_tmp, GAZE_SCHEMA, gaze_metadata)
-        atomic_move(gaze_tmp, gaze_path)
-        atomic_move(recorder.written_paths[0], episode_path)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-    return _Drive(env_seed=env_seed, n_steps=steps, terminated=bool(terminated), collision=flags["collision"],
-                  crossed_fraction=round(flags["crossed"] / max(steps, 1), 6), gaze_samples=int(time_s.size),
-                  trials=[{k: round(v, 6) for k, v in t.items()} for t in trials])
+        gaze_metadata = {"driver_id": job.profile.driver_id, "scenario": scenario,
+                         "sample_rate_hz": GAZE_SAMPLE_RATE_HZ, "episode_file": job.episode_path.name}
+        gaze_metadata.update({k: v for k, v in job.extra_metadata.items() if k not in gaze_metadata})
+        folder = job.episode_path.parent
+        ensure_folder(folder)
+        prefix = f".tmp-{job.episode_path.name[: -len('.parquet')]}-"
+        for stale in folder.glob(f"{prefix}*"):
+            shutil.rmtree(stale, ignore_errors=True)
+        tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=folder))
+        try:
+            episode_tmp, gaze_tmp = tmp / "episode.parquet", tmp / "gaze.parquet"
+            write_table(episode.frame, episode_tmp, EPISODE_SCHEMA, episode.metadata(job.extra_metadata))
+            write_table(pd.DataFrame({"time_s": time_s, "aoi": aoi}), gaze_tmp, GAZE_SCHEMA, gaze_metadata)
+            atomic_move(gaze_tmp, job.gaze_path)
+            atomic_move(episode_tmp, job.episode_path)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+        frame = episode.frame
+        crossed = int(frame["safe_boundary_crossed"].to_numpy()[1:].sum())
+        out.append(_Drive(env_seed=job.env_seed, n_steps=steps, terminated=episode.terminated,
+                          collision=bool(frame["collision"].to_numpy()[1:].any()),
+                          crossed_fraction=round(crossed / max(steps, 1), 6), gaze_samples=int(time_s.size),
+                          trials=[{k: round(v, 6) for k, v in t.items()} for t in policy.trial_log(k)]))
+    return out
+
+
+def _episode_duration_s(scenario: str, config: ScenarioConfig) -> float:
+    """The planned length of a scenario's episode [s] (the leader script, or ``duration_s``)."""
+    return LeaderScript(config).duration_s if scenario == "following" else config.duration_s
 
 
 def _log_metadata(profile: DriverProfile, scenario: str, session: str | None) -> dict[str, Any]:
@@ -230,30 +263,37 @@ def _log_metadata(profile: DriverProfile, scenario: str, session: str | None) ->
     return metadata
 
 
-def execute_manual_unit(unit: WorkUnit, out_dir: Path, *, truth: Mapping[str, DriverProfile],
-                        configs: Mapping[str, Mapping[str, Any]], session: int | None = None) -> UnitResult:
-    """Drives one episode and writes its episode and gaze logs (the runner's ``execute``).
+def execute_manual_units(units: Sequence[WorkUnit], out_dir: Path, *, truth: Mapping[str, DriverProfile],
+                         configs: Mapping[str, Mapping[str, Any]], session: int | None = None) -> list[UnitResult]:
+    """Drives the units' episodes (one scenario) together and writes their logs (the runner's ``execute_chunk``).
 
     Args:
-        unit: The unit (driver, scenario, seed).
+        units: Units of one scenario (driver, scenario, seed); each derives everything from its own seed.
         out_dir: The (session's) output folder.
         truth: Truth profiles by driver id.
         configs: Scenario config overrides by scenario.
         session: Index of the session of a multi-session run (``None``: single session).
     """
-    profile = truth[unit.driver_id]
-    scenario = unit.scenario
-    paths = driver_log_paths(out_dir, unit.driver_id)
-    env_seq, driver_seq, gaze_seq = session_seeds(unit, session or 0)
-    env_seed = int(env_seq.generate_state(1)[0])
+    scenarios = {unit.scenario for unit in units}
+    if len(scenarios) != 1:
+        raise ConfigError(f"a chunk of manual units drives one scenario, got {sorted(scenarios)}")
+    scenario = scenarios.pop()
     name = None if session is None else session_name(session)
-    drive = _drive_and_write(profile, scenario, configs.get(scenario, {}), env_seed, driver_seq, gaze_seq,
-                             paths[scenario], paths[f"{scenario}_gaze"], _log_metadata(profile, scenario, name))
-    summary = {"env_seed": drive.env_seed, "n_steps": drive.n_steps, "terminated": drive.terminated,
-               "collision": drive.collision, "safe_boundary_crossed_fraction": drive.crossed_fraction,
-               "gaze_samples": drive.gaze_samples, "trials": drive.trials}
-    return UnitResult(files=(_relative(paths[scenario], out_dir), _relative(paths[f"{scenario}_gaze"], out_dir)),
-                      summary=summary)
+    jobs = []
+    for unit in units:
+        profile = truth[unit.driver_id]
+        paths = driver_log_paths(out_dir, unit.driver_id)
+        env_seq, driver_seq, gaze_seq = session_seeds(unit, session or 0)
+        jobs.append(_DriveJob(profile, int(env_seq.generate_state(1)[0]), driver_seq, gaze_seq, paths[scenario],
+                              paths[f"{scenario}_gaze"], _log_metadata(profile, scenario, name)))
+    results = []
+    for job, drive in zip(jobs, _drive_and_write(jobs, scenario, configs.get(scenario, {}))):
+        summary = {"env_seed": drive.env_seed, "n_steps": drive.n_steps, "terminated": drive.terminated,
+                   "collision": drive.collision, "safe_boundary_crossed_fraction": drive.crossed_fraction,
+                   "gaze_samples": drive.gaze_samples, "trials": drive.trials}
+        results.append(UnitResult(files=(_relative(job.episode_path, out_dir), _relative(job.gaze_path, out_dir)),
+                                  summary=summary))
+    return results
 
 
 def verify_manual_unit(unit: WorkUnit, out_dir: Path, files: Sequence[str]) -> bool:
@@ -308,7 +348,8 @@ def run_manual_experiment(out_dir: str | os.PathLike[str], population: str = "ta
                           workers: int = 1, progress: bool = True,
                           scenario_configs: Mapping[str, Mapping[str, Any]] | None = None,
                           max_drivers: int | None = None,
-                          options: RunnerOptions | None = None) -> ManualRunReport:
+                          options: RunnerOptions | None = None,
+                          chunk_size: int = DEFAULT_CHUNK_SIZE) -> ManualRunReport:
     """Runs (or resumes) the simulated manual-driving experiment.
 
     Args:
@@ -327,6 +368,8 @@ def run_manual_experiment(out_dir: str | os.PathLike[str], population: str = "ta
             overrides (e.g. a shorter FreeDriving ``duration_s``).
         max_drivers: Only the first this many drivers of the population (quick runs).
         options: Backend, workers and Ray address (:class:`~experiments.runner.backends.RunnerOptions`).
+        chunk_size: Drivers driven together in one batched simulation (a runner unit); the
+            logs do not depend on it (each driver draws only from its own seeds).
 
     Returns:
         A :class:`ManualRunReport`.
@@ -357,13 +400,13 @@ def run_manual_experiment(out_dir: str | os.PathLike[str], population: str = "ta
     with output_lock(out_dir) as out:
         _check_layout(out, sessions)
         if sessions == 1:
-            return _run_locked(out, run_info, configs, profiles, None, options, progress)
+            return _run_locked(out, run_info, configs, profiles, None, options, progress, chunk_size)
         reports = {}
         for k in range(sessions):
             name = session_name(k)
             info = {**run_info, "sessions": sessions, "session": name}
             with output_lock(session_folder(out, k)) as session_out:
-                reports[name] = _run_locked(session_out, info, configs, profiles, k, options, progress)
+                reports[name] = _run_locked(session_out, info, configs, profiles, k, options, progress, chunk_size)
         last = reports[name]
         return ManualRunReport(out_dir=out, truth_path=reports["a"].truth_path, profiles=profiles, run=last.run,
                                sessions=reports)
@@ -387,7 +430,7 @@ def _check_layout(out: Path, sessions: int) -> None:
 
 def _run_locked(out: Path, run_info: Mapping[str, Any], configs: dict[str, dict[str, Any]],
                 profiles: list[DriverProfile], session: int | None, options: RunnerOptions,
-                progress: bool) -> ManualRunReport:
+                progress: bool, chunk_size: int) -> ManualRunReport:
     truth_path = out / TRUTH_FILE
     if truth_path.exists():
         try:
@@ -398,12 +441,12 @@ def _run_locked(out: Path, run_info: Mapping[str, Any], configs: dict[str, dict[
             raise ConfigError(f"{truth_path} holds another population; rerun with the same --population, "
                               "--seed and --human-model to resume, or choose another --out")
     save_profiles(profiles, truth_path)
-    execute = functools.partial(execute_manual_unit, truth={p.driver_id: p for p in profiles}, configs=configs,
+    execute = functools.partial(execute_manual_units, truth={p.driver_id: p for p in profiles}, configs=configs,
                                 session=session)
     description = "hwp manual" if session is None else f"hwp manual, session {run_info['session']}"
-    report = run_units(manual_units(profiles, int(run_info["seed"])), execute, out, run_info=run_info,
+    report = run_units(manual_units(profiles, int(run_info["seed"])), None, out, run_info=run_info,
                        options=options, verify=verify_manual_unit, progress=progress, description=description,
-                       manifest_name=MANIFEST_FILE)
+                       manifest_name=MANIFEST_FILE, execute_chunk=execute, chunk_size=chunk_size)
     return ManualRunReport(out_dir=out, truth_path=truth_path, profiles=profiles, run=report)
 
 
@@ -444,15 +487,15 @@ def replicate_drive(profile: DriverProfile, scenario_config: ScenarioConfig | Ma
     path = check_output_file(path)
     driver_seq, gaze_seq = np.random.SeedSequence(int(noise_seed)).spawn(2)
     metadata = {**_log_metadata(profile, scenario, "replicate"), "noise_seed": int(noise_seed)}
-    _drive_and_write(profile, scenario, config.to_dict(), int(env_seed), driver_seq, gaze_seq, path,
-                     gaze_log_path(path), metadata)
+    job = _DriveJob(profile, int(env_seed), driver_seq, gaze_seq, path, gaze_log_path(path), metadata)
+    _drive_and_write([job], scenario, config.to_dict())
     return path
 
 
 def _main(args: argparse.Namespace) -> int:
     report = run_manual_experiment(args.out, args.population, args.seed, human_model=args.human_model,
                                    sessions=args.sessions, options=runner_options(args),
-                                   progress=not args.no_progress)
+                                   progress=not args.no_progress, chunk_size=args.chunk_size)
     for name, session in (report.sessions or {"": report}).items():
         run = session.run
         where = f" session {name}:" if name else ""
@@ -482,5 +525,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_seed_option(parser)
     parser.add_argument("--out", required=True, help="output folder")
     add_runner_options(parser)
+    parser.add_argument("--chunk-size", type=integer(1), default=DEFAULT_CHUNK_SIZE, metavar="N",
+                        help=f"drivers simulated together as copies of one batch (default {DEFAULT_CHUNK_SIZE}; "
+                             "the logs do not depend on it)")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     parser.set_defaults(func=_main)

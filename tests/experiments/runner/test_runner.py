@@ -325,3 +325,53 @@ def test_resume_after_a_killed_run_equals_an_uninterrupted_run(tmp_path) -> None
     assert resumed.calls == [u.key for u in UNITS[2:]]
     assert _snapshot(tmp_path / "killed") == _snapshot(tmp_path / "clean")
     assert not journal_path(path).exists()
+
+
+def _toy_chunk(units, out_dir: Path) -> list[UnitResult]:
+    return [_toy(u, out_dir) for u in units]
+
+
+def _chunk_sizes_seen(sizes: list[int]):
+    def execute(units, out_dir: Path) -> list[UnitResult]:
+        sizes.append(len(units))
+        assert len({(u.scenario, u.algorithm) for u in units}) == 1  # one key per chunk
+        return _toy_chunk(units, out_dir)
+    return execute
+
+
+@pytest.mark.parametrize("chunk_size", [1, 2, 5])
+def test_chunked_units_write_the_files_of_single_units(tmp_path, chunk_size) -> None:
+    run_units(UNITS, _toy, tmp_path / "single", progress=False)
+    sizes: list[int] = []
+    report = run_units(UNITS, None, tmp_path / "chunked", progress=False, execute_chunk=_chunk_sizes_seen(sizes),
+                       chunk_size=chunk_size)
+    assert report.ok and report.executed == [u.key for u in UNITS]
+    # 3 units per scenario: chunks never mix scenarios.
+    assert sorted(sizes) == sorted([min(chunk_size, 3 - i) for _ in range(2) for i in range(0, 3, chunk_size)])
+    single, chunked = load_manifest(tmp_path / "single" / "manifest.json"), \
+        load_manifest(tmp_path / "chunked" / "manifest.json")
+    assert chunked["units"] == single["units"] and chunked["chunk_size"] == chunk_size
+    assert "chunk_size" not in single
+    for name in ("0-free.bin", "2-following.bin"):
+        assert (tmp_path / "single" / name).read_bytes() == (tmp_path / "chunked" / name).read_bytes()
+
+
+def _failing_chunk(units, out_dir: Path) -> list[UnitResult]:
+    if any(u.driver_id == "1" for u in units):
+        raise ValueError("chunk failure")
+    return _toy_chunk(units, out_dir)
+
+
+def test_a_failing_chunk_fails_its_units_and_a_rerun_resumes(tmp_path) -> None:
+    report = run_units(UNITS, None, tmp_path, progress=False, execute_chunk=_failing_chunk, chunk_size=2)
+    assert sorted(report.failed) == ["0/following/toy/7", "0/free/toy/7", "1/following/toy/7", "1/free/toy/7"]
+    assert all(e.startswith("ValueError: chunk failure (test_runner.py:") for e in report.failed.values())
+    again = run_units(UNITS, None, tmp_path, progress=False, execute_chunk=_toy_chunk, chunk_size=3)
+    assert again.ok and sorted(again.skipped) == ["2/following/toy/7", "2/free/toy/7"]
+
+
+def test_chunk_arguments_are_checked(tmp_path) -> None:
+    with pytest.raises(ConfigError, match="pass exactly one of execute and execute_chunk"):
+        run_units(UNITS, _toy, tmp_path, execute_chunk=_toy_chunk)
+    with pytest.raises(ConfigError, match="chunk_size = 0 must be a positive integer"):
+        run_units(UNITS, None, tmp_path, execute_chunk=_toy_chunk, chunk_size=0)

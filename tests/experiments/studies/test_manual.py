@@ -290,3 +290,42 @@ def test_cli_with_a_model_and_sessions(tmp_path, capsys) -> None:
     truth = load_profiles(out / "session-b" / "truth.json")
     assert truth == make_population("null:1", 1, "two-point") and truth[0].style == "unaffected"
     assert load_episode(driver_log_paths(out / "session-b", "0")["following"]).metadata["session"] == "b"
+
+
+def _tables(folder: Path) -> dict[str, bytes]:
+    return {k: v for k, v in _snapshot(folder).items() if k.endswith(".parquet")}
+
+
+def test_logs_do_not_depend_on_the_chunk_size(reference, tmp_path) -> None:
+    run_manual_experiment(tmp_path / "one", POPULATION, seed=3, progress=False, scenario_configs=CONFIGS,
+                          chunk_size=1)
+    assert _tables(tmp_path / "one") == _tables(reference)
+    manifest = json.loads((tmp_path / "one" / "manifest.json").read_text())
+    assert manifest["chunk_size"] == 1
+    assert json.loads((reference / "manifest.json").read_text())["units"] == manifest["units"]
+
+
+def test_a_batched_log_is_the_single_env_drive_of_the_same_seeds(reference, tmp_path) -> None:
+    """Copy k of the batch is what driving that driver alone in gymnasium.make writes."""
+    from experiments.rollout import drive_episode
+    from experiments.studies.population import gaze_params
+    from controllers.gaze import gaze_sequence
+    from hwp_env.recording import EpisodeRecorder
+
+    profile = make_population(POPULATION, 3)[1]
+    unit = next(u for u in manual_units([make_population(POPULATION, 3)[0], profile], 3)
+                if u.driver_id == profile.driver_id and u.scenario == "following")
+    env_seq, driver_seq, gaze_seq = session_seeds(unit)
+    env = EpisodeRecorder(gym.make("hwp/FollowingDriving-v0", config=CONFIGS["following"]), tmp_path)
+    cfg = env.unwrapped.scenario_config
+    steps = int(round(env.unwrapped.episode_duration_s / cfg.policy_dt_s))
+    gaze = gaze_sequence(gaze_params(profile), "following", steps * cfg.simulation_dt_s * cfg.frames_per_action,
+                         np.random.default_rng(gaze_seq))
+    driver = human_driver(profile, cfg, np.random.default_rng(driver_seq), gaze=gaze)
+    drive_episode(env, driver, seed=int(env_seq.generate_state(1)[0]))
+    env.close()
+    alone = load_episode(env.written_paths[0])
+    batched = load_episode(driver_log_paths(reference, profile.driver_id)["following"])
+    assert alone.data.equals(batched.data)
+    assert {k: v for k, v in alone.metadata.items() if k not in ("driver_id", "scenario")} == \
+        {k: v for k, v in batched.metadata.items() if k not in ("driver_id", "scenario")}
