@@ -1,7 +1,7 @@
 """hwp_env: the paper's highway scenarios as Gymnasium environments on highway-env.
 
-``import hwp_env`` registers ``hwp/FollowingDriving-v0`` and ``hwp/FreeDriving-v0``
-(idempotently) without importing Gymnasium itself, so the pure layers below the env
+``import hwp_env`` registers every scenario of :data:`hwp_env.scenario.SCENARIOS`
+(``hwp/FollowingDriving-v0``, ``hwp/FreeDriving-v0``; idempotently) without importing Gymnasium itself, so the pure layers below the env
 (:mod:`hwp_env.dynamics`, :mod:`hwp_env.config`, :mod:`hwp_env.logs`) load without the
 simulator: if Gymnasium is already imported the ids are registered now, otherwise the
 moment it is. :func:`make_batched` builds the batched simulator (N copies in numpy, an
@@ -17,6 +17,7 @@ from typing import Any
 
 from hwp_env.config import ScenarioConfig, make_config
 from hwp_env.errors import ConfigError, DataFormatError, HwpError, LogFormatError
+from hwp_env.scenario import FOLLOWING_DRIVING, FREE_DRIVING, SCENARIOS
 
 __all__ = [
     "FOLLOWING_DRIVING_ID",
@@ -31,19 +32,17 @@ __all__ = [
     "DataFormatError",
 ]
 
-FOLLOWING_DRIVING_ID = "hwp/FollowingDriving-v0"
-FREE_DRIVING_ID = "hwp/FreeDriving-v0"
-_ENTRY_POINTS = {FOLLOWING_DRIVING_ID: "hwp_env.envs:FollowingDrivingEnv",
-                 FREE_DRIVING_ID: "hwp_env.envs:FreeDrivingEnv"}
+FOLLOWING_DRIVING_ID = FOLLOWING_DRIVING.env_id
+FREE_DRIVING_ID = FREE_DRIVING.env_id
 
 
 def register_envs() -> None:
     """Register the hwp scenarios with Gymnasium (idempotent; imports Gymnasium)."""
     from gymnasium.envs.registration import register, registry
 
-    for env_id, entry_point in _ENTRY_POINTS.items():
+    for env_id, scenario in SCENARIOS.items():
         if env_id not in registry:
-            register(id=env_id, entry_point=entry_point)
+            register(id=env_id, entry_point=scenario.entry_point)
 
 
 def make_batched(n_envs: int, config: ScenarioConfig | dict[str, Any] | None = None, seed: int | None = 0,
@@ -59,7 +58,7 @@ def make_batched(n_envs: int, config: ScenarioConfig | dict[str, Any] | None = N
         n_envs: number of copies.
         config: the scenario config shared by every copy (a dict or ScenarioConfig).
         seed: seed of copy 0 (applied at the first reset); None draws fresh entropy.
-        env_id: ``hwp/FollowingDriving-v0`` or ``hwp/FreeDriving-v0``.
+        env_id: a scenario's id (:data:`hwp_env.scenario.SCENARIOS`).
         api: ``"sb3"`` for a ``stable_baselines3`` ``VecEnv``, ``"gymnasium"`` for a
             ``gymnasium.vector.VectorEnv``.
         infos: ``"minimal"``, ``"arrays"`` or ``"full"`` (:data:`hwp_env.vector.INFO_MODES`).

@@ -7,6 +7,7 @@ live above, in :mod:`controllers`. Derivations: ``docs/dynamics.md``.
 
 from __future__ import annotations
 
+import operator
 from dataclasses import dataclass
 from types import SimpleNamespace
 
@@ -17,6 +18,8 @@ from hwp_env.checks import check_scalar
 
 __all__ = [
     "MAX_SPEED_MPS",
+    "SCALAR_OPS",
+    "ARRAY_OPS",
     "KinematicBicycle",
     "bicycle_step_array",
     "IDM_EMERGENCY_DECEL_MPS2",
@@ -43,10 +46,36 @@ def _on_floats(ufunc):
     return call
 
 
+def _blank_float(out: list, start: int, stop: int, present: bool, values: tuple) -> None:
+    if not present:
+        out[start:stop] = values
+
+
+def _blank_array(out: np.ndarray, start: int, stop: int, present: np.ndarray, values: tuple) -> None:
+    out[start:stop, ~present] = np.reshape(values, (-1, 1))
+
+
+def _select_array(mask: np.ndarray, *values: np.ndarray) -> list[tuple]:
+    rows = np.flatnonzero(mask)
+    return list(zip(rows.tolist(), *(np.asarray(v)[rows].tolist() for v in values)))
+
+
+# Besides the kernels, the namespaces carry what the world (:mod:`hwp_env.world`) needs to
+# write its assembly once: ``where`` and the reductions (a conditional expression and
+# ``bool`` on floats), ``take`` (a list index or ``ndarray.take``), ``of_batch`` (a
+# :class:`~hwp_env.traffic.TrafficBatch` result of one copy as a Python value, or as is),
+# ``blank`` (fill an absent vehicle's observation fields) and ``select`` (the copies where
+# a mask holds, with their values: for the rare per-copy work of a leader's appearance).
 SCALAR_OPS = SimpleNamespace(sin=_on_floats(np.sin), cos=_on_floats(np.cos), tan=_on_floats(np.tan),
-                             atan=_on_floats(np.arctan), asin=_on_floats(np.arcsin), minimum=min, maximum=max)
+                             atan=_on_floats(np.arctan), asin=_on_floats(np.arcsin), minimum=min, maximum=max,
+                             where=lambda c, a, b: a if c else b, any=bool, all=bool, not_=operator.not_,
+                             take=operator.getitem, of_batch=lambda a: a.item(), copy=lambda x: x,
+                             blank=_blank_float, select=lambda mask, *values: [(0, *values)] if mask else [])
 ARRAY_OPS = SimpleNamespace(sin=np.sin, cos=np.cos, tan=np.tan, atan=np.arctan, asin=np.arcsin,
-                             minimum=np.minimum, maximum=np.maximum)
+                             minimum=np.minimum, maximum=np.maximum,
+                             where=np.where, any=np.logical_or.reduce, all=np.logical_and.reduce,
+                             not_=np.logical_not, take=lambda table, i: table.take(i, axis=-1),
+                             of_batch=lambda a: a, copy=np.copy, blank=_blank_array, select=_select_array)
 
 
 def _bicycle_step(ops, x, y, psi, v, accel, steering, dt, length):

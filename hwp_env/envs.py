@@ -1,8 +1,9 @@
-"""The two hwp scenarios on highway-env: ``hwp/FollowingDriving-v0`` and ``hwp/FreeDriving-v0``.
+"""The hwp scenarios on highway-env: one env class per :data:`hwp_env.scenario.SCENARIOS` entry.
 
-Both subclass highway-env's :class:`~highway_env.envs.common.abstract.AbstractEnv` for its
-road network, rendering and viewer, and replace its per-step machinery (pandas
-observation, per-vehicle lane search, object-per-vehicle traffic) with a lean simulation:
+Each subclasses highway-env's :class:`~highway_env.envs.common.abstract.AbstractEnv` for its
+road network, rendering and viewer, and replaces its per-step machinery (pandas
+observation, per-vehicle lane search, object-per-vehicle traffic) with the hwp world
+(:mod:`hwp_env.world`) on Python floats, the code the batched simulator runs on arrays:
 
 * the ego and the leader are kinematic bicycles with highway-env's equations
   (``Vehicle.step``: centre of gravity at half length, Euler integration), integrated in
@@ -15,27 +16,28 @@ highway-env ``Vehicle`` objects and lanes are built only when a frame is rendere
 
 from __future__ import annotations
 
+import inspect
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from highway_env.envs.common import observation as hw_obs
 from highway_env.envs.common.abstract import AbstractEnv
 
-from hwp_env.batched import MAX_REFERENCE_RATE_MPS
-from hwp_env.dynamics import KinematicBicycle, lateral_tracking_steering
-from hwp_env.units import KMH
 from hwp_env.checks import check_known_keys
 from hwp_env.config import SAFE_BOUNDARY_MARGIN_M, ScenarioConfig, make_config
+from hwp_env.dynamics import SCALAR_OPS
 from hwp_env.errors import ConfigError
-from hwp_env.observation import (OBSERVATION_FIELDS, SENSOR_RANGE_M, observation_bounds, observation_table,
-                                 pack_observation)
-from hwp_env.reward import driving_reward
-from hwp_env.scenario import PHASES, CaseLabel, LeaderScript
-from hwp_env.scene import RampLayout, SceneState, VehiclePose
+from hwp_env.observation import OBSERVATION_FIELDS, observation_bounds, observation_table
+from hwp_env.rendering import RenderScene
+from hwp_env.scenario import FOLLOWING_DRIVING, PHASES, SCENARIOS, CaseLabel, LeaderScript, Scenario
+from hwp_env.scene import SceneState, VehiclePose
 from hwp_env.traffic import AdjacentTraffic
+from hwp_env.world import World
 
-__all__ = ["HighwayScenarioEnv", "FollowingDrivingEnv", "FreeDrivingEnv", "SAFE_BOUNDARY_MARGIN_M"]
+__all__ = ["HighwayScenarioEnv", "ENV_CLASSES", "SAFE_BOUNDARY_MARGIN_M",
+           *(s.class_name for s in SCENARIOS.values())]
 
 
 _RENDER_CONFIG = {
@@ -52,20 +54,27 @@ _RENDER_CONFIG = {
 
 
 class HighwayScenarioEnv(AbstractEnv):
-    """Base class of the hwp scenarios; see :class:`FollowingDrivingEnv` for the documentation."""
+    """Base class of the hwp scenarios; see :class:`FollowingDrivingEnv` for the documentation.
+
+    The simulation is a :class:`~hwp_env.world.World` on Python floats (the batched
+    simulator's code on one copy); this class adds Gymnasium's contract, highway-env's
+    observation types and rendering.
+    """
 
     metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 50}
     #: Bumped whenever the scenario's behaviour changes (see Version History).
     SCENARIO_VERSION = "0"
-    has_leader = True
+    #: The registry entry this class runs (set per subclass by :func:`_env_class`).
+    scenario: Scenario = FOLLOWING_DRIVING
 
     def __init__(self, config: ScenarioConfig | dict[str, Any] | None = None,
                  render_mode: str | None = None) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ConfigError(
                 f"render_mode = {render_mode!r} must be None or one of {self.metadata['render_modes']}")
+        # The world's generator list: reset() puts this episode's np_random in it.
+        self._rngs: list[np.random.Generator | None] = [None]
         self._set_scenario_config(make_config(config))
-        self._traffic: AdjacentTraffic | None = None
         self._seed: int | None = None
         super().__init__(config=dict(_RENDER_CONFIG), render_mode=render_mode)
         self.metadata = dict(self.metadata, render_fps=self.scenario_config.policy_frequency_hz)
@@ -76,36 +85,24 @@ class HighwayScenarioEnv(AbstractEnv):
     # -- configuration -------------------------------------------------------------------
     def _set_scenario_config(self, config: ScenarioConfig) -> None:
         self.scenario_config = config
-        self._script = LeaderScript(config) if self.has_leader else None
-        self._frames = config.frames_per_action
+        self._world = World(config, self.scenario, self._rngs, SCALAR_OPS)
+        self._traffic = AdjacentTraffic(self._world.traffic)
         self._dt = config.simulation_dt_s
-        self._max_steps = int(round(self.episode_duration_s / self._dt))
-        # The script per frame, once per config; Python lists, read one element per frame.
-        self._timeline = None
-        if self._script is not None:
-            tl = self._script.timeline(self._dt, self._max_steps + 2)
-            self._timeline = (tl.spawn.tolist(), tl.present.tolist(), tl.segment.tolist(), tl.stage.tolist(),
-                              [PHASES[p] for p in tl.phase.tolist()], [tuple(r) for r in tl.reference.tolist()],
-                              tl.spawn_lateral_m.tolist(), tl.spawn_speed_mps.tolist())
-        self._ego_half_safe = 0.5 * config.lane_width_m - SAFE_BOUNDARY_MARGIN_M - 0.5 * config.ego_width_m
-        self._road_left_edge = (config.lanes_count - 0.5) * config.lane_width_m
-        self._road_right_edge = -0.5 * config.lane_width_m
 
     @property
     def episode_duration_s(self) -> float:
         """Length of an episode [s]: the leader script, or ``duration_s`` for FreeDriving."""
-        if self._script is not None:
-            return self._script.duration_s
-        return self.scenario_config.duration_s
+        script = self._world.script
+        return script.duration_s if script is not None else self.scenario_config.duration_s
 
     @property
     def cases(self) -> tuple[CaseLabel, ...]:
         """The labelled cases of an episode (20 by default; none in FreeDriving)."""
-        return self._script.cases if self._script is not None else ()
+        return self._world.script.cases if self._world.script is not None else ()
 
     @property
     def script(self) -> LeaderScript | None:
-        return self._script
+        return self._world.script
 
     def traffic_snapshot(self) -> dict[str, np.ndarray | float]:
         """The adjacent traffic now (copies), for loggers and exporters.
@@ -134,18 +131,19 @@ class HighwayScenarioEnv(AbstractEnv):
         return self._scene()
 
     def _scene(self) -> SceneState:
-        cfg, ego, leader = self.scenario_config, self._ego, self._leader
+        cfg, world = self.scenario_config, self._world
+        ego, leader, present = world.ego, world.leader, world.leader_present
         length = cfg.vehicle_length_m
         return SceneState(
-            time_s=self.steps * self._dt,
+            time_s=world.steps * self._dt,
             ego=VehiclePose(ego.x, ego.y, ego.psi, ego.v, length, cfg.ego_width_m),
-            leader=None if leader is None else VehiclePose(leader.x, leader.y, leader.psi, leader.v, length,
-                                                           cfg.leader_width_m),
-            leader_stage=self._leader_stage if leader is not None else -1,
-            leader_settled=leader is not None and self._phase == "settled",
+            leader=VehiclePose(leader.x, leader.y, leader.psi, leader.v, length, cfg.leader_width_m)
+            if present else None,
+            leader_stage=world.stage if present else -1,
+            leader_settled=present and PHASES[world.phase] == "settled",
             traffic=self._traffic_snapshot(),
-            ramps=tuple(self._ramps),
-            collision=self._collision,
+            ramps=tuple(world.ramps[0]),
+            collision=world.collision,
             lanes_count=cfg.lanes_count,
             lane_width_m=cfg.lane_width_m,
         )
@@ -169,8 +167,6 @@ class HighwayScenarioEnv(AbstractEnv):
 
     def _mirror_road(self):
         """highway-env's road objects mirroring the scene now (built on first use; see rendering)."""
-        from hwp_env.rendering import RenderScene
-
         if self._render_scene is None:
             self._render_scene = RenderScene(self.scenario_config, self.episode_duration_s, self.np_random)
         self.road, ego = self._render_scene.sync(self._scene())
@@ -190,26 +186,14 @@ class HighwayScenarioEnv(AbstractEnv):
                 raise ConfigError("the observation cannot change at reset (it fixes the observation space); "
                                   "pass it to gymnasium.make(..., config={'observation': ...})")
             self._set_scenario_config(make_config(self.scenario_config, **options["config"]))
-        cfg = self.scenario_config
+        self._rngs[0] = self.np_random
+        self._world.reset()
         self.steps = 0
         self.time = 0.0
         self.done = False
-        self._ego = KinematicBicycle(0.0, 0.0, cfg.ego_initial_speed_kmh * KMH)
-        self._leader: KinematicBicycle | None = None
-        self._leader_stage = -1
-        self._segment = 0
-        self._leader_ref = (0.0, 0.0, 0.0)
-        self._phase = "absent"
-        self._reference = None if cfg.action_mode == "control" else 0.0
-        self._reference_rate = 0.0
-        self._collision = False
-        self._traffic = AdjacentTraffic(cfg, self.np_random)
-        self._traffic.reset(self._ego.x)
-        self._ramps: list[RampLayout] = []
         self._render_scene = None
         self.road = None
         self.controlled_vehicles = []
-        self._update_leader(0)
         obs = self._observe()
         self._episode_started = True
         return obs, self._info()
@@ -222,167 +206,28 @@ class HighwayScenarioEnv(AbstractEnv):
             raise ValueError(f"action must have shape (2,), got {np.shape(action)}")
         if not np.all(np.isfinite(act)):
             raise ValueError(f"action must be finite, got {act.tolist()}")
-        u_accel = min(max(float(act[0]), -1.0), 1.0)
-        u_lat = min(max(float(act[1]), -1.0), 1.0)
-        cfg = self.scenario_config
-        accel = u_accel * cfg.accel_range_mps2
-        ego = self._ego
-        steer_max = cfg.steering_range_rad
-        if self._reference is None:
-            steering = u_lat * steer_max
-        else:
-            reference = u_lat * cfg.reference_range_m
-            rate = (reference - self._reference) / cfg.policy_dt_s if self.steps else 0.0
-            self._reference_rate = min(max(rate, -MAX_REFERENCE_RATE_MPS), MAX_REFERENCE_RATE_MPS)
-            self._reference = reference
-        for _ in range(self._frames):
-            if self._reference is not None:
-                steering = lateral_tracking_steering(
-                    ego.y, ego.psi, ego.v, self._reference, self._reference_rate,
-                    length_m=cfg.vehicle_length_m)
-                steering = min(max(steering, -steer_max), steer_max)
-            self._simulate_frame(accel, steering)
-            if self._collision:
-                break
+        u_accel, u_lateral = act.tolist()
+        world = self._world
+        obs, reward, terminated, truncated = world.step_controls(
+            min(max(u_accel, -1.0), 1.0), min(max(u_lateral, -1.0), 1.0))
+        self.steps = world.steps
         self.time = self.steps * self._dt
-        obs = self._observe()
+        if self.observation_type is not None:
+            obs = self._observe()
         info = self._info()
-        terminated = bool(info["collision"] or info["off_road"])
-        truncated = bool(not terminated and self.steps >= self._max_steps)
-        reward = self._reward(info)
         if self.render_mode == "human":
             self.render()
         return obs, reward, terminated, truncated, info
 
-    def _simulate_frame(self, accel: float, steering: float) -> None:
-        cfg, dt, ego = self.scenario_config, self._dt, self._ego
-        self._ego.step(accel, steering, dt, cfg.vehicle_length_m)
-        leader = self._leader
-        if leader is not None:
-            y_ref, rate, acc = self._leader_ref
-            leader_steer = lateral_tracking_steering(
-                leader.y, leader.psi, leader.v, y_ref, rate, acc, length_m=cfg.vehicle_length_m)
-            leader.step(0.0, leader_steer, dt, cfg.vehicle_length_m)
-        self._traffic.step(dt, ego.x, ego.y, ego.v, cfg.ego_width_m)
-        self.steps += 1
-        self._update_leader(self.steps)
-        self._collision = self._collision or self._check_collision()
-
-    def _update_leader(self, frame: int) -> None:
-        """Advance the leader script to frame ``frame``: spawn, reference, removal."""
-        if self._timeline is None:
-            return
-        spawn, present, segment, stage, phase, reference, spawn_y, spawn_v = self._timeline
-        s = min(frame, len(spawn) - 1)
-        if spawn[s]:
-            cfg = self.scenario_config
-            x = self._ego.x + cfg.vehicle_length_m + spawn_v[s] * cfg.leader_entry_headway_s
-            self._leader = KinematicBicycle(x, spawn_y[s], spawn_v[s])
-            self._leader_stage = stage[s]
-            self._on_leader_spawn(stage[s])
-        elif not present[s]:
-            self._leader = None
-        self._segment, self._leader_stage, self._phase = segment[s], stage[s], phase[s]
-        self._leader_ref = reference[s]
-
-    def _on_leader_spawn(self, stage_index: int) -> None:
-        """Lay out the stage's ramps where its leader appears (a simulator trigger)."""
-        stage = self._script.stages[stage_index]
-        x, speed = self._leader.x, self._leader.v
-        self._ramps.append(RampLayout(stage_index, x, x + speed * (stage.merge_end_s - stage.start_s),
-                                      x + speed * (stage.exit_start_s - stage.start_s),
-                                      x + speed * (stage.removal_s - stage.start_s)))
-
-    def _check_collision(self) -> bool:
-        cfg, ego = self.scenario_config, self._ego
-        length = cfg.vehicle_length_m
-        leader = self._leader
-        if leader is not None and abs(leader.x - ego.x) < length and \
-                abs(leader.y - ego.y) < 0.5 * (cfg.ego_width_m + cfg.leader_width_m):
-            return True
-        traffic = self._traffic
-        if traffic.count:
-            hit = (np.abs(traffic.x - ego.x) < 0.5 * (length + traffic.length_m)) & \
-                  (np.abs(traffic.y - ego.y) < 0.5 * (cfg.ego_width_m + traffic.width_m))
-            return bool(hit.any())
-        return False
-
-    # -- observation, info, reward ------------------------------------------------------
-    def _leader_in_view(self) -> bool:
-        return self._leader is not None and self._leader.x >= self._ego.x
-
+    # -- observation, info ---------------------------------------------------------------
     def _observe(self) -> np.ndarray:
         if self.observation_type is not None:
             self._mirror_road()
             return self.observation_type.observe()
-        cfg, ego = self.scenario_config, self._ego
-        length = cfg.vehicle_length_m
-        obs = [ego.v, ego.a, ego.y, ego.psi, ego.lateral_speed]
-        leader = self._leader
-        if leader is not None:
-            lane_y = 0.0 if leader.y > -0.5 * cfg.lane_width_m else -cfg.lane_width_m
-            obs += [1.0, leader.x - ego.x - length, leader.v - ego.v, leader.y - lane_y,
-                    leader.lateral_speed, float(self._phase == "settled"), leader.y]
-        else:
-            obs += [0.0, SENSOR_RANGE_M, 0.0, 0.0, 0.0, 0.0, 0.0]
-        traffic = self._traffic
-        front, rear = traffic.neighbours(1, ego.x)
-        for idx, sign in ((front, 1.0), (rear, -1.0)):
-            if idx >= 0:
-                gap = sign * (traffic.x[idx] - ego.x) - 0.5 * (length + traffic.length_m)
-                obs += [1.0, gap, traffic.v[idx] - ego.v]
-            else:
-                obs += [0.0, SENSOR_RANGE_M, 0.0]
-        return pack_observation(obs)
+        return self._world.observe()
 
     def _info(self) -> dict[str, Any]:
-        cfg, ego, leader = self.scenario_config, self._ego, self._leader
-        t = self.steps * self._dt
-        case = self._current_case()
-        info: dict[str, Any] = {
-            "step": self.steps,
-            "time_s": t,
-            "stage_index": self._leader_stage if leader is not None else -1,
-            "case_index": case.index if case else -1,
-            "offset_index": case.offset_index if case else -1,
-            "case": case,
-            "ego_x_m": ego.x,
-            "ego_lateral_offset_m": ego.y,
-            "ego_speed_mps": ego.v,
-            "ego_accel_mps2": ego.a,
-            "ego_heading_rad": ego.psi,
-            "ego_steering_rad": ego.steering,
-            "ego_lateral_reference_m": self._reference,
-            "leader_present": leader is not None,
-            "collision": self._collision,
-            "off_road": not (self._road_right_edge <= ego.y <= self._road_left_edge),
-            "safe_boundary_crossed": abs(ego.y) > self._ego_half_safe,
-        }
-        if leader is not None:
-            lane_y = 0.0 if leader.y > -0.5 * cfg.lane_width_m else -cfg.lane_width_m
-            gap = leader.x - ego.x - cfg.vehicle_length_m
-            info.update(
-                leader_x_m=leader.x, leader_lateral_offset_m=leader.y - lane_y,
-                leader_lane_position_m=leader.y, leader_speed_mps=leader.v, leader_accel_mps2=leader.a,
-                leader_settled=self._phase == "settled", leader_offset_reference_m=self._leader_ref[0] - lane_y,
-                gap_m=gap, time_headway_s=gap / ego.v if ego.v > 0.1 else None)
-        else:
-            info.update(
-                leader_x_m=None, leader_lateral_offset_m=None, leader_lane_position_m=None,
-                leader_speed_mps=None, leader_accel_mps2=None, leader_settled=False,
-                leader_offset_reference_m=None, gap_m=None, time_headway_s=None)
-        return info
-
-    def _current_case(self) -> CaseLabel | None:
-        if self._script is None or self._leader is None:
-            return None
-        seg = self._script.segments[self._segment]
-        return self._script.cases[seg.case_index] if seg.case_index >= 0 else None
-
-    def _reward(self, info: dict[str, Any]) -> float:
-        """Generic driving reward; see the class docstring (Rewards)."""
-        return driving_reward(self.scenario_config, self._ego.v, self._ego.y, info["safe_boundary_crossed"],
-                              info["collision"] or info["off_road"])
+        return self._world.info_dict(self._world.info_values())
 
     # -- rendering -----------------------------------------------------------------------
     def render(self):
@@ -404,10 +249,6 @@ def _highway_env_observation(env: HighwayScenarioEnv, config: ScenarioConfig):
     obs_config = config.observation_config
     if obs_config is None:
         return None
-    import inspect
-
-    from highway_env.envs.common import observation as hw_obs
-
     cls = {"Kinematics": hw_obs.KinematicObservation, "OccupancyGrid": hw_obs.OccupancyGridObservation,
            "TimeToCollision": hw_obs.TimeToCollisionObservation}[obs_config["type"]]
     known = [name for name in inspect.signature(cls.__init__).parameters if name not in ("self", "env", "kwargs")]
@@ -493,32 +334,15 @@ _DOC_SECTIONS = """
 _TABLE = "\n".join("    " + line for line in observation_table().splitlines())
 
 
-class FollowingDrivingEnv(HighwayScenarioEnv):
-    has_leader = True
+def _env_class(scenario: Scenario) -> type[HighwayScenarioEnv]:
+    """The env class of a registry entry: its name, its scenario and its docstring."""
+    doc = scenario.title + _DOC_SECTIONS.format(description=scenario.description, table=_TABLE,
+                                                n_obs=len(OBSERVATION_FIELDS), truncation=scenario.truncation)
+    return type(scenario.class_name, (HighwayScenarioEnv,),
+                {"scenario": scenario, "__doc__": doc, "__module__": __name__, "__qualname__": scenario.class_name})
 
 
-class FreeDrivingEnv(HighwayScenarioEnv):
-    has_leader = False
-
-
-FollowingDrivingEnv.__doc__ = "Following driving: the paper's four-stage car-following scenario." + \
-    _DOC_SECTIONS.format(
-        description=(
-            "Four stages with the leader at 90, 100, 110 and 120 km/h (``stage_speeds_kmh``).\n"
-            "    In each stage a leader appears on an on-ramp ahead of the ego (at\n"
-            "    ``leader_entry_headway_s`` time headway), merges into the ego lane, settles, makes\n"
-            "    five in-lane lateral offsets (0.2, 0.3, 0.4, 0.5, 0.6 m, alternating left/right;\n"
-            "    raised-cosine ramp out, hold, ramp back, settling pause) and leaves by an\n"
-            "    off-ramp; a leaderless stretch separates the stages. Each offset is a labelled\n"
-            "    *case* (``env.unwrapped.cases``): 20 per episode, in the order of the paper's\n"
-            "    Fig. 5 grid. The leader tracks its offset reference with feed-forward."),
-        table=_TABLE, n_obs=len(OBSERVATION_FIELDS),
-        truncation="when the last leader has left the road (the end of the leader script)")
-
-FreeDrivingEnv.__doc__ = "Free driving: the same road and traffic without a leader." + \
-    _DOC_SECTIONS.format(
-        description=("No leading vehicle; a 120 km/h speed limit (``speed_limit_kmh``,\n"
-                     "    reported in the reward's progress term)."),
-        table=_TABLE, n_obs=len(OBSERVATION_FIELDS),
-        truncation="after ``duration_s`` (180 s by default)")
-
+#: The env class of every registered scenario, by id; each is also a module attribute
+#: (``hwp_env.envs.FollowingDrivingEnv``), the entry point of its Gymnasium id.
+ENV_CLASSES: dict[str, type[HighwayScenarioEnv]] = {env_id: _env_class(s) for env_id, s in SCENARIOS.items()}
+globals().update({cls.__name__: cls for cls in ENV_CLASSES.values()})

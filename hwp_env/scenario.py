@@ -1,4 +1,9 @@
-"""The leader script of FollowingDriving: stages, merges, in-lane offsets, exits, cases.
+"""The hwp scenarios (:data:`SCENARIOS`) and the leader script of FollowingDriving.
+
+Each scenario is one :class:`Scenario` entry, which the Gymnasium registration
+(:mod:`hwp_env`), the env classes (:mod:`hwp_env.envs`), the world (:mod:`hwp_env.world`)
+and the batched adapters (:mod:`hwp_env.vector`) all read. The leader script: stages,
+merges, in-lane offsets, exits, cases.
 
 Pure and simulator-free: from a :class:`~hwp_env.config.ScenarioConfig` it builds the
 time line of every stage and the lateral reference the leader tracks, as
@@ -16,9 +21,10 @@ import numpy as np
 
 from hwp_env.config import ScenarioConfig
 from hwp_env.dynamics import ARRAY_OPS, SCALAR_OPS
+from hwp_env.errors import ConfigError
 from hwp_env.units import KMH
 
-__all__ = ["CaseLabel", "Segment", "LeaderScript", "LeaderTimeline", "PHASES", "STEADY_CASES",
+__all__ = ["Scenario", "SCENARIOS", "FOLLOWING_DRIVING", "FREE_DRIVING", "get_scenario", "CaseLabel", "Segment", "LeaderScript", "LeaderTimeline", "PHASES", "STEADY_CASES",
            "steady_following_window"]
 
 #: Phases of the leader, in the order they occur in a stage.
@@ -254,3 +260,64 @@ def steady_following_window(cases, stage_index: int, n_cases: int = STEADY_CASES
         raise ValueError(f"no case of stage {stage_index} in the case labels")
     window = stage_cases[-n_cases:]
     return float(get(window[0], "start_s")), float(get(window[-1], "end_s"))
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One hwp scenario: a registry entry (:data:`SCENARIOS`).
+
+    Attributes:
+        name: short name (``"following"``, ``"free"``).
+        env_id: the Gymnasium id, ``hwp/<Name>-v<version>``.
+        class_name: the env class :mod:`hwp_env.envs` makes for it (the id's entry point).
+        has_leader: whether the leader script (:class:`LeaderScript`) runs; without it an
+            episode lasts ``duration_s``.
+        title: the first line of the env class docstring.
+        description: its Description section (the scenario's behaviour, for readers).
+        truncation: when ``truncated`` ends an episode (its Episode End section).
+    """
+
+    name: str
+    env_id: str
+    class_name: str
+    has_leader: bool
+    title: str
+    description: str
+    truncation: str
+
+    @property
+    def entry_point(self) -> str:
+        return f"hwp_env.envs:{self.class_name}"
+
+
+FOLLOWING_DRIVING = Scenario(
+    name="following", env_id="hwp/FollowingDriving-v0", class_name="FollowingDrivingEnv", has_leader=True,
+    title="Following driving: the paper's four-stage car-following scenario.",
+    description=(
+        "Four stages with the leader at 90, 100, 110 and 120 km/h (``stage_speeds_kmh``).\n"
+        "    In each stage a leader appears on an on-ramp ahead of the ego (at\n"
+        "    ``leader_entry_headway_s`` time headway), merges into the ego lane, settles, makes\n"
+        "    five in-lane lateral offsets (0.2, 0.3, 0.4, 0.5, 0.6 m, alternating left/right;\n"
+        "    raised-cosine ramp out, hold, ramp back, settling pause) and leaves by an\n"
+        "    off-ramp; a leaderless stretch separates the stages. Each offset is a labelled\n"
+        "    *case* (``env.unwrapped.cases``): 20 per episode, in the order of the paper's\n"
+        "    Fig. 5 grid. The leader tracks its offset reference with feed-forward."),
+    truncation="when the last leader has left the road (the end of the leader script)")
+
+FREE_DRIVING = Scenario(
+    name="free", env_id="hwp/FreeDriving-v0", class_name="FreeDrivingEnv", has_leader=False,
+    title="Free driving: the same road and traffic without a leader.",
+    description=("No leading vehicle; a 120 km/h speed limit (``speed_limit_kmh``,\n"
+                 "    reported in the reward's progress term)."),
+    truncation="after ``duration_s`` (180 s by default)")
+
+#: Every hwp scenario by its Gymnasium id: adding a scenario is one entry here (and its behaviour).
+SCENARIOS: dict[str, Scenario] = {s.env_id: s for s in (FOLLOWING_DRIVING, FREE_DRIVING)}
+
+
+def get_scenario(env_id: str) -> Scenario:
+    """The scenario registered as ``env_id``; a :class:`~hwp_env.errors.ConfigError` naming the ids otherwise."""
+    try:
+        return SCENARIOS[env_id]
+    except (KeyError, TypeError):
+        raise ConfigError(f"env_id = {env_id!r} must be one of {sorted(SCENARIOS)}") from None

@@ -6,8 +6,8 @@ neighbour searches in Python dominate a 50 Hz step. Each lane keeps
 end as a new vehicle, and the frontmost follows the rearmost shifted by the window, so
 gaps and density hold exactly. Vehicles never change lanes; the ego is an obstacle to
 those behind it in any lane its body overlaps. :class:`TrafficBatch` holds the traffic of
-many scenario copies (rows), each drawing from its own generator; the single env's
-:class:`AdjacentTraffic` is a batch of one. Details: ``docs/scenario.md``.
+many scenario copies (rows), each drawing from its own generator; the single env's traffic
+is a batch of one (:class:`AdjacentTraffic` is its read-only view). Details: ``docs/scenario.md``.
 """
 
 from __future__ import annotations
@@ -215,6 +215,17 @@ class TrafficBatch:
         overlap = np.abs(self.lane_y - _column(ego_y_m)) < half
         return overlap if _any(overlap, axis=None) else None
 
+    def hits_ego(self, ego_x_m: np.ndarray | float, ego_y_m: np.ndarray | float,
+                 ego_width_m: float) -> np.ndarray | None:
+        """Per copy, whether a vehicle's body overlaps the ego's, ``(n_copies,)``; None if no ego
+        reaches a traffic lane. The lateral overlap depends on the lane only: lanes first."""
+        lanes = self.lanes_overlapping(ego_y_m, ego_width_m)
+        if lanes is None or not self.count:
+            return None
+        near = (np.abs(self.x - _column(ego_x_m)) < 0.5 * (self.config.vehicle_length_m + self.length_m)) & \
+            np.repeat(lanes, self.per_lane, axis=-1)
+        return np.logical_or.reduce(near, axis=1)
+
     def neighbour_columns(self, lane_index: int, ego_x_m: np.ndarray):
         """Per copy, the nearest vehicle ahead of and behind ``ego_x_m`` in a lane.
 
@@ -243,26 +254,23 @@ class TrafficBatch:
 
 
 class AdjacentTraffic:
-    """The adjacent traffic of one env: a :class:`TrafficBatch` of one copy, seen as 1-D arrays."""
+    """The adjacent traffic of one env, read-only: row 0 of a :class:`TrafficBatch` of one, as 1-D arrays.
 
-    def __init__(self, config: ScenarioConfig, rng: np.random.Generator) -> None:
-        self.batch = TrafficBatch(config, [rng])
-        self.config, self.length_m, self.width_m = config, self.batch.length_m, self.batch.width_m
-        self.lane, self.y, self.per_lane, self.count = self.batch.lane, self.batch.y, self.batch.per_lane, self.batch.count
-        self.window_m, self.spacing_m = self.batch.window_m, self.batch.spacing_m
+    The world (:mod:`hwp_env.world`) steps the batch; loggers and exporters read this view
+    (``env.unwrapped._traffic``), which follows the batch as it steps.
+    """
+
+    def __init__(self, batch: TrafficBatch) -> None:
+        self.batch = batch
+        self.config, self.length_m, self.width_m = batch.config, batch.length_m, batch.width_m
+        self.lane, self.y, self.per_lane, self.count = batch.lane, batch.y, batch.per_lane, batch.count
+        self.window_m, self.spacing_m = batch.window_m, batch.spacing_m
 
     x = property(lambda self: self.batch.x[0])
     v = property(lambda self: self.batch.v[0])
     v0 = property(lambda self: self.batch.v0[0])
     accel = property(lambda self: self.batch.accel[0])
     vehicle_id = property(lambda self: self.batch.vehicle_id[0])
-
-    def reset(self, ego_x_m: float) -> None:
-        self.batch.reset([ego_x_m])
-
-    def step(self, dt: float, ego_x_m: float, ego_y_m: float, ego_speed_mps: float, ego_width_m: float) -> None:
-        """Advance one simulation frame and replenish the window."""
-        self.batch.step(dt, ego_x_m, ego_y_m, ego_speed_mps, ego_width_m)
 
     def neighbours(self, lane_index: int, ego_x_m: float) -> tuple[int, int]:
         """Indices of the nearest vehicle ahead of and behind ``ego_x_m`` in a lane (-1: none)."""

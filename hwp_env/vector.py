@@ -23,6 +23,7 @@ from hwp_env.batched import BatchedScenario
 from hwp_env.config import ScenarioConfig, make_config
 from hwp_env.errors import ConfigError
 from hwp_env.observation import observation_bounds
+from hwp_env.scenario import get_scenario
 
 __all__ = ["BatchedVecEnv", "BatchedVectorEnv", "INFO_MODES"]
 
@@ -30,7 +31,6 @@ __all__ = ["BatchedVecEnv", "BatchedVectorEnv", "INFO_MODES"]
 #: of the single env as an array over the copies, before the auto-reset); ``full``: the
 #: single env's info dict per copy (slow: Python dicts of about 30 keys per copy and step).
 INFO_MODES = ("minimal", "arrays", "full")
-_ENV_IDS = {"hwp/FollowingDriving-v0": True, "hwp/FreeDriving-v0": False}
 
 
 class _Batch:
@@ -38,8 +38,7 @@ class _Batch:
 
     def _setup(self, n_envs: int, config: ScenarioConfig | dict | None, seed: int | None, env_id: str,
                infos: str) -> None:
-        if env_id not in _ENV_IDS:
-            raise ConfigError(f"env_id = {env_id!r} must be one of {sorted(_ENV_IDS)}")
+        scenario = get_scenario(env_id)
         if infos not in INFO_MODES:
             raise ConfigError(f"infos = {infos!r} must be one of {INFO_MODES}")
         if not isinstance(n_envs, (int, np.integer)) or isinstance(n_envs, bool) or n_envs < 1:
@@ -47,7 +46,7 @@ class _Batch:
         self.env_id, self.infos_mode = env_id, infos
         self.scenario_config = make_config(config)
         self.rngs = [np_random(None if seed is None else seed + k)[0] for k in range(int(n_envs))]
-        self.core = BatchedScenario(self.scenario_config, self.rngs, has_leader=_ENV_IDS[env_id])
+        self.core = BatchedScenario(self.scenario_config, self.rngs, scenario)
         low, high = observation_bounds()
         self.single_observation_space = spaces.Box(low, high, dtype=np.float32)
         self.single_action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
