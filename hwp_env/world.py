@@ -351,17 +351,17 @@ class World:
         if not ops.all(present):
             ops.blank(out, 6, 12, present, _ABSENT_LEADER)
         traffic = self.traffic
-        found_front, col_front, found_rear, col_rear = traffic.neighbour_columns(1, ego.x)
+        found_front, col_front, found_rear, col_rear = map(ops.of_batch, traffic.neighbour_columns(1, ego.x))
         half = 0.5 * (length + traffic.length_m)
         ego_x, ego_v = ego.x, ego.v
         for row, found, col, ahead in ((12, found_front, col_front, True), (15, found_rear, col_rear, False)):
-            found = ops.of_batch(found)
             out[row] = found
             if traffic.count:
+                # A flat index into the (copies, vehicles) arrays: a Python int for one copy.
                 x = traffic.x.take(col)
                 # (x - ego) ahead and (ego - x) behind: -(a - b) is b - a exactly in IEEE.
-                out[row + 1] = ops.of_batch((x - ego_x if ahead else ego_x - x) - half)
-                out[row + 2] = ops.of_batch(traffic.v.take(col) - ego_v)
+                out[row + 1] = (x - ego_x if ahead else ego_x - x) - half
+                out[row + 2] = traffic.v.take(col) - ego_v
             if not ops.all(found):
                 ops.blank(out, row + 1, row + 3, found, _ABSENT_VEHICLE)
         return pack_observation(out)
