@@ -15,10 +15,10 @@ Every choice and its source: ``docs/human-driver-model.md``.
 
 from __future__ import annotations
 
-import math
 import numbers
-from collections.abc import Mapping
-from dataclasses import dataclass, field, fields
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, fields
+from types import SimpleNamespace
 from typing import Any, Literal
 
 import numpy as np
@@ -29,12 +29,12 @@ from controllers.idm import (
     IDMParams,
     PersonalHeadway,
     idm_acceleration_array,
-    idm_time_headway_for,
+    idm_time_headway_array,
 )
-from controllers.lateral import ALPHA_RANGE, TAU_RANGE_S, LateralReference, safe_lateral_bound_m
+from controllers.lateral import _RETURN_SNAP_M, ALPHA_RANGE, TAU_RANGE_S, delay_samples, safe_lateral_bound_m
 from controllers.profiles import MAX_TIME_HEADWAY_S, STYLES, FrozenMapping
 from controllers.policy import PerEnvPolicy
-from hwp_env.dynamics import LateralTrackingGains, lateral_tracking_steering
+from hwp_env.dynamics import LateralTrackingGains, lateral_tracking_steering_array
 from hwp_env.units import KMH
 from hwp_env.config import SAFE_BOUNDARY_MARGIN_M, ScenarioConfig, make_config
 from hwp_env.checks import check_known_keys, check_scalar
@@ -46,6 +46,7 @@ __all__ = [
     "HumanState",
     "HumanDriverBase",
     "HumanDriver",
+    "DriverPopulation",
     "MAX_CRUISE_SPEED_MPS",
     "HUMAN_EDGE_MARGIN_M",
     "RESPONSE_TRACKING_MARGIN_M",
@@ -211,56 +212,107 @@ class HumanDriverParams:
         return cls(**values)
 
 
-class _NoiseBlocks:
-    """Independent unit-variance OU processes sampled every ``dt``, generated in blocks."""
+def _param_arrays(params: Sequence[HumanDriverParams]) -> SimpleNamespace:
+    """Every scalar field of ``params`` as an ``(m,)`` float array (``affected`` as bool)."""
+    out = {f.name: np.array([getattr(p, f.name) for p in params], dtype=float)
+           for f in fields(HumanDriverParams) if f.name not in ("time_headway_s", "style")}
+    out["affected"] = np.array([p.style == "affected" for p in params])
+    return SimpleNamespace(**out)
 
-    def __init__(self, correlation_s: tuple[float, ...], dt: float, rng: np.random.Generator) -> None:
-        self._phi = np.exp(-dt / np.asarray(correlation_s, dtype=float))
-        self._gain = np.sqrt(1.0 - self._phi ** 2)
-        self._rng = rng
-        self._last = rng.standard_normal(len(correlation_s))  # stationary start
-        self._rows: list[tuple[float, ...]] = []
-        self._i = 0
 
-    def next(self) -> tuple[float, ...]:
-        if self._i >= len(self._rows):
-            eps = self._rng.standard_normal((len(self._phi), _BLOCK))
-            block = np.empty_like(eps)
-            for k, (phi, gain) in enumerate(zip(self._phi, self._gain)):
-                block[k], _ = lfilter([gain], [1.0, -phi], eps[k], zi=[phi * self._last[k]])
-            self._last = block[:, -1].copy()
-            self._rows = list(zip(*block.tolist()))
-            self._i = 0
-        row = self._rows[self._i]
-        self._i += 1
-        return row
+def _take(table: SimpleNamespace, index: np.ndarray) -> SimpleNamespace:
+    """The rows ``index`` of every array of ``table`` (per-copy parameters of a batch)."""
+    return SimpleNamespace(**{k: v[index] for k, v in vars(table).items()})
+
+
+def _headway_tables(headways: Sequence[PersonalHeadway]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Band speeds and T_p per driver, padded to one width: ``(xp, fp, n_bands)``."""
+    width = max(len(h.band_speeds_mps) for h in headways)
+    xp = np.full((len(headways), width), np.inf)
+    fp = np.empty((len(headways), width))
+    for k, h in enumerate(headways):
+        n = len(h.band_speeds_mps)
+        xp[k, :n], fp[k, :n], fp[k, n:] = h.band_speeds_mps, h.headways_s, h.headways_s[-1]
+    return xp, fp, np.array([len(h.band_speeds_mps) for h in headways])
+
+
+def _interp_rows(x: np.ndarray, xp: np.ndarray, fp: np.ndarray, n_bands: np.ndarray) -> np.ndarray:
+    """``np.interp(x[k], xp[k], fp[k])`` for every row k at once, with numpy's own arithmetic."""
+    rows = np.arange(x.shape[0])
+    last = n_bands - 1
+    j = np.minimum(np.sum(xp <= x[:, None], axis=1) - 1, np.maximum(last - 1, 0))
+    j = np.maximum(j, 0)
+    j1 = np.minimum(j + 1, last)
+    x0, x1, f0, f1 = xp[rows, j], xp[rows, j1], fp[rows, j], fp[rows, j1]
+    with np.errstate(invalid="ignore", divide="ignore"):  # one-band rows: 0/0, discarded below
+        inner = (f1 - f0) / (x1 - x0) * (x - x0) + f0
+    inner = np.where(x == x0, f0, inner)
+    return np.where(x <= xp[:, 0], fp[:, 0], np.where(x >= xp[rows, last], fp[rows, last], inner))
+
+
+class _Noise:
+    """Four unit-variance OU processes per copy (gap error, relative-speed error, wander,
+    cruise), each copy from its own generator in blocks of :data:`_BLOCK` samples.
+
+    Copy k's stream is what one driver with that generator draws: a stationary start,
+    then blocks of ``(4, _BLOCK)`` normals filtered by ``lfilter``.
+    """
+
+    def __init__(self, correlation_s: np.ndarray, dt: float) -> None:
+        n = correlation_s.shape[0]
+        self.phi = np.exp(-dt / correlation_s)  # (n, 4)
+        self.gain = np.sqrt(1.0 - self.phi ** 2)
+        self.rngs: list[np.random.Generator | None] = [None] * n
+        self.last = np.zeros((n, 4))
+        self.block = np.empty((n, _BLOCK, 4))
+        self.index = np.full(n, _BLOCK)
+
+    def restart(self, row: int, rng: np.random.Generator) -> None:
+        self.rngs[row] = rng
+        self.last[row] = rng.standard_normal(4)  # stationary start
+        self.index[row] = _BLOCK
+
+    def next(self) -> np.ndarray:
+        """The next sample of every copy, ``(n, 4)``."""
+        for row in np.flatnonzero(self.index >= _BLOCK):
+            eps = self.rngs[row].standard_normal((4, _BLOCK))
+            for k in range(4):
+                phi = self.phi[row, k]
+                self.block[row, :, k], _ = lfilter([self.gain[row, k]], [1.0, -phi], eps[k],
+                                                   zi=[phi * self.last[row, k]])
+            self.last[row] = self.block[row, -1]
+            self.index[row] = 0
+        out = self.block[np.arange(self.index.size), self.index]
+        self.index += 1
+        return out
 
 
 @dataclass
 class HumanState:
-    """Per-env episode state shared by every human-driver model.
+    """Episode state of ``n`` copies, shared by every human-driver model (arrays over copies).
 
     Attributes:
-        noise: The four OU processes (gap error, relative-speed error, wander, cruise).
-        rng: The model's own generator (eq5: the per-trial draws).
-        history: Ring buffer of what the driver saw, for the HDM reaction time.
-        count: Samples seen so far.
+        p: Per-copy parameters, the :class:`HumanDriverParams` fields as ``(n,)`` arrays.
+        noise: The copies' OU processes.
+        rngs: Each copy's model generator (eq5: the per-trial draws).
+        history: ``(n, max delay + 1, 5)`` ring buffer of what each copy saw (targeted,
+            gap, relative speed, speed, acceleration), for the HDM reaction time.
+        delay: Reaction delay per copy [samples].
+        count: Samples seen so far per copy.
         response_rate_mps: Rate of the leader response of the last sample [m/s].
+        tracking_target_m: Offset steered to at the last sample, path plus response [m].
     """
 
-    noise: _NoiseBlocks
-    rng: np.random.Generator
-    history: list[tuple[float, ...]]
-    count: int = 0
-    response_rate_mps: float = 0.0
-
-
-@dataclass
-class _Eq5State(HumanState):
-    reference: LateralReference | None = None
-    leader_moved: bool = False
-    leader_still_s: float = 0.0
-    trials: list[dict[str, float]] = field(default_factory=list)
+    p: SimpleNamespace
+    noise: _Noise
+    rngs: list[np.random.Generator | None]
+    history: np.ndarray
+    delay: np.ndarray
+    count: np.ndarray
+    gains: SimpleNamespace
+    headway: tuple[np.ndarray, np.ndarray, np.ndarray]
+    response_rate_mps: np.ndarray
+    tracking_target_m: np.ndarray
 
 
 class HumanDriverBase(PerEnvPolicy):
@@ -270,14 +322,22 @@ class HumanDriverBase(PerEnvPolicy):
     imperfections (reaction time with anticipation, gap and relative-speed errors);
     laterally the driver's own path, ``lane_bias_m`` plus an OU wander of SD
     ``wander_sd_m``, and :meth:`_track` to follow a desired offset with the human steering
-    gains. A subclass implements :meth:`_steering` (front-wheel angle of one sample) and,
-    if it needs more per-env state, :meth:`_make_state`.
+    gains. One implementation over arrays of copies: a subclass implements
+    :meth:`_steering` (front-wheel angles of one sample of every copy) and, for more
+    per-copy state, :meth:`_extend_state` / :meth:`_reset_rows`.
+
+    One driver or a population: ``params`` is one :class:`HumanDriverParams` (every env
+    of a batch is that driver, all drawing from ``random_state`` in env order) or a
+    sequence of them with a sequence of generators of the same length (copy k is driver
+    k and draws only from ``random_state[k]``, exactly what the single driver k with that
+    generator draws). A population acts on batches of exactly ``len(params)`` envs.
 
     Args:
-        params: The driver's true longitudinal and lane-keeping parameters.
+        params: The driver's (or each copy's) longitudinal and lane-keeping parameters.
         scenario: The env's scenario config (lane width, ego size, rates, action scaling);
             only ``action_mode="control"`` is supported: a human steers.
-        random_state: Generator all of the driver's randomness comes from.
+        random_state: Generator all of the driver's randomness comes from (a sequence of
+            them, one per driver, for a population).
 
     Raises:
         ConfigError: Bad arguments, or the scenario is not in control mode.
@@ -285,142 +345,292 @@ class HumanDriverBase(PerEnvPolicy):
 
     #: Name of the lateral model (``--human-model``).
     model_name = "base"
+    _array_min_envs = 1
 
-    def __init__(self, params: HumanDriverParams, scenario: ScenarioConfig | Mapping | None = None, *,
-                 random_state: np.random.Generator) -> None:
-        if not isinstance(params, HumanDriverParams):
-            raise ConfigError(f"params must be HumanDriverParams, got {type(params).__name__}")
-        if not isinstance(random_state, np.random.Generator):
-            raise ConfigError("random_state must be a numpy.random.Generator, e.g. numpy.random.default_rng(seed)")
-        self.params = params
+    def __init__(self, params: HumanDriverParams | Sequence[HumanDriverParams],
+                 scenario: ScenarioConfig | Mapping | None = None, *,
+                 random_state: np.random.Generator | Sequence[np.random.Generator]) -> None:
+        population = not isinstance(params, HumanDriverParams)
+        drivers = tuple(params) if population and isinstance(params, Sequence) else (params,)
+        if not drivers or not all(isinstance(p, HumanDriverParams) for p in drivers):
+            raise ConfigError(f"params must be HumanDriverParams or a non-empty sequence of them, got "
+                              f"{type(params).__name__}")
+        rngs = tuple(random_state) if population and isinstance(random_state, Sequence) else (random_state,)
+        if not all(isinstance(r, np.random.Generator) for r in rngs):
+            raise ConfigError("random_state must be a numpy.random.Generator, e.g. numpy.random.default_rng(seed)"
+                              + (", one per driver" if population else ""))
+        if len(rngs) != len(drivers):
+            raise ConfigError(f"a population of {len(drivers)} drivers needs {len(drivers)} generators, "
+                              f"got {len(rngs)}")
+        self.params = params if not population else drivers
+        self.drivers = drivers
+        self.random_state = random_state
         self.scenario = make_config(scenario)
         cfg = self.scenario
         if cfg.action_mode != "control":
             raise ConfigError(f"{type(self).__name__} steers: use action_mode='control', not {cfg.action_mode!r}")
-        self.random_state = random_state
-        self.headway = PersonalHeadway.from_kph(params.time_headway_s)
-        self.idm_params = params.idm_params
+        self._rngs = rngs
         self._dt = cfg.policy_dt_s
-        self._delay = int(round(params.reaction_time_s / self._dt))
-        self._reaction_s = self._delay * self._dt
+        self._p = _param_arrays(drivers)
+        self._delays = np.array([int(round(p.reaction_time_s / self._dt)) for p in drivers])
+        self._headway_table = _headway_tables([PersonalHeadway.from_kph(p.time_headway_s) for p in drivers])
         safe = safe_lateral_bound_m(cfg.lane_width_m, cfg.ego_width_m, SAFE_BOUNDARY_MARGIN_M)
         self.response_bound_m = safe - RESPONSE_TRACKING_MARGIN_M
         self.desired_bound_m = 0.5 * cfg.lane_width_m - 0.5 * cfg.ego_width_m - HUMAN_EDGE_MARGIN_M
         self._half_lane = 0.5 * cfg.lane_width_m
         self._speed_limit = min(cfg.speed_limit_kmh * KMH, MAX_CRUISE_SPEED_MPS)
-        self._gains = params.tracking_gains
+        # v0, delta, s0 and s1 are the pilot's for every driver; a and b are per copy.
+        self.idm_params = drivers[0].idm_params
         p = self.idm_params
-        self._idm_fixed = (p.max_accel_mps2, p.comfort_decel_mps2, p.accel_exponent,
-                           p.jam_distance_m, p.jam_distance_nonlinear_m)
+        self._idm_shared = (p.accel_exponent, p.jam_distance_m, p.jam_distance_nonlinear_m)
         self._v_leader_max = 0.95 * p.desired_speed_mps
-        self._states: list[HumanState] = []
+        self._max_lateral_accel = drivers[0].tracking_gains.max_lateral_accel_mps2
+        self._array_state: HumanState | None = None
+
+    @property
+    def n_drivers(self) -> int:
+        """Number of drivers (1: one driver for any number of envs)."""
+        return len(self.drivers)
 
     # -- state -----------------------------------------------------------------------------
-    def _make_state(self, **common: Any) -> HumanState:
-        """The per-env state; override to return a subclass of :class:`HumanState`."""
-        return HumanState(**common)
+    def _rows_of(self, n: int) -> np.ndarray:
+        """Driver index of each of ``n`` envs."""
+        if self.n_drivers == 1:
+            return np.zeros(n, dtype=np.int64)
+        if n != self.n_drivers:
+            raise ValueError(f"this population of {self.n_drivers} drivers acts on batches of "
+                             f"{self.n_drivers} envs (copy k = driver k), got {n}")
+        return np.arange(n)
 
-    def _new_state(self) -> HumanState:
-        p = self.params
-        noise_rng, model_rng = (np.random.default_rng(s) for s in self.random_state.integers(0, 2**63, size=2))
-        noise = _NoiseBlocks((p.perception_correlation_s, p.perception_correlation_s,
-                              p.wander_correlation_s, p.cruise_speed_correlation_s), self._dt, noise_rng)
-        return self._make_state(noise=noise, rng=model_rng, history=[()] * (self._delay + 1))
+    def _new_array_state(self, n: int) -> HumanState:
+        index = self._rows_of(n)
+        p = _take(self._p, index)
+        delay = self._delays[index]
+        state = HumanState(
+            p=p,
+            noise=_Noise(np.stack([p.perception_correlation_s, p.perception_correlation_s,
+                                   p.wander_correlation_s, p.cruise_speed_correlation_s], axis=1), self._dt),
+            rngs=[None] * n, history=np.zeros((n, int(delay.max()) + 1, 5)), delay=delay,
+            count=np.zeros(n, dtype=np.int64),
+            gains=SimpleNamespace(lateral_gain_per_s=p.lateral_gain_per_s, heading_gain_per_s=p.heading_gain_per_s,
+                                  max_lateral_accel_mps2=self._max_lateral_accel),
+            headway=tuple(table[index] for table in self._headway_table),  # type: ignore[arg-type]
+            response_rate_mps=np.zeros(n), tracking_target_m=np.zeros(n))
+        self._extend_state(state, index)
+        self._reset_array_rows(state, np.arange(n))
+        return state
 
-    def reset(self) -> None:
-        """Forget all per-episode state; the random stream continues (a new episode differs)."""
-        self._states = []
+    def _extend_state(self, state: HumanState, index: np.ndarray) -> None:
+        """Add a model's own per-copy arrays to ``state`` (copy k is driver ``index[k]``)."""
+
+    def _reset_array_rows(self, state: HumanState, rows: np.ndarray) -> None:
+        index = self._rows_of(len(state.count))
+        for row in rows:
+            # Two child seeds per episode from the copy's generator: noise, then model.
+            seeds = self._rngs[index[row]].integers(0, 2**63, size=2)
+            noise_rng, model_rng = (np.random.default_rng(s) for s in seeds)
+            state.noise.restart(row, noise_rng)
+            state.rngs[row] = model_rng
+        state.count[rows] = 0
+        state.response_rate_mps[rows] = 0.0
+        state.tracking_target_m[rows] = 0.0
+        self._reset_rows(state, rows)
+
+    def _reset_rows(self, state: HumanState, rows: np.ndarray) -> None:
+        """Start the model's own state of the copies ``rows`` afresh (a new episode)."""
 
     def trial_log(self, env_index: int = 0) -> list[dict[str, float]]:
         """Per-trial draws of the current episode of one env (Eq. 5 only; empty otherwise).
 
         Each entry: ``time_s`` (episode time of the draw), ``alpha`` and ``tau_s``.
         """
-        if env_index >= len(self._states):
+        state = self._array_state
+        trials = getattr(state, "trials", None)
+        if trials is None or env_index >= len(trials):
             return []
-        return list(getattr(self._states[env_index], "trials", ()))
+        return list(trials[env_index])
+
+    @property
+    def tracking_target_m(self) -> np.ndarray:
+        """The offset each env's driver steered to at the last sample: its path plus its
+        leader response [m], ``(n_envs,)``, before the rate feed-forward and the bound
+        (what DAgger's demonstrator labels as the reference)."""
+        if self._array_state is None:
+            return np.zeros(0)
+        return self._array_state.tracking_target_m.copy()
 
     # -- longitudinal ------------------------------------------------------------------------
-    def _acceleration(self, obs: np.ndarray, state: HumanState, noise: tuple[float, ...]) -> float:
-        p = self.params
-        v_now = float(obs[OBS.ego_speed_mps])
-        targeted = bool(obs[OBS.leader_present] > 0.5
-                        and abs(float(obs[OBS.leader_lane_position_m])) < self._half_lane)
-        size = self._delay + 1
-        history = state.history
-        history[state.count % size] = (targeted, float(obs[OBS.leader_gap_m]),
-                                       float(obs[OBS.leader_relative_speed_mps]), v_now,
-                                       float(obs[OBS.ego_accel_mps2]))
-        delayed_index = state.count - self._delay
-        seen = history[delayed_index % size] if delayed_index >= 0 else history[0]
-        state.count += 1
-        seen_targeted, gap, rel, v_seen, a_seen = seen
-        lead = self._reaction_s
-        v_est = max(v_seen + lead * a_seen, 0.0)
-        w_gap, w_rate, _, w_cruise = noise
-        if seen_targeted:
-            s_hat = gap + lead * rel
-            v_leader = min(max(v_seen + rel, 0.1), self._v_leader_max)
-            rel_hat = v_leader - v_est
-            vs = p.gap_estimation_error
-            s_est = s_hat * math.exp(vs * w_gap + 0.5 * vs * vs)
-            rel_est = rel_hat + max(s_hat, 0.0) * p.relative_speed_error_per_s * w_rate
-            t_idm = idm_time_headway_for(float(self.headway.at(v_leader)), v_leader, self.idm_params)
-            a_idm = float(idm_acceleration_array(v_est, s_est, -rel_est, self.idm_params.desired_speed_mps,
-                                                 t_idm, *self._idm_fixed))
-            v_set = p.following_max_speed_mps
-        else:
-            a_idm = math.inf
-            v_set = min(p.cruise_speed_mps + p.cruise_speed_sd_mps * w_cruise, self._speed_limit)
-        a_set = min(max(_CRUISE_GAIN_PER_S * (v_set - v_est), -p.comfort_decel_mps2), p.max_accel_mps2)
-        return min(a_idm, a_set)
+    def _acceleration(self, obs: np.ndarray, state: HumanState, noise: np.ndarray) -> np.ndarray:
+        p = state.p
+        n = obs.shape[0]
+        rows = np.arange(n)
+        v_now = obs[:, OBS.ego_speed_mps]
+        targeted = (obs[:, OBS.leader_present] > 0.5) & (np.abs(obs[:, OBS.leader_lane_position_m])
+                                                         < self._half_lane)
+        size = state.delay + 1
+        count = state.count
+        state.history[rows, count % size] = np.stack(
+            [targeted, obs[:, OBS.leader_gap_m], obs[:, OBS.leader_relative_speed_mps], v_now,
+             obs[:, OBS.ego_accel_mps2]], axis=1)
+        delayed_index = count - state.delay
+        seen = state.history[rows, np.where(delayed_index >= 0, delayed_index % size, 0)]
+        state.count = count + 1
+        seen_targeted = seen[:, 0] > 0.5
+        gap, rel, v_seen, a_seen = seen[:, 1], seen[:, 2], seen[:, 3], seen[:, 4]
+        lead = state.delay * self._dt
+        v_est = np.maximum(v_seen + lead * a_seen, 0.0)
+        w_gap, w_rate, w_cruise = noise[:, 0], noise[:, 1], noise[:, 3]
+        s_hat = gap + lead * rel
+        v_leader = np.minimum(np.maximum(v_seen + rel, 0.1), self._v_leader_max)
+        rel_hat = v_leader - v_est
+        vs = p.gap_estimation_error
+        s_est = s_hat * np.exp(vs * w_gap + 0.5 * vs * vs)
+        rel_est = rel_hat + np.maximum(s_hat, 0.0) * p.relative_speed_error_per_s * w_rate
+        t_idm = idm_time_headway_array(_interp_rows(v_leader, *state.headway), v_leader, self.idm_params)
+        a_idm = idm_acceleration_array(v_est, s_est, -rel_est, self.idm_params.desired_speed_mps, t_idm,
+                                       p.max_accel_mps2, p.comfort_decel_mps2, *self._idm_shared)
+        a_idm = np.where(seen_targeted, a_idm, np.inf)
+        v_cruise = np.minimum(p.cruise_speed_mps + p.cruise_speed_sd_mps * w_cruise, self._speed_limit)
+        v_set = np.where(seen_targeted, p.following_max_speed_mps, v_cruise)
+        a_set = np.minimum(np.maximum(_CRUISE_GAIN_PER_S * (v_set - v_est), -p.comfort_decel_mps2),
+                           p.max_accel_mps2)
+        return np.minimum(a_idm, a_set)
 
     # -- lateral -----------------------------------------------------------------------------
-    def _path_offset(self, noise: tuple[float, ...]) -> float:
-        """The offset the driver keeps without a leader response: own lane centre plus wander [m]."""
-        p = self.params
-        return p.lane_bias_m + p.wander_sd_m * noise[2]
+    def _path_offset(self, state: HumanState, noise: np.ndarray) -> np.ndarray:
+        """The offset each copy keeps without a leader response: own lane centre plus wander [m]."""
+        return state.p.lane_bias_m + state.p.wander_sd_m * noise[:, 2]
 
-    def _track(self, obs: np.ndarray, state: HumanState, path_m: float, response_m: float,
-               rate_mps: float) -> float:
-        """Front-wheel angle [rad] tracking ``path + response`` with the response rate as feed-forward."""
+    def _track(self, obs: np.ndarray, state: HumanState, path_m: np.ndarray, response_m: np.ndarray,
+               rate_mps: np.ndarray) -> np.ndarray:
+        """Front-wheel angles [rad] tracking ``path + response`` with the response rate as feed-forward."""
         rate_change = (rate_mps - state.response_rate_mps) / self._dt
         state.response_rate_mps = rate_mps
+        state.tracking_target_m = path_m + response_m
         desired = path_m + response_m + rate_mps * self._dt
         bound = self.desired_bound_m
-        desired = min(max(desired, -bound), bound)
-        return lateral_tracking_steering(
-            float(obs[OBS.ego_lateral_offset_m]), float(obs[OBS.ego_heading_rad]),
-            float(obs[OBS.ego_speed_mps]), desired, rate_mps, rate_change,
-            length_m=self.scenario.vehicle_length_m, gains=self._gains)
+        desired = np.minimum(np.maximum(desired, -bound), bound)
+        # The gains are per copy: the law reads only the two gains and the limit from ``gains``.
+        return lateral_tracking_steering_array(
+            obs[:, OBS.ego_lateral_offset_m], obs[:, OBS.ego_heading_rad], obs[:, OBS.ego_speed_mps], desired,
+            rate_mps, rate_change, length_m=self.scenario.vehicle_length_m, gains=state.gains)
 
-    def _steering(self, obs: np.ndarray, state: HumanState, noise: tuple[float, ...], step: int) -> float:
-        """Front-wheel angle [rad] of sample ``step`` (0 at the episode's first observation)."""
+    def _steering(self, obs: np.ndarray, state: HumanState, noise: np.ndarray,
+                  step: np.ndarray) -> np.ndarray:
+        """Front-wheel angles [rad] of sample ``step`` of every copy (0 at its episode's first observation)."""
         raise NotImplementedError  # pragma: no cover - abstract
 
-    def _act(self, obs: np.ndarray, state: HumanState) -> np.ndarray:
+    def _act_arrays(self, batch: np.ndarray, state: HumanState) -> np.ndarray:
         cfg = self.scenario
-        step = state.count
+        obs = batch.astype(np.float64)
+        step = state.count.copy()
         noise = state.noise.next()
         accel = self._acceleration(obs, state, noise)
         steering = self._steering(obs, state, noise, step)
-        u_accel = accel / cfg.accel_range_mps2
-        u_steer = steering / cfg.steering_range_rad
-        return np.array([min(max(u_accel, -1.0), 1.0), min(max(u_steer, -1.0), 1.0)], dtype=np.float32)
+        actions = np.stack([accel / cfg.accel_range_mps2, steering / cfg.steering_range_rad], axis=1)
+        return np.minimum(np.maximum(actions, -1.0), 1.0).astype(np.float32)
+
+    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, None]:
+        # TEMPORARY until branch eq5-arrays' PerEnvPolicy lands: its array path returns a
+        # batch of one for a single observation.
+        action, _ = super().predict(observation, state, episode_start, deterministic)
+        return (action[0] if np.ndim(observation) == 1 else action), None
+
+
+class _LateralReferences:
+    """TEMPORARY stand-in for ``controllers.lateral.LateralReference(..., n=n)`` (branch
+    eq5-arrays): online Eq. 5 for ``n`` copies with per-copy alpha, tau and start, the
+    same float operations as :class:`controllers.lateral.LateralReference`. Removed once
+    that branch is merged."""
+
+    def __init__(self, alpha: Any, tau_s: Any, sample_time_s: float = 0.02, *, bound_m: float = 0.625,
+                 return_speed_mps: float = 0.3, return_accel_mps2: float = 0.5, initial_offset_m: Any = 0.0,
+                 n: int | None = None) -> None:
+        n = int(n if n is not None else np.size(alpha))
+        self._dt, self._bound = sample_time_s, bound_m
+        self._v_max, self._a_max = return_speed_mps, return_accel_mps2
+        self.alpha = np.broadcast_to(np.asarray(alpha, dtype=float), (n,)).copy()
+        self.tau_s = np.broadcast_to(np.asarray(tau_s, dtype=float), (n,)).copy()
+        self._initial = np.broadcast_to(np.asarray(initial_offset_m, dtype=float), (n,)).copy()
+        self._delay = delay_samples(self.tau_s, sample_time_s)
+        self._buffer = np.zeros((n, int(delay_samples(TAU_RANGE_S[1], sample_time_s)) + 1))
+        self.offset_m, self.lateral_speed_mps = np.zeros(n), np.zeros(n)
+        self._start, self._baseline = np.zeros(n), np.zeros(n)
+        self._count = np.zeros(n, dtype=np.int64)
+        self.tracking = np.zeros(n, dtype=bool)
+        self._first = np.ones(n, dtype=bool)
+        self.reset()
+
+    def reset(self, rows: Any = None) -> None:
+        rows = slice(None) if rows is None else np.asarray(rows)
+        self.offset_m[rows] = np.minimum(np.maximum(self._initial[rows], -self._bound), self._bound)
+        self._start[rows] = self._initial[rows]
+        self.lateral_speed_mps[rows] = 0.0
+        self.tracking[rows] = False
+        self._count[rows] = 0
+        self._baseline[rows] = 0.0
+        self._first[rows] = True
+
+    def restart(self, rows: Any, alpha: Any, tau_s: Any, initial_offset_m: Any) -> None:
+        rows = np.asarray(rows)
+        self.alpha[rows], self.tau_s[rows], self._initial[rows] = alpha, tau_s, initial_offset_m
+        self._delay[rows] = delay_samples(self.tau_s[rows], self._dt)
+        self.reset(rows)
+
+    def update(self, leader_offset_m: np.ndarray, leader_settled: np.ndarray, rows: Any = None) -> np.ndarray:
+        n = self.offset_m.size
+        take = np.ones(n, dtype=bool) if rows is None else np.zeros(n, dtype=bool)
+        if rows is not None:
+            take[rows] = True
+        previous = self.offset_m
+        follow = take & ~np.isnan(leader_offset_m) & leader_settled
+        back = take & ~follow
+        new = previous.copy()
+        fresh = follow & ~self.tracking
+        self._start[fresh] = np.where(self._first[fresh], self._initial[fresh], previous[fresh])
+        self._baseline[fresh] = leader_offset_m[fresh]
+        self._count[fresh] = 0
+        self.tracking[fresh] = True
+        idx = np.flatnonzero(follow)
+        if idx.size:
+            size = self._delay[idx] + 1
+            count = self._count[idx]
+            self._buffer[idx, count % size] = leader_offset_m[idx]
+            delayed_index = count - self._delay[idx]
+            delayed = np.where(delayed_index >= 0, self._buffer[idx, delayed_index % size], self._baseline[idx])
+            self._count[idx] = count + 1
+            unclipped = self._start[idx] + self.alpha[idx] * (delayed - self._baseline[idx])
+            new[idx] = np.minimum(np.maximum(unclipped, -self._bound), self._bound)
+        if back.any():
+            self.tracking[back] = False
+            prev, speed = previous[back], self.lateral_speed_mps[back]
+            dt, v_max, a_max = self._dt, self._v_max, self._a_max
+            desired = np.minimum(np.maximum(-prev * a_max / (2.0 * v_max), -v_max), v_max)
+            speed = np.minimum(np.maximum(speed, -v_max), v_max)
+            speed = speed + np.minimum(np.maximum(desired - speed, -a_max * dt), a_max * dt)
+            offset = np.minimum(np.maximum(prev + speed * dt, -self._bound), self._bound)
+            new[back] = np.where((np.abs(prev) < _RETURN_SNAP_M) | ((prev + speed * dt) * prev <= 0.0), 0.0, offset)
+        self._first[take] = False
+        self.lateral_speed_mps = np.where(take, (new - previous) / self._dt, self.lateral_speed_mps)
+        self.offset_m = new
+        return new
 
 
 class HumanDriver(HumanDriverBase):
     """The paper-analog driver: Eq. 5 response (affected drivers) with trial-to-trial variation.
 
     The ``predict`` protocol of stable-baselines3; longitudinal model and lane keeping as
-    in :class:`HumanDriverBase`. An affected driver's desired offset adds the Eq. 5
-    response to the leader (computed by :class:`controllers.lateral.LateralReference`,
-    the pilot's own model), with a new gain and delay drawn per leader manoeuvre.
+    in :class:`HumanDriverBase` (one driver or a population). An affected driver's desired
+    offset adds the Eq. 5 response to the leader (the pilot's own Eq. 5 reference, one
+    copy per env), with a new gain and delay drawn per leader manoeuvre from the copy's
+    model generator.
 
     Args:
-        params: The driver's true parameters.
+        params: The driver's (or each copy's) true parameters.
         scenario: The env's scenario config; only ``action_mode="control"``.
-        random_state: Generator all of the driver's randomness comes from.
+        random_state: Generator all of the driver's randomness comes from (one per
+            driver for a population).
 
     Raises:
         ConfigError: Bad arguments, or the scenario is not in control mode.
@@ -428,48 +638,129 @@ class HumanDriver(HumanDriverBase):
 
     model_name = "eq5"
 
-    def _make_state(self, **common: Any) -> _Eq5State:
-        return _Eq5State(**common)
+    def _extend_state(self, state: HumanState, index: np.ndarray) -> None:
+        n = index.size
+        state.reference = _LateralReferences(0.0, 0.0, self._dt, bound_m=self.response_bound_m, n=n)
+        state.has_reference = np.zeros(n, dtype=bool)
+        state.leader_moved = np.zeros(n, dtype=bool)
+        state.leader_still_s = np.zeros(n)
+        state.trials = [[] for _ in range(n)]
 
-    def _new_trial(self, state: _Eq5State) -> None:
-        p = self.params
-        z_alpha, z_tau = state.rng.standard_normal(2)
-        alpha = min(max(p.alpha * (1.0 + p.alpha_case_cv * z_alpha), 0.0), ALPHA_RANGE[1])
-        tau = min(max(p.tau_s + p.tau_case_sd_s * z_tau, TAU_RANGE_S[0]), TAU_RANGE_S[1])
-        start = state.reference.offset_m if state.reference is not None else 0.0
-        state.reference = LateralReference(alpha, tau, self._dt, bound_m=self.response_bound_m,
-                                           initial_offset_m=start)
-        state.leader_moved = False
-        state.leader_still_s = 0.0
-        state.trials.append({"time_s": (state.count - 1) * self._dt, "alpha": alpha, "tau_s": tau})
+    def _reset_rows(self, state: HumanState, rows: np.ndarray) -> None:
+        state.has_reference[rows] = False
+        for row in rows:
+            state.trials[row] = []
 
-    def _response(self, obs: np.ndarray, state: _Eq5State) -> tuple[float, float]:
-        """The Eq. 5 part of the desired offset [m] and its rate [m/s]."""
-        if self.params.style != "affected":
-            return 0.0, 0.0
-        present = obs[OBS.leader_present] > 0.5
-        settled = bool(present and obs[OBS.leader_settled] > 0.5)
-        if settled:
-            speed = abs(float(obs[OBS.leader_lateral_speed_mps]))
-            if speed > _MOVE_SPEED_MPS:
-                state.leader_moved, state.leader_still_s = True, 0.0
-            elif speed < _STILL_SPEED_MPS:
-                state.leader_still_s += self._dt
-            ref = state.reference
-            back = abs(float(obs[OBS.leader_lateral_offset_m])) < _CENTRED_M
-            if ref is None or (state.leader_moved and back
-                               and state.leader_still_s >= ref.tau_s + _TRIAL_STILL_S):
-                self._new_trial(state)
+    def _new_trials(self, state: HumanState, rows: np.ndarray) -> None:
+        """Draw a gain and a delay for each copy of ``rows`` and restart its reference."""
+        p, ref = state.p, state.reference
+        alphas, taus = [], []
+        for row in rows:
+            z_alpha, z_tau = state.rngs[row].standard_normal(2)
+            alpha = min(max(float(p.alpha[row]) * (1.0 + float(p.alpha_case_cv[row]) * z_alpha), 0.0),
+                        ALPHA_RANGE[1])
+            tau = min(max(float(p.tau_s[row]) + float(p.tau_case_sd_s[row]) * z_tau, TAU_RANGE_S[0]),
+                      TAU_RANGE_S[1])
+            alphas.append(alpha)
+            taus.append(tau)
+            state.trials[row].append({"time_s": float((state.count[row] - 1) * self._dt), "alpha": float(alpha),
+                                      "tau_s": float(tau)})
+        start = np.where(state.has_reference[rows], ref.offset_m[rows], 0.0)
+        ref.restart(rows, np.array(alphas), np.array(taus), start)
+        state.has_reference[rows] = True
+        state.leader_moved[rows] = False
+        state.leader_still_s[rows] = 0.0
+
+    def _response(self, obs: np.ndarray, state: HumanState) -> tuple[np.ndarray, np.ndarray]:
+        """The Eq. 5 part of the desired offset [m] and its rate [m/s], per copy."""
+        affected = state.p.affected
+        present = obs[:, OBS.leader_present] > 0.5
+        settled = present & (obs[:, OBS.leader_settled] > 0.5)
+        watch = affected & settled
+        if watch.any():
+            speed = np.abs(obs[:, OBS.leader_lateral_speed_mps])
+            moving = watch & (speed > _MOVE_SPEED_MPS)
+            still = watch & ~moving & (speed < _STILL_SPEED_MPS)
+            state.leader_moved |= moving
+            state.leader_still_s = np.where(moving, 0.0, np.where(still, state.leader_still_s + self._dt,
+                                                                  state.leader_still_s))
+            back = np.abs(obs[:, OBS.leader_lateral_offset_m]) < _CENTRED_M
+            due = state.leader_moved & back & (state.leader_still_s >= state.reference.tau_s + _TRIAL_STILL_S)
+            new = np.flatnonzero(watch & (~state.has_reference | due))
+            if new.size:
+                self._new_trials(state, new)
+        live = affected & state.has_reference
+        if not live.any():
+            return np.zeros(obs.shape[0]), np.zeros(obs.shape[0])
         ref = state.reference
-        if ref is None:
-            return 0.0, 0.0
-        offset = ref.update(float(obs[OBS.leader_lateral_offset_m]) if present else None, settled)
-        return offset, ref.lateral_speed_mps
+        leader = np.where(present, obs[:, OBS.leader_lateral_offset_m], np.nan)
+        ref.update(leader, settled, rows=live)
+        return np.where(live, ref.offset_m, 0.0), np.where(live, ref.lateral_speed_mps, 0.0)
 
-    def _steering(self, obs: np.ndarray, state: _Eq5State, noise: tuple[float, ...], step: int) -> float:
+    def _steering(self, obs: np.ndarray, state: HumanState, noise: np.ndarray, step: np.ndarray) -> np.ndarray:
         response, rate = self._response(obs, state)
-        return self._track(obs, state, self._path_offset(noise), response, rate)
+        return self._track(obs, state, self._path_offset(state, noise), response, rate)
 
     def __repr__(self) -> str:
-        p = self.params
+        if self.n_drivers > 1:
+            return f"HumanDriver(population of {self.n_drivers})"
+        p = self.drivers[0]
         return f"HumanDriver(style={p.style!r}, alpha={p.alpha:g}, tau_s={p.tau_s:g})"
+
+
+class DriverPopulation:
+    """Drivers of several model families in one batch, behind one ``predict``.
+
+    Each group is a driver object (one family, usually a population) and the batch rows
+    it drives; ``predict`` hands each group its rows and assembles the actions, so copy
+    k of the batch is driven by the group owning row k exactly as that group alone would
+    drive it.
+
+    Args:
+        groups: ``(driver, rows)`` pairs whose rows partition ``0 .. n - 1``.
+
+    Raises:
+        ConfigError: The rows are not a partition of ``0 .. n - 1``.
+    """
+
+    def __init__(self, groups: Sequence[tuple[HumanDriverBase, Sequence[int]]]) -> None:
+        self.groups = [(driver, np.asarray(rows, dtype=np.int64)) for driver, rows in groups]
+        every = np.sort(np.concatenate([rows for _, rows in self.groups])) if self.groups else np.zeros(0)
+        if every.size == 0 or not np.array_equal(every, np.arange(every.size)):
+            raise ConfigError("DriverPopulation groups' rows must partition 0 .. n - 1 (each row in one group)")
+        self.n_drivers = int(every.size)
+        self._where = {int(r): (g, i) for g, (_, rows) in enumerate(self.groups) for i, r in enumerate(rows)}
+
+    def reset(self) -> None:
+        """Forget every group's per-episode state."""
+        for driver, _ in self.groups:
+            driver.reset()
+
+    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
+                deterministic: bool = True) -> tuple[np.ndarray, None]:
+        """Actions ``(n, 2)`` for a batch of ``n`` observations (stable-baselines3's protocol)."""
+        obs = np.asarray(observation, dtype=np.float32)
+        if obs.ndim != 2 or obs.shape[0] != self.n_drivers:
+            raise ValueError(f"this population of {self.n_drivers} drivers acts on batches of shape "
+                             f"({self.n_drivers}, n_obs), got {obs.shape}")
+        starts = None if episode_start is None else np.broadcast_to(
+            np.asarray(episode_start, dtype=bool), (self.n_drivers,))
+        actions = np.empty((self.n_drivers, 2), dtype=np.float32)
+        for driver, rows in self.groups:
+            actions[rows], _ = driver.predict(obs[rows], episode_start=None if starts is None else starts[rows])
+        return actions, None
+
+    def trial_log(self, env_index: int = 0) -> list[dict[str, float]]:
+        """:meth:`HumanDriverBase.trial_log` of the copy ``env_index``."""
+        group, local = self._where[env_index]
+        return self.groups[group][0].trial_log(local)
+
+    @property
+    def tracking_target_m(self) -> np.ndarray:
+        """:attr:`HumanDriverBase.tracking_target_m` of every copy, ``(n,)``."""
+        out = np.zeros(self.n_drivers)
+        for driver, rows in self.groups:
+            target = driver.tracking_target_m
+            if target.size:
+                out[rows] = target
+        return out
