@@ -363,6 +363,8 @@ class HumanDriverBase(PerEnvPolicy):
             raise ConfigError(f"a population of {len(drivers)} drivers needs {len(drivers)} generators, "
                               f"got {len(rngs)}")
         self.params = params if not population else drivers
+        #: Whether the driver was built from sequences (copy k = driver k).
+        self.is_population = population
         self.drivers = drivers
         self.random_state = random_state
         self.scenario = make_config(scenario)

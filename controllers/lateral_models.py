@@ -17,14 +17,15 @@ distributions and sources: ``docs/human-driver-model.md``.
 
 from __future__ import annotations
 
-import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields
+from types import SimpleNamespace
 from typing import Any, ClassVar
 
 import numpy as np
+from numpy.typing import ArrayLike
 
-from controllers.human import HumanDriverBase, HumanDriverParams, HumanState
+from controllers.human import HumanDriverBase, HumanDriverParams, HumanState, _take
 from hwp_env.checks import check_known_keys, check_scalar
 from hwp_env.config import ScenarioConfig
 from hwp_env.errors import ConfigError
@@ -40,6 +41,7 @@ __all__ = [
     "TwoPointDriver",
     "IntermittentDriver",
     "NonlinearDriver",
+    "nonlinear_response_m",
     "LATERAL_MODELS",
     "lateral_params_from_dict",
 ]
@@ -241,15 +243,20 @@ class NonlinearParams(_LateralParams):
 
     def intended_offset_m(self, leader_offset_m: float) -> float:
         """The static response map: dead band, side gain, saturation [m]."""
-        u, band = leader_offset_m, self.dead_band_m
-        if u > band:
-            return min(self.gain_left * (u - band), self.saturation_m)
-        if u < -band:
-            return max(self.gain_right * (u + band), -self.saturation_m)
-        return 0.0
+        return float(nonlinear_response_m(leader_offset_m, self.gain_left, self.gain_right, self.dead_band_m,
+                                          self.saturation_m))
 
 
 # -- drivers ---------------------------------------------------------------------------------
+
+
+def nonlinear_response_m(leader_offset_m: ArrayLike, gain_left: ArrayLike, gain_right: ArrayLike,
+                         dead_band_m: ArrayLike, saturation_m: ArrayLike) -> np.ndarray:
+    """The nonlinear static response map over arrays (:meth:`NonlinearParams.intended_offset_m`) [m]."""
+    u = np.asarray(leader_offset_m, dtype=float)
+    left = np.minimum(gain_left * (u - dead_band_m), saturation_m)
+    right = np.maximum(gain_right * (u + dead_band_m), -np.asarray(saturation_m))
+    return np.where(u > dead_band_m, left, np.where(u < -np.asarray(dead_band_m), right, 0.0))
 
 
 def _check_longitudinal_params(params: HumanDriverParams, model: str) -> None:
@@ -258,33 +265,57 @@ def _check_longitudinal_params(params: HumanDriverParams, model: str) -> None:
                           f"style='unaffected' (alpha = tau_s = 0), got style={params.style!r}")
 
 
-class _DelayLine:
-    """Fixed delay of ``n`` samples; before ``n`` samples exist it returns the first one."""
-
-    __slots__ = ("_buffer", "_n", "_count")
-
-    def __init__(self, n: int) -> None:
-        self._buffer: list[Any] = [None] * (n + 1)
-        self._n = n
-        self._count = 0
-
-    def push(self, value: Any) -> Any:
-        size = self._n + 1
-        self._buffer[self._count % size] = value
-        delayed = self._count - self._n
-        self._count += 1
-        return self._buffer[delayed % size] if delayed >= 0 else self._buffer[0]
+def _per_driver(value: Any, n: int, name: str, population: bool) -> tuple[Any, ...]:
+    """``value`` once per driver: a sequence of ``n`` (a population) or one value for all."""
+    if population and isinstance(value, (list, tuple)) and not (name == "gaze" and _is_one_gaze(value)):
+        if len(value) != n:
+            raise ConfigError(f"a population of {n} drivers needs {n} {name} values, got {len(value)}")
+        return tuple(value)
+    return (value,) * n
 
 
-@dataclass
-class _TwoPointState(HumanState):
-    delay: _DelayLine | None = None
-    steering_rad: float = 0.0
-    seen: tuple[float, float] | None = None
-    blend: float = 0.0
+def _is_one_gaze(value: Any) -> bool:
+    """Whether ``value`` is one ``(time_s, aoi)`` pair rather than a sequence of them."""
+    return len(value) == 2 and all(isinstance(v, np.ndarray) and v.ndim == 1 for v in value)
 
 
-class TwoPointDriver(HumanDriverBase):
+def _lateral_arrays(laterals: tuple[Any, ...]) -> SimpleNamespace:
+    """Every field of the lateral parameters as an ``(m,)`` float array."""
+    return SimpleNamespace(**{f.name: np.array([getattr(p, f.name) for p in laterals], dtype=float)
+                              for f in fields(laterals[0])})
+
+
+class _LateralDriver(HumanDriverBase):
+    """A human driver with a lateral model of this module (one driver or a population)."""
+
+    lateral: Any
+
+    def _setup(self, lateral: Any, kind: type) -> None:
+        laterals = _per_driver(lateral, self.n_drivers, "lateral", self.is_population)
+        for value in laterals:
+            if not isinstance(value, kind):
+                raise ConfigError(f"lateral must be {kind.__name__}, got {type(value).__name__}")
+        for params in self.drivers:
+            _check_longitudinal_params(params, self.model_name)
+        self.lateral = lateral
+        self.laterals = laterals
+        self._lat = _lateral_arrays(laterals)
+
+    def _delay_of(self, seconds: np.ndarray) -> np.ndarray:
+        return np.array([int(round(s / self._dt)) for s in seconds], dtype=np.int64)
+
+    @staticmethod
+    def _push(buffer: np.ndarray, delay: np.ndarray, step: np.ndarray, value: np.ndarray) -> np.ndarray:
+        """Fixed per-copy delay lines: store ``value`` at ``step``, return the value of ``step -
+        delay`` (the first one before ``delay`` samples exist)."""
+        rows = np.arange(step.size)
+        size = delay + 1
+        buffer[rows, step % size] = value
+        delayed = step - delay
+        return buffer[rows, np.where(delayed >= 0, delayed % size, 0)]
+
+
+class TwoPointDriver(_LateralDriver):
     """A human driver steering by Salvucci and Gray's two-point law (leader as far point).
 
     Per sample: the visual angles, relative to the heading, of the near point (on the
@@ -296,10 +327,10 @@ class TwoPointDriver(HumanDriverBase):
 
     Args:
         params: Longitudinal and lane-keeping parameters (``style="unaffected"``: the Eq. 5
-            response is off).
-        lateral: The two-point parameters.
+            response is off); a sequence of them for a population.
+        lateral: The two-point parameters (one per driver for a population, or one for all).
         scenario: The env's scenario config; only ``action_mode="control"``.
-        random_state: Generator all of the driver's randomness comes from.
+        random_state: Generator all of the driver's randomness comes from (one per driver).
 
     Raises:
         ConfigError: Bad arguments.
@@ -307,103 +338,109 @@ class TwoPointDriver(HumanDriverBase):
 
     model_name = "two-point"
 
-    def __init__(self, params: HumanDriverParams, lateral: TwoPointParams,
-                 scenario: ScenarioConfig | Mapping | None = None, *, random_state: np.random.Generator) -> None:
+    def __init__(self, params: HumanDriverParams | Sequence[HumanDriverParams],
+                 lateral: TwoPointParams | Sequence[TwoPointParams],
+                 scenario: ScenarioConfig | Mapping | None = None, *,
+                 random_state: np.random.Generator | Sequence[np.random.Generator]) -> None:
         super().__init__(params, scenario, random_state=random_state)
-        if not isinstance(lateral, TwoPointParams):
-            raise ConfigError(f"lateral must be TwoPointParams, got {type(lateral).__name__}")
-        _check_longitudinal_params(params, self.model_name)
-        self.lateral = lateral
-        self._perception_delay = int(round(lateral.perception_delay_s / self._dt))
+        self._setup(lateral, TwoPointParams)
+        self._perception_delay = self._delay_of(self._lat.perception_delay_s)
         self._steer_max = self.scenario.steering_range_rad
 
-    def _make_state(self, **common: Any) -> _TwoPointState:
-        return _TwoPointState(**common, delay=_DelayLine(self._perception_delay))
+    def _extend_state(self, state: HumanState, index: np.ndarray) -> None:
+        n = index.size
+        state.lat = _take(self._lat, index)
+        state.perception_delay = self._perception_delay[index]
+        state.seen_buffer = np.zeros((n, int(state.perception_delay.max()) + 1, 2))
+        state.steering_rad, state.blend = np.zeros(n), np.zeros(n)
+        state.seen, state.has_seen = np.zeros((n, 2)), np.zeros(n, dtype=bool)
 
-    def _steering(self, obs: np.ndarray, state: _TwoPointState, noise: tuple[float, ...], step: int) -> float:
-        lat, dt = self.lateral, self._dt
-        y = float(obs[OBS.ego_lateral_offset_m])
-        psi = float(obs[OBS.ego_heading_rad])
-        v = max(float(obs[OBS.ego_speed_mps]), 1.0)
+    def _reset_rows(self, state: HumanState, rows: np.ndarray) -> None:
+        state.steering_rad[rows] = 0.0
+        state.blend[rows] = 0.0
+        state.has_seen[rows] = False
+
+    def _steering(self, obs: np.ndarray, state: HumanState, noise: np.ndarray, step: np.ndarray) -> np.ndarray:
+        lat, dt = state.lat, self._dt
+        y = obs[:, OBS.ego_lateral_offset_m]
+        psi = obs[:, OBS.ego_heading_rad]
+        v = np.maximum(obs[:, OBS.ego_speed_mps], 1.0)
         bound = self.desired_bound_m
-        path = min(max(self._path_offset(noise), -bound), bound)
-        theta_near = math.atan2(path - y, lat.near_distance_m) - psi
-        theta_far = math.atan2(path - y, max(v * lat.far_preview_s, lat.near_distance_m)) - psi
-        settled = bool(obs[OBS.leader_present] > 0.5 and obs[OBS.leader_settled] > 0.5)
-        if settled:
-            state.blend = min(state.blend + dt / lat.leader_blend_in_s, 1.0)
-        else:
-            state.blend = max(state.blend - dt / lat.leader_blend_out_s, 0.0)
+        path = np.minimum(np.maximum(self._path_offset(state, noise), -bound), bound)
+        theta_near = np.arctan2(path - y, lat.near_distance_m) - psi
+        theta_far = np.arctan2(path - y, np.maximum(v * lat.far_preview_s, lat.near_distance_m)) - psi
+        settled = (obs[:, OBS.leader_present] > 0.5) & (obs[:, OBS.leader_settled] > 0.5)
+        state.blend = np.where(settled, np.minimum(state.blend + dt / lat.leader_blend_in_s, 1.0),
+                               np.maximum(state.blend - dt / lat.leader_blend_out_s, 0.0))
         weight = lat.leader_weight * state.blend
-        if weight > 0.0:
-            # The leader's rear seen from the ego's centre (the driver's eye, to the metre).
-            distance = max(float(obs[OBS.leader_gap_m]) + 0.5 * self.scenario.vehicle_length_m,
-                           lat.near_distance_m)
-            theta_leader = math.atan2(float(obs[OBS.leader_lane_position_m]) - y, distance) - psi
-            theta_far = weight * theta_leader + (1.0 - weight) * theta_far
-        assert state.delay is not None
-        near, far = state.delay.push((theta_near, theta_far))
-        if state.seen is not None:
-            prev_near, prev_far = state.seen
-            delta = (state.steering_rad + lat.k_far * (far - prev_far) + lat.k_near * (near - prev_near)
-                     + lat.k_integral_per_s * near * dt)
-            state.steering_rad = min(max(delta, -self._steer_max), self._steer_max)
-        state.seen = (near, far)
+        # The leader's rear seen from the ego's centre (the driver's eye, to the metre).
+        distance = np.maximum(obs[:, OBS.leader_gap_m] + 0.5 * self.scenario.vehicle_length_m,
+                              lat.near_distance_m)
+        theta_leader = np.arctan2(obs[:, OBS.leader_lane_position_m] - y, distance) - psi
+        theta_far = np.where(weight > 0.0, weight * theta_leader + (1.0 - weight) * theta_far, theta_far)
+        seen = self._push(state.seen_buffer, state.perception_delay, step, np.stack([theta_near, theta_far], 1))
+        near, far = seen[:, 0], seen[:, 1]
+        prev_near, prev_far = state.seen[:, 0], state.seen[:, 1]
+        delta = (state.steering_rad + lat.k_far * (far - prev_far) + lat.k_near * (near - prev_near)
+                 + lat.k_integral_per_s * near * dt)
+        delta = np.minimum(np.maximum(delta, -self._steer_max), self._steer_max)
+        state.steering_rad = np.where(state.has_seen, delta, state.steering_rad)
+        state.seen, state.has_seen = seen, np.ones_like(state.has_seen)
         return state.steering_rad
 
     def __repr__(self) -> str:
-        lat = self.lateral
+        if self.n_drivers > 1:
+            return f"TwoPointDriver(population of {self.n_drivers})"
+        lat = self.laterals[0]
         return f"TwoPointDriver(leader_weight={lat.leader_weight:g}, perception_delay_s={lat.perception_delay_s:g})"
 
 
-@dataclass
-class _ResponseState(HumanState):
-    delay: _DelayLine | None = None
-    intended_m: float = 0.0
-    response_m: float = 0.0
-    response_speed_mps: float = 0.0
-
-
-class _FilteredResponseDriver(HumanDriverBase):
+class _FilteredResponseDriver(_LateralDriver):
     """A leader response built from delayed samples and executed by a critically damped lag.
 
-    Subclasses define :meth:`_intended` (the intended response from one delayed sample
-    and the previous intention). The executed response ``x`` obeys ``x'' = (u - x) / T^2
+    Subclasses define :meth:`_intended` (the intended responses from the delayed samples
+    and the previous intentions). The executed response ``x`` obeys ``x'' = (u - x) / T^2
     - 2 x' / T`` (semi-implicit Euler), so it is smooth even where the intention jumps;
     without a settled leader the intention is 0 (back to the driver's own path).
     """
 
-    lateral: IntermittentParams | NonlinearParams
-
     def _setup(self, lateral: Any, kind: type) -> None:
-        if not isinstance(lateral, kind):
-            raise ConfigError(f"lateral must be {kind.__name__}, got {type(lateral).__name__}")
-        _check_longitudinal_params(self.params, self.model_name)
-        self.lateral = lateral
-        self._response_delay = int(round(lateral.delay_s / self._dt))
+        super()._setup(lateral, kind)
+        self._response_delay = self._delay_of(self._lat.delay_s)
 
-    def _make_state(self, **common: Any) -> _ResponseState:
-        return _ResponseState(**common, delay=_DelayLine(self._response_delay))
+    def _extend_state(self, state: HumanState, index: np.ndarray) -> None:
+        n = index.size
+        state.lat = _take(self._lat, index)
+        state.response_delay = self._response_delay[index]
+        state.sample_buffer = np.zeros((n, int(state.response_delay.max()) + 1, 3))
+        state.intended_m, state.response_m, state.response_speed_mps = np.zeros(n), np.zeros(n), np.zeros(n)
 
-    def _sample(self, obs: np.ndarray, step: int) -> tuple[Any, ...]:
-        """What the driver perceives now: ``(leader settled, its offset in its lane [m])``."""
-        settled = bool(obs[OBS.leader_present] > 0.5 and obs[OBS.leader_settled] > 0.5)
-        return settled, float(obs[OBS.leader_lateral_offset_m]) if settled else 0.0
+    def _reset_rows(self, state: HumanState, rows: np.ndarray) -> None:
+        state.intended_m[rows] = 0.0
+        state.response_m[rows] = 0.0
+        state.response_speed_mps[rows] = 0.0
 
-    def _intended(self, seen: tuple[Any, ...], previous_m: float) -> float:  # pragma: no cover - abstract
+    def _looking(self, state: HumanState, step: np.ndarray) -> np.ndarray:
+        """Whether each copy looks at the leader at ``step`` (the non-gaze models: always)."""
+        return np.ones(step.size, dtype=bool)
+
+    def _intended(self, state: HumanState, seen: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def _steering(self, obs: np.ndarray, state: _ResponseState, noise: tuple[float, ...], step: int) -> float:
-        assert state.delay is not None
-        seen = state.delay.push(self._sample(obs, step))
+    def _steering(self, obs: np.ndarray, state: HumanState, noise: np.ndarray, step: np.ndarray) -> np.ndarray:
+        # What each copy perceives now: (leader settled, its offset in its lane [m], looking).
+        settled = (obs[:, OBS.leader_present] > 0.5) & (obs[:, OBS.leader_settled] > 0.5)
+        sample = np.stack([settled, np.where(settled, obs[:, OBS.leader_lateral_offset_m], 0.0),
+                           self._looking(state, step)], axis=1)
+        seen = self._push(state.sample_buffer, state.response_delay, step, sample)
         bound = self.response_bound_m
-        intended = self._intended(seen, state.intended_m) if seen[0] else 0.0
-        state.intended_m = min(max(intended, -bound), bound)
-        tc, dt = self.lateral.time_constant_s, self._dt
+        intended = np.where(seen[:, 0] > 0.5, self._intended(state, seen), 0.0)
+        state.intended_m = np.minimum(np.maximum(intended, -bound), bound)
+        tc, dt = state.lat.time_constant_s, self._dt
         accel = (state.intended_m - state.response_m) / (tc * tc) - 2.0 * state.response_speed_mps / tc
-        state.response_speed_mps += accel * dt
-        state.response_m += state.response_speed_mps * dt
-        return self._track(obs, state, self._path_offset(noise), state.response_m, state.response_speed_mps)
+        state.response_speed_mps = state.response_speed_mps + accel * dt
+        state.response_m = state.response_m + state.response_speed_mps * dt
+        return self._track(obs, state, self._path_offset(state, noise), state.response_m, state.response_speed_mps)
 
 
 class IntermittentDriver(_FilteredResponseDriver):
@@ -414,15 +451,17 @@ class IntermittentDriver(_FilteredResponseDriver):
     sample ``k`` the driver looks at the AOI of the last gaze sample at or before
     ``k * dt`` (sample-and-hold; the last sample holds beyond the end). A sample taken
     while looking at ``front`` sets the intended response to ``gain`` times the leader's
-    offset after ``delay_s``; other samples leave the intention as it was. Every env of a
-    batch sees the same gaze (one driver, one gaze sequence).
+    offset after ``delay_s``; other samples leave the intention as it was. Every env of
+    one driver sees its gaze; in a population each copy has its own.
 
     Args:
-        params: Longitudinal and lane-keeping parameters (``style="unaffected"``).
-        lateral: The intermittent-response parameters.
+        params: Longitudinal and lane-keeping parameters (``style="unaffected"``); a
+            sequence of them for a population.
+        lateral: The intermittent-response parameters (one per driver, or one for all).
         scenario: The env's scenario config; only ``action_mode="control"``.
-        random_state: Generator all of the driver's randomness comes from.
-        gaze: ``(time_s, aoi)``: increasing sample times [s] starting at 0 and AOI codes.
+        random_state: Generator all of the driver's randomness comes from (one per driver).
+        gaze: ``(time_s, aoi)``: increasing sample times [s] starting at 0 and AOI codes;
+            a sequence of such pairs, one per driver, for a population.
 
     Raises:
         ConfigError: Bad arguments or a malformed gaze sequence.
@@ -430,38 +469,57 @@ class IntermittentDriver(_FilteredResponseDriver):
 
     model_name = "intermittent"
 
-    def __init__(self, params: HumanDriverParams, lateral: IntermittentParams,
-                 scenario: ScenarioConfig | Mapping | None = None, *, random_state: np.random.Generator,
-                 gaze: tuple[np.ndarray, np.ndarray]) -> None:
+    def __init__(self, params: HumanDriverParams | Sequence[HumanDriverParams],
+                 lateral: IntermittentParams | Sequence[IntermittentParams],
+                 scenario: ScenarioConfig | Mapping | None = None, *,
+                 random_state: np.random.Generator | Sequence[np.random.Generator],
+                 gaze: tuple[np.ndarray, np.ndarray] | Sequence[tuple[np.ndarray, np.ndarray]]) -> None:
         super().__init__(params, scenario, random_state=random_state)
         self._setup(lateral, IntermittentParams)
-        self._gaze_time, self._gaze_front = _check_gaze(gaze)
+        gazes = [_check_gaze(g) for g in _per_driver(gaze, self.n_drivers, "gaze", self.is_population)]
+        # Sample-and-hold per policy sample, up to the first sample past each gaze's end.
+        tables = []
+        for time_s, front in gazes:
+            steps = np.arange(int(time_s[-1] / self._dt) + 2)
+            i = np.searchsorted(time_s, steps * self._dt + 1e-9, side="right") - 1
+            tables.append(front[np.maximum(i, 0)])
+        self._gaze_last = np.array([t.size - 1 for t in tables])
+        self._gaze_front = np.zeros((len(tables), int(self._gaze_last.max()) + 1), dtype=bool)
+        for k, table in enumerate(tables):
+            self._gaze_front[k, :table.size] = table
 
-    def looking_at_front(self, step: int) -> bool:
-        """Whether the gaze is on the ``front`` AOI at policy sample ``step``."""
-        t = step * self._dt
-        i = int(np.searchsorted(self._gaze_time, t + 1e-9, side="right")) - 1
-        return bool(self._gaze_front[max(i, 0)])
+    def looking_at_front(self, step: int, driver: int = 0) -> bool:
+        """Whether driver ``driver``'s gaze is on the ``front`` AOI at policy sample ``step``."""
+        return bool(self._gaze_front[driver, min(step, self._gaze_last[driver])])
 
-    def _sample(self, obs: np.ndarray, step: int) -> tuple[Any, ...]:
-        return (*super()._sample(obs, step), self.looking_at_front(step))
+    def _extend_state(self, state: HumanState, index: np.ndarray) -> None:
+        super()._extend_state(state, index)
+        state.gaze_driver = index
 
-    def _intended(self, seen: tuple[Any, ...], previous_m: float) -> float:
-        _, offset, looking = seen
-        return self.lateral.gain * offset if looking else previous_m
+    def _looking(self, state: HumanState, step: np.ndarray) -> np.ndarray:
+        driver = state.gaze_driver
+        return self._gaze_front[driver, np.minimum(step, self._gaze_last[driver])]
+
+    def _intended(self, state: HumanState, seen: np.ndarray) -> np.ndarray:
+        return np.where(seen[:, 2] > 0.5, state.lat.gain * seen[:, 1], state.intended_m)
 
     def __repr__(self) -> str:
-        return f"IntermittentDriver(gain={self.lateral.gain:g}, delay_s={self.lateral.delay_s:g})"
+        if self.n_drivers > 1:
+            return f"IntermittentDriver(population of {self.n_drivers})"
+        lat = self.laterals[0]
+        return f"IntermittentDriver(gain={lat.gain:g}, delay_s={lat.delay_s:g})"
 
 
 class NonlinearDriver(_FilteredResponseDriver):
     """A driver whose response to the leader has a dead band, a saturation and side gains.
 
     Args:
-        params: Longitudinal and lane-keeping parameters (``style="unaffected"``).
-        lateral: The nonlinear-response parameters (:meth:`NonlinearParams.intended_offset_m`).
+        params: Longitudinal and lane-keeping parameters (``style="unaffected"``); a
+            sequence of them for a population.
+        lateral: The nonlinear-response parameters (:func:`nonlinear_response_m`), one per
+            driver or one for all.
         scenario: The env's scenario config; only ``action_mode="control"``.
-        random_state: Generator all of the driver's randomness comes from.
+        random_state: Generator all of the driver's randomness comes from (one per driver).
 
     Raises:
         ConfigError: Bad arguments.
@@ -469,16 +527,21 @@ class NonlinearDriver(_FilteredResponseDriver):
 
     model_name = "nonlinear"
 
-    def __init__(self, params: HumanDriverParams, lateral: NonlinearParams,
-                 scenario: ScenarioConfig | Mapping | None = None, *, random_state: np.random.Generator) -> None:
+    def __init__(self, params: HumanDriverParams | Sequence[HumanDriverParams],
+                 lateral: NonlinearParams | Sequence[NonlinearParams],
+                 scenario: ScenarioConfig | Mapping | None = None, *,
+                 random_state: np.random.Generator | Sequence[np.random.Generator]) -> None:
         super().__init__(params, scenario, random_state=random_state)
         self._setup(lateral, NonlinearParams)
 
-    def _intended(self, seen: tuple[Any, ...], previous_m: float) -> float:
-        return self.lateral.intended_offset_m(seen[1])
+    def _intended(self, state: HumanState, seen: np.ndarray) -> np.ndarray:
+        lat = state.lat
+        return nonlinear_response_m(seen[:, 1], lat.gain_left, lat.gain_right, lat.dead_band_m, lat.saturation_m)
 
     def __repr__(self) -> str:
-        lat = self.lateral
+        if self.n_drivers > 1:
+            return f"NonlinearDriver(population of {self.n_drivers})"
+        lat = self.laterals[0]
         return (f"NonlinearDriver(gain_left={lat.gain_left:g}, gain_right={lat.gain_right:g}, "
                 f"dead_band_m={lat.dead_band_m:g})")
 
