@@ -187,7 +187,7 @@ class DemonstratorLabels:
 
     It runs beside the learner on every frame (its reaction delay and noise evolve on the
     learner's trajectory); its label is its acceleration command and the offset it wants
-    to steer to (the tracking target of :meth:`HumanDriverBase._track`).
+    to steer to (its :attr:`~controllers.human.HumanDriverBase.tracking_target_m`).
     """
 
     def __init__(self, truth: DriverProfile, config: ScenarioConfig, rng: np.random.Generator) -> None:
@@ -195,14 +195,6 @@ class DemonstratorLabels:
 
         self.driver = human_driver(truth, make_config(config, action_mode="control"), rng)
         self.reference_range_m = config.reference_range_m
-        self.desired_m = 0.0
-        track = self.driver._track
-
-        def recording_track(obs, state, path_m, response_m, rate_mps):
-            self.desired_m = path_m + response_m
-            return track(obs, state, path_m, response_m, rate_mps)
-
-        self.driver._track = recording_track
 
     def reset(self) -> None:
         self.driver.reset()
@@ -210,7 +202,8 @@ class DemonstratorLabels:
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         action, _ = self.driver.predict(obs)
         bound = self.driver.desired_bound_m
-        return np.array([action[0], min(max(self.desired_m, -bound), bound) / self.reference_range_m], np.float32)
+        desired = float(self.driver.tracking_target_m[0])
+        return np.array([action[0], min(max(desired, -bound), bound) / self.reference_range_m], np.float32)
 
 
 def learner_rollout(model: BCModel | None, demonstrators: list[DemonstratorLabels], features: AgentFeatures,

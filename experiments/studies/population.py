@@ -10,21 +10,21 @@ The lateral model (``human_model``) is Eq. 5 (``"eq5"``, the paper-analog popula
 of :data:`controllers.lateral_models.HUMAN_MODELS`, or ``"mixed"`` (one per driver).
 Non-Eq. 5 populations draw imperfections at literature sizes
 (:data:`LITERATURE_DISTRIBUTIONS`) and gaze from one distribution
-(:data:`POOLED_GAZE_MEANS`). :func:`human_driver` builds the driver of any truth profile;
-driver ``i`` is seeded by ``SeedSequence((seed, i, stream))``. Sources:
+(:data:`POOLED_GAZE_MEANS`). :func:`human_driver` builds the driver of any truth profile,
+:func:`human_drivers` one policy for a whole population (copy k = driver k); driver ``i`` is seeded by ``SeedSequence((seed, i, stream))``. Sources:
 ``docs/human-driver-model.md``.
 """
 
 from __future__ import annotations
 
 import re
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
 from controllers.gaze import DEFAULT_MEAN_DWELL_S, GazeParams, visit_shares
-from controllers.human import HumanDriver, HumanDriverBase, HumanDriverParams
+from controllers.human import DriverPopulation, HumanDriver, HumanDriverBase, HumanDriverParams
 from controllers.lateral_models import (
     HUMAN_MODELS,
     LATERAL_MODELS,
@@ -55,6 +55,7 @@ __all__ = [
     "human_model_of",
     "lateral_params",
     "human_driver",
+    "human_drivers",
 ]
 
 #: Time proportions per AOI (:data:`GAZE_AOIS` order) by style and scenario. Following:
@@ -448,3 +449,56 @@ def human_driver(profile: DriverProfile, scenario_config: ScenarioConfig | Mappi
                               "(time_s, aoi), e.g. gaze_sequence(gaze_params(profile), 'following', ...)")
         return IntermittentDriver(params, lateral, scenario_config, random_state=random_state, gaze=gaze)
     return LATERAL_MODELS[model][1](params, lateral, scenario_config, random_state=random_state)
+
+
+def human_drivers(profiles: Sequence[DriverProfile], scenario_config: ScenarioConfig | Mapping[str, Any] | None,
+                  random_states: Sequence[np.random.Generator],
+                  gazes: Sequence[tuple[np.ndarray, np.ndarray] | None] | None = None
+                  ) -> HumanDriverBase | DriverPopulation:
+    """One policy for a population: copy k of an ``n``-copy batch is the driver of ``profiles[k]``.
+
+    Copy k acts exactly as ``human_driver(profiles[k], scenario_config, random_states[k],
+    gazes[k])`` on a batch of one. The drivers of one model family step together; a
+    mixed population is a :class:`controllers.human.DriverPopulation` of the families.
+
+    Args:
+        profiles: Truth profiles, one per copy.
+        scenario_config: The env's scenario config (or its overrides).
+        random_states: One generator per profile.
+        gazes: One ``(time_s, aoi)`` per profile (required for intermittent drivers,
+            ignored for the others), or ``None``.
+
+    Returns:
+        A policy with the ``predict`` protocol for batches of ``len(profiles)`` envs.
+
+    Raises:
+        ConfigError: Mismatched lengths, a profile without usable truth, or an
+            intermittent driver without gaze.
+    """
+    n = len(profiles)
+    gazes = [None] * n if gazes is None else list(gazes)
+    if n == 0 or len(random_states) != n or len(gazes) != n:
+        raise ConfigError(f"human_drivers needs one generator and one gaze (or None) per profile: got "
+                          f"{n} profiles, {len(random_states)} generators, {len(gazes)} gazes")
+    families: dict[str, list[int]] = {}
+    for k, profile in enumerate(profiles):
+        families.setdefault(human_model_of(profile), []).append(k)
+    groups = []
+    for model, rows in families.items():
+        params = [human_params(profiles[k]) for k in rows]
+        rngs = [random_states[k] for k in rows]
+        if model == "eq5":
+            groups.append((HumanDriver(params, scenario_config, random_state=rngs), rows))
+            continue
+        laterals = [lateral_params(profiles[k]) for k in rows]
+        if model == "intermittent":
+            missing = [profiles[k].driver_id for k in rows if gazes[k] is None]
+            if missing:
+                raise ConfigError(f"driver {missing[0]!r} is an intermittent driver: pass its gaze "
+                                  "(time_s, aoi), e.g. gaze_sequence(gaze_params(profile), 'following', ...)")
+            driver = IntermittentDriver(params, laterals, scenario_config, random_state=rngs,
+                                        gaze=[gazes[k] for k in rows])
+        else:
+            driver = LATERAL_MODELS[model][1](params, laterals, scenario_config, random_state=rngs)
+        groups.append((driver, rows))
+    return groups[0][0] if len(groups) == 1 else DriverPopulation(groups)

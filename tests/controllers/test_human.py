@@ -6,8 +6,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-import hwp_env  # noqa: F401
-from controllers.human import HumanDriver, HumanDriverParams
+import hwp_env
+from controllers.human import DriverPopulation, HumanDriver, HumanDriverParams
+from hwp_env.config import make_config
 from hwp_env.errors import ConfigError
 
 HEADWAYS = {90: 1.6, 100: 2.0, 110: 2.4, 120: 2.9}
@@ -178,3 +179,106 @@ def test_params_round_trip_and_errors() -> None:
     with pytest.raises(ConfigError, match=r"use action_mode='control'"):
         HumanDriver(params, {"action_mode": "reference"}, random_state=np.random.default_rng(0))
     assert dataclasses.is_dataclass(params)
+
+
+# -- a population over arrays ------------------------------------------------------------------
+
+#: One short stage with its offsets (trials) but a short settle.
+POPULATION_CONFIG = {"stage_speeds_kmh": [90.0], "settle_s": 10.0}
+
+
+def drive_single(driver, seed: int, config: dict, env_id: str = "hwp/FollowingDriving-v0") -> np.ndarray:
+    """Actions of one episode of ``gymnasium.make(env_id)`` reset with ``seed``, batch of one."""
+    env = gym.make(env_id, config=config)
+    obs, _ = env.reset(seed=seed)
+    actions, start, done = [], True, False
+    while not done:
+        action, _ = driver.predict(obs[None, :], episode_start=start)
+        start = False
+        actions.append(action[0])
+        obs, _, terminated, truncated, _ = env.step(action[0])
+        done = terminated or truncated
+    return np.array(actions)
+
+
+def drive_batched(policy, n: int, seed: int, config: dict, env_id: str = "hwp/FollowingDriving-v0"
+                  ) -> list[np.ndarray]:
+    """Each copy's actions over its first episode in ``make_batched(n, seed=seed)``."""
+    venv = hwp_env.make_batched(n, config=config, seed=seed, env_id=env_id)
+    obs = venv.reset()
+    actions: list[list[np.ndarray]] = [[] for _ in range(n)]
+    start, finished = np.ones(n, dtype=bool), np.zeros(n, dtype=bool)
+    while not finished.all():
+        action, _ = policy.predict(obs, episode_start=start)
+        for k in np.flatnonzero(~finished):
+            actions[k].append(action[k])
+        obs, _, dones, _ = venv.step(action)
+        start = dones
+        finished |= dones
+    venv.close()
+    return [np.array(a) for a in actions]
+
+
+POPULATION = [
+    HumanDriverParams(HEADWAYS, style="affected", alpha=0.85, tau_s=1.0, reaction_time_s=0.6, lane_bias_m=0.05),
+    HumanDriverParams({90: 1.2, 120: 2.0}, wander_sd_m=0.2, lane_bias_m=-0.1, reaction_time_s=0.3,
+                      gap_estimation_error=0.05, cruise_speed_mps=30.0),
+    HumanDriverParams({100: 1.8}, style="affected", alpha=0.4, tau_s=0.3, reaction_time_s=0.0, tau_case_sd_s=0.3,
+                      lateral_gain_per_s=2.0, heading_gain_per_s=6.0, max_accel_mps2=1.5),
+]
+
+
+def test_population_copy_k_is_driver_k_alone() -> None:
+    # Copy k of one population object acts exactly as driver k alone with its generator
+    # (batch of one), on copy k of the batched simulator = the single env seeded 20 + k.
+    seeds = [101, 102, 103]
+    config = make_config(POPULATION_CONFIG)
+    population = HumanDriver(POPULATION, config, random_state=[np.random.default_rng(s) for s in seeds])
+    copies = drive_batched(population, 3, 20, POPULATION_CONFIG)
+    for k, (params, seed) in enumerate(zip(POPULATION, seeds)):
+        alone = HumanDriver(params, config, random_state=np.random.default_rng(seed))
+        np.testing.assert_array_equal(copies[k], drive_single(alone, 20 + k, POPULATION_CONFIG))
+        assert population.trial_log(k) == alone.trial_log()
+    assert len(population.trial_log(0)) >= 5 and population.trial_log(1) == []  # unaffected: no trials
+    assert population.trial_log(7) == []
+    assert [t["tau_s"] for t in population.trial_log(0)] != [t["tau_s"] for t in population.trial_log(2)]
+
+
+def test_one_driver_over_many_envs_draws_in_env_order() -> None:
+    # One driver, n envs: env k draws its episode seeds k-th from the shared generator, so
+    # a batch equals n batches of one that share the generator in the same order.
+    config = make_config({"duration_s": 4.0})
+    obs = np.stack([gym.make("hwp/FreeDriving-v0").reset(seed=k)[0] for k in range(4)])
+    batch = HumanDriver(POPULATION[0], config, random_state=np.random.default_rng(1))
+    shared = np.random.default_rng(1)
+    alone = [HumanDriver(POPULATION[0], config, random_state=shared) for _ in range(4)]
+    for step in range(30):
+        a, _ = batch.predict(obs, episode_start=step == 0)
+        b = np.concatenate([d.predict(obs[k:k + 1], episode_start=step == 0)[0] for k, d in enumerate(alone)])
+        np.testing.assert_array_equal(a, b)
+
+
+def test_tracking_target_is_the_path_plus_the_response() -> None:
+    params = HumanDriverParams(HEADWAYS, wander_sd_m=0.0, lane_bias_m=0.12)
+    driver = HumanDriver(params, random_state=np.random.default_rng(0))
+    obs, _ = gym.make("hwp/FreeDriving-v0").reset(seed=0)
+    driver.predict(obs)
+    np.testing.assert_array_equal(driver.tracking_target_m, [0.12])
+
+
+def test_population_errors() -> None:
+    rng = np.random.default_rng(0)
+    with pytest.raises(ConfigError, match=r"a population of 3 drivers needs 3 generators, got 2"):
+        HumanDriver(POPULATION, random_state=[rng, rng])
+    with pytest.raises(ConfigError, match=r"a population of 3 drivers needs 3 generators, got 1"):
+        HumanDriver(POPULATION, random_state=rng)
+    with pytest.raises(ConfigError, match=r"random_state must be a numpy.random.Generator.*one per driver"):
+        HumanDriver(POPULATION, random_state=[rng, rng, 0])
+    with pytest.raises(ConfigError, match=r"params must be HumanDriverParams or a non-empty sequence of them"):
+        HumanDriver([], random_state=[])
+    population = HumanDriver(POPULATION, random_state=[rng] * 3)
+    with pytest.raises(ValueError, match=r"this population of 3 drivers acts on batches of 3 envs"):
+        population.predict(np.zeros((2, 18), dtype=np.float32))
+    single = HumanDriver(POPULATION[0], random_state=rng)
+    with pytest.raises(ConfigError, match=r"DriverPopulation groups' rows must partition 0 .. n - 1"):
+        DriverPopulation([(single, [0, 2])])
