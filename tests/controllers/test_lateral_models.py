@@ -17,12 +17,14 @@ from controllers.lateral_models import (
     TwoPointDriver,
     TwoPointParams,
     lateral_params_from_dict,
+    nonlinear_response_m,
 )
 from hwp_env.config import make_config
 from hwp_env.dynamics import KinematicBicycle
 from hwp_env.errors import ConfigError
 from hwp_env.logs import GAZE_AOIS
 from hwp_env.observation import OBS, OBSERVATION_FIELDS
+from tests.controllers.test_human import drive_batched, drive_single
 
 HEADWAYS = {90: 1.6, 100: 2.0, 110: 2.4, 120: 2.9}
 #: No wander, no bias: the lateral motion is the leader response alone.
@@ -255,3 +257,58 @@ def test_params_round_trip_and_errors() -> None:
 def test_intermittent_gaze_errors(gaze, match) -> None:
     with pytest.raises(ConfigError, match=match):
         IntermittentDriver(STILL, IntermittentParams(), CONFIG, random_state=_rng(), gaze=gaze)
+
+
+# -- populations over arrays -------------------------------------------------------------------
+
+POPULATION_CONFIG = {"stage_speeds_kmh": [90.0], "settle_s": 10.0}
+LONGITUDINAL = [HumanDriverParams(HEADWAYS, wander_sd_m=0.15, lane_bias_m=0.05, reaction_time_s=0.6),
+                HumanDriverParams({90: 1.2, 120: 2.0}, wander_sd_m=0.1, reaction_time_s=0.2, lateral_gain_per_s=2.0)]
+LATERALS = {
+    "two-point": [TwoPointParams(leader_weight=0.8, perception_delay_s=0.3),
+                  TwoPointParams(leader_weight=0.3, perception_delay_s=0.1, near_distance_m=12.0, k_far=0.3)],
+    "intermittent": [IntermittentParams(gain=0.8, delay_s=0.3), IntermittentParams(gain=0.5, delay_s=1.0,
+                                                                                   time_constant_s=0.9)],
+    "nonlinear": [NonlinearParams(gain_left=0.6, gain_right=0.9, dead_band_m=0.1),
+                  NonlinearParams(gain_left=0.3, gain_right=0.4, saturation_m=0.5, delay_s=0.0)],
+}
+
+
+def _population_gazes() -> list[tuple[np.ndarray, np.ndarray]]:
+    # Different glance patterns per copy: the gaze is each copy's own.
+    return [_gaze([(t, t + 0.8) for t in np.arange(0.0, 200.0, 3.0)], 200.0),
+            _gaze([(t, t + 2.0) for t in np.arange(1.0, 200.0, 5.0)], 200.0)]
+
+
+def _family(model: str, params, lateral, rngs, gaze):
+    cls = LATERAL_MODELS[model][1]
+    extra = {"gaze": gaze} if model == "intermittent" else {}
+    return cls(params, lateral, CONFIG, random_state=rngs, **extra)
+
+
+@pytest.mark.parametrize("model", list(LATERALS))
+def test_population_copy_k_is_driver_k_alone(model) -> None:
+    seeds, gazes = [7, 8], _population_gazes()
+    population = _family(model, LONGITUDINAL, LATERALS[model], [_rng(s) for s in seeds], gazes)
+    copies = drive_batched(population, 2, 30, POPULATION_CONFIG)
+    for k in range(2):
+        alone = _family(model, LONGITUDINAL[k], LATERALS[model][k], _rng(seeds[k]), gazes[k])
+        np.testing.assert_array_equal(copies[k], drive_single(alone, 30 + k, POPULATION_CONFIG))
+    assert not np.array_equal(copies[0][:, 1], copies[1][:, 1])
+    if model == "intermittent":
+        assert population.looking_at_front(0, driver=0) and not population.looking_at_front(0, driver=1)
+
+
+def test_nonlinear_response_map_over_arrays_is_the_params_map() -> None:
+    params = NonlinearParams(gain_left=0.5, gain_right=0.8, dead_band_m=0.2, saturation_m=0.25)
+    u = np.linspace(-1.0, 1.0, 41)
+    mapped = nonlinear_response_m(u, params.gain_left, params.gain_right, params.dead_band_m, params.saturation_m)
+    assert mapped.tolist() == [params.intended_offset_m(float(x)) for x in u]
+
+
+def test_population_lateral_errors() -> None:
+    with pytest.raises(ConfigError, match=r"a population of 2 drivers needs 2 lateral values, got 1"):
+        TwoPointDriver(LONGITUDINAL, [TwoPointParams()], CONFIG, random_state=[_rng(), _rng()])
+    with pytest.raises(ConfigError, match=r"a population of 2 drivers needs 2 gaze values, got 3"):
+        IntermittentDriver(LONGITUDINAL, IntermittentParams(), CONFIG, random_state=[_rng(), _rng()],
+                           gaze=(_population_gazes() * 2)[:3])

@@ -6,7 +6,7 @@ import pytest
 
 import hwp_env  # noqa: F401
 from controllers.gaze import aoi_proportions, gaze_sequence
-from controllers.human import HumanDriver
+from controllers.human import DriverPopulation, HumanDriver
 from controllers.lateral_models import LATERAL_MODELS, TwoPointParams
 from controllers.profiles import load_profiles, save_profiles, table2_profiles
 from experiments.studies.population import (
@@ -16,6 +16,7 @@ from experiments.studies.population import (
     SDLP_PER_WANDER_SD,
     gaze_params,
     human_driver,
+    human_drivers,
     human_model_of,
     human_params,
     lateral_params,
@@ -24,6 +25,7 @@ from experiments.studies.population import (
 )
 from hwp_env.config import make_config
 from hwp_env.errors import ConfigError
+from tests.controllers.test_human import drive_batched, drive_single
 
 
 def test_parse() -> None:
@@ -251,3 +253,26 @@ def test_realised_free_driving_sdlp_is_in_the_literature_range(model) -> None:
         assert 0.5 <= sdlp[-1] / target <= 1.5
     assert all(0.08 <= s <= 0.30 for s in sdlp)
     assert np.mean(sdlp) == pytest.approx(0.18, abs=0.05)
+
+
+def test_human_drivers_copy_k_is_human_driver_k_alone_in_a_mixed_population() -> None:
+    # Every family in one batch: three non-Eq. 5 drivers (mixed) and two Eq. 5 drivers.
+    config = {"stage_speeds_kmh": [90.0], "settle_s": 10.0}
+    profiles = make_population("random:3", 2, "mixed") + make_population("random:2", 2)
+    assert {human_model_of(p) for p in profiles} >= {"eq5", "intermittent"}
+    cfg = make_config(config)
+    gazes = [gaze_sequence(gaze_params(p), "following", 200.0, np.random.default_rng(k))
+             for k, p in enumerate(profiles)]
+    policy = human_drivers(profiles, cfg, [np.random.default_rng(50 + k) for k in range(5)], gazes)
+    assert isinstance(policy, DriverPopulation)
+    copies = drive_batched(policy, 5, 40, config)
+    for k, profile in enumerate(profiles):
+        alone = human_driver(profile, cfg, np.random.default_rng(50 + k), gaze=gazes[k])
+        np.testing.assert_array_equal(copies[k], drive_single(alone, 40 + k, config))
+        assert policy.trial_log(k) == alone.trial_log()
+    assert any(policy.trial_log(k) for k in (3, 4))
+    one_family = human_drivers(profiles[3:], cfg, [np.random.default_rng(0)] * 2)
+    assert type(one_family) is HumanDriver and one_family.n_drivers == 2
+    with pytest.raises(ConfigError, match=r"human_drivers needs one generator and one gaze \(or None\) per "
+                                          r"profile: got 5 profiles, 1 generators, 5 gazes"):
+        human_drivers(profiles, cfg, [np.random.default_rng(0)], gazes)
