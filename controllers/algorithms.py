@@ -14,7 +14,6 @@ import re
 from typing import Literal
 
 from controllers.lateral import ALPHA_RANGE, TAU_RANGE_S, LateralReference
-from controllers.lateral_batch import LateralReferenceBatch
 from controllers.profiles import DriverProfile, FrozenMapping
 from hwp_env.checks import check_scalar
 from hwp_env.errors import ConfigError
@@ -100,13 +99,10 @@ class LateralBehaviour:
         bound_m: float = 0.625,
         return_speed_mps: float = 0.3,
         n: int | None = None,
-    ) -> LateralReference | LateralReferenceBatch:
-        """A fresh :class:`LateralReference` with these parameters (``n`` copies of it: a batch)."""
-        args = (self.alpha, self.tau_s, sample_time_s)
-        kwargs = {"bound_m": bound_m, "return_speed_mps": return_speed_mps}
-        if n is None:
-            return LateralReference(*args, **kwargs)
-        return LateralReferenceBatch(n, *args, **kwargs)
+    ) -> LateralReference:
+        """A fresh :class:`LateralReference` with these parameters, ``n`` copies of it (default 1)."""
+        return LateralReference(self.alpha, self.tau_s, sample_time_s, bound_m=bound_m,
+                                return_speed_mps=return_speed_mps, n=n)
 
 
 @dataclass(frozen=True)

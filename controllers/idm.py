@@ -10,7 +10,7 @@ the realised-headway table: ``docs/dynamics.md``.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Mapping
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -248,27 +248,52 @@ def idm_time_headway_array(desired_headway_s: ArrayLike, speed_mps: ArrayLike, p
     return np.where(moving, np.maximum(headway, IDM_MIN_TIME_HEADWAY_S), IDM_MIN_TIME_HEADWAY_S)
 
 
+def _interpolate(band_speeds: np.ndarray, headways: np.ndarray, speed: np.ndarray) -> np.ndarray:
+    """``np.interp``'s arithmetic (slope, then ``slope * (x - x_j) + y_j``), row by row.
+
+    ``headways`` is (k,) (any speed shape) or (n, k) (row i interpolated at ``speed[i]``),
+    so one driver and a population of drivers are one code path.
+    """
+    k = band_speeds.shape[0]
+    shape = np.broadcast_shapes(speed.shape, headways.shape[:-1])
+    if k == 1:
+        return np.broadcast_to(headways[..., 0], shape).copy()
+    x = np.broadcast_to(speed, shape)
+    j = np.clip(np.searchsorted(band_speeds, x, side="right") - 1, 0, k - 2)
+    if headways.ndim == 1:
+        low, high, first, last = headways[j], headways[j + 1], headways[0], headways[-1]
+    else:
+        rows = np.arange(headways.shape[0])
+        low, high, first, last = headways[rows, j], headways[rows, j + 1], headways[:, 0], headways[:, -1]
+    x_low = band_speeds[j]
+    value = (high - low) / (band_speeds[j + 1] - x_low) * (x - x_low) + low
+    value = np.where(x == x_low, low, value)
+    return np.where(x >= band_speeds[-1], last, np.where(x <= band_speeds[0], first, value))
+
+
 def interpolate_headway(
     band_speeds_mps: ArrayLike, headways_s: ArrayLike, speed_mps: ArrayLike
 ) -> float | np.ndarray:
     """Headway at a speed, interpolated linearly between per-band headways.
 
-    Outside the band range the nearest band's headway is held constant.
+    Outside the band range the nearest band's headway is held constant. The same numbers
+    as ``np.interp``; ``headways_s`` may also hold one row of band headways per copy.
 
     Args:
         band_speeds_mps: Strictly increasing band speeds [m/s], shape (k,).
-        headways_s: Headway of each band [s], shape (k,), finite and > 0.
-        speed_mps: Speed(s) at which to evaluate [m/s].
+        headways_s: Headway of each band [s], shape (k,), or (n, k) for n copies; finite, > 0.
+        speed_mps: Speed(s) at which to evaluate [m/s]; with (n, k) headways a scalar or (n,).
 
     Returns:
-        Headway [s]: a ``float`` for a scalar speed, else an array.
+        Headway [s]: a ``float`` for a scalar speed and (k,) headways, else an array.
 
     Raises:
         ConfigError: Mismatched or empty bands, non-increasing speeds or invalid headways.
     """
     speeds = np.asarray(band_speeds_mps, dtype=float)
     headways = np.asarray(headways_s, dtype=float)
-    if speeds.ndim != 1 or speeds.size == 0 or speeds.shape != headways.shape:
+    if speeds.ndim != 1 or speeds.size == 0 or headways.ndim not in (1, 2) or \
+            headways.shape[-1] != speeds.shape[0] or headways.size == 0:
         raise ConfigError(
             f"band_speeds_mps (shape {speeds.shape}) and headways_s (shape {headways.shape}) "
             "must be non-empty 1-D arrays of the same length"
@@ -279,45 +304,71 @@ def interpolate_headway(
         )
     if not np.all(np.isfinite(headways)) or np.any(headways <= 0.0):
         raise ConfigError(f"headways_s = {headways.tolist()} must be finite and in (0, inf) s")
-    return _as_output(np.interp(np.asarray(speed_mps, dtype=float), speeds, headways))
+    return _as_output(_interpolate(speeds, headways, np.asarray(speed_mps, dtype=float)))
 
 
 @dataclass(frozen=True)
 class PersonalHeadway:
-    """A driver's time headway T_p per speed band (paper Table 2).
+    """A driver's time headway T_p per speed band (paper Table 2), or one row per copy.
 
     Which speed selects the headway is the caller's choice. The pilot uses the LEADER's
     speed when a leader is present (the stage speed, so the headway does not chase the
     ego's own speed transients while it closes in or falls back) and the ego speed
-    otherwise.
+    otherwise. A population (copy i = driver i, bands shared) stores ``headways_s`` as one
+    tuple per copy; :meth:`at` then takes one speed per copy.
 
     Attributes:
         band_speeds_mps: Strictly increasing band speeds [m/s] (e.g. 90..120 km/h).
-        headways_s: T_p of each band [s].
+        headways_s: T_p of each band [s]: a tuple of floats, or a tuple of such tuples
+            (one per copy).
 
     Raises:
         ConfigError: See :func:`interpolate_headway`.
     """
 
     band_speeds_mps: tuple[float, ...]
-    headways_s: tuple[float, ...]
+    headways_s: tuple[float, ...] | tuple[tuple[float, ...], ...]
 
     def __post_init__(self) -> None:
         speeds = tuple(float(s) for s in self.band_speeds_mps)
-        headways = tuple(float(h) for h in self.headways_s)
+        rows = np.ndim(self.headways_s) == 2
+        headways = tuple(tuple(float(h) for h in row) for row in self.headways_s) if rows else \
+            tuple(float(h) for h in self.headways_s)
         interpolate_headway(speeds, headways, speeds[0] if speeds else 0.0)
         object.__setattr__(self, "band_speeds_mps", speeds)
         object.__setattr__(self, "headways_s", headways)
+        object.__setattr__(self, "_speeds", np.array(speeds))
+        object.__setattr__(self, "_headways", np.array(headways))
+
+    @property
+    def copies(self) -> int | None:
+        """Number of copies with their own headways; ``None`` for one shared row."""
+        return self._headways.shape[0] if self._headways.ndim == 2 else None
 
     @classmethod
-    def from_kph(cls, headway_by_band_kph: Mapping[int, float]) -> PersonalHeadway:
-        """Builds it from ``{band speed [km/h]: T_p [s]}`` (the profile format)."""
-        bands = sorted(headway_by_band_kph)
-        return cls(
-            tuple(b * KMH for b in bands), tuple(headway_by_band_kph[b] for b in bands)
-        )
+    def from_kph(cls, headway_by_band_kph: Mapping[int, float] | Sequence[Mapping[int, float]]) -> PersonalHeadway:
+        """Builds it from ``{band speed [km/h]: T_p [s]}`` (the profile format), or a sequence
+        of such mappings with the same bands (one per copy).
+
+        Raises:
+            ConfigError: The copies' bands differ, or a headway is invalid.
+        """
+        if isinstance(headway_by_band_kph, Mapping):
+            bands = sorted(headway_by_band_kph)
+            return cls(tuple(b * KMH for b in bands), tuple(headway_by_band_kph[b] for b in bands))
+        mappings = list(headway_by_band_kph)
+        if not mappings:
+            raise ConfigError("headway_by_band_kph: give one mapping or a non-empty sequence of them")
+        bands = sorted(mappings[0])
+        for k, mapping in enumerate(mappings):
+            if sorted(mapping) != bands:
+                raise ConfigError(f"copy {k} has the bands {sorted(mapping)} km/h but copy 0 has {bands}: "
+                                  "the copies must share their bands")
+        return cls(tuple(b * KMH for b in bands), tuple(tuple(m[b] for b in bands) for m in mappings))
 
     def at(self, speed_mps: ArrayLike) -> float | np.ndarray:
-        """T_p [s] at ``speed_mps`` [m/s], linear between bands, constant outside."""
-        speeds = np.asarray(speed_mps, dtype=float)
-        return _as_output(np.interp(speeds, self.band_speeds_mps, self.headways_s))
+        """T_p [s] at ``speed_mps`` [m/s], linear between bands, constant outside.
+
+        With one row per copy, ``speed_mps`` is a scalar or one speed per copy (n,).
+        """
+        return _as_output(_interpolate(self._speeds, self._headways, np.asarray(speed_mps, dtype=float)))

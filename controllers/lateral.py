@@ -9,8 +9,6 @@ of the parameters' ranges. Derivation: ``docs/pilot.md``.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -154,69 +152,143 @@ def lateral_reference_trajectory(
 _RETURN_SNAP_M = 1e-4
 
 
-class LateralReference:
-    """Online Eq. 5: the desired lateral offset y_e(k), one :meth:`update` per sample.
+def _per_copy(value: ArrayLike, name: str, n: int | None, **check) -> np.ndarray:
+    """``value`` (a scalar or a 1-D array) checked by :func:`check_scalar` element by element.
 
-    While one leader is present and settled, the outputs are exactly those of
+    A scalar keeps the scalar's message (``alpha = 1.5 is out of range ...``); an array
+    names the first bad element (``alpha[3] = 1.5 is out of range ...``).
+    """
+    if np.ndim(value) == 0:
+        return np.array([check_scalar(value, name, **check)])
+    array = np.asarray(value)
+    if array.ndim != 1 or (n is not None and array.shape[0] != n):
+        want = "a scalar or a 1-D array" if n is None else f"a scalar or an array of shape ({n},)"
+        raise ConfigError(f"{name} must be {want}, got shape {array.shape}")
+    items = array.tolist() if array.dtype.kind not in "iuf" else array.astype(float).tolist()
+    for k, item in enumerate(items):
+        check_scalar(item, f"{name}[{k}]", **check)
+    out = array.astype(float)
+    return out
+
+
+def _read_only(array: np.ndarray) -> np.ndarray:
+    view = array.view()
+    view.flags.writeable = False
+    return view
+
+
+class LateralReference:
+    """Online Eq. 5 for ``n`` copies: the desired lateral offset y_e(k), one :meth:`update` per sample.
+
+    Each copy has its own alpha, tau, bound and initial offset (a population of drivers as
+    copies of one batched simulator); a single reference is a batch of one. While a copy's
+    leader is present and settled its outputs are exactly those of
     :func:`lateral_reference_trajectory` on the same samples (the delay uses a ring buffer
-    of the leader's offsets). Without a leader (``None``), or while the leader is not
-    settled (merging in or leaving the lane), the reference ignores the leader and moves
-    back towards the centre-line at no more than ``return_speed_mps`` (and, by default, with at
-    most ``return_accel_mps2`` of lateral acceleration). When a leader is
-    settled again a fresh history starts: the accumulator restarts from the current
-    reference value and the leader's baseline is its offset at that first settled sample.
+    of the leader's offsets, one row per copy, each row with its own modulus ``d + 1``).
+    Without a leader (NaN), or while the leader is not settled (merging in or leaving the
+    lane), a copy ignores the leader and moves back towards the centre-line at no more than
+    ``return_speed_mps`` (and, by default, with at most ``return_accel_mps2`` of lateral
+    acceleration). When a leader is settled again a fresh history starts: the accumulator
+    restarts from the current reference value and the leader's baseline is its offset at
+    that first settled sample. Copy ``k`` of a batch returns bit for bit what a batch of one
+    with copy ``k``'s parameters returns on the same samples.
 
     Args:
-        alpha: Sensitivity [-] in [-1, 1]; negative mirrors the leader.
-        tau_s: Response delay [s] in [0, 2].
+        alpha: Sensitivity [-] in [-1, 1], a scalar or one per copy; negative mirrors the leader.
+        tau_s: Response delay [s] in [0, 2], a scalar or one per copy.
         sample_time_s: Sample time Ts [s], > 0 (the paper's 50 Hz gives 0.02 s).
-        bound_m: Safe bound on ``|y_e|`` [m], > 0 (see :func:`safe_lateral_bound_m`).
+        bound_m: Safe bound on ``|y_e|`` [m], > 0, a scalar or one per copy
+            (see :func:`safe_lateral_bound_m`).
         return_speed_mps: Largest lateral speed when returning to the centre [m/s], > 0.
         return_accel_mps2: Largest lateral acceleration of the return [m/s^2], > 0, so the
             return starts and ends smoothly (an exponential approach, time constant
             ``2 * return_speed_mps / return_accel_mps2``, capped at ``return_speed_mps``);
             ``None`` returns at a constant ``return_speed_mps`` from the first sample.
-        initial_offset_m: Reference after :meth:`reset` [m] (clipped to the bound).
+        initial_offset_m: Reference after :meth:`reset` [m] (clipped to the bound), a scalar
+            or one per copy.
+        n: Number of copies; defaults to the length of the per-copy arrays (1 for scalars).
 
     Raises:
-        ConfigError: A parameter is out of range (the message names it).
+        ConfigError: A parameter is out of range or of the wrong shape (the message names it).
     """
 
     def __init__(
         self,
-        alpha: float,
-        tau_s: float,
+        alpha: ArrayLike,
+        tau_s: ArrayLike,
         sample_time_s: float = 0.02,
         *,
-        bound_m: float = 0.625,
+        bound_m: ArrayLike = 0.625,
         return_speed_mps: float = 0.3,
         return_accel_mps2: float | None = 0.5,
-        initial_offset_m: float = 0.0,
+        initial_offset_m: ArrayLike = 0.0,
+        n: int | None = None,
     ) -> None:
-        self._alpha = check_scalar(alpha, "alpha", min_val=ALPHA_RANGE[0], max_val=ALPHA_RANGE[1],
-                                   unit="(dimensionless)")
-        self._tau_s = check_scalar(tau_s, "tau_s", min_val=TAU_RANGE_S[0], max_val=TAU_RANGE_S[1], unit="s")
+        if n is not None:
+            n = check_scalar(n, "n", min_val=1, integer=True)
+        else:
+            per_copy = {"alpha": alpha, "tau_s": tau_s, "bound_m": bound_m, "initial_offset_m": initial_offset_m}
+            for name, value in per_copy.items():
+                if np.ndim(value) > 1:
+                    raise ConfigError(f"{name} must be a scalar or a 1-D array, got shape {np.shape(value)}")
+            lengths = {np.shape(v)[0] for v in per_copy.values() if np.ndim(v) == 1}
+            if len(lengths) > 1:
+                raise ConfigError(f"alpha, tau_s, bound_m and initial_offset_m have different lengths "
+                                  f"{sorted(lengths)}; pass one value or n values each")
+            n = lengths.pop() if lengths else 1
+        self._n = n
         self._sample_time_s = _positive(sample_time_s, "sample_time_s", "s")
-        self._bound_m = _positive(bound_m, "bound_m", "m")
         self._return_speed_mps = _positive(return_speed_mps, "return_speed_mps", "m/s")
         if return_accel_mps2 is not None:
             return_accel_mps2 = _positive(return_accel_mps2, "return_accel_mps2", "m/s^2 (or None)")
         self._return_accel_mps2 = return_accel_mps2
-        self._initial_offset_m = check_scalar(initial_offset_m, "initial_offset_m")
-        self._delay = int(delay_samples(self._tau_s, self._sample_time_s))
-        self._buffer = np.zeros(self._delay + 1)
-        self.reset()
+        ones = np.ones(n)
+        self._bound_m = ones * _per_copy(bound_m, "bound_m", n, min_val=0.0, include_boundaries="neither",
+                                         unit="m")
+        self._alpha = ones.copy()
+        self._tau_s = ones.copy()
+        self._delay = np.zeros(n, dtype=np.int64)
+        self._initial_offset_m = ones.copy()
+        self._buffer = np.zeros((n, 1))
+        self._offset_m = np.zeros(n)
+        self._lateral_speed_mps = np.zeros(n)
+        self._start_m = np.zeros(n)
+        self._baseline_m = np.zeros(n)
+        self._count = np.zeros(n, dtype=np.int64)
+        self._tracking = np.zeros(n, dtype=bool)
+        self._first_update = np.ones(n, dtype=bool)
+        self.restart(None, alpha, tau_s, initial_offset_m)
 
-    # Read-only parameters.
+    # Read-only parameters and state.
     @property
-    def alpha(self) -> float:
-        """Sensitivity alpha [-]."""
-        return self._alpha
+    def n(self) -> int:
+        """Number of copies."""
+        return self._n
 
     @property
-    def tau_s(self) -> float:
-        """Response delay tau [s]."""
-        return self._tau_s
+    def alpha(self) -> np.ndarray:
+        """Sensitivity alpha of each copy [-], shape (n,)."""
+        return _read_only(self._alpha)
+
+    @property
+    def tau_s(self) -> np.ndarray:
+        """Response delay tau of each copy [s], shape (n,)."""
+        return _read_only(self._tau_s)
+
+    @property
+    def delay_samples(self) -> np.ndarray:
+        """Delay d = round(tau / Ts) of each copy [samples], shape (n,)."""
+        return _read_only(self._delay)
+
+    @property
+    def bound_m(self) -> np.ndarray:
+        """Safe bound on each copy's reference [m], shape (n,)."""
+        return _read_only(self._bound_m)
+
+    @property
+    def initial_offset_m(self) -> np.ndarray:
+        """Each copy's reference after :meth:`reset` before clipping [m], shape (n,)."""
+        return _read_only(self._initial_offset_m)
 
     @property
     def sample_time_s(self) -> float:
@@ -224,107 +296,177 @@ class LateralReference:
         return self._sample_time_s
 
     @property
-    def bound_m(self) -> float:
-        """Safe bound on the reference [m]."""
-        return self._bound_m
-
-    @property
     def return_speed_mps(self) -> float:
         """Largest lateral speed when returning to the centre [m/s]."""
         return self._return_speed_mps
 
     @property
-    def delay_samples(self) -> int:
-        """Delay d = round(tau / Ts) [samples]."""
-        return self._delay
+    def return_accel_mps2(self) -> float | None:
+        """Largest lateral acceleration of the return [m/s^2] (``None``: constant speed)."""
+        return self._return_accel_mps2
 
     @property
-    def offset_m(self) -> float:
-        """Current reference y_e(k) [m] (the value returned by the last update)."""
-        return self._offset_m
+    def offset_m(self) -> np.ndarray:
+        """Current reference y_e(k) of each copy [m] (the values returned by the last update)."""
+        return _read_only(self._offset_m)
 
     @property
-    def lateral_speed_mps(self) -> float:
-        """Change of the reference over the last sample divided by Ts [m/s]; 0 after reset."""
-        return self._lateral_speed_mps
+    def lateral_speed_mps(self) -> np.ndarray:
+        """Change of each reference over its last sample divided by Ts [m/s]; 0 after reset."""
+        return _read_only(self._lateral_speed_mps)
 
     @property
-    def tracking(self) -> bool:
-        """Whether a settled leader is currently being followed."""
-        return self._tracking
+    def tracking(self) -> np.ndarray:
+        """Whether each copy currently follows a settled leader, bool (n,)."""
+        return _read_only(self._tracking)
 
-    def reset(self) -> None:
-        """Forgets the leader's history and returns the reference to ``initial_offset_m``."""
-        self._offset_m = min(max(self._initial_offset_m, -self._bound_m), self._bound_m)
-        self._start_m = self._initial_offset_m
-        self._lateral_speed_mps = 0.0
-        self._tracking = False
-        self._count = 0
-        self._baseline_m = 0.0
-        self._first_update = True
+    def _mask(self, rows: ArrayLike | None) -> np.ndarray:
+        """``rows`` (None: all, a bool mask of shape (n,) or indices) as a bool mask."""
+        if rows is None:
+            return np.ones(self._n, dtype=bool)
+        rows = np.asarray(rows)
+        if rows.dtype == bool:
+            if rows.shape != (self._n,):
+                raise ConfigError(f"rows: a bool mask must have shape ({self._n},), got {rows.shape}")
+            return rows
+        mask = np.zeros(self._n, dtype=bool)
+        mask[rows.astype(np.intp)] = True
+        return mask
 
-    def _return_step(self, previous: float) -> float:
-        """One sample of the return to the centre-line (speed- and acceleration-limited)."""
-        dt, v_max = self._sample_time_s, self._return_speed_mps
-        if self._return_accel_mps2 is None:
-            step = v_max * dt
-            return previous - math.copysign(min(abs(previous), step), previous)
-        if abs(previous) < _RETURN_SNAP_M:
-            return 0.0
-        a_max = self._return_accel_mps2
-        # An exponential approach (time constant 2 v_max / a_max, so its own deceleration
-        # stays below a_max/2) capped at v_max, entered with at most a_max: smooth at both
-        # ends, no overshoot of the centre-line.
-        desired = -previous * a_max / (2.0 * v_max)
-        desired = min(max(desired, -v_max), v_max)
-        speed = min(max(self._lateral_speed_mps, -v_max), v_max)
-        speed += min(max(desired - speed, -a_max * dt), a_max * dt)
-        offset = previous + speed * dt
-        if offset * previous <= 0.0:
-            return 0.0
-        return min(max(offset, -self._bound_m), self._bound_m)
+    def reset(self, rows: ArrayLike | None = None) -> None:
+        """Forgets the leader's history of the copies in ``rows`` (default: all).
 
-    def update(self, leader_offset_m: float | None, leader_settled: bool = True) -> float:
-        """Advances one sample.
+        Their reference returns to ``initial_offset_m`` (clipped to the bound).
+        """
+        take = self._mask(rows)
+        self._offset_m[take] = np.minimum(np.maximum(self._initial_offset_m[take], -self._bound_m[take]),
+                                          self._bound_m[take])
+        self._start_m[take] = self._initial_offset_m[take]
+        self._lateral_speed_mps[take] = 0.0
+        self._tracking[take] = False
+        self._count[take] = 0  # the delay buffer is not cleared: no slot is read before it is rewritten
+        self._baseline_m[take] = 0.0
+        self._first_update[take] = True
+
+    def restart(self, rows: ArrayLike | None, alpha: ArrayLike, tau_s: ArrayLike,
+                initial_offset_m: ArrayLike) -> None:
+        """The copies in ``rows`` (None: all) start afresh with new parameters.
+
+        Exactly as a newly constructed reference with these alpha, tau and initial offset
+        (and the same bound) would: the human Eq. 5 model draws a new alpha and tau per
+        leader manoeuvre and continues from its current offset (pass ``offset_m[rows]``).
 
         Args:
-            leader_offset_m: Leader's lateral offset in its lane [m], ``None`` if there is
-                no leader.
-            leader_settled: ``False`` while the leader is merging in or leaving the lane.
-
-        Returns:
-            The desired lateral offset y_e(k) [m], within ``[-bound_m, bound_m]``.
+            rows: a bool mask or indices of the copies, ``None`` for all.
+            alpha, tau_s, initial_offset_m: a scalar or one value per selected copy.
 
         Raises:
-            DataFormatError: ``leader_offset_m`` is NaN or inf.
+            ConfigError: A parameter is out of range or of the wrong shape.
         """
-        previous = self._offset_m
-        if leader_offset_m is not None and leader_settled:
-            leader = float(leader_offset_m)
-            if not math.isfinite(leader):
-                raise DataFormatError(f"leader_offset_m = {leader} must be finite")
-            if not self._tracking:
-                # Fresh history. The very first sample after reset starts from the
-                # unclipped initial offset, so online and batch agree exactly.
-                self._start_m = self._initial_offset_m if self._first_update else previous
-                self._baseline_m = leader
-                self._count = 0
-                self._tracking = True
-            size = self._delay + 1
-            self._buffer[self._count % size] = leader
-            delayed_index = self._count - self._delay
-            delayed = (
-                self._buffer[delayed_index % size] if delayed_index >= 0 else self._baseline_m
-            )
-            self._count += 1
-            unclipped = self._start_m + self._alpha * (delayed - self._baseline_m)
-            offset = min(max(unclipped, -self._bound_m), self._bound_m)
+        take = self._mask(rows)
+        count = int(take.sum())
+        alpha = _per_copy(alpha, "alpha", count, min_val=ALPHA_RANGE[0], max_val=ALPHA_RANGE[1],
+                          unit="(dimensionless)")
+        tau = _per_copy(tau_s, "tau_s", count, min_val=TAU_RANGE_S[0], max_val=TAU_RANGE_S[1], unit="s")
+        initial = _per_copy(initial_offset_m, "initial_offset_m", count)
+        self._alpha[take] = alpha
+        self._tau_s[take] = tau
+        self._initial_offset_m[take] = initial
+        self._delay[take] = delay_samples(tau, self._sample_time_s)
+        width = int(self._delay.max()) + 1
+        if width > self._buffer.shape[1]:  # a longer delay: widen the ring buffer (rows keep their slots)
+            self._buffer = np.pad(self._buffer, ((0, 0), (0, width - self._buffer.shape[1])))
+        self.reset(take)
+
+    def _leader_arrays(self, leader_offset_m: ArrayLike | None,
+                       leader_settled: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """The two inputs of :meth:`update` as (n,) float and bool arrays."""
+        n = self._n
+        if leader_offset_m is None:
+            leader = np.full(n, np.nan)
         else:
-            if leader_offset_m is not None and not math.isfinite(float(leader_offset_m)):
-                raise DataFormatError(f"leader_offset_m = {leader_offset_m} must be finite")
-            self._tracking = False
-            offset = self._return_step(previous)
-        self._first_update = False
-        self._offset_m = offset
-        self._lateral_speed_mps = (offset - previous) / self._sample_time_s
-        return offset
+            leader = np.asarray(leader_offset_m, dtype=float)
+            if leader.shape != (n,):
+                if leader.ndim != 0 or n != 1:
+                    raise DataFormatError(f"leader_offset_m must have shape ({n},) (NaN: no leader), "
+                                          f"got shape {leader.shape}")
+                leader = leader.reshape(1)
+        settled = np.asarray(leader_settled, dtype=bool)
+        if settled.shape != (n,):
+            if settled.ndim != 0:
+                raise DataFormatError(f"leader_settled must be a bool or have shape ({n},), "
+                                      f"got shape {settled.shape}")
+            settled = np.full(n, bool(settled))
+        if np.isinf(leader).any():
+            k = int(np.flatnonzero(np.isinf(leader))[0])
+            name = "leader_offset_m" if np.ndim(leader_offset_m) == 0 else f"leader_offset_m[{k}]"
+            raise DataFormatError(f"{name} = {leader[k]} must be finite (NaN: no leader)")
+        return leader, settled
+
+    def _return_step(self, previous: np.ndarray, speed: np.ndarray, bound: np.ndarray) -> np.ndarray:
+        """One sample of the return to the centre-line (speed- and acceleration-limited)."""
+        dt, v_max, a_max = self._sample_time_s, self._return_speed_mps, self._return_accel_mps2
+        if a_max is None:
+            return previous - np.copysign(np.minimum(np.abs(previous), v_max * dt), previous)
+        # An exponential approach (time constant 2 v_max / a_max, so its own deceleration
+        # stays below a_max/2) capped at v_max, entered with at most a_max: smooth at both
+        # ends, no overshoot of the centre-line; it snaps to 0 within _RETURN_SNAP_M.
+        desired = np.minimum(np.maximum(-previous * a_max / (2.0 * v_max), -v_max), v_max)
+        speed = np.minimum(np.maximum(speed, -v_max), v_max)
+        speed = speed + np.minimum(np.maximum(desired - speed, -a_max * dt), a_max * dt)
+        offset = previous + speed * dt
+        offset = np.minimum(np.maximum(offset, -bound), bound)
+        return np.where((np.abs(previous) < _RETURN_SNAP_M) | (offset * previous <= 0.0), 0.0, offset)
+
+    def update(self, leader_offset_m: ArrayLike | None, leader_settled: ArrayLike = True,
+               rows: ArrayLike | None = None) -> np.ndarray:
+        """Advances the copies in ``rows`` (default: all) by one sample.
+
+        Args:
+            leader_offset_m: Each copy's leader's lateral offset in its lane [m], shape (n,),
+                NaN where there is no leader; for n = 1 also a float or ``None`` (no leader).
+            leader_settled: ``False`` while the leader is merging in or leaving the lane;
+                shape (n,) or one bool for all copies.
+            rows: a bool mask or indices of the copies that take the sample; the others
+                keep their state.
+
+        Returns:
+            Every copy's desired lateral offset y_e(k) [m], shape (n,), within the bounds.
+
+        Raises:
+            DataFormatError: an offset is inf, or an input has the wrong shape.
+        """
+        leader, settled = self._leader_arrays(leader_offset_m, leader_settled)
+        take = self._mask(rows)
+        previous = self._offset_m
+        follow = take & settled & ~np.isnan(leader)
+        back = take & ~follow
+        new = previous.copy()
+        fresh = follow & ~self._tracking
+        if fresh.any():
+            # Fresh history. The very first sample after reset starts from the unclipped
+            # initial offset, so online and batch agree exactly.
+            self._start_m[fresh] = np.where(self._first_update[fresh], self._initial_offset_m[fresh],
+                                            previous[fresh])
+            self._baseline_m[fresh] = leader[fresh]
+            self._count[fresh] = 0
+            self._tracking[fresh] = True
+        if follow.any():
+            idx = np.flatnonzero(follow)
+            delay = self._delay[idx]
+            size = delay + 1
+            count = self._count[idx]
+            self._buffer[idx, count % size] = leader[idx]
+            delayed_index = count - delay
+            delayed = np.where(delayed_index >= 0, self._buffer[idx, delayed_index % size], self._baseline_m[idx])
+            self._count[idx] = count + 1
+            unclipped = self._start_m[idx] + self._alpha[idx] * (delayed - self._baseline_m[idx])
+            bound = self._bound_m[idx]
+            new[idx] = np.minimum(np.maximum(unclipped, -bound), bound)
+        if back.any():
+            self._tracking[back] = False
+            new[back] = self._return_step(previous[back], self._lateral_speed_mps[back], self._bound_m[back])
+        self._first_update[take] = False
+        self._lateral_speed_mps = np.where(take, (new - previous) / self._sample_time_s, self._lateral_speed_mps)
+        self._offset_m = new
+        return new.copy()

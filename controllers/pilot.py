@@ -5,14 +5,15 @@ stable-baselines3's ``predict`` protocol (:class:`~controllers.policy.PerEnvPoli
 the pilot, the human-driver models and RL agents go through one evaluation path. Speed:
 the IDM with the driver's T_p at the leader's speed, mapped to the IDM T that realises it,
 under a cruise cap. Lane keeping: Eq. 5 bounded inside the safe boundaries, tracked by
-:func:`hwp_env.dynamics.lateral_tracking_steering`. On a batch of many copies (the batched
-simulator) the same laws run over arrays, giving the same actions. Design: ``docs/pilot.md``.
+:func:`hwp_env.dynamics.lateral_tracking_steering_array`. One control path over arrays: one
+observation is a batch of one, and a pilot built by :meth:`HighwayPilot.from_specs` gives
+every copy of a batch its own parameters. Design: ``docs/pilot.md``.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,12 +26,10 @@ from controllers.idm import (
     PersonalHeadway,
     idm_acceleration_array,
     idm_time_headway_array,
-    idm_time_headway_for,
 )
 from controllers.lateral import LateralReference, safe_lateral_bound_m
-from controllers.lateral_batch import LateralReferenceBatch
 from controllers.policy import PerEnvPolicy
-from hwp_env.dynamics import lateral_tracking_steering, lateral_tracking_steering_array
+from hwp_env.dynamics import lateral_tracking_steering_array
 from hwp_env.units import KMH, PAPER_SPEED_BANDS_KMH
 from hwp_env.config import SAFE_BOUNDARY_MARGIN_M, ScenarioConfig, make_config
 from hwp_env.checks import check_scalar
@@ -49,25 +48,19 @@ _CRUISE_GAIN_PER_S = 0.5
 _MAX_FF_ACCEL_MPS2 = 1.0
 
 
-#: From this many envs on, :meth:`HighwayPilot.predict` acts on the batch over arrays: one
-#: numpy pass costs about four per-env Python passes (``docs/pilot.md``).
-_ARRAY_MIN_ENVS = 4
-
-
 @dataclass
-class _EnvState:
+class _PilotState:
+    """The pilot's state over a batch: Eq. 5 of every env and the reference rates of the last step."""
+
     reference: LateralReference
-    rate_mps: float = 0.0
-
-
-@dataclass
-class _ArrayState:
-    reference: LateralReferenceBatch
     rate_mps: np.ndarray
 
 
 class HighwayPilot(PerEnvPolicy):
     """Rule-based highway pilot with the ``predict`` protocol of stable-baselines3.
+
+    Built from one set of parameters it drives a batch of any size (every env alike);
+    :meth:`from_specs` builds one whose copy ``k`` has its own lateral behaviour and T_p.
 
     Args:
         lateral: lane-keeping behaviour (Typical, Following or Opposite).
@@ -79,8 +72,6 @@ class HighwayPilot(PerEnvPolicy):
         tracking_margin_m: the reference stays this far inside the safe bound [m].
         name: a label for reports.
     """
-
-    _array_min_envs = _ARRAY_MIN_ENVS
 
     def __init__(
         self,
@@ -98,7 +89,7 @@ class HighwayPilot(PerEnvPolicy):
             raise ConfigError(f"headway_mode = {headway_mode!r} must be one of {HEADWAY_MODES}")
         check_scalar(cruise_speed_mps, "cruise_speed_mps", min_val=0.0, max_val=MAX_SPEED_MPS,
                      include_boundaries="right", unit="m/s")
-        self.lateral = lateral if lateral is not None else LateralBehaviour.typical()
+        self.lateral: LateralBehaviour | None = lateral if lateral is not None else LateralBehaviour.typical()
         self.headway = PersonalHeadway.from_kph(time_headway_s or DEFAULT_TIME_HEADWAY_S)
         self.scenario = make_config(scenario)
         self.headway_mode = headway_mode
@@ -122,7 +113,9 @@ class HighwayPilot(PerEnvPolicy):
         self.bound_m = safe - tracking_margin_m
         self._dt = cfg.policy_dt_s
         self._target_lane_half_width = 0.5 * cfg.lane_width_m
-        self._states: list[_EnvState] = []
+        #: Per-copy lateral behaviours of a :meth:`from_specs` pilot (its ``lateral`` is then
+        #: ``None``); ``None`` when every env shares ``lateral``.
+        self.laterals: tuple[LateralBehaviour, ...] | None = None
         p = self.idm_params
         self._idm_fixed = (p.max_accel_mps2, p.comfort_decel_mps2, p.accel_exponent,
                            p.jam_distance_m, p.jam_distance_nonlinear_m)
@@ -135,54 +128,65 @@ class HighwayPilot(PerEnvPolicy):
         kwargs.setdefault("name", spec.name)
         return cls(spec.lateral, spec.time_headway_s, scenario, **kwargs)
 
-    def _new_state(self) -> _EnvState:
-        return _EnvState(self.lateral.make_reference(self._dt, bound_m=self.bound_m))
+    @classmethod
+    def from_specs(cls, specs: Sequence[PilotSpec], scenario: ScenarioConfig | Mapping | None = None,
+                   **kwargs) -> HighwayPilot:
+        """A pilot for batches of ``len(specs)`` envs whose copy ``k`` uses ``specs[k]``.
 
-    def _new_array_state(self, n: int) -> _ArrayState:
-        return _ArrayState(self.lateral.make_reference(self._dt, bound_m=self.bound_m, n=n), np.zeros(n))
+        Copy ``k`` gets the lateral behaviour and the T_p per band of ``specs[k]`` (the specs
+        must share their bands); ``kwargs`` (headway mode, IDM parameters...) are common.
 
-    def _reset_array_rows(self, state: _ArrayState, rows: np.ndarray) -> None:
+        Raises:
+            ConfigError: No specs, an item that is not a PilotSpec, or specs with different bands.
+        """
+        specs = tuple(specs)
+        if not specs:
+            raise ConfigError("from_specs needs at least one PilotSpec")
+        for k, spec in enumerate(specs):
+            if not isinstance(spec, PilotSpec):
+                raise ConfigError(f"specs[{k}] = {spec!r} must be a PilotSpec")
+        kwargs.setdefault("name", ",".join(dict.fromkeys(spec.name for spec in specs)))
+        pilot = cls(specs[0].lateral, specs[0].time_headway_s, scenario, **kwargs)
+        pilot.headway = PersonalHeadway.from_kph([spec.time_headway_s for spec in specs])
+        pilot.laterals = tuple(spec.lateral for spec in specs)
+        pilot.lateral = None
+        return pilot
+
+    @property
+    def copies(self) -> int | None:
+        """The batch size a :meth:`from_specs` pilot drives; ``None``: any size."""
+        return None if self.laterals is None else len(self.laterals)
+
+    def _check_batch_size(self, n: int) -> None:
+        if self.laterals is not None and n != len(self.laterals):
+            raise ConfigError(f"this pilot was built from {len(self.laterals)} specs and drives batches of "
+                              f"{len(self.laterals)} observations, got {n}")
+
+    def _new_array_state(self, n: int) -> _PilotState:
+        self._check_batch_size(n)
+        if self.laterals is None:
+            reference = self.lateral.make_reference(self._dt, bound_m=self.bound_m, n=n)
+        else:
+            reference = LateralReference([b.alpha for b in self.laterals], [b.tau_s for b in self.laterals],
+                                         self._dt, bound_m=self.bound_m)
+        return _PilotState(reference, np.zeros(n))
+
+    def _reset_array_rows(self, state: _PilotState, rows: np.ndarray) -> None:
         state.reference.reset(rows)
         state.rate_mps[rows] = 0.0
 
     @property
     def lateral_reference_m(self) -> tuple[float, ...]:
         """The desired lateral offset of the last :meth:`predict`, one per env [m]."""
-        if self._array_state is not None:
-            return tuple(float(y) for y in self._array_state.reference.offset_m)
-        return tuple(state.reference.offset_m for state in self._states)
+        if self._array_state is None:
+            return ()
+        return tuple(float(y) for y in self._array_state.reference.offset_m)
 
     # -- control -------------------------------------------------------------------------
-    def idm_time_headway(self, leader_speed_mps: float) -> float:
-        """The IDM ``T`` used behind a leader at ``leader_speed_mps`` [s]."""
-        t_p = float(self.headway.at(leader_speed_mps))
-        if self.headway_mode == "literal":
-            return t_p
-        return idm_time_headway_for(t_p, leader_speed_mps, self.idm_params, mode="realised")
-
-    def acceleration(self, obs: np.ndarray) -> float:
-        """Longitudinal acceleration command [m/s^2] for one observation."""
-        v = float(obs[OBS.ego_speed_mps])
-        targeted = obs[OBS.leader_present] > 0.5 and \
-            abs(float(obs[OBS.leader_lane_position_m])) < self._target_lane_half_width
-        p = self.idm_params
-        if targeted:
-            v_leader = max(v + float(obs[OBS.leader_relative_speed_mps]), 0.0)
-            headway = self.idm_time_headway(max(v_leader, 0.1))
-            gap = float(obs[OBS.leader_gap_m])
-            approach = -float(obs[OBS.leader_relative_speed_mps])
-        else:
-            headway = self.idm_time_headway(max(v, 0.1))
-            gap, approach = math.inf, 0.0
-        a_idm = float(idm_acceleration_array(v, gap, approach, p.desired_speed_mps, headway,
-                                             *self._idm_fixed))
-        a_cruise = min(max(_CRUISE_GAIN_PER_S * (self.cruise_speed_mps - v), -p.comfort_decel_mps2),
-                       p.max_accel_mps2)
-        return min(a_idm, a_cruise)
-
     def accelerations(self, batch: np.ndarray) -> np.ndarray:
-        """:meth:`acceleration` of every row of ``(n, n_obs)`` observations, over arrays [m/s^2]."""
-        column = lambda field: batch[:, field].astype(float)  # noqa: E731 - the float() of the scalar law
+        """Longitudinal acceleration commands [m/s^2] of ``(n, n_obs)`` observations, shape (n,)."""
+        self._check_batch_size(batch.shape[0])
+        column = lambda field: batch[:, field].astype(float)  # noqa: E731 - float64 arithmetic on float32 obs
         v = column(OBS.ego_speed_mps)
         relative = column(OBS.leader_relative_speed_mps)
         targeted = (batch[:, OBS.leader_present] > 0.5) & \
@@ -199,14 +203,17 @@ class HighwayPilot(PerEnvPolicy):
                               p.max_accel_mps2)
         return np.minimum(a_idm, a_cruise)
 
-    def _act_arrays(self, batch: np.ndarray, state: _ArrayState) -> np.ndarray:
-        """:meth:`_act` for every row at once (the batched simulator's copies)."""
+    def _act_arrays(self, batch: np.ndarray, state: _PilotState) -> np.ndarray:
+        """The actions of every env of the batch, shape (n, 2)."""
         cfg = self.scenario
         present = batch[:, OBS.leader_present] > 0.5
         settled = present & (batch[:, OBS.leader_settled] > 0.5)
         leader = np.where(present, batch[:, OBS.leader_lateral_offset_m].astype(float), np.nan)
         y_ref = state.reference.update(leader, settled)
         rate = state.reference.lateral_speed_mps
+        # The reference's lateral acceleration as feed-forward, limited: the reference has
+        # kinks (start of a return to the centre, reaching the bound) whose one-sample
+        # derivative would otherwise be a lateral-acceleration spike.
         rate_change = np.minimum(np.maximum((rate - state.rate_mps) / self._dt, -_MAX_FF_ACCEL_MPS2),
                                  _MAX_FF_ACCEL_MPS2)
         state.rate_mps = rate.copy()
@@ -224,29 +231,6 @@ class HighwayPilot(PerEnvPolicy):
         actions[:, 1] = np.minimum(np.maximum(lateral, -1.0), 1.0)
         return actions
 
-    def _act(self, obs: np.ndarray, state: _EnvState) -> np.ndarray:
-        cfg = self.scenario
-        present = obs[OBS.leader_present] > 0.5
-        settled = bool(present and obs[OBS.leader_settled] > 0.5)
-        y_ref = state.reference.update(float(obs[OBS.leader_lateral_offset_m]) if present else None,
-                                       settled)
-        rate = state.reference.lateral_speed_mps
-        # The reference's lateral acceleration as feed-forward, limited: the reference has
-        # kinks (start of a return to the centre, reaching the bound) whose one-sample
-        # derivative would otherwise be a lateral-acceleration spike.
-        rate_change = min(max((rate - state.rate_mps) / self._dt, -_MAX_FF_ACCEL_MPS2), _MAX_FF_ACCEL_MPS2)
-        state.rate_mps = rate
-        accel = self.acceleration(obs) / cfg.accel_range_mps2
-        if cfg.action_mode == "reference":
-            lateral = y_ref / cfg.reference_range_m
-        else:
-            steering = lateral_tracking_steering(
-                float(obs[OBS.ego_lateral_offset_m]), float(obs[OBS.ego_heading_rad]),
-                float(obs[OBS.ego_speed_mps]), y_ref + rate * self._dt, rate, rate_change,
-                length_m=cfg.vehicle_length_m)
-            lateral = steering / cfg.steering_range_rad
-        return np.array([min(max(accel, -1.0), 1.0), min(max(lateral, -1.0), 1.0)], dtype=np.float32)
-
     def __repr__(self) -> str:
-        return (f"HighwayPilot(name={self.name!r}, lateral={self.lateral}, "
-                f"headway_mode={self.headway_mode!r})")
+        lateral = self.lateral if self.laterals is None else f"<{len(self.laterals)} copies>"
+        return f"HighwayPilot(name={self.name!r}, lateral={lateral}, headway_mode={self.headway_mode!r})"

@@ -1,13 +1,11 @@
 """The ``predict`` protocol of stable-baselines3 for policies with per-env state.
 
 :class:`PerEnvPolicy` is the one implementation of that protocol for the pilot, the
-human-driver model and trained RL agents: it accepts one observation or a batch
-``(n_envs, n_obs)``, keeps one state object per env (created by ``_new_state``), starts a
-fresh state where ``episode_start`` is true, and calls ``_act_batch(batch, states)``
-(by default ``_act(obs, state)`` per env). A subclass whose law also exists on arrays sets
-``_array_min_envs`` and defines ``_new_array_state(n)``, ``_reset_array_rows(state, rows)``
-and ``_act_arrays(batch, state)``: batches of at least that many envs then take one state
-object for all of them and one numpy pass (the same actions, faster on many copies).
+human-driver model and trained RL agents. It accepts one observation or a batch
+``(n_envs, n_obs)``; one observation is a batch of one. A subclass acts on the whole batch
+over arrays: ``_new_array_state(n)`` makes the state of ``n`` envs, ``_reset_array_rows(state,
+rows)`` starts fresh histories where ``episode_start`` is true, and ``_act_arrays(batch,
+state)`` returns the ``(n, 2)`` actions. A batch of another size starts fresh.
 """
 
 from __future__ import annotations
@@ -24,37 +22,44 @@ _N_OBS = len(OBSERVATION_FIELDS)
 
 
 class PerEnvPolicy:
-    """Mixin: subclasses define ``_new_state()`` and ``_act(obs, state) -> action``."""
+    """Mixin: subclasses define ``_new_array_state``, ``_reset_array_rows`` and ``_act_arrays``."""
 
-    _states: list[Any]
-    #: Batches of at least this many envs act through ``_act_arrays`` (``None``: never).
-    _array_min_envs: int | None = None
     _array_state: Any = None
     _array_state_n: int = 0
 
+    def _new_array_state(self, n: int) -> Any:
+        """The state of ``n`` envs at the start of their episodes."""
+        return [self._new_state() for _ in range(n)]  # the per-env hook below; override
+
+    def _reset_array_rows(self, state: Any, rows: np.ndarray) -> None:
+        """Fresh episodes for the envs ``rows`` (indices) of ``state``."""
+        for i in rows:  # the per-env hook below; override
+            state[i] = self._new_state()
+
+    def _act_arrays(self, batch: np.ndarray, state: Any) -> np.ndarray:
+        """Actions ``(n, 2)`` for the observations ``(n, n_obs)``; updates ``state``."""
+        return np.stack([self._act(obs, s) for obs, s in zip(batch, state)])  # the per-env hook below; override
+
+    # -- Backwards-compatible per-env hook, to be removed once controllers/human.py acts on
+    # arrays: a subclass that still defines ``_new_state()`` and ``_act(obs, state)`` (and
+    # keeps its states in ``self._states``) gets the array protocol above as a loop over envs.
+    _states: list[Any]
+
     def _new_state(self) -> Any:  # pragma: no cover - abstract
-        raise NotImplementedError
-
-    def _new_array_state(self, n: int) -> Any:  # pragma: no cover - abstract
-        raise NotImplementedError
-
-    def _reset_array_rows(self, state: Any, rows: np.ndarray) -> None:  # pragma: no cover - abstract
-        raise NotImplementedError
-
-    def _act_arrays(self, batch: np.ndarray, state: Any) -> np.ndarray:  # pragma: no cover - abstract
-        raise NotImplementedError
+        raise NotImplementedError(f"{type(self).__name__} must define _new_array_state, "
+                                  "_reset_array_rows and _act_arrays")
 
     def _act(self, obs: np.ndarray, state: Any) -> np.ndarray:  # pragma: no cover - abstract
-        raise NotImplementedError
+        raise NotImplementedError(f"{type(self).__name__} must define _act_arrays")
 
-    def _act_batch(self, batch: np.ndarray, states: list[Any]) -> np.ndarray:
-        """Actions ``(n_envs, 2)`` for a batch; override to act on the whole batch at once."""
-        return np.stack([self._act(obs, state) for obs, state in zip(batch, states)])
+    def _per_env_hook(self) -> bool:
+        return type(self)._act_arrays is PerEnvPolicy._act_arrays
 
     def reset(self) -> None:
         """Forget all per-episode state (a new state is made at the next ``predict``)."""
-        self._states = []
         self._array_state = None
+        self._array_state_n = 0
+        self._states = []
 
     def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
                 deterministic: bool = True) -> tuple[np.ndarray, None]:
@@ -78,18 +83,16 @@ class PerEnvPolicy:
         n = batch.shape[0]
         starts = None if episode_start is None else np.flatnonzero(
             np.broadcast_to(np.asarray(episode_start, dtype=bool), (n,)))
-        if self._array_min_envs is not None and n >= self._array_min_envs:
-            self._states = []
-            if self._array_state is None or self._array_state_n != n:
-                self._array_state, self._array_state_n = self._new_array_state(n), n
-            elif starts is not None and starts.size:
-                self._reset_array_rows(self._array_state, starts)
-            return self._act_arrays(batch, self._array_state), None
-        self._array_state = None
-        if len(self._states) != n:
-            self._states = [self._new_state() for _ in range(n)]
-        elif starts is not None:
-            for i in starts:
-                self._states[i] = self._new_state()
-        actions = self._act_batch(batch, self._states)
+        if self._per_env_hook():
+            # The per-env states live in self._states, which such a subclass may clear itself.
+            if len(getattr(self, "_states", ())) != n:
+                self._states = self._new_array_state(n)
+            elif starts is not None:
+                self._reset_array_rows(self._states, starts)
+            self._array_state, self._array_state_n = self._states, n
+        elif self._array_state is None or self._array_state_n != n:
+            self._array_state, self._array_state_n = self._new_array_state(n), n
+        elif starts is not None and starts.size:
+            self._reset_array_rows(self._array_state, starts)
+        actions = self._act_arrays(batch, self._array_state)
         return (actions[0] if single else actions), None

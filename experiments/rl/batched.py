@@ -19,8 +19,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
 import hwp_env
 from controllers.idm import PersonalHeadway
-from controllers.lateral import safe_lateral_bound_m
-from controllers.lateral_batch import LateralReferenceBatch
+from controllers.lateral import LateralReference, safe_lateral_bound_m
 from controllers.profiles import DriverProfile
 from experiments.rl.envs import (
     _MAX_HEADWAY_S,
@@ -68,7 +67,7 @@ class BatchedReward:
         if reward == "personalized":
             bound = safe_lateral_bound_m(scenario.lane_width_m, scenario.ego_width_m, SAFE_BOUNDARY_MARGIN_M)
             self.headway = PersonalHeadway.from_kph(profile.time_headway_s)
-            self.preferred = LateralReferenceBatch(n, profile.alpha, profile.tau_s, self.dt_s, bound_m=bound)
+            self.preferred = LateralReference(profile.alpha, profile.tau_s, self.dt_s, bound_m=bound, n=n)
             self.weights: Any = PersonalizedRewardWeights()
         else:
             self.weights = GenericRewardWeights()
@@ -161,7 +160,8 @@ class BatchedFeatures:
         if self.informed:
             self.headway = single.headway
             law = single.preferred
-            self.preferred = LateralReferenceBatch(n, law.alpha, law.tau_s, law.sample_time_s, bound_m=law.bound_m)
+            self.preferred = LateralReference(law.alpha[0], law.tau_s[0], law.sample_time_s, bound_m=law.bound_m[0],
+                                              n=n)
         self._history = np.zeros((n, self.history_len), dtype=np.float32)
         self.previous_action = np.zeros((n, 2), dtype=np.float32)
         self._y_pref = np.zeros(n)

@@ -19,9 +19,13 @@ import numpy as np
 from gymnasium import spaces
 
 import hwp_env
+from controllers.algorithms import comparison_algorithms
+from controllers.idm import PersonalHeadway
+from controllers.lateral import LateralReference, safe_lateral_bound_m
+from controllers.pilot import HighwayPilot
 from controllers.profiles import DriverProfile
 from experiments.rl.rewards import make_reward_wrapper
-from hwp_env.config import ScenarioConfig, make_config
+from hwp_env.config import SAFE_BOUNDARY_MARGIN_M, ScenarioConfig, make_config
 from hwp_env.checks import check_scalar
 from hwp_env.errors import ConfigError
 from hwp_env.observation import OBS, OBSERVATION_FIELDS, observation_bounds
@@ -131,10 +135,6 @@ class InformedFeatures(AgentFeatures):
     EXTRA = ("preferred_headway_s", "headway_minus_preferred_s", "preferred_offset_m", "offset_error_m")
 
     def __init__(self, history_len: int, profile: DriverProfile, scenario: ScenarioConfig) -> None:
-        from controllers.idm import PersonalHeadway
-        from controllers.lateral import LateralReference, safe_lateral_bound_m
-        from hwp_env.config import SAFE_BOUNDARY_MARGIN_M
-
         self.headway = PersonalHeadway.from_kph(profile.time_headway_s)
         bound = safe_lateral_bound_m(scenario.lane_width_m, scenario.ego_width_m, SAFE_BOUNDARY_MARGIN_M)
         self.preferred = LateralReference(profile.alpha, profile.tau_s, scenario.policy_dt_s, bound_m=bound)
@@ -159,7 +159,7 @@ class InformedFeatures(AgentFeatures):
         present = obs[OBS.leader_present] > 0.5
         settled = bool(present and obs[OBS.leader_settled] > 0.5)
         self._y_pref = float(self.preferred.update(float(obs[OBS.leader_lateral_offset_m]) if present else None,
-                                                   settled))
+                                                   settled)[0])
 
     def preferred_headway_s(self, obs: np.ndarray) -> float:
         """T_p behind the leader at its speed (``ego speed + relative speed``), else at the ego's speed [s]."""
@@ -313,8 +313,6 @@ def make_agent_env(config: ScenarioConfig | dict[str, Any] | None, *, reward: st
 
 def residual_base(profile: DriverProfile | None, config: ScenarioConfig) -> Any:
     """The residual's base: the driver's C1 (Typical lane keeping, the driver's headways)."""
-    from controllers import HighwayPilot, comparison_algorithms
-
     if profile is None:
         raise ConfigError("a residual policy needs the driver's profile for its base pilot C1")
     return HighwayPilot.from_spec(comparison_algorithms(profile)["C1"], config)

@@ -25,7 +25,7 @@ import numpy as np
 
 from controllers.policy import PerEnvPolicy
 from controllers.profiles import DriverProfile, load_profiles
-from experiments.rl.envs import AgentFeatures, frames_per_decision, make_features
+from experiments.rl.envs import AgentFeatures, frames_per_decision, make_features, residual_base
 from hwp_env.config import ScenarioConfig, make_config
 from hwp_env.errors import ConfigError, DataFormatError
 from hwp_env.observation import OBSERVATION_FIELDS
@@ -106,7 +106,6 @@ class RLPolicy(PerEnvPolicy):
         if shape is not None and shape != (expected,):
             raise ConfigError(f"model input shape {shape} does not match the {inputs} features ({expected},) "
                               f"of history_len = {history_len}")
-        self._states: list[_EnvState] = []
         self.deterministic = True
 
     @classmethod
@@ -143,14 +142,19 @@ class RLPolicy(PerEnvPolicy):
                    history_len=int(params["history_len"]), name=name or directory.name, profile=profile,
                    inputs=params.get("inputs", "blind"), residual_bound=None if bound is None else tuple(bound))
 
-    def _new_state(self) -> _EnvState:
-        from experiments.rl.envs import residual_base
-
+    def _new_env_state(self) -> _EnvState:
         features = make_features(self.inputs, self.history_len, self.profile, self.scenario)
         base = None if self.residual_bound is None else residual_base(self.profile, self.scenario)
         return _EnvState(features, base)
 
-    def _act_batch(self, batch: np.ndarray, states: list[_EnvState]) -> np.ndarray:
+    def _new_array_state(self, n: int) -> list[_EnvState]:
+        return [self._new_env_state() for _ in range(n)]
+
+    def _reset_array_rows(self, state: list[_EnvState], rows: np.ndarray) -> None:
+        for i in rows:
+            state[i] = self._new_env_state()
+
+    def _act_arrays(self, batch: np.ndarray, states: list[_EnvState]) -> np.ndarray:
         """One model call for the envs that decide now; the others hold their last action."""
         deciding = [i for i, s in enumerate(states) if s.calls % self.frames == 0]
         for i, s in enumerate(states):

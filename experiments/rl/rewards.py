@@ -318,8 +318,8 @@ class PersonalizedReward(_RewardWrapper):
     def _reward(self, info: dict[str, Any]) -> tuple[float, dict[str, float]]:
         accel_change, lateral_accel = self._kinematics(info)
         settled = bool(info["leader_settled"])
-        y_pref = self.preferred.update(info["leader_lateral_offset_m"] if info["leader_present"] else None,
-                                       settled)
+        y_pref = float(self.preferred.update(info["leader_lateral_offset_m"] if info["leader_present"] else None,
+                                             settled)[0])
         lateral_error = info["ego_lateral_offset_m"] - y_pref
         targeted = self._targeted(info)
         preferred_headway = self.preferred_headway_s(info)

@@ -45,12 +45,16 @@ def test_make_reference_behaviour() -> None:
     following = LateralBehaviour.following(0.8, 0.4)
     opposite = LateralBehaviour.opposite(-0.8, 0.4)
     ref_f, ref_o = following.make_reference(), opposite.make_reference()
-    out_f = np.array([ref_f.update(float(y)) for y in leader])
-    out_o = np.array([ref_o.update(float(y)) for y in leader])
+    out_f = np.array([ref_f.update(float(y))[0] for y in leader])
+    out_o = np.array([ref_o.update(float(y))[0] for y in leader])
     np.testing.assert_allclose(out_f, lateral_reference_trajectory(leader, 0.8, 0.4, bound_m=0.625))
     np.testing.assert_allclose(out_o, -out_f, atol=1e-12)
     typical = LateralBehaviour.typical().make_reference()
-    assert all(typical.update(float(y)) == 0.0 for y in leader)
+    assert all(typical.update(float(y))[0] == 0.0 for y in leader)
+    batch = following.make_reference(n=3)
+    assert batch.n == 3 and ref_f.n == 1
+    np.testing.assert_array_equal(np.array([batch.update(np.full(3, y)) for y in leader]),
+                                  np.repeat(out_f[:, None], 3, axis=1))
 
 
 def test_affected_driver_without_gain_is_an_error() -> None:

@@ -429,3 +429,33 @@ def test_delta_four_is_two_squarings_as_a_scalar_or_inside_an_array() -> None:
     np.testing.assert_array_equal(out[::2], scalar[::2])
     np.testing.assert_array_equal(out[1::2], 1.0 * (1.0 - np.power(rel[1::2], 3.5) - 0.0))
     assert idm_acceleration_array(v[7], np.inf, 0.0, v0[7], 1.2, 1.0, 2.0, 4.0, 2.0, 0.0) == scalar[7]
+
+
+def test_interpolation_is_numpys_interp_bit_for_bit() -> None:
+    # The one interpolation (one driver or one row per copy) does np.interp's arithmetic.
+    rng = np.random.default_rng(4)
+    bands = np.array([25.0, 100 / 3.6, 110 / 3.6, 120 / 3.6])
+    headways = rng.uniform(0.5, 3.0, 4)
+    speeds = np.concatenate([rng.uniform(20.0, 40.0, 2000), bands, [0.0, 1e3, 25.0 - 1e-12]])
+    np.testing.assert_array_equal(interpolate_headway(bands, headways, speeds), np.interp(speeds, bands, headways))
+    rows = rng.uniform(0.5, 3.0, (speeds.size, 4))
+    expected = [np.interp(v, bands, row) for v, row in zip(speeds, rows)]
+    np.testing.assert_array_equal(interpolate_headway(bands, rows, speeds), expected)
+    assert np.isnan(interpolate_headway(bands, headways, np.nan))
+
+
+def test_personal_headway_per_copy() -> None:
+    drivers = [{90: 1.5, 100: 1.1, 110: 0.85, 120: 1.25}, {120: 2.0, 90: 1.0, 100: 1.2, 110: 1.4}]
+    population = PersonalHeadway.from_kph(drivers)
+    assert population.copies == 2 and PersonalHeadway.from_kph(drivers[0]).copies is None
+    assert population.headways_s == ((1.5, 1.1, 0.85, 1.25), (1.0, 1.2, 1.4, 2.0))
+    speeds = np.array([95 * KMH, 130 * KMH])
+    np.testing.assert_array_equal(population.at(speeds), [PersonalHeadway.from_kph(d).at(v)
+                                                           for d, v in zip(drivers, speeds)])
+    np.testing.assert_array_equal(population.at(95 * KMH), [(1.5 + 1.1) / 2, (1.0 + 1.2) / 2])
+    assert hash(population) == hash(PersonalHeadway.from_kph(drivers))
+    message = "copy 1 has the bands [90, 100] km/h but copy 0 has [90, 100, 110, 120]: the copies must share their bands"
+    with pytest.raises(ConfigError, match=_exactly(message)):
+        PersonalHeadway.from_kph([drivers[0], {90: 1.0, 100: 1.2}])
+    with pytest.raises(ConfigError, match=r"headways_s = \[\[1.0, 2.0\], \[1.0, 0.0\]\] must be finite and in"):
+        PersonalHeadway((25.0, 30.0), ((1.0, 2.0), (1.0, 0.0)))

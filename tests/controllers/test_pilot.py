@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import hwp_env
-from controllers import HighwayPilot, LateralBehaviour, comparison_algorithms, table2_profiles
+from controllers import HighwayPilot, LateralBehaviour, PilotSpec, comparison_algorithms, table2_profiles
 from controllers.idm import PILOT_DESIRED_SPEED_MPS, IDMParams
 from hwp_env.units import KMH
 from hwp_env.errors import ConfigError
@@ -15,6 +15,11 @@ from hwp_env.observation import OBS, OBSERVATION_FIELDS
 from hwp_env.scenario import steady_following_window
 
 BANDS = (90, 100, 110, 120)
+
+
+def acceleration(pilot: HighwayPilot, obs: np.ndarray) -> float:
+    """The pilot's acceleration command for one observation (a batch of one)."""
+    return float(pilot.accelerations(obs[None])[0])
 
 
 def observation(**values: float) -> np.ndarray:
@@ -33,10 +38,10 @@ def test_free_road_acceleration_is_the_idm_free_term_capped_by_the_cruise_speed(
     params = IDMParams(desired_speed_mps=PILOT_DESIRED_SPEED_MPS)
     v = 30.0
     expected = params.max_accel_mps2 * (1.0 - (v / PILOT_DESIRED_SPEED_MPS) ** 4)
-    assert pilot.acceleration(observation(ego_speed_mps=v)) == pytest.approx(expected, rel=1e-6)
+    assert acceleration(pilot, observation(ego_speed_mps=v)) == pytest.approx(expected, rel=1e-6)
     # Above the 130 km/h set speed the cruise term brakes.
     v = 38.0
-    assert pilot.acceleration(observation(ego_speed_mps=v)) == pytest.approx(0.5 * (130 * KMH - v), rel=1e-5)
+    assert acceleration(pilot, observation(ego_speed_mps=v)) == pytest.approx(0.5 * (130 * KMH - v), rel=1e-5)
 
 
 @pytest.mark.parametrize("band", BANDS)
@@ -46,16 +51,16 @@ def test_realised_mode_is_in_equilibrium_at_the_personal_headway(band):
     obs = observation(ego_speed_mps=v, leader_present=1.0, leader_settled=1.0,
                       leader_gap_m=v * headways[band], leader_relative_speed_mps=0.0)
     realised = HighwayPilot(time_headway_s=headways)
-    assert realised.acceleration(obs) == pytest.approx(0.0, abs=1e-4)
+    assert acceleration(realised, obs) == pytest.approx(0.0, abs=1e-4)
     literal = HighwayPilot(time_headway_s=headways, headway_mode="literal")
-    assert literal.acceleration(obs) < -0.05  # T = T_p wants a longer gap than T_p
+    assert acceleration(literal, obs) < -0.05  # T = T_p wants a longer gap than T_p
 
 
 def test_merging_leader_is_targeted_only_once_it_overlaps_the_ego_lane():
     pilot = HighwayPilot()
     base = dict(ego_speed_mps=25.0, leader_present=1.0, leader_gap_m=10.0, leader_relative_speed_mps=0.0)
-    on_ramp = pilot.acceleration(observation(**base, leader_lane_position_m=-3.75))
-    crossing = pilot.acceleration(observation(**base, leader_lane_position_m=-1.5))
+    on_ramp = acceleration(pilot, observation(**base, leader_lane_position_m=-3.75))
+    crossing = acceleration(pilot, observation(**base, leader_lane_position_m=-1.5))
     assert on_ramp > 0.0 and crossing < -1.0
 
 
@@ -89,23 +94,22 @@ SHORT = {"stage_speeds_kmh": (100.0,), "offset_magnitudes_m": (0.3, 0.6), "settl
          "exit_hold_s": 0.5, "exit_run_s": 0.5}
 
 
-@pytest.mark.parametrize("lateral, action_mode, headway_mode", [
-    (LateralBehaviour.following(0.8, 0.5), "control", "realised"),
-    (LateralBehaviour.opposite(-0.6, 0.3), "control", "literal"),
-    (LateralBehaviour.typical(), "reference", "realised"),
-])
-def test_a_batch_acts_over_arrays_exactly_as_one_pilot_per_env(lateral, action_mode, headway_mode):
+@pytest.mark.parametrize("action_mode, headway_mode", [("control", "realised"), ("control", "literal"),
+                                                       ("reference", "realised")])
+def test_copy_k_of_a_population_pilot_is_driver_ks_pilot_on_a_batch_of_one(action_mode, headway_mode):
     # Six copies of the batched simulator through an episode and into the next (auto-reset):
-    # the pilot on the whole batch (the array path) and one pilot per copy (the per-env path)
-    # give bit-for-bit the same actions.
+    # the pilot built from six drivers' specs (P, C1, C2 of three Table 2 drivers) on the
+    # whole batch and each driver's own pilot on its copy alone give bit-for-bit the same actions.
     n, config = 6, {**SHORT, "action_mode": action_mode}
+    profiles = table2_profiles()
+    specs = [comparison_algorithms(profiles[i])[name] for i, name in ((0, "P"), (1, "P"), (1, "C1"), (2, "C2"),
+                                                                      (5, "C2"), (7, "P"))]
     venv = hwp_env.make_batched(n, config=config, seed=3)
-    batch_pilot = HighwayPilot(lateral, scenario=config, headway_mode=headway_mode)
-    singles = [HighwayPilot(lateral, scenario=config, headway_mode=headway_mode) for _ in range(n)]
+    batch_pilot = HighwayPilot.from_specs(specs, config, headway_mode=headway_mode)
+    singles = [HighwayPilot.from_spec(spec, config, headway_mode=headway_mode) for spec in specs]
     obs, starts, resets = venv.reset(), np.ones(n, dtype=bool), 0
     for _ in range(venv.core.max_steps + 60):
         actions, _ = batch_pilot.predict(obs, episode_start=starts)
-        assert batch_pilot._array_state is not None
         expected = np.stack([p.predict(o, episode_start=s)[0] for p, o, s in zip(singles, obs, starts)])
         np.testing.assert_array_equal(actions, expected)
         assert batch_pilot.lateral_reference_m == tuple(p.lateral_reference_m[0] for p in singles)
@@ -114,7 +118,41 @@ def test_a_batch_acts_over_arrays_exactly_as_one_pilot_per_env(lateral, action_m
     assert resets >= n
 
 
-def test_a_batch_of_a_new_size_starts_fresh_on_either_path():
+def test_a_shared_pilot_on_a_batch_equals_one_pilot_per_env():
+    config = {**SHORT, "action_mode": "control"}
+    lateral = LateralBehaviour.following(0.8, 0.5)
+    venv = hwp_env.make_batched(3, config=config, seed=5)
+    shared, singles = HighwayPilot(lateral, scenario=config), [HighwayPilot(lateral, scenario=config)
+                                                               for _ in range(3)]
+    obs, starts = venv.reset(), np.ones(3, dtype=bool)
+    for _ in range(400):
+        actions, _ = shared.predict(obs, episode_start=starts)
+        np.testing.assert_array_equal(actions, [p.predict(o, episode_start=s)[0]
+                                                for p, o, s in zip(singles, obs, starts)])
+        obs, _, starts, _ = venv.step(actions)
+
+
+def test_a_population_pilot_refuses_a_batch_of_another_size():
+    specs = [comparison_algorithms(p)["P"] for p in table2_profiles()[:3]]
+    pilot = HighwayPilot.from_specs(specs)
+    assert pilot.copies == 3 and pilot.lateral is None and HighwayPilot().copies is None
+    message = r"^this pilot was built from 3 specs and drives batches of 3 observations, got 2$"
+    with pytest.raises(ConfigError, match=message):
+        pilot.predict(np.zeros((2, len(OBSERVATION_FIELDS)), np.float32))
+    with pytest.raises(ConfigError, match=r"^this pilot was built from 3 specs .* got 1$"):
+        pilot.predict(observation(ego_speed_mps=25.0))
+    with pytest.raises(ConfigError, match=r"^this pilot was built from 3 specs .* got 4$"):
+        pilot.accelerations(np.zeros((4, len(OBSERVATION_FIELDS)), np.float32))
+    with pytest.raises(ConfigError, match=r"^from_specs needs at least one PilotSpec$"):
+        HighwayPilot.from_specs([])
+    with pytest.raises(ConfigError, match=r"^specs\[1\] = 'P' must be a PilotSpec$"):
+        HighwayPilot.from_specs([specs[0], "P"])
+    other_bands = PilotSpec("P", LateralBehaviour.typical(), {90: 1.0, 100: 1.2})
+    with pytest.raises(ConfigError, match=r"^copy 1 has the bands \[90, 100\] km/h but copy 0 has"):
+        HighwayPilot.from_specs([specs[0], other_bands])
+
+
+def test_a_batch_of_a_new_size_starts_fresh():
     pilot = HighwayPilot(LateralBehaviour.following(1.0, 0.0))
     obs = observation(ego_speed_mps=25.0, leader_present=1.0, leader_settled=1.0)
     batch = np.repeat(obs[None], 5, axis=0)
@@ -124,15 +162,15 @@ def test_a_batch_of_a_new_size_starts_fresh_on_either_path():
     assert pilot.lateral_reference_m == pytest.approx((0.3,) * 5)
     pilot.predict(batch, episode_start=np.array([False, True, False, False, False]))
     assert pilot.lateral_reference_m == pytest.approx((0.3, 0.0, 0.3, 0.3, 0.3))
-    pilot.predict(batch[:2])  # two envs: the per-env path, fresh histories
-    assert pilot.lateral_reference_m == pytest.approx((0.0, 0.0)) and pilot._array_state is None
+    pilot.predict(batch[:2])  # two envs: fresh histories
+    assert pilot.lateral_reference_m == pytest.approx((0.0, 0.0))
     pilot.predict(batch)  # back to five: fresh again
     assert pilot.lateral_reference_m == pytest.approx((0.0,) * 5)
     pilot.reset()
     assert pilot.lateral_reference_m == ()
 
 
-def test_a_leader_above_the_idm_desired_speed_fails_alike_on_both_paths():
+def test_a_leader_above_the_idm_desired_speed_fails_for_one_env_or_a_batch():
     params = IDMParams(desired_speed_mps=30.0)
     with pytest.raises(ConfigError, match=r"^idm_params.desired_speed_mps = 30 m/s must exceed the scenario's "
                                           r"fastest stage, 33.3 m/s \(120 km/h\): no IDM equilibrium"):
