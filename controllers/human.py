@@ -31,7 +31,7 @@ from controllers.idm import (
     idm_acceleration_array,
     idm_time_headway_array,
 )
-from controllers.lateral import _RETURN_SNAP_M, ALPHA_RANGE, TAU_RANGE_S, delay_samples, safe_lateral_bound_m
+from controllers.lateral import ALPHA_RANGE, TAU_RANGE_S, LateralReference, safe_lateral_bound_m
 from controllers.profiles import MAX_TIME_HEADWAY_S, STYLES, FrozenMapping
 from controllers.policy import PerEnvPolicy
 from hwp_env.dynamics import LateralTrackingGains, lateral_tracking_steering_array
@@ -345,7 +345,6 @@ class HumanDriverBase(PerEnvPolicy):
 
     #: Name of the lateral model (``--human-model``).
     model_name = "base"
-    _array_min_envs = 1
 
     def __init__(self, params: HumanDriverParams | Sequence[HumanDriverParams],
                  scenario: ScenarioConfig | Mapping | None = None, *,
@@ -532,92 +531,6 @@ class HumanDriverBase(PerEnvPolicy):
         actions = np.stack([accel / cfg.accel_range_mps2, steering / cfg.steering_range_rad], axis=1)
         return np.minimum(np.maximum(actions, -1.0), 1.0).astype(np.float32)
 
-    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
-                deterministic: bool = True) -> tuple[np.ndarray, None]:
-        # TEMPORARY until branch eq5-arrays' PerEnvPolicy lands: its array path returns a
-        # batch of one for a single observation.
-        action, _ = super().predict(observation, state, episode_start, deterministic)
-        return (action[0] if np.ndim(observation) == 1 else action), None
-
-
-class _LateralReferences:
-    """TEMPORARY stand-in for ``controllers.lateral.LateralReference(..., n=n)`` (branch
-    eq5-arrays): online Eq. 5 for ``n`` copies with per-copy alpha, tau and start, the
-    same float operations as :class:`controllers.lateral.LateralReference`. Removed once
-    that branch is merged."""
-
-    def __init__(self, alpha: Any, tau_s: Any, sample_time_s: float = 0.02, *, bound_m: float = 0.625,
-                 return_speed_mps: float = 0.3, return_accel_mps2: float = 0.5, initial_offset_m: Any = 0.0,
-                 n: int | None = None) -> None:
-        n = int(n if n is not None else np.size(alpha))
-        self._dt, self._bound = sample_time_s, bound_m
-        self._v_max, self._a_max = return_speed_mps, return_accel_mps2
-        self.alpha = np.broadcast_to(np.asarray(alpha, dtype=float), (n,)).copy()
-        self.tau_s = np.broadcast_to(np.asarray(tau_s, dtype=float), (n,)).copy()
-        self._initial = np.broadcast_to(np.asarray(initial_offset_m, dtype=float), (n,)).copy()
-        self._delay = delay_samples(self.tau_s, sample_time_s)
-        self._buffer = np.zeros((n, int(delay_samples(TAU_RANGE_S[1], sample_time_s)) + 1))
-        self.offset_m, self.lateral_speed_mps = np.zeros(n), np.zeros(n)
-        self._start, self._baseline = np.zeros(n), np.zeros(n)
-        self._count = np.zeros(n, dtype=np.int64)
-        self.tracking = np.zeros(n, dtype=bool)
-        self._first = np.ones(n, dtype=bool)
-        self.reset()
-
-    def reset(self, rows: Any = None) -> None:
-        rows = slice(None) if rows is None else np.asarray(rows)
-        self.offset_m[rows] = np.minimum(np.maximum(self._initial[rows], -self._bound), self._bound)
-        self._start[rows] = self._initial[rows]
-        self.lateral_speed_mps[rows] = 0.0
-        self.tracking[rows] = False
-        self._count[rows] = 0
-        self._baseline[rows] = 0.0
-        self._first[rows] = True
-
-    def restart(self, rows: Any, alpha: Any, tau_s: Any, initial_offset_m: Any) -> None:
-        rows = np.asarray(rows)
-        self.alpha[rows], self.tau_s[rows], self._initial[rows] = alpha, tau_s, initial_offset_m
-        self._delay[rows] = delay_samples(self.tau_s[rows], self._dt)
-        self.reset(rows)
-
-    def update(self, leader_offset_m: np.ndarray, leader_settled: np.ndarray, rows: Any = None) -> np.ndarray:
-        n = self.offset_m.size
-        take = np.ones(n, dtype=bool) if rows is None else np.zeros(n, dtype=bool)
-        if rows is not None:
-            take[rows] = True
-        previous = self.offset_m
-        follow = take & ~np.isnan(leader_offset_m) & leader_settled
-        back = take & ~follow
-        new = previous.copy()
-        fresh = follow & ~self.tracking
-        self._start[fresh] = np.where(self._first[fresh], self._initial[fresh], previous[fresh])
-        self._baseline[fresh] = leader_offset_m[fresh]
-        self._count[fresh] = 0
-        self.tracking[fresh] = True
-        idx = np.flatnonzero(follow)
-        if idx.size:
-            size = self._delay[idx] + 1
-            count = self._count[idx]
-            self._buffer[idx, count % size] = leader_offset_m[idx]
-            delayed_index = count - self._delay[idx]
-            delayed = np.where(delayed_index >= 0, self._buffer[idx, delayed_index % size], self._baseline[idx])
-            self._count[idx] = count + 1
-            unclipped = self._start[idx] + self.alpha[idx] * (delayed - self._baseline[idx])
-            new[idx] = np.minimum(np.maximum(unclipped, -self._bound), self._bound)
-        if back.any():
-            self.tracking[back] = False
-            prev, speed = previous[back], self.lateral_speed_mps[back]
-            dt, v_max, a_max = self._dt, self._v_max, self._a_max
-            desired = np.minimum(np.maximum(-prev * a_max / (2.0 * v_max), -v_max), v_max)
-            speed = np.minimum(np.maximum(speed, -v_max), v_max)
-            speed = speed + np.minimum(np.maximum(desired - speed, -a_max * dt), a_max * dt)
-            offset = np.minimum(np.maximum(prev + speed * dt, -self._bound), self._bound)
-            new[back] = np.where((np.abs(prev) < _RETURN_SNAP_M) | ((prev + speed * dt) * prev <= 0.0), 0.0, offset)
-        self._first[take] = False
-        self.lateral_speed_mps = np.where(take, (new - previous) / self._dt, self.lateral_speed_mps)
-        self.offset_m = new
-        return new
-
 
 class HumanDriver(HumanDriverBase):
     """The paper-analog driver: Eq. 5 response (affected drivers) with trial-to-trial variation.
@@ -642,7 +555,7 @@ class HumanDriver(HumanDriverBase):
 
     def _extend_state(self, state: HumanState, index: np.ndarray) -> None:
         n = index.size
-        state.reference = _LateralReferences(0.0, 0.0, self._dt, bound_m=self.response_bound_m, n=n)
+        state.reference = LateralReference(0.0, 0.0, self._dt, bound_m=self.response_bound_m, n=n)
         state.has_reference = np.zeros(n, dtype=bool)
         state.leader_moved = np.zeros(n, dtype=bool)
         state.leader_still_s = np.zeros(n)
