@@ -258,8 +258,8 @@ def _interpolate(band_speeds: np.ndarray, headways: np.ndarray, speed: np.ndarra
     shape = np.broadcast_shapes(speed.shape, headways.shape[:-1])
     if k == 1:
         return np.broadcast_to(headways[..., 0], shape).copy()
-    x = np.broadcast_to(speed, shape)
-    j = np.clip(np.searchsorted(band_speeds, x, side="right") - 1, 0, k - 2)
+    x = speed if speed.shape == shape else np.broadcast_to(speed, shape)
+    j = np.minimum(np.maximum(np.searchsorted(band_speeds, x, side="right") - 1, 0), k - 2)
     if headways.ndim == 1:
         low, high, first, last = headways[j], headways[j + 1], headways[0], headways[-1]
     else:

@@ -257,6 +257,9 @@ class LateralReference:
         self._count = np.zeros(n, dtype=np.int64)
         self._tracking = np.zeros(n, dtype=bool)
         self._first_update = np.ones(n, dtype=bool)
+        self._rows = np.arange(n)
+        self._all = np.ones(n, dtype=bool)
+        self._all.flags.writeable = False
         self.restart(None, alpha, tau_s, initial_offset_m)
 
     # Read-only parameters and state.
@@ -323,7 +326,7 @@ class LateralReference:
     def _mask(self, rows: ArrayLike | None) -> np.ndarray:
         """``rows`` (None: all, a bool mask of shape (n,) or indices) as a bool mask."""
         if rows is None:
-            return np.ones(self._n, dtype=bool)
+            return self._all
         rows = np.asarray(rows)
         if rows.dtype == bool:
             if rows.shape != (self._n,):
@@ -339,14 +342,15 @@ class LateralReference:
         Their reference returns to ``initial_offset_m`` (clipped to the bound).
         """
         take = self._mask(rows)
-        self._offset_m[take] = np.minimum(np.maximum(self._initial_offset_m[take], -self._bound_m[take]),
-                                          self._bound_m[take])
-        self._start_m[take] = self._initial_offset_m[take]
-        self._lateral_speed_mps[take] = 0.0
-        self._tracking[take] = False
-        self._count[take] = 0  # the delay buffer is not cleared: no slot is read before it is rewritten
-        self._baseline_m[take] = 0.0
-        self._first_update[take] = True
+        bound = self._bound_m
+        self._offset_m = np.where(take, np.minimum(np.maximum(self._initial_offset_m, -bound), bound),
+                                  self._offset_m)
+        self._start_m = np.where(take, self._initial_offset_m, self._start_m)
+        self._lateral_speed_mps = np.where(take, 0.0, self._lateral_speed_mps)
+        self._tracking = self._tracking & ~take
+        self._count = np.where(take, 0, self._count)  # the delay buffer is not cleared: no slot is read
+        self._baseline_m = np.where(take, 0.0, self._baseline_m)  # before it is rewritten
+        self._first_update = self._first_update | take
 
     def restart(self, rows: ArrayLike | None, alpha: ArrayLike, tau_s: ArrayLike,
                 initial_offset_m: ArrayLike) -> None:
@@ -440,33 +444,28 @@ class LateralReference:
         take = self._mask(rows)
         previous = self._offset_m
         follow = take & settled & ~np.isnan(leader)
-        back = take & ~follow
-        new = previous.copy()
+        # Whole-array steps, each copy's branch picked with np.where (fewer numpy calls than
+        # indexing the followers and the returners apart; the same float operations).
         fresh = follow & ~self._tracking
-        if fresh.any():
-            # Fresh history. The very first sample after reset starts from the unclipped
-            # initial offset, so online and batch agree exactly.
-            self._start_m[fresh] = np.where(self._first_update[fresh], self._initial_offset_m[fresh],
-                                            previous[fresh])
-            self._baseline_m[fresh] = leader[fresh]
-            self._count[fresh] = 0
-            self._tracking[fresh] = True
-        if follow.any():
-            idx = np.flatnonzero(follow)
-            delay = self._delay[idx]
-            size = delay + 1
-            count = self._count[idx]
-            self._buffer[idx, count % size] = leader[idx]
-            delayed_index = count - delay
-            delayed = np.where(delayed_index >= 0, self._buffer[idx, delayed_index % size], self._baseline_m[idx])
-            self._count[idx] = count + 1
-            unclipped = self._start_m[idx] + self._alpha[idx] * (delayed - self._baseline_m[idx])
-            bound = self._bound_m[idx]
-            new[idx] = np.minimum(np.maximum(unclipped, -bound), bound)
-        if back.any():
-            self._tracking[back] = False
-            new[back] = self._return_step(previous[back], self._lateral_speed_mps[back], self._bound_m[back])
-        self._first_update[take] = False
+        # Fresh history. The very first sample after reset starts from the unclipped
+        # initial offset, so online and batch agree exactly.
+        self._start_m = np.where(fresh, np.where(self._first_update, self._initial_offset_m, previous),
+                                 self._start_m)
+        self._baseline_m = np.where(fresh, leader, self._baseline_m)
+        count = np.where(fresh, 0, self._count)
+        self._tracking = np.where(take, follow, self._tracking)
+        size = self._delay + 1
+        rows_all, slot = self._rows, count % size
+        self._buffer[rows_all, slot] = np.where(follow, leader, self._buffer[rows_all, slot])
+        delayed_index = count - self._delay
+        delayed = np.where(delayed_index >= 0, self._buffer[rows_all, delayed_index % size], self._baseline_m)
+        self._count = np.where(follow, count + 1, count)
+        bound = self._bound_m
+        tracked = np.minimum(np.maximum(self._start_m + self._alpha * (delayed - self._baseline_m), -bound), bound)
+        back = take & ~follow
+        returned = self._return_step(previous, self._lateral_speed_mps, bound) if back.any() else previous
+        new = np.where(follow, tracked, np.where(take, returned, previous))
+        self._first_update = self._first_update & ~take
         self._lateral_speed_mps = np.where(take, (new - previous) / self._sample_time_s, self._lateral_speed_mps)
         self._offset_m = new
         return new.copy()
