@@ -23,12 +23,11 @@ from hwp_env.config import ScenarioConfig, make_config
 from hwp_env.errors import ConfigError
 from hwp_env.envs import HighwayScenarioEnv
 from hwp_env.recording import episode_frame, episode_metadata
+from hwp_env.scenario import get_scenario
 
 __all__ = ["EpisodeOutcome", "drive_episode", "CopyEpisode", "drive_copies"]
 
-# TODO(one-world): read the scenario registry of hwp_env once it exists.
 SCENARIO_VERSION = HighwayScenarioEnv.SCENARIO_VERSION
-_HAS_LEADER = {"hwp/FollowingDriving-v0": True, "hwp/FreeDriving-v0": False}
 
 
 @dataclass(frozen=True)
@@ -124,12 +123,11 @@ def drive_copies(env_id: str, config: ScenarioConfig | Mapping[str, Any] | None,
         deterministic: passed to ``predict``.
         max_steps: stop every copy after this many steps (``complete`` logs need the end).
     """
-    if env_id not in _HAS_LEADER:
-        raise ConfigError(f"env_id = {env_id!r} must be one of {sorted(_HAS_LEADER)}")
+    scenario = get_scenario(env_id)
     if not seeds:
         raise ConfigError("drive_copies needs at least one seed")
     cfg = make_config(config)
-    core = BatchedScenario(cfg, [np_random(int(s))[0] for s in seeds], has_leader=_HAS_LEADER[env_id])
+    core = BatchedScenario(cfg, [np_random(int(s))[0] for s in seeds], scenario)
     core.reset()
     n = core.n
     obs = core.observe()

@@ -40,7 +40,7 @@ from experiments.studies.population import (
     POPULATION_MODELS,
     check_human_model,
     gaze_params,
-    human_driver,
+    human_drivers,
     human_model_of,
     make_population,
     parse_population,
@@ -176,22 +176,6 @@ class _DriveJob:
     extra_metadata: Mapping[str, Any]
 
 
-class _PerCopyDrivers:
-    """One policy over the copies of a chunk, copy ``k`` driven by ``drivers[k]``."""
-
-    def __init__(self, drivers: Sequence[Any]) -> None:
-        self.drivers = list(drivers)
-
-    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
-                deterministic: bool = True) -> tuple[np.ndarray, None]:
-        actions = [d.predict(obs, episode_start=episode_start, deterministic=deterministic)[0]
-                   for d, obs in zip(self.drivers, observation)]
-        return np.stack(actions), None
-
-    def trial_log(self, k: int) -> list[dict[str, float]]:
-        return self.drivers[k].trial_log()
-
-
 def _drive_and_write(jobs: Sequence[_DriveJob], scenario: str, config: Mapping[str, Any]) -> list[_Drive]:
     """Drives the jobs' episodes together (one batched simulation) and writes their logs atomically.
 
@@ -205,12 +189,10 @@ def _drive_and_write(jobs: Sequence[_DriveJob], scenario: str, config: Mapping[s
     cfg = make_config(config)
     script_s = _episode_duration_s(scenario, cfg)
     planned_s = int(round(script_s / cfg.policy_dt_s)) * cfg.simulation_dt_s * cfg.frames_per_action
-    gazes, drivers = [], []
-    for job in jobs:
-        time_s, aoi = gaze_sequence(gaze_params(job.profile), scenario, planned_s, np.random.default_rng(job.gaze_seq))
-        gazes.append((time_s, aoi))
-        drivers.append(human_driver(job.profile, cfg, np.random.default_rng(job.driver_seq), gaze=(time_s, aoi)))
-    policy = _PerCopyDrivers(drivers)
+    gazes = [gaze_sequence(gaze_params(job.profile), scenario, planned_s, np.random.default_rng(job.gaze_seq))
+             for job in jobs]
+    policy = human_drivers([job.profile for job in jobs], cfg,
+                           [np.random.default_rng(job.driver_seq) for job in jobs], gazes)
     episodes = drive_copies(SCENARIO_ENV_IDS[scenario], cfg, [job.env_seed for job in jobs], policy)
     out = []
     for k, (job, episode, (time_s, aoi)) in enumerate(zip(jobs, episodes, gazes)):
