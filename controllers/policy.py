@@ -27,39 +27,22 @@ class PerEnvPolicy:
     _array_state: Any = None
     _array_state_n: int = 0
 
-    def _new_array_state(self, n: int) -> Any:
+    def _new_array_state(self, n: int) -> Any:  # pragma: no cover - abstract
         """The state of ``n`` envs at the start of their episodes."""
-        return [self._new_state() for _ in range(n)]  # the per-env hook below; override
+        raise NotImplementedError
 
-    def _reset_array_rows(self, state: Any, rows: np.ndarray) -> None:
+    def _reset_array_rows(self, state: Any, rows: np.ndarray) -> None:  # pragma: no cover - abstract
         """Fresh episodes for the envs ``rows`` (indices) of ``state``."""
-        for i in rows:  # the per-env hook below; override
-            state[i] = self._new_state()
+        raise NotImplementedError
 
-    def _act_arrays(self, batch: np.ndarray, state: Any) -> np.ndarray:
+    def _act_arrays(self, batch: np.ndarray, state: Any) -> np.ndarray:  # pragma: no cover - abstract
         """Actions ``(n, 2)`` for the observations ``(n, n_obs)``; updates ``state``."""
-        return np.stack([self._act(obs, s) for obs, s in zip(batch, state)])  # the per-env hook below; override
-
-    # -- Backwards-compatible per-env hook, to be removed once controllers/human.py acts on
-    # arrays: a subclass that still defines ``_new_state()`` and ``_act(obs, state)`` (and
-    # keeps its states in ``self._states``) gets the array protocol above as a loop over envs.
-    _states: list[Any]
-
-    def _new_state(self) -> Any:  # pragma: no cover - abstract
-        raise NotImplementedError(f"{type(self).__name__} must define _new_array_state, "
-                                  "_reset_array_rows and _act_arrays")
-
-    def _act(self, obs: np.ndarray, state: Any) -> np.ndarray:  # pragma: no cover - abstract
-        raise NotImplementedError(f"{type(self).__name__} must define _act_arrays")
-
-    def _per_env_hook(self) -> bool:
-        return type(self)._act_arrays is PerEnvPolicy._act_arrays
+        raise NotImplementedError
 
     def reset(self) -> None:
         """Forget all per-episode state (a new state is made at the next ``predict``)."""
         self._array_state = None
         self._array_state_n = 0
-        self._states = []
 
     def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None,
                 deterministic: bool = True) -> tuple[np.ndarray, None]:
@@ -83,14 +66,7 @@ class PerEnvPolicy:
         n = batch.shape[0]
         starts = None if episode_start is None else np.flatnonzero(
             np.broadcast_to(np.asarray(episode_start, dtype=bool), (n,)))
-        if self._per_env_hook():
-            # The per-env states live in self._states, which such a subclass may clear itself.
-            if len(getattr(self, "_states", ())) != n:
-                self._states = self._new_array_state(n)
-            elif starts is not None:
-                self._reset_array_rows(self._states, starts)
-            self._array_state, self._array_state_n = self._states, n
-        elif self._array_state is None or self._array_state_n != n:
+        if self._array_state is None or self._array_state_n != n:
             self._array_state, self._array_state_n = self._new_array_state(n), n
         elif starts is not None and starts.size:
             self._reset_array_rows(self._array_state, starts)
