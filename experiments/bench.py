@@ -145,7 +145,8 @@ def bench_training(rounds: int = 3, seconds: float = 2.0, driver: str = "1",
     """
     from controllers import table2_profiles
     from controllers.profiles import get_profile
-    from experiments.rl.envs import AgentEnvFactory, history_length, make_training_venv
+    from experiments.rl.envs import history_length
+    from experiments.rl.venv import AgentEnvFactory, make_training_venv
     from hwp_env.config import make_config
 
     profile = get_profile(table2_profiles(), driver)

@@ -271,8 +271,8 @@ def _json_default(value: Any) -> Any:
     raise TypeError(f"value {value!r} of type {type(value).__name__} is not JSON serialisable")
 
 
-def _encode_metadata(metadata: Mapping[str, Any]) -> bytes:
-    # sort_keys makes files of equal content byte-identical.
+def encode_metadata(metadata: Mapping[str, Any]) -> bytes:
+    """The JSON bytes stored as a table's metadata (sorted keys: equal content, equal bytes)."""
     return json.dumps(dict(metadata), sort_keys=True, default=_json_default).encode("utf-8")
 
 
@@ -326,7 +326,7 @@ def write_table(
             f"cannot write {path.name}: metadata lacks keys {missing_keys} required by {schema.id}"
         )
     try:
-        encoded = _encode_metadata({**metadata, "schema": schema.id})
+        encoded = encode_metadata({**metadata, "schema": schema.id})
     except (TypeError, ValueError) as exc:
         raise LogFormatError(f"cannot write {path.name}: metadata is not JSON serialisable ({exc})") from exc
     arrays = [pa.array(df[c.name].to_numpy(), type=c.arrow_type) for c in schema.columns]
@@ -517,11 +517,12 @@ def load_episodes(directory: str | os.PathLike[str], name_prefix: str = "episode
     directory = Path(directory)
     if not directory.is_dir():
         raise LogFormatError(f"log directory {directory} does not exist; check the path")
-    paths = [p for p in directory.glob(f"{_glob_escape(name_prefix)}-*.parquet") if p.is_file()]
+    paths = [p for p in directory.glob(f"{glob_escape(name_prefix)}-*.parquet") if p.is_file()]
     return [load_episode(p) for p in sorted(paths, key=_natural_key)]
 
 
-def _glob_escape(text: str) -> str:
+def glob_escape(text: str) -> str:
+    """``text`` with glob wildcards escaped, for matching file names that start with it."""
     return re.sub(r"([*?\[])", r"[\1]", text)
 
 

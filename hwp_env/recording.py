@@ -9,13 +9,16 @@ that often (wall clock) it rewrites the episode's file atomically as a loadable 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import operator
 import os
 import re
+import shutil
+import tempfile
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, SupportsFloat
 
@@ -24,8 +27,8 @@ import numpy as np
 import pandas as pd
 
 from hwp_env.checks import check_scalar
-from hwp_env.errors import ConfigError, LogFormatError
-from hwp_env.io import ensure_folder
+from hwp_env.errors import ConfigError, HwpError, LogFormatError
+from hwp_env.io import atomic_move, ensure_folder
 from hwp_env.logs import (
     EPISODE_INFO_KEYS,
     EPISODE_SCHEMA,
@@ -35,15 +38,15 @@ from hwp_env.logs import (
     Column,
     EpisodeLog,
     TableLog,
-    _encode_metadata,
-    _glob_escape,
+    encode_metadata,
+    glob_escape,
     load_episode,
     load_episodes,
     load_table,
     write_table,
 )
 
-__all__ = ["EpisodeRecorder", "EPISODE_SCHEMA", "EPISODE_INFO_KEYS", "GAZE_AOIS", "GAZE_SCHEMA",
+__all__ = ["EpisodeRecorder", "StagedRecording", "record_episode_atomically", "EPISODE_SCHEMA", "EPISODE_INFO_KEYS", "GAZE_AOIS", "GAZE_SCHEMA",
            "EpisodeLog", "TableLog", "load_episode", "load_episodes", "load_table", "write_table"]
 
 # --------------------------------------------------------------------------- recorder
@@ -115,7 +118,7 @@ class EpisodeRecorder(gymnasium.Wrapper):
             )
         self.directory = Path(directory)
         ensure_folder(self.directory)
-        existing = sorted(self.directory.glob(f"{_glob_escape(name_prefix)}-*.parquet"))
+        existing = sorted(self.directory.glob(f"{glob_escape(name_prefix)}-*.parquet"))
         if existing:
             raise ConfigError(
                 f"{self.directory} already holds {len(existing)} log(s) named {name_prefix}-*.parquet "
@@ -314,7 +317,7 @@ def _checked_extra(extra_metadata: Mapping[str, Any]) -> dict[str, Any]:
     if clash:
         raise ConfigError(f"extra_metadata keys {clash} are reserved for the episode metadata; rename them")
     try:
-        _encode_metadata(extra)
+        encode_metadata(extra)
     except (TypeError, ValueError) as exc:
         raise ConfigError(
             f"extra_metadata is not JSON serialisable ({exc}); pass plain numbers, strings, lists and dicts"
@@ -361,3 +364,62 @@ def _value_error(column: Column, row: int, value: Any, expected: str) -> LogForm
     )
 
 
+
+
+# --------------------------------------------------------------------------- atomic episode files
+
+
+class StagedRecording:
+    """What :func:`record_episode_atomically` yields: the recorder and its hidden folder.
+
+    Attributes:
+        recorder: the :class:`EpisodeRecorder` writing into :attr:`folder`.
+        folder: the hidden staging folder beside the target; write companion files here and
+            name them with :meth:`add`, they are moved into place with the episode log.
+    """
+
+    def __init__(self, recorder: EpisodeRecorder, folder: Path) -> None:
+        self.recorder, self.folder = recorder, folder
+        self.companions: list[tuple[Path, Path]] = []
+
+    def add(self, staged: str | os.PathLike[str], path: str | os.PathLike[str]) -> None:
+        """Move ``staged`` (a file in :attr:`folder`) to ``path`` just before the episode log."""
+        self.companions.append((Path(staged), Path(path)))
+
+
+@contextlib.contextmanager
+def record_episode_atomically(env: gymnasium.Env, path: str | os.PathLike[str], *,
+                              name_prefix: str | None = None,
+                              extra_metadata: Mapping[str, Any] | None = None) -> Iterator[StagedRecording]:
+    """Record exactly one episode of ``env`` and rename its log to ``path`` when the block ends.
+
+    The recorder writes into a fresh hidden folder ``.tmp-<stem>-*`` beside ``path``; on a
+    clean exit the companion files (:meth:`StagedRecording.add`) and then the episode log are
+    renamed into place, so a killed run leaves only the hidden folder (removed by the next
+    attempt on the same ``path``) and never a log that could be taken for complete. The
+    recorder (and ``env``) is closed at the end of the block.
+
+    Raises:
+        HwpError: the block recorded no episode or more than one.
+    """
+    path = Path(path)
+    folder = ensure_folder(path.parent)
+    prefix = f".tmp-{path.stem}-"
+    for stale in folder.glob(f"{glob_escape(prefix)}*"):
+        shutil.rmtree(stale, ignore_errors=True)
+    tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=folder))
+    try:
+        recorder = EpisodeRecorder(env, tmp, name_prefix=name_prefix or path.stem,
+                                   extra_metadata=dict(extra_metadata or {}))
+        stage = StagedRecording(recorder, tmp)
+        try:
+            yield stage
+        finally:
+            recorder.close()
+        if len(recorder.written_paths) != 1:
+            raise HwpError(f"{path}: the recorder wrote {len(recorder.written_paths)} episode logs instead of one")
+        for staged, target in stage.companions:
+            atomic_move(staged, target)
+        atomic_move(recorder.written_paths[0], path)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)

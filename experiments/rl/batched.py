@@ -23,7 +23,7 @@ from controllers.lateral import safe_lateral_bound_m
 from controllers.lateral_batch import LateralReferenceBatch
 from controllers.profiles import DriverProfile
 from experiments.rl.envs import (
-    _MAX_HEADWAY_S,
+    MAX_HEADWAY_S,
     SIMULATION_HZ,
     AgentFeatures,
     InformedFeatures,
@@ -32,7 +32,7 @@ from experiments.rl.envs import (
     residual_base,
 )
 from experiments.rl.rewards import (
-    _MAX_DIAGNOSTIC_HEADWAY_ERROR_S,
+    MAX_DIAGNOSTIC_HEADWAY_ERROR_S,
     REWARDS,
     GenericRewardWeights,
     PersonalizedRewardWeights,
@@ -128,7 +128,7 @@ class BatchedReward:
         s["boundary"] += rows & info["safe_boundary_crossed"]
         if headway_error is not None:
             has = rows & ~np.isnan(headway_error)
-            s["headway_abs"] += np.where(has, np.minimum(np.abs(headway_error), _MAX_DIAGNOSTIC_HEADWAY_ERROR_S), 0.0)
+            s["headway_abs"] += np.where(has, np.minimum(np.abs(headway_error), MAX_DIAGNOSTIC_HEADWAY_ERROR_S), 0.0)
             s["headway_n"] += has
         has = rows & ~np.isnan(lateral_error)
         s["lateral_sq"] += np.where(has, lateral_error, 0.0) ** 2
@@ -194,7 +194,7 @@ class BatchedFeatures:
         present = o[:, OBS.leader_present] > 0.5
         gap = np.maximum(o[:, OBS.leader_gap_m].astype(float), 0.0)
         speed = np.maximum(o[:, OBS.ego_speed_mps].astype(float), 1.0)
-        headway = np.minimum(np.where(present, gap / speed, _MAX_HEADWAY_S), _MAX_HEADWAY_S)
+        headway = np.minimum(np.where(present, gap / speed, MAX_HEADWAY_S), MAX_HEADWAY_S)
         parts = [o, headway.astype(np.float32)[:, None], self._history[rows], self.previous_action[rows]]
         if self.informed:
             v = o[:, OBS.ego_speed_mps].astype(float)

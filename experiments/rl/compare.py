@@ -19,11 +19,9 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 import pandas as pd
 
-import hwp_env
 from controllers import HighwayPilot, comparison_algorithms
 from controllers.profiles import (
     DriverProfile,
@@ -32,16 +30,16 @@ from controllers.profiles import (
     table2_profiles,
 )
 from experiments.analysis.metrics import RunMetrics, preference_distance, run_metrics
-from experiments.rollout import drive_episode
+from experiments.episodes import run_episode
+from experiments.rl.heldout_compare import heldout_compare, plot_learning_curves
+from experiments.rl.policy import RLPolicy
 from hwp_env.io import atomic_write_json, atomic_write_text, json_ready, check_output_folder, ensure_folder
 from experiments.cli.options import json_object_option, add_seed_option, integer
 from hwp_env.config import ACTION_MODES, ScenarioConfig, make_config
 from hwp_env.checks import check_scalar
 from hwp_env.errors import ConfigError, DataFormatError
-from hwp_env.logs import load_episode
-from hwp_env.recording import EpisodeRecorder
 
-__all__ = ["evaluate_policy_on_driver", "run_episode", "compare", "ComparisonReport", "register",
+__all__ = ["evaluate_policy_on_driver", "compare", "ComparisonReport", "register",
            "PILOTS"]
 
 PILOTS = ("P", "C1", "C2")
@@ -60,17 +58,6 @@ _TABLE_COLUMNS = (
 def _policy_scenario(policy: Any) -> ScenarioConfig | None:
     scenario = getattr(policy, "scenario", None)
     return scenario if isinstance(scenario, ScenarioConfig) else None
-
-
-def run_episode(policy: Any, config: ScenarioConfig, seed: int, log_dir: Path, name: str = "episode"):
-    """Drive one recorded episode with ``policy.predict``; returns the loaded log."""
-    env = EpisodeRecorder(gym.make(hwp_env.FOLLOWING_DRIVING_ID, config=config.to_dict()), log_dir,
-                          name_prefix=name, extra_metadata={"policy": name})
-    try:
-        drive_episode(env, policy, seed=seed)
-    finally:
-        env.close()
-    return load_episode(env.written_paths[-1])
 
 
 def _score(data: pd.DataFrame, cases: Sequence[Mapping[str, Any]], profile: DriverProfile,
@@ -195,7 +182,7 @@ def _markdown(rows: Sequence[Mapping[str, Any]], config: ScenarioConfig, seeds: 
 
 
 def _plot(rows: Sequence[Mapping[str, Any]], path: Path) -> Path:
-    from experiments.analysis.figures import plt, save_figure
+    from experiments.analysis.figures import plt, save_figure  # matplotlib only when drawing
 
     panels = [("lateral_error_m", "lateral error [m]"), ("mean_headway_error_s", "headway error [s]"),
               ("preference_distance", "distance"), ("rms_jerk_mps3", "RMS jerk [m/s^3]")]
@@ -218,7 +205,7 @@ def _plot(rows: Sequence[Mapping[str, Any]], path: Path) -> Path:
 
 def _plot_trajectories(episodes: Mapping[str, tuple[pd.DataFrame, Sequence[Mapping[str, Any]]]],
                        path: Path) -> Path:
-    from experiments.analysis.figures import plt, save_figure
+    from experiments.analysis.figures import plt, save_figure  # matplotlib only when drawing
 
     fig, axes = plt.subplots(2, 1, figsize=(12, 6), sharex=True)
     first = next(iter(episodes.values()))[0]
@@ -240,8 +227,6 @@ def _plot_trajectories(episodes: Mapping[str, tuple[pd.DataFrame, Sequence[Mappi
 
 
 def _load_models(models: Sequence[str | os.PathLike[str]]):
-    from experiments.rl.policy import RLPolicy
-
     loaded = []
     for directory in models:
         policy = RLPolicy.load(directory)
@@ -351,8 +336,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     def run(args: argparse.Namespace) -> int:
         if args.heldout is not None:
-            from experiments.rl.heldout_compare import heldout_compare
-
             if args.profiles is None:
                 raise ConfigError("--heldout needs --profiles: the profiles fitted on session A (hwp personalize)")
             _, _, markdown = heldout_compare(args.models, profiles=args.profiles, heldout_dir=args.heldout,
@@ -360,8 +343,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             print(markdown)
             print(f"wrote {Path(args.out) / 'heldout-comparison.md'}")
             if args.curves and args.models:
-                from experiments.rl.heldout_compare import plot_learning_curves
-
                 print(f"wrote {plot_learning_curves(args.models, Path(args.out) / 'learning-curves.png')}")
             return 0
         scenario = json_object_option(args.scenario, "--scenario") if args.scenario else None

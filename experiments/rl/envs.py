@@ -6,8 +6,8 @@ and its action is held outside the env (:class:`DecisionWrapper` in training,
 logged and scored on the same scenario. :class:`AgentFeatures` builds the agent's input
 from the raw observation: the observation, the time headway, the settled leader's offset
 over the last ``history_s`` and the previous action; :class:`InformedFeatures` adds what P
-is told (T_p, THW - T_p, the preferred offset). :func:`make_training_venv` is the one
-vector-env factory of training (the batched simulator by default). Layout: ``docs/rl-baselines.md``, ``docs/learned-baselines.md``.
+is told (T_p, THW - T_p, the preferred offset). The vector envs of training are built in
+:mod:`experiments.rl.venv`. Layout: ``docs/rl-baselines.md``, ``docs/learned-baselines.md``.
 """
 
 from __future__ import annotations
@@ -19,27 +19,29 @@ import numpy as np
 from gymnasium import spaces
 
 import hwp_env
+from controllers import HighwayPilot, comparison_algorithms
+from controllers.idm import PersonalHeadway
+from controllers.lateral import LateralReference, safe_lateral_bound_m
 from controllers.profiles import DriverProfile
 from experiments.rl.rewards import make_reward_wrapper
-from hwp_env.config import ScenarioConfig, make_config
+from hwp_env.config import SAFE_BOUNDARY_MARGIN_M, ScenarioConfig, make_config
 from hwp_env.checks import check_scalar
 from hwp_env.errors import ConfigError
 from hwp_env.observation import OBS, OBSERVATION_FIELDS, observation_bounds
 
 __all__ = ["AgentFeatures", "InformedFeatures", "InformedObservation", "DecisionWrapper", "ResidualAction",
            "INPUTS", "frames_per_decision", "history_length", "make_features", "make_agent_env",
-           "make_training_venv", "SIMULATION_HZ", "VEC_ENVS"]
+           "SIMULATION_HZ", "MAX_HEADWAY_S"]
 
 #: The agent's inputs: ``informed`` (what P is told, from the driver's profile) or ``blind``.
 INPUTS = ("informed", "blind")
-#: How the training copies are stepped (:func:`make_training_venv`).
-VEC_ENVS = ("batched", "dummy", "subproc")
 
 #: The scenario's simulation and policy rate for every compared policy [Hz].
 SIMULATION_HZ = 50
 _N_OBS = len(OBSERVATION_FIELDS)
 _LEADER_OFFSET_BOUND_M = 3.0
-_MAX_HEADWAY_S = 10.0
+#: The time headway an agent is shown without a leader, and its cap [s].
+MAX_HEADWAY_S = 10.0
 
 
 def frames_per_decision(config: ScenarioConfig, decision_hz: int) -> int:
@@ -74,7 +76,7 @@ class AgentFeatures:
         low, high = observation_bounds()
         k = self.history_len
         low = np.concatenate([low, [0.0], np.full(k, -_LEADER_OFFSET_BOUND_M), -np.ones(2)]).astype(np.float32)
-        high = np.concatenate([high, [_MAX_HEADWAY_S], np.full(k, _LEADER_OFFSET_BOUND_M),
+        high = np.concatenate([high, [MAX_HEADWAY_S], np.full(k, _LEADER_OFFSET_BOUND_M),
                                np.ones(2)]).astype(np.float32)
         return spaces.Box(low, high, dtype=np.float32)
 
@@ -88,8 +90,8 @@ class AgentFeatures:
         if obs[OBS.leader_present] > 0.5:
             headway = max(float(obs[OBS.leader_gap_m]), 0.0) / max(float(obs[OBS.ego_speed_mps]), 1.0)
         else:
-            headway = _MAX_HEADWAY_S
-        headway = np.array([min(headway, _MAX_HEADWAY_S)], dtype=np.float32)
+            headway = MAX_HEADWAY_S
+        headway = np.array([min(headway, MAX_HEADWAY_S)], dtype=np.float32)
         out = np.concatenate([obs, headway, self._history, self._previous_action])
         if self.history_len:
             settled = obs[OBS.leader_present] > 0.5 and obs[OBS.leader_settled] > 0.5
@@ -107,10 +109,10 @@ class AgentFeatures:
 
 
 def _time_headway_s(obs: np.ndarray) -> float:
-    """Net gap over ego speed, as :class:`AgentFeatures` computes it (``_MAX_HEADWAY_S`` without a leader)."""
+    """Net gap over ego speed, as :class:`AgentFeatures` computes it (``MAX_HEADWAY_S`` without a leader)."""
     if obs[OBS.leader_present] <= 0.5:
-        return _MAX_HEADWAY_S
-    return min(max(float(obs[OBS.leader_gap_m]), 0.0) / max(float(obs[OBS.ego_speed_mps]), 1.0), _MAX_HEADWAY_S)
+        return MAX_HEADWAY_S
+    return min(max(float(obs[OBS.leader_gap_m]), 0.0) / max(float(obs[OBS.ego_speed_mps]), 1.0), MAX_HEADWAY_S)
 
 
 class InformedFeatures(AgentFeatures):
@@ -131,10 +133,6 @@ class InformedFeatures(AgentFeatures):
     EXTRA = ("preferred_headway_s", "headway_minus_preferred_s", "preferred_offset_m", "offset_error_m")
 
     def __init__(self, history_len: int, profile: DriverProfile, scenario: ScenarioConfig) -> None:
-        from controllers.idm import PersonalHeadway
-        from controllers.lateral import LateralReference, safe_lateral_bound_m
-        from hwp_env.config import SAFE_BOUNDARY_MARGIN_M
-
         self.headway = PersonalHeadway.from_kph(profile.time_headway_s)
         bound = safe_lateral_bound_m(scenario.lane_width_m, scenario.ego_width_m, SAFE_BOUNDARY_MARGIN_M)
         self.preferred = LateralReference(profile.alpha, profile.tau_s, scenario.policy_dt_s, bound_m=bound)
@@ -145,8 +143,8 @@ class InformedFeatures(AgentFeatures):
     @property
     def space(self) -> spaces.Box:
         base = super().space
-        low = np.concatenate([base.low, [0.0, -_MAX_HEADWAY_S, -_LEADER_OFFSET_BOUND_M, -2 * _LEADER_OFFSET_BOUND_M]])
-        high = np.concatenate([base.high, [_MAX_HEADWAY_S, _MAX_HEADWAY_S, _LEADER_OFFSET_BOUND_M,
+        low = np.concatenate([base.low, [0.0, -MAX_HEADWAY_S, -_LEADER_OFFSET_BOUND_M, -2 * _LEADER_OFFSET_BOUND_M]])
+        high = np.concatenate([base.high, [MAX_HEADWAY_S, MAX_HEADWAY_S, _LEADER_OFFSET_BOUND_M,
                                            2 * _LEADER_OFFSET_BOUND_M]])
         return spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
 
@@ -313,39 +311,6 @@ def make_agent_env(config: ScenarioConfig | dict[str, Any] | None, *, reward: st
 
 def residual_base(profile: DriverProfile | None, config: ScenarioConfig) -> Any:
     """The residual's base: the driver's C1 (Typical lane keeping, the driver's headways)."""
-    from controllers import HighwayPilot, comparison_algorithms
-
     if profile is None:
         raise ConfigError("a residual policy needs the driver's profile for its base pilot C1")
     return HighwayPilot.from_spec(comparison_algorithms(profile)["C1"], config)
-
-
-class AgentEnvFactory:
-    """Picklable constructor of one training env (subprocess vector envs rebuild it)."""
-
-    def __init__(self, scenario: dict[str, Any], **kwargs: Any) -> None:
-        self.scenario, self.kwargs = scenario, kwargs
-
-    def __call__(self) -> gym.Env:
-        return make_agent_env(self.scenario, **self.kwargs)
-
-
-def make_training_venv(factory: AgentEnvFactory, n_envs: int, seed: int, vec_env: str = "batched",
-                       stagger: bool = False):
-    """The SB3 ``VecEnv`` every learned baseline trains on: copy k reset with ``seed + k``.
-
-    ``vec_env``: ``batched`` (all copies in one numpy step, :class:`experiments.rl.batched.BatchedAgentVecEnv`;
-    ``stagger`` spreads their first episodes), ``dummy`` (one env object per copy, in this
-    process) or ``subproc`` (one process per copy). All three give the same transitions.
-    """
-    if vec_env == "batched":
-        from experiments.rl.batched import BatchedAgentVecEnv
-
-        return BatchedAgentVecEnv(factory.scenario, n_envs=n_envs, seed=seed, stagger=stagger, **factory.kwargs)
-    if vec_env not in VEC_ENVS:
-        raise ConfigError(f"vec_env = {vec_env!r} must be one of {VEC_ENVS}")
-    from stable_baselines3.common.env_util import make_vec_env
-    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
-
-    return make_vec_env(factory, n_envs=n_envs, seed=seed,
-                        vec_env_cls=SubprocVecEnv if n_envs > 1 and vec_env == "subproc" else DummyVecEnv)

@@ -19,6 +19,7 @@ import os
 import tempfile
 import warnings
 from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +29,10 @@ import pandas as pd
 from controllers import HighwayPilot, comparison_algorithms
 from controllers.profiles import DriverProfile, get_profile, load_profiles
 from experiments.analysis.heldout import heldout_metrics
+from experiments.episodes import run_episode
+from experiments.rl.policy import RLPolicy
+from experiments.rl.train import read_learning_curve
+from experiments.studies.manual import driver_log_paths, replicate_drive
 from hwp_env.config import make_config
 from hwp_env.errors import ConfigError, DataFormatError
 from hwp_env.io import atomic_write_json, atomic_write_text, check_output_folder, ensure_folder, json_ready
@@ -54,8 +59,6 @@ def _score(run: Any, human: Any) -> dict[str, Any]:
 
 
 def _b_logs(heldout_dir: Path, drivers: Sequence[str]) -> dict[str, Any]:
-    from experiments.studies.manual import driver_log_paths
-
     logs = {}
     for driver in drivers:
         path = driver_log_paths(heldout_dir, driver)["following"]
@@ -66,15 +69,11 @@ def _b_logs(heldout_dir: Path, drivers: Sequence[str]) -> dict[str, Any]:
 
 
 def _drive(policy: Any, human: Any, action_mode: str, tmp: Path, name: str) -> dict[str, Any]:
-    from experiments.rl.compare import run_episode
-
     config = make_config(human.metadata["config"], action_mode=action_mode)
     return _score(run_episode(policy, config, int(human.metadata["seed"]), tmp, name=name), human)
 
 
 def _model_rows(models: Sequence[str | os.PathLike[str]], logs: dict[str, Any], tmp: Path) -> list[dict]:
-    from experiments.rl.policy import RLPolicy
-
     rows = []
     for directory in models:
         directory = Path(directory)
@@ -96,8 +95,6 @@ def _model_rows(models: Sequence[str | os.PathLike[str]], logs: dict[str, Any], 
 
 def _reference_rows(profiles: dict[str, DriverProfile], truth: dict[str, DriverProfile], logs: dict[str, Any],
                     tmp: Path, human_seeds: int) -> list[dict]:
-    from experiments.studies.manual import replicate_drive
-
     rows = []
     for driver, human in logs.items():
         config = make_config(human.metadata["config"])
@@ -126,7 +123,7 @@ def _driver_rows(job: tuple) -> list[dict]:
 
 
 def _aggregate(table: pd.DataFrame) -> pd.DataFrame:
-    from scipy import stats
+    from scipy import stats  # scipy.stats only for the tests of a summary
 
     out = []
     for row, group in table.groupby("row", sort=False):
@@ -206,8 +203,6 @@ def heldout_compare(models: Sequence[str | os.PathLike[str]], *, profiles: str |
     jobs = [(driver, fitted, truth, heldout_dir, [m for m in models if _model_driver(m) == driver], human_seeds)
             for driver in drivers]
     if workers > 1:
-        from concurrent.futures import ProcessPoolExecutor
-
         with ProcessPoolExecutor(max_workers=workers) as pool:
             parts = list(pool.map(_driver_rows, jobs))
     else:
@@ -223,8 +218,6 @@ def heldout_compare(models: Sequence[str | os.PathLike[str]], *, profiles: str |
 
 
 def _rl_curve(directory: Path) -> pd.DataFrame | None:
-    from experiments.rl.train import read_learning_curve
-
     try:
         data = read_learning_curve(directory)
     except DataFormatError:
@@ -248,7 +241,7 @@ def _median_curve(series: list[tuple[np.ndarray, np.ndarray]], points: int = 120
 
 def plot_learning_curves(models: Sequence[str | os.PathLike[str]], path: str | os.PathLike[str]) -> Path:
     """Save :func:`learning_curve_figure` of the model folders to ``path``."""
-    from experiments.analysis.figures import save_figure
+    from experiments.analysis.figures import save_figure  # matplotlib only when drawing
 
     return save_figure(learning_curve_figure(models), path)
 
@@ -262,7 +255,7 @@ def learning_curve_figure(models: Sequence[str | os.PathLike[str]]) -> Any:
     Each run is a thin line; the thick line is the method's median over its runs. A panel
     no run has data for (no BC/DAgger run, say) is left out.
     """
-    from experiments.analysis.figures import plt
+    from experiments.analysis.figures import plt  # matplotlib only when drawing
 
     colours: dict[str, Any] = {}
     curves: dict[tuple[int, str], list[tuple[np.ndarray, np.ndarray]]] = {}

@@ -55,7 +55,8 @@ MIN_SAFE_HEADWAY_S = 0.6
 #: Lateral acceleration normalising the comfort term [m/s^2], and the cap of its square.
 _LATERAL_ACCEL_REF_MPS2 = 1.0
 _LATERAL_ACCEL_CAP = 4.0
-_MAX_DIAGNOSTIC_HEADWAY_ERROR_S = 10.0
+#: The cap of |THW - T_p| in the diagnostic headway error of an episode [s].
+MAX_DIAGNOSTIC_HEADWAY_ERROR_S = 10.0
 
 REWARDS = ("generic", "personalized")
 
@@ -234,7 +235,7 @@ class _RewardWrapper(gym.Wrapper):
         s["steps"] += 1
         s["boundary"] += int(info["safe_boundary_crossed"])
         if headway_error is not None:
-            s["headway_abs"] += min(abs(headway_error), _MAX_DIAGNOSTIC_HEADWAY_ERROR_S)
+            s["headway_abs"] += min(abs(headway_error), MAX_DIAGNOSTIC_HEADWAY_ERROR_S)
             s["headway_n"] += 1
         if lateral_error is not None:
             s["lateral_sq"] += lateral_error ** 2

@@ -31,15 +31,8 @@ from controllers.profiles import (
     table2_profiles,
 )
 from experiments.rl.rewards import REWARDS, GenericRewardWeights, PersonalizedRewardWeights
-from experiments.rl.envs import (
-    INPUTS,
-    VEC_ENVS,
-    AgentEnvFactory,
-    frames_per_decision,
-    history_length,
-    make_features,
-    make_training_venv,
-)
+from experiments.rl.envs import INPUTS, frames_per_decision, history_length, make_features
+from experiments.rl.venv import VEC_ENVS, AgentEnvFactory, make_training_venv
 from experiments.rl.policy import (
     ALGORITHMS,
     HYPERPARAMETERS_FILE,
@@ -639,7 +632,7 @@ def train(args: TrainArgs) -> TrainResult:
     _write_json(scenario.to_dict(), out / SCENARIO_FILE)
     save_profiles([profile], out / PROFILE_FILE)
 
-    # 3. vectorised, normalised envs (the one factory: experiments.rl.envs.make_training_venv)
+    # 3. vectorised, normalised envs (the one factory: experiments.rl.venv.make_training_venv)
     factory = AgentEnvFactory(scenario.to_dict(), reward=args.reward, profile=profile,
                               decision_hz=args.decision_hz, history_len=history_len, inputs=args.inputs,
                               residual_bound=args.residual_bound)

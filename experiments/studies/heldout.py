@@ -30,7 +30,8 @@ from experiments.analysis.statistics import PairedComparison, paired_comparison
 from experiments.runner import RunnerOptions, RunReport, UnitResult, WorkUnit, load_manifest, make_backend, \
     output_lock, run_units
 from experiments.studies.comparators import COMPARATORS, comparator_specs
-from experiments.studies.validate import drive_logged
+from experiments.episodes import drive_logged
+from experiments.studies.manual import replicate_drive
 from hwp_env.checks import check_scalar
 from hwp_env.errors import DataFormatError
 from hwp_env.io import atomic_write_text, json_ready
@@ -92,8 +93,6 @@ def _execute(unit: WorkUnit, out_dir: Path, *, jobs: Mapping[str, Any]) -> UnitR
     config, env_seed = human.metadata["config"], int(human.metadata["seed"])
     path = out_dir / RUNS_DIR / f"driver-{unit.driver_id}" / f"{unit.algorithm}.parquet"
     if job["spec"] is None:
-        from experiments.studies.manual import replicate_drive
-
         noise_seed = int(unit.seed_sequence().generate_state(1)[0])
         replicate_drive(job["truth"], config, env_seed, noise_seed, path)
         run = load_episode(path)

@@ -19,9 +19,7 @@ import argparse
 import functools
 import math
 import os
-import shutil
 import sys
-import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -50,9 +48,9 @@ from experiments.runner import RunReport, UnitResult, WorkUnit, output_lock, run
 from hwp_env.config import ScenarioConfig, make_config
 from hwp_env.checks import check_known_keys
 from hwp_env.errors import ConfigError, HwpError
-from hwp_env.io import atomic_move, check_output_file, ensure_folder
+from hwp_env.io import check_output_file
 from hwp_env.logs import GAZE_SCHEMA, load_episode, load_table, write_table
-from hwp_env.recording import EpisodeRecorder
+from hwp_env.recording import record_episode_atomically
 
 __all__ = [
     "SCENARIO_ENV_IDS",
@@ -165,53 +163,36 @@ def _drive_and_write(profile: DriverProfile, scenario: str, config: Mapping[str,
 
     The gaze is drawn first, over the whole planned episode, and given to the driver
     (the intermittent model steers by it); the gaze log holds the samples of the time
-    actually driven. Everything is written into a fresh hidden folder next to the logs and
-    renamed into place at the end, so a killed drive leaves only a ``.tmp-*`` folder
-    (removed by the next attempt) and never a log that could be taken for complete.
+    actually driven. Both are written atomically (:func:`hwp_env.recording.record_episode_atomically`).
     """
-    folder = episode_path.parent
-    ensure_folder(folder)
-    prefix = f".tmp-{episode_path.name[: -len('.parquet')]}-"
-    for stale in folder.glob(f"{prefix}*"):
-        shutil.rmtree(stale, ignore_errors=True)
-    tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=folder))
-    try:
-        env = gym.make(SCENARIO_ENV_IDS[scenario], config=dict(config))
-        cfg = env.unwrapped.scenario_config
-        planned_steps = int(round(env.unwrapped.episode_duration_s / cfg.policy_dt_s))
-        time_s, aoi = gaze_sequence(gaze_params(profile), scenario,
-                                    planned_steps * cfg.simulation_dt_s * cfg.frames_per_action,
-                                    np.random.default_rng(gaze_seq))
-        recorder = EpisodeRecorder(env, tmp, name_prefix=scenario, extra_metadata=dict(extra_metadata))
+    env = gym.make(SCENARIO_ENV_IDS[scenario], config=dict(config))
+    cfg = env.unwrapped.scenario_config
+    planned_steps = int(round(env.unwrapped.episode_duration_s / cfg.policy_dt_s))
+    time_s, aoi = gaze_sequence(gaze_params(profile), scenario,
+                                planned_steps * cfg.simulation_dt_s * cfg.frames_per_action,
+                                np.random.default_rng(gaze_seq))
+    with record_episode_atomically(env, episode_path, name_prefix=scenario,
+                                   extra_metadata=extra_metadata) as stage:
         driver = human_driver(profile, cfg, np.random.default_rng(driver_seq), gaze=(time_s, aoi))
-        try:
-            flags = {"crossed": 0, "collision": False}
+        flags = {"crossed": 0, "collision": False}
 
-            def count(info: Mapping[str, Any]) -> None:
-                flags["crossed"] += bool(info["safe_boundary_crossed"])
-                flags["collision"] = flags["collision"] or bool(info["collision"])
+        def count(info: Mapping[str, Any]) -> None:
+            flags["crossed"] += bool(info["safe_boundary_crossed"])
+            flags["collision"] = flags["collision"] or bool(info["collision"])
 
-            outcome = drive_episode(recorder, driver, seed=env_seed, on_step=count)
-            steps, terminated = outcome.n_steps, outcome.terminated
-            trials = driver.trial_log()
-        finally:
-            recorder.close()
-        if len(recorder.written_paths) != 1:
-            raise HwpError(f"driver {profile.driver_id} {scenario}: the recorder wrote "
-                           f"{len(recorder.written_paths)} episode logs instead of one")
+        outcome = drive_episode(stage.recorder, driver, seed=env_seed, on_step=count)
+        steps, terminated = outcome.n_steps, outcome.terminated
+        trials = driver.trial_log()
         duration_s = steps * cfg.simulation_dt_s * cfg.frames_per_action
         # The samples gaze_sequence(duration_s) would have: the gaze of the time driven.
         kept = int(math.floor(duration_s * GAZE_SAMPLE_RATE_HZ + 1e-9)) + 1
         time_s, aoi = time_s[:kept], aoi[:kept]
-        gaze_tmp = tmp / "gaze.parquet"
+        gaze_tmp = stage.folder / "gaze.parquet"
         gaze_metadata = {"driver_id": profile.driver_id, "scenario": scenario,
                          "sample_rate_hz": GAZE_SAMPLE_RATE_HZ, "episode_file": episode_path.name}
         gaze_metadata.update({k: v for k, v in extra_metadata.items() if k not in gaze_metadata})
         write_table(pd.DataFrame({"time_s": time_s, "aoi": aoi}), gaze_tmp, GAZE_SCHEMA, gaze_metadata)
-        atomic_move(gaze_tmp, gaze_path)
-        atomic_move(recorder.written_paths[0], episode_path)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+        stage.add(gaze_tmp, gaze_path)
     return _Drive(env_seed=env_seed, n_steps=steps, terminated=bool(terminated), collision=flags["collision"],
                   crossed_fraction=round(flags["crossed"] / max(steps, 1), 6), gaze_samples=int(time_s.size),
                   trials=[{k: round(v, 6) for k, v in t.items()} for t in trials])

@@ -13,34 +13,30 @@ from __future__ import annotations
 import argparse
 import functools
 import os
-import shutil
-import tempfile
 import zlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 import pandas as pd
 
-import hwp_env
-from controllers import HighwayPilot, comparison_algorithms
+from controllers import comparison_algorithms
 from controllers.algorithms import PilotSpec
 from controllers.profiles import DriverProfile, load_profiles
 from experiments.analysis.metrics import RunMetrics, run_metrics
-from experiments.rollout import drive_episode
+from experiments.episodes import drive_logged
 from experiments.runner import RunnerOptions, make_backend
 from experiments.cli.options import add_runner_options, runner_options, add_seed_option
 from experiments.runner import RunReport, UnitResult, WorkUnit, load_manifest, output_lock, run_units
 from experiments.analysis.statistics import ConditionComparison, compare_conditions
+from experiments.studies.heldout import heldout_markdown, run_heldout_validation
 from hwp_env.config import make_config
 from hwp_env.checks import check_scalar
 from hwp_env.errors import ConfigError, DataFormatError
-from hwp_env.io import atomic_move, atomic_write_text, json_ready, ensure_folder
+from hwp_env.io import atomic_write_text, json_ready
 from hwp_env.logs import load_episode
-from hwp_env.recording import EpisodeRecorder
 
 __all__ = ["ALGORITHMS", "MEASURES", "algorithm_order", "run_paths", "validation_units",
            "run_validation", "ValidationResult", "register"]
@@ -92,32 +88,6 @@ def true_preferences(truth: DriverProfile) -> dict[str, Any]:
     human = (truth.extra.get("truth") or {}).get("human") or {}
     return {"time_headway_s": dict(truth.time_headway_s), "alpha": float(truth.alpha),
             "tau_s": float(truth.tau_s), "bias_m": float(human.get("lane_bias_m", 0.0))}
-
-
-def drive_logged(path: Path, spec: PilotSpec, config: Mapping[str, Any], env_seed: int,
-                 metadata: Mapping[str, Any]) -> tuple[Any, Any]:
-    """Drive ``spec`` through one FollowingDriving episode and log it atomically to ``path``.
-
-    The log is written into a fresh hidden folder beside ``path`` and renamed into place,
-    so a killed run leaves only a ``.tmp-*`` folder (removed by the next attempt).
-
-    Returns:
-        The :class:`~experiments.rollout.EpisodeOutcome` and the loaded log.
-    """
-    ensure_folder(path.parent)
-    for stale in path.parent.glob(f".tmp-{path.stem}-*"):
-        shutil.rmtree(stale, ignore_errors=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{path.stem}-", dir=path.parent))
-    try:
-        env = EpisodeRecorder(gym.make(hwp_env.FOLLOWING_DRIVING_ID, config=dict(config)), tmp,
-                              name_prefix=path.stem, extra_metadata=dict(metadata))
-        cfg = env.unwrapped.scenario_config
-        outcome = drive_episode(env, HighwayPilot.from_spec(spec, cfg), seed=env_seed)
-        env.close()
-        atomic_move(env.written_paths[0], path)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-    return outcome, load_episode(path)
 
 
 def drive_scored_run(path: Path, spec: PilotSpec, config: Mapping[str, Any], env_seed: int,
@@ -332,8 +302,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             print(summary_markdown(result) if result.comparisons else result.metrics.to_string())
             print(f"hwp validate: {result.run.summary_line()}")
         if args.heldout is not None:
-            from experiments.studies.heldout import heldout_markdown, run_heldout_validation
-
             heldout = run_heldout_validation(args.out, profiles, args.heldout, seed=args.seed, options=options,
                                              progress=not args.no_progress, floor=not args.no_floor)
             print(heldout_markdown(heldout))

@@ -15,8 +15,8 @@ from controllers import HighwayPilot, comparison_algorithms
 from controllers.profiles import DriverProfile, get_profile, load_profiles, table2_profiles
 from experiments.cli import main
 from experiments.rl.bc import MLP, DemonstratorLabels, SafetyLayer, fit, learner_rollout, log_demonstrations
-from experiments.rl.envs import (AgentEnvFactory, AgentFeatures, InformedFeatures, InformedObservation,
-                                 frames_per_decision, make_features, make_training_venv)
+from experiments.rl.envs import AgentFeatures, InformedFeatures, InformedObservation, frames_per_decision, make_features
+from experiments.rl.venv import AgentEnvFactory, make_training_venv
 from experiments.rl.policy import RLPolicy
 from experiments.rl.train import TrainArgs, _build_model, _zero_last_layer, load_episode_config
 from experiments.studies.manual import run_manual_experiment
