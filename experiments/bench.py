@@ -17,6 +17,8 @@ baseline run in the same process, alternating the two, and reports the ratio.
 from __future__ import annotations
 
 import argparse
+import functools
+import hashlib
 import os
 import statistics
 import tempfile
@@ -24,16 +26,30 @@ import time
 import warnings
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
+import hwp_env
+from controllers import HighwayPilot, table2_profiles
+from controllers.profiles import get_profile
 from experiments.cli.options import integer, number
+from experiments.data.calibrate_idm import CalibrateIdmArgs, run as run_calibration
+from experiments.data.synthetic_highd import synthesise_recording
+from experiments.rl.compare import compare
+from experiments.rl.envs import history_length
+from experiments.rl.train import CHECKPOINT_DIR, TrainArgs, train, training_summary
+from experiments.rl.venv import AgentEnvFactory, make_training_venv
+from experiments.runner import UnitResult, WorkUnit, journal_path, run_units
+from experiments.studies.drive.command import DriveArgs, run_drive
+from experiments.studies.validate import execute_validation_unit, validation_units
+from hwp_env.config import make_config
+from hwp_env.driver_view import CameraSpec, DriverView
 from hwp_env.errors import ConfigError
-
-if TYPE_CHECKING:
-    from experiments.runner import UnitResult, WorkUnit
+from hwp_env.io import atomic_write_json
+from personalization.highd import load_recording
+from personalization.naturalistic import analyse_recording
 
 __all__ = ["register", "bench_env", "bench_batched", "bench_observations", "BATCH_SIZES", "OBSERVATION_TYPES", "bench_drive", "bench_runner", "bench_runner_scale", "tiny_unit", "bench_calibration", "bench_highd", "bench_rl",
            "steps_per_second", "BENCH_RL_TIMESTEPS"]
@@ -85,8 +101,6 @@ def bench_batched(sizes: tuple[int, ...] = BATCH_SIZES, rounds: int = 3, seconds
     for ``seconds`` each; the figures are medians over the rounds, and each ratio is the
     median of the per-round ratios against the single env of the same round.
     """
-    import hwp_env
-
     single = gym.make(hwp_env.FOLLOWING_DRIVING_ID, config=config)
     action = np.zeros(2, dtype=np.float32)
     batches = {n: hwp_env.make_batched(n, config=config, seed=seed) for n in sizes}
@@ -98,7 +112,7 @@ def bench_batched(sizes: tuple[int, ...] = BATCH_SIZES, rounds: int = 3, seconds
         for n in sizes:
             batch_fps[n].append(batched_frames_per_second(batches[n], action, seconds))
     single_median = statistics.median(single_fps)
-    traffic = single.unwrapped._traffic.count
+    traffic = single.unwrapped.traffic_snapshot()["x_m"].size
     out(f"single env vs batched simulator, {traffic} traffic vehicles + ego + leader per copy, 50 Hz, "
         f"median of {rounds} alternating rounds of {seconds:g} s, one process, "
         f"{len(os.sched_getaffinity(0)) if hasattr(os, 'sched_getaffinity') else os.cpu_count()} CPUs visible")
@@ -143,11 +157,6 @@ def bench_training(rounds: int = 3, seconds: float = 2.0, driver: str = "1",
     driver, 5 decisions/s on the 50 Hz scenario, reference actions; alternating rounds in
     this process, medians; the ratio is against the per-env rows of the same round.
     """
-    from controllers import table2_profiles
-    from controllers.profiles import get_profile
-    from experiments.rl.envs import history_length
-    from experiments.rl.venv import AgentEnvFactory, make_training_venv
-    from hwp_env.config import make_config
 
     profile = get_profile(table2_profiles(), driver)
     scenario = make_config({}, action_mode="reference").to_dict()
@@ -189,8 +198,6 @@ def bench_observations(rounds: int = 3, seconds: float = 2.0, seed: int = 0,
     then run highway-env's own observation code; the cost is the extra time per step
     over the hwp vector, measured in the same rounds.
     """
-    import hwp_env
-
     action = np.zeros(2, dtype=np.float32)
     envs = {name: gym.make(hwp_env.FOLLOWING_DRIVING_ID, config={"observation": obs})
             for name, obs in OBSERVATION_TYPES.items()}
@@ -210,10 +217,13 @@ def bench_observations(rounds: int = 3, seconds: float = 2.0, seed: int = 0,
     # The share of the road mirror itself (highway-env objects synced to the scene).
     lean = envs["hwp vector"].unwrapped
     lean.reset(seed=seed)
-    lean._mirror_road()
+    from hwp_env.rendering import RenderScene  # highway-env, pygame: only for this measure
+
+    mirror = RenderScene(lean.scenario_config, lean.episode_duration_s, lean.np_random)
+    mirror.sync(lean.scene())
     calls, start = 0, time.perf_counter()
     while time.perf_counter() - start < seconds:
-        lean._mirror_road()
+        mirror.sync(lean.scene())  # what the env does before a highway-env observation
         calls += 1
     results["road mirror"] = {"ms_per_call": 1000.0 * (time.perf_counter() - start) / calls}
     out(f"{'of which: the road mirror':42s} {results['road mirror']['ms_per_call']:6.2f} ms per step")
@@ -225,11 +235,10 @@ def bench_observations(rounds: int = 3, seconds: float = 2.0, seed: int = 0,
 def _make_pair(config: dict[str, Any]) -> tuple[gym.Env, gym.Env, int]:
     import highway_env  # noqa: F401  (registers highway-v0)
 
-    import hwp_env  # noqa: F401
-
     ours = gym.make("hwp/FollowingDriving-v0", config=config)
     scenario = ours.unwrapped.scenario_config
-    n_vehicles = 2 + ours.unwrapped._traffic.count  # ego + leader + adjacent traffic
+    ours.reset(seed=0)
+    n_vehicles = 2 + ours.unwrapped.traffic_snapshot()["x_m"].size  # ego + leader + adjacent traffic
     stock = gym.make("highway-v0", config={
         "lanes_count": scenario.lanes_count,
         "vehicles_count": n_vehicles - 1,
@@ -283,14 +292,6 @@ def bench_runner(drivers: int = 8, workers: int = 2, out: Callable[[str], None] 
     overhead per unit is the extra wall time per unit of Ray over the local pool with the
     same number of workers.
     """
-    import functools
-    import hashlib
-    import tempfile
-    from pathlib import Path
-
-    from controllers.profiles import table2_profiles
-    from experiments.runner import run_units
-    from experiments.studies.validate import execute_validation_unit, validation_units
 
     profiles = table2_profiles()[:drivers]
     units = validation_units(profiles, 0)
@@ -348,8 +349,6 @@ def bench_runner(drivers: int = 8, workers: int = 2, out: Callable[[str], None] 
 def tiny_unit(unit: WorkUnit, out_dir: Path) -> UnitResult:
     """The unit of :func:`bench_runner_scale`: one small JSON file, written atomically
     (module level, so worker processes and Ray can unpickle it)."""
-    from experiments.runner import UnitResult
-    from hwp_env.io import atomic_write_json
 
     name = f"units/{unit.driver_id}.json"
     atomic_write_json(Path(out_dir) / name, {"key": unit.key})
@@ -368,10 +367,6 @@ def bench_runner_scale(sizes: tuple[int, ...] = (1000, 10000), workers: int = 2,
     Returns:
         ``"<backend>_<workers>_<n>_units_per_s"`` -> units/s.
     """
-    import hashlib
-
-    from experiments.runner import WorkUnit, journal_path, run_units
-
     configurations = [("local", 1), ("local", workers)]
     try:
         import ray
@@ -436,8 +431,6 @@ def bench_calibration(
     Returns:
         The figures printed, by name (fractions, not percent; times in s).
     """
-    from experiments.data.calibrate_idm import CalibrateIdmArgs, run
-
     data = Path(data_dir)
     if not data.exists():
         raise ConfigError(f"--data {data}: no such file or folder")
@@ -446,7 +439,7 @@ def bench_calibration(
             paths=[str(data)], out=str(Path(tmp) / "profiles.json"), workers=workers, validate=True,
             min_duration_s=0.0,  # every pair, as the figures were measured before the minimum
         )
-        result = run(args)
+        result = run_calibration(args)
     fits = result["pair_fits"]
     long = [f for f in fits if f.duration_s >= args.min_validation_s - 1e-9]
     val = result["validation"]
@@ -487,9 +480,6 @@ def bench_highd(rounds: int = 3, n_vehicles: int = 1000, seed: int = 0,
     The recording is written once to a temporary folder (not timed); each round loads
     it from disk, extracts the pairs and analyses them. Prints and returns the median.
     """
-    from experiments.data.synthetic_highd import synthesise_recording
-    from personalization.highd import load_recording
-    from personalization.naturalistic import analyse_recording
 
     with tempfile.TemporaryDirectory(prefix="hwp-bench-highd-") as tmp:
         truth = synthesise_recording(tmp, "01", n_vehicles=n_vehicles, seed=seed)
@@ -529,8 +519,6 @@ def bench_rl(out: str | os.PathLike[str] = "results/bench-rl", *, timesteps: int
     with identical seeds (:func:`experiments.rl.compare.compare`), printing the training
     throughput and the metrics table. Returns the throughput and the comparison summary.
     """
-    from experiments.rl.compare import compare
-    from experiments.rl.train import CHECKPOINT_DIR, TrainArgs, _summary, train
 
     out = Path(out)
     model_dir = out / "model"
@@ -543,13 +531,11 @@ def bench_rl(out: str | os.PathLike[str] = "results/bench-rl", *, timesteps: int
            f"{result.frames_per_s:.0f} simulated 50 Hz frames/s (n_envs = {n_envs}, {os.cpu_count()} cores)")
     report = compare([model_dir], drivers=None, episodes=episodes, seed=seed, out=out / "compare")
     out_fn(report.markdown)
-    return {"train": _summary(result), "compare": report.summary}
+    return {"train": training_summary(result), "compare": report.summary}
 
 
 def _scene_with_traffic(seed: int = 0) -> tuple[gym.Env, Any]:
     """FollowingDriving after 52 s of the lane-centring pilot: the leader is offset, traffic around."""
-    import hwp_env  # noqa: F401
-    from controllers import HighwayPilot
 
     env = gym.make("hwp/FollowingDriving-v0", render_mode="rgb_array")
     pilot = HighwayPilot(scenario=env.unwrapped.scenario_config, name="lane-centring")
@@ -588,9 +574,6 @@ def bench_drive(rounds: int = 3, seconds: float = 2.0, out: Callable[[str], None
     import threading
 
     import pygame
-
-    from experiments.studies.drive.command import DriveArgs, run_drive
-    from hwp_env.driver_view import CameraSpec, DriverView
 
     env, scene = _scene_with_traffic()
     spec = CameraSpec()

@@ -70,6 +70,7 @@ from personalization.idm_validation import (
     leave_one_out_tasks,
     validate,
 )
+from personalization.idm_calibration import table1_params
 
 #: Bounds of the validation fits: name -> replacements of ``DEFAULT_BOUNDS`` (None: none).
 BOUND_SETS: dict[str, dict[str, tuple[float, float]] | None] = {
@@ -581,7 +582,6 @@ def write_identifiability(path: Path, args: CalibrateIdmArgs, pair_fits: Sequenc
 def spacing_figure(pairs: Sequence[CarFollowingPair], fits: dict[str, PairFit], path: Path) -> None:
     """Observed versus simulated spacing for ``pairs`` (full IDM and T_p-only fits)."""
     from experiments.analysis.figures import plt, save_figure
-    from personalization.idm_calibration import table1_params
 
     fig, axes = plt.subplots(len(pairs), 1, figsize=(7, 2.2 * len(pairs)), squeeze=False)
     for ax, pair in zip(axes[:, 0], pairs):

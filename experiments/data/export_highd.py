@@ -139,17 +139,20 @@ class TrafficRecorder(gymnasium.Wrapper):
         self._width_m = 0.0
 
     def _snapshot(self, step: int, time_s: float) -> None:
-        traffic = self.env.unwrapped._traffic
-        if traffic is None or not traffic.count:
+        env = self.env.unwrapped
+        traffic = env.traffic_snapshot()
+        if not traffic["x_m"].size:
             return
-        self._window_m = float(traffic.window_m)
-        self._length_m = float(traffic.length_m)
-        self._width_m = float(traffic.width_m)
+        cfg = env.scenario_config
+        self._window_m = float(cfg.traffic_window_behind_m + cfg.traffic_window_ahead_m)
+        self._length_m = float(traffic["length_m"])
+        self._width_m = float(traffic["width_m"])
         # The env's own ids: a vehicle that wraps around the window comes back as a new one.
-        self._chunks.append((step, time_s, np.array(traffic.vehicle_id, dtype=np.int64),
-                             np.asarray(traffic.lane).copy(), np.array(traffic.x, dtype=float),
-                             np.array(traffic.y, dtype=float), np.array(traffic.v, dtype=float),
-                             np.array(traffic.accel, dtype=float)))
+        self._chunks.append((step, time_s, np.asarray(traffic["vehicle_id"], dtype=np.int64),
+                             np.asarray(traffic["lane"]), np.asarray(traffic["x_m"], dtype=float),
+                             np.asarray(traffic["lateral_m"], dtype=float),
+                             np.asarray(traffic["speed_mps"], dtype=float),
+                             np.asarray(traffic["accel_mps2"], dtype=float)))
 
     def _flush(self, written_before: int) -> None:
         new = self._recorder.written_paths[written_before:]

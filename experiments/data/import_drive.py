@@ -24,7 +24,7 @@ from experiments.cli.options import number
 from hwp_env.csv_tables import numeric_column, read_csv_table
 from hwp_env.errors import DataFormatError
 from hwp_env.io import atomic_write_text, check_output_file
-from hwp_env.logs import EPISODE_SCHEMA, EpisodeLog, write_table
+from hwp_env.logs import EPISODE_SCHEMA, EpisodeLog, write_table, load_episode
 
 __all__ = [
     "DRIVE_CSV_FORMAT",
@@ -226,8 +226,6 @@ def import_drive(csv_path: str | os.PathLike[str], out: str | os.PathLike[str], 
     Raises:
         DataFormatError: naming file, column and row of the first bad cell.
     """
-    from hwp_env.logs import load_episode
-
     path, out = Path(csv_path), check_output_file(out)
     cols = _read(path)
     step = float(np.median(np.diff(cols["time_s"])))

@@ -41,6 +41,11 @@ from hwp_env.io import (
     check_output_folder,
     ensure_folder,
 )
+from experiments.studies.drive.command import DriveArgs, run_drive
+from experiments.data.synthetic_study import PAPER_EFFECTS, synthetic_rr_ms, write_synthetic_ecg_edf
+from hwp_env.logs import load_episode
+from experiments.data.import_gaze import import_gaze
+from experiments.studies.personalize import PersonalizeArgs, run as run_personalize
 
 __all__ = ["MANIFEST", "PILOTS", "SCHEMA", "StudyArgs", "plan", "register", "ride_order", "run_study"]
 
@@ -241,8 +246,6 @@ def _truth_profiles(session: Session) -> str | None:
 
 def _drive(session: Session, args: StudyArgs, step: str) -> None:
     """One drive: a manual one (the participant or the virtual participant) or a pilot ride."""
-    from experiments.studies.drive.command import DriveArgs, run_drive
-
     drive, opts = step.split("-", 1)[1], session.manifest["options"]
     virtual, participant = opts["virtual_participant"], session.manifest["participant"]
     stage = session.fresh_staging(step)
@@ -292,13 +295,6 @@ def _copy(source: Path, target: Path) -> Path:
 
 def _synthetic_heart(session: Session, drive: str, stage: Path) -> Path:
     """The virtual participant's ECG (EDF+): the paper's pilot means, scaled per participant."""
-    from experiments.data.synthetic_study import (
-        PAPER_EFFECTS,
-        synthetic_rr_ms,
-        write_synthetic_ecg_edf,
-    )
-    from hwp_env.logs import load_episode
-
     seed = session.manifest["options"]["seed"]
     scale = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(20,)))
     rri_scale, ratio_scale = 1.0 + 0.03 * scale.standard_normal(), float(np.exp(0.2 * scale.standard_normal()))
@@ -314,8 +310,6 @@ def _synthetic_heart(session: Session, drive: str, stage: Path) -> Path:
 
 def _record(session: Session, args: StudyArgs, step: str) -> None:
     """Attach a drive's recordings: its ECG (or R-R export) and gaze, copied with checksums."""
-    from experiments.data.import_gaze import import_gaze
-
     drive = step.split("-", 1)[1]
     virtual = session.manifest["options"]["virtual_participant"] is not None
     folder, episode = _drive_folder(drive), _episode(session, drive)
@@ -361,8 +355,6 @@ def _answers(session: Session, args: StudyArgs, pilot: str) -> tuple[list[int], 
     """The five Table 3 grades of the ride with ``pilot`` and where they came from."""
     participant = session.manifest["participant"]
     if session.manifest["options"]["virtual_participant"] is not None:
-        from experiments.data.synthetic_study import PAPER_EFFECTS
-
         rng = np.random.default_rng(np.random.SeedSequence(session.manifest["options"]["seed"],
                                                            spawn_key=(19, PILOTS.index(pilot))))
         grades = np.clip(np.rint(PAPER_EFFECTS[pilot][2] + 0.6 * rng.standard_normal(len(ITEMS))), 1, 5)
@@ -411,10 +403,8 @@ def _questionnaire(session: Session, args: StudyArgs, step: str) -> None:
 
 
 def _personalize(session: Session, args: StudyArgs, step: str) -> None:
-    from experiments.studies.personalize import PersonalizeArgs, run
-
     stage = session.fresh_staging(step)
-    run(PersonalizeArgs(str(session.folder / "manual"), str(stage / "profiles.json"),
+    run_personalize(PersonalizeArgs(str(session.folder / "manual"), str(stage / "profiles.json"),
                         seed=session.manifest["options"]["seed"]))
     session.commit(step, {f"personalization/{p.name}": p for p in sorted(stage.iterdir())}, {})
 

@@ -24,6 +24,12 @@ import pandas as pd
 
 from experiments.analysis.questionnaire import ITEMS
 from hwp_env.io import atomic_write_text, ensure_folder
+from controllers.profiles import load_profiles
+from experiments.studies.comparators import comparator_specs
+from experiments.studies.manual import run_manual_experiment
+from experiments.studies.personalize import PersonalizeArgs, run as run_personalize
+from experiments.studies.validate import drive_logged
+from hwp_env.logs import load_episode
 
 __all__ = ["PAPER_EFFECTS", "STUDY_CONFIGS", "TRUTH_FILE", "synthesise_study", "synthetic_rr_ms",
            "write_synthetic_ecg_edf"]
@@ -111,18 +117,12 @@ def _answers(participant: str, rng: np.random.Generator) -> str:
 
 def _drives(out: Path, participants: list[str], seed: int) -> None:
     """Manual drives (session a), the held-out drive (session b) and the P/C1/C2 rides on it."""
-    from controllers.profiles import load_profiles
-    from experiments.studies.comparators import comparator_specs
-    from experiments.studies.manual import run_manual_experiment
-    from experiments.studies.personalize import PersonalizeArgs, run
-    from experiments.studies.validate import drive_logged
-    from hwp_env.logs import load_episode
 
     with tempfile.TemporaryDirectory(dir=out, prefix=".synthetic-") as tmp:
         manual = Path(tmp) / "manual"
         run_manual_experiment(manual, "table2", seed, sessions=2, progress=False, scenario_configs=STUDY_CONFIGS,
                               max_drivers=len(participants))
-        run(PersonalizeArgs(str(manual / "session-a"), str(Path(tmp) / "profiles.json"), permutations=99))
+        run_personalize(PersonalizeArgs(str(manual / "session-a"), str(Path(tmp) / "profiles.json"), permutations=99))
         specs = comparator_specs(load_profiles(Path(tmp) / "profiles.json"), seed=seed)
         for k, participant in enumerate(participants):
             for session, target in (("a", "manual"), ("b", "heldout")):

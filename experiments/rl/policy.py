@@ -25,7 +25,7 @@ import numpy as np
 
 from controllers.policy import PerEnvPolicy
 from controllers.profiles import DriverProfile, load_profiles
-from experiments.rl.envs import AgentFeatures, frames_per_decision, make_features
+from experiments.rl.envs import AgentFeatures, frames_per_decision, make_features, residual_base
 from hwp_env.config import ScenarioConfig, make_config
 from hwp_env.errors import ConfigError, DataFormatError
 from hwp_env.observation import OBSERVATION_FIELDS
@@ -144,8 +144,6 @@ class RLPolicy(PerEnvPolicy):
                    inputs=params.get("inputs", "blind"), residual_bound=None if bound is None else tuple(bound))
 
     def _new_state(self) -> _EnvState:
-        from experiments.rl.envs import residual_base
-
         features = make_features(self.inputs, self.history_len, self.profile, self.scenario)
         base = None if self.residual_bound is None else residual_base(self.profile, self.scenario)
         return _EnvState(features, base)

@@ -46,6 +46,8 @@ from experiments.cli.options import json_object_option, add_seed_option, integer
 from hwp_env.config import ACTION_MODES, ScenarioConfig, make_config
 from hwp_env.checks import check_scalar
 from hwp_env.errors import ConfigError, DataFormatError
+from experiments.studies.manual import driver_log_paths
+from hwp_env.logs import load_episode
 
 __all__ = ["TrainArgs", "TrainResult", "train", "register", "METHODS", "METHOD_PRESETS",
            "read_learning_curve", "CHECKPOINT_DIR"]
@@ -287,7 +289,6 @@ def _train_imitation(args: TrainArgs, clock: _Clock) -> TrainResult:
     import torch
 
     from experiments.rl.bc import train_bc
-    from experiments.studies.manual import driver_log_paths
 
     profile = _resolve_profile(args)
     demos = Path(args.demos)
@@ -325,7 +326,7 @@ def _train_imitation(args: TrainArgs, clock: _Clock) -> TrainResult:
     samples = record["samples"]
     result = TrainResult(out=out, model_path=out / "model.pt", timesteps=samples, steps_this_run=samples,
                          seconds=record["wall_s"], steps_per_s=math.nan, frames_per_s=math.nan, model=model)
-    _write_json({**_summary(result), **clock.usage(),
+    _write_json({**training_summary(result), **clock.usage(),
                  "data": {k: record[k] for k in ("log_frames", "demonstrator_frames", "env_frames")}},
                 out / SUMMARY_FILE)
     return result
@@ -333,8 +334,6 @@ def _train_imitation(args: TrainArgs, clock: _Clock) -> TrainResult:
 
 def load_episode_config(path: Path) -> dict[str, Any]:
     """The scenario config a logged episode was driven on."""
-    from hwp_env.logs import load_episode
-
     return dict(load_episode(path).metadata["config"])
 
 
@@ -570,7 +569,8 @@ def plot_learning_curve(out: str | os.PathLike[str], path: str | os.PathLike[str
     return save_figure(fig, path or Path(out) / CURVE_FILE)
 
 
-def _summary(result: TrainResult) -> dict[str, Any]:
+def training_summary(result: TrainResult) -> dict[str, Any]:
+    """The JSON-ready fields of ``result`` (``training_summary.json``): no model, no NaN."""
     out = {}
     for f in dataclasses.fields(result):
         value = getattr(result, f.name)
@@ -672,7 +672,7 @@ def train(args: TrainArgs) -> TrainResult:
                          steps_this_run=steps, seconds=seconds,
                          steps_per_s=steps / seconds if seconds > 0 else math.nan,
                          frames_per_s=steps * frames / seconds if seconds > 0 else math.nan, model=model)
-    _write_json({**_summary(result), **clock.usage(), "data": {"env_frames": steps * frames, "log_frames": 0,
+    _write_json({**training_summary(result), **clock.usage(), "data": {"env_frames": steps * frames, "log_frames": 0,
                                                                 "demonstrator_frames": 0}}, out / SUMMARY_FILE)
     if (out / "progress.csv").is_file() and (out / "progress.csv").stat().st_size:
         plot_learning_curve(out, title=f"{args.algo.upper()}, {args.reward} reward, {args.action_mode} "

@@ -18,6 +18,9 @@ import numpy as np
 from experiments.cli.options import integer, add_seed_option
 from hwp_env.errors import ConfigError
 from hwp_env.io import atomic_path, check_output_file
+import hwp_env  # noqa: F401  (registers the hwp envs)
+from controllers import HighwayPilot, comparison_algorithms, table2_profiles
+from controllers.profiles import get_profile
 
 __all__ = ["register", "render_episode"]
 
@@ -27,10 +30,6 @@ def render_episode(out: str | os.PathLike[str], *, env_id: str = "hwp/FollowingD
                    driver: str | None = None, algorithm: str = "P") -> Path:
     """Write a GIF of ``seconds`` of an episode starting at ``start_s``; returns its path."""
     import imageio.v2 as imageio
-
-    import hwp_env  # noqa: F401
-    from controllers import HighwayPilot, comparison_algorithms, table2_profiles
-    from controllers.profiles import get_profile
 
     out = Path(out)
     if out.suffix.lower() != ".gif":

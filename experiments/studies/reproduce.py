@@ -19,11 +19,22 @@ from typing import Any
 
 import pandas as pd
 
-from experiments.runner import RunnerOptions
-from experiments.cli.options import add_runner_options, runner_options, add_seed_option
+from controllers.profiles import load_profiles, save_profiles
+from experiments.cli.options import add_runner_options, add_seed_option, runner_options
+from experiments.runner import RunnerOptions, make_backend, output_lock
+from experiments.studies.comparators import COMPARATORS
+from experiments.studies.heldout import FLOOR, heldout_markdown, run_heldout_validation
+from experiments.studies.manual import driver_log_paths, run_manual_experiment
+from experiments.studies.population import check_human_model, parse_population
+from experiments.studies.validate import p_lowest_share, run_validation, statistics_table, summary_markdown
 from hwp_env.checks import check_scalar
-from hwp_env.io import check_output_folder, ensure_folder
 from hwp_env.errors import ConfigError
+from hwp_env.io import atomic_write_bytes, atomic_write_text, check_output_folder, ensure_folder
+from hwp_env.logs import load_episode
+from personalization.discovery import discover_driver_logs
+from personalization.pipeline import PersonalizationConfig, personalize
+from personalization.recovery import recovery_report
+from personalization.styles import STYLE_NAMES
 
 __all__ = ["QUICK_CONFIGS", "QUICK_DRIVERS", "reproduce", "register"]
 
@@ -61,8 +72,6 @@ def _log(message: str) -> None:
 
 def reproduce(args: ReproduceArgs) -> Path:
     """Run the main job; returns the path of ``report.md``."""
-    from experiments.runner import make_backend, output_lock
-    from experiments.studies.population import check_human_model, parse_population
 
     check_scalar(args.seed, "seed", min_val=0, integer=True)
     out = Path(args.out)
@@ -86,8 +95,6 @@ class _Stage:
 
 
 def _manual(args: ReproduceArgs, folder: Path, options: RunnerOptions, human_model: str, sessions: int) -> Any:
-    from experiments.studies.manual import run_manual_experiment
-
     manual = run_manual_experiment(folder, args.population, args.seed, human_model=human_model, sessions=sessions,
                                    options=options, progress=args.progress,
                                    scenario_configs=QUICK_CONFIGS if args.quick else {},
@@ -100,10 +107,6 @@ def _manual(args: ReproduceArgs, folder: Path, options: RunnerOptions, human_mod
 
 
 def _personalize(args: ReproduceArgs, logs: Path) -> _Stage:
-    from controllers.profiles import load_profiles
-    from personalization.discovery import discover_driver_logs
-    from personalization.pipeline import PersonalizationConfig, personalize
-    from personalization.recovery import recovery_report
 
     truth = load_profiles(logs / "truth.json")
     result = personalize(discover_driver_logs(logs), PersonalizationConfig(random_state=args.seed))
@@ -111,8 +114,6 @@ def _personalize(args: ReproduceArgs, logs: Path) -> _Stage:
 
 
 def _write_stage_tables(stage: _Stage, tables: Path, prefix: str = "") -> None:
-    from hwp_env.io import atomic_write_text
-
     result = stage.result
     atomic_write_text(tables / f"{prefix}personalization-cases.csv",
                       result.case_table.to_csv(index=False, float_format="%.6g"))
@@ -124,10 +125,6 @@ def _write_stage_tables(stage: _Stage, tables: Path, prefix: str = "") -> None:
 
 
 def _reproduce_locked(args: ReproduceArgs, out: Path, options: RunnerOptions) -> Path:
-    from controllers.profiles import save_profiles
-    from experiments.studies.heldout import run_heldout_validation
-    from experiments.studies.validate import run_validation, statistics_table
-    from hwp_env.io import atomic_write_bytes, atomic_write_text
 
     tables, figures = ensure_folder(out / "tables"), ensure_folder(out / "figures")
     configs = QUICK_CONFIGS if args.quick else {}
@@ -175,12 +172,8 @@ def _reproduce_locked(args: ReproduceArgs, out: Path, options: RunnerOptions) ->
 
 def _figures(paper: _Stage, validation: Any, heldout: Any, figures: Path) -> str:
     """The paper's figure analogs of the by-construction run, and the held-out distances."""
-    from experiments.analysis import paper_figures
-    from experiments.studies.comparators import COMPARATORS
-    from experiments.studies.heldout import FLOOR
-    from experiments.studies.manual import driver_log_paths
-    from hwp_env.logs import load_episode
-    from personalization.styles import STYLE_NAMES
+    from experiments.analysis import paper_figures  # matplotlib: only when figures are drawn
+
 
     result = paper.result
     drivers = result.driver_table
@@ -237,8 +230,6 @@ def _gaze_table(anova: Any) -> str:
 
 
 def _construction_verdict(validation: Any) -> str:
-    from experiments.studies.validate import p_lowest_share
-
     distance = validation.comparisons.get("preference_distance")
     if distance is None:
         return ""
@@ -252,8 +243,6 @@ def _construction_verdict(validation: Any) -> str:
 
 def _report_markdown(args: ReproduceArgs, paper: _Stage, validation: Any, held: _Stage, heldout: Any,
                      seconds: float, shown: str) -> str:
-    from experiments.studies.heldout import heldout_markdown
-    from experiments.studies.validate import summary_markdown
 
     mode = f"--quick ({QUICK_DRIVERS} drivers, shortened scenario)" if args.quick else "full fidelity"
     held_recovery = "" if held is paper else \

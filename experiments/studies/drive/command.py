@@ -32,6 +32,18 @@ from experiments.studies.drive.devices import (
 from experiments.studies.drive.session import DriveLoop, TakeoverRule
 from hwp_env.errors import ConfigError
 from hwp_env.io import atomic_write_text, check_output_folder
+from hwp_env.driver_view import CameraSpec
+from controllers.profiles import get_profile, load_profiles
+from experiments.studies.population import human_driver, make_population
+from controllers.gaze import gaze_sequence
+from experiments.studies.population import gaze_params
+from controllers import HighwayPilot, comparison_algorithms, table2_profiles
+import hwp_env
+from hwp_env.config import make_config
+from hwp_env.recording import EpisodeRecorder
+from experiments.studies.drive.window import run_headless, run_window
+from controllers.gaze import GAZE_SAMPLE_RATE_HZ
+from hwp_env.logs import GAZE_SCHEMA, write_table
 
 __all__ = ["DriveArgs", "DriveResult", "run_drive", "register", "SCENARIOS", "VIEWS"]
 
@@ -98,8 +110,6 @@ def _check(args: DriveArgs) -> None:
         raise ConfigError("--pilot needs --driver ID: whose profile the pilot drives with")
     if args.pilot is not None and args.virtual_participant is not None:
         raise ConfigError("--pilot and --virtual-participant exclude each other: the virtual participant drives itself")
-    from hwp_env.driver_view import CameraSpec
-
     CameraSpec(width_px=args.width, height_px=args.height, horizontal_fov_deg=args.fov_deg)
     for name in ("participant", "session"):
         value = getattr(args, name)
@@ -109,8 +119,6 @@ def _check(args: DriveArgs) -> None:
 
 def _virtual(args: DriveArgs, config: Any) -> tuple[VirtualParticipant, Any]:
     """The virtual participant of ``--virtual-participant`` and its truth profile."""
-    from controllers.profiles import get_profile, load_profiles
-    from experiments.studies.population import human_driver, make_population
 
     # The default population is the one `hwp manual` draws with its default seed 0.
     profiles = load_profiles(args.profiles) if args.profiles else make_population("table2", 0)
@@ -121,8 +129,6 @@ def _virtual(args: DriveArgs, config: Any) -> tuple[VirtualParticipant, Any]:
 
 
 def _gaze_samples(profile: Any, args: DriveArgs, config: Any, duration_s: float | None = None) -> Any:
-    from controllers.gaze import gaze_sequence
-    from experiments.studies.population import gaze_params
 
     rng = np.random.default_rng(np.random.SeedSequence(args.seed, spawn_key=(2,)))
     return gaze_sequence(gaze_params(profile), args.scenario, duration_s or _planned_s(args, config), rng)
@@ -138,8 +144,6 @@ def _planned_s(args: DriveArgs, config: Any) -> float:
 
 
 def _pilot(args: DriveArgs, config: Any) -> Any:
-    from controllers import HighwayPilot, comparison_algorithms, table2_profiles
-    from controllers.profiles import get_profile, load_profiles
 
     profiles = load_profiles(args.profiles) if args.profiles else table2_profiles()
     spec = comparison_algorithms(get_profile(profiles, args.driver))[args.pilot]
@@ -182,10 +186,6 @@ def run_drive(args: DriveArgs) -> DriveResult:
     """The whole command: set up, drive, write the log (and the virtual participant's gaze)."""
     import gymnasium as gym
 
-    import hwp_env  # noqa: F401  (registers the envs)
-    from hwp_env.config import make_config
-    from hwp_env.recording import EpisodeRecorder
-
     if args.participant is None:
         args.participant = f"virtual-{args.virtual_participant}" if args.virtual_participant else "P01"
     _check(args)
@@ -213,8 +213,6 @@ def run_drive(args: DriveArgs) -> DriveResult:
     loop = DriveLoop(env, device, seed=args.seed, max_steps=max_steps, pilot=pilot, virtual=virtual,
                      reopen=_reopen, pause_button=getattr(axis_map, "pause_button", -1),
                      pilot_button=getattr(axis_map, "pilot_button", -1))
-    from experiments.studies.drive.window import run_headless, run_window
-
     episode_path = env.episode_path
     try:
         shots = run_headless(loop, env, realtime) if args.headless else run_window(loop, env, args, out)
@@ -233,9 +231,6 @@ def run_drive(args: DriveArgs) -> DriveResult:
 def _write_gaze(profile: Any, args: DriveArgs, config: Any, loop: DriveLoop, episode_path: Path) -> Path:
     """The virtual participant's simulated eye tracker: the gaze of the time driven."""
     import pandas as pd
-
-    from controllers.gaze import GAZE_SAMPLE_RATE_HZ
-    from hwp_env.logs import GAZE_SCHEMA, write_table
 
     time_s, aoi = _gaze_samples(profile, args, config)
     kept = int(np.floor(loop.steps * loop.dt * GAZE_SAMPLE_RATE_HZ + 1e-9)) + 1

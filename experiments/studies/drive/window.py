@@ -15,6 +15,7 @@ from typing import Any
 
 from hwp_env.errors import ConfigError
 from hwp_env.io import atomic_path
+from hwp_env.driver_view import CameraSpec, DriverView
 
 __all__ = ["run_window", "run_headless", "status_lines"]
 
@@ -79,8 +80,6 @@ class _TopDown:
 def run_window(loop: Any, env: Any, args: Any, out: Path) -> list[Path]:
     """Drive in a window until the loop finishes; returns the screenshots written."""
     import pygame
-
-    from hwp_env.driver_view import CameraSpec, DriverView
 
     size = (args.width, args.height)
     try:
