@@ -112,6 +112,7 @@ def bench_batched(sizes: tuple[int, ...] = BATCH_SIZES, rounds: int = 3, seconds
         for n in sizes:
             batch_fps[n].append(batched_frames_per_second(batches[n], action, seconds))
     single_median = statistics.median(single_fps)
+    single.reset(seed=seed)
     traffic = single.unwrapped.traffic_snapshot()["x_m"].size
     out(f"single env vs batched simulator, {traffic} traffic vehicles + ego + leader per copy, 50 Hz, "
         f"median of {rounds} alternating rounds of {seconds:g} s, one process, "

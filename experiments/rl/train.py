@@ -687,9 +687,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "train", help="train a learned baseline: bc, dagger, ppo, sac or residual-ppo",
         description="--method selects a baseline with its stated preset (docs/learned-baselines.md); options "
-                    "given explicitly override the preset. Without --method: --algo with the plain defaults.")
-    parser.add_argument("--method", choices=METHODS, default=None)
-    parser.add_argument("--algo", choices=ALGORITHMS, default=None)
+                    "given explicitly override the preset. Without --method: PPO with the plain defaults.")
+    parser.add_argument("--method", choices=METHODS, default=None,
+                        help="the baseline and its preset (default: PPO with the plain defaults)")
+    # The old second selector, kept only to say what replaced it (a one-line error).
+    parser.add_argument("--algo", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--timesteps", type=integer(1), default=None, help="total agent steps")
     parser.add_argument("--budget-s", type=float, default=None, metavar="S",
                         help="wall budget of the run, demonstrations included (a --method's default: 900)")
@@ -716,7 +718,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     def run(args: argparse.Namespace) -> int:
-        given = {"algo": args.algo, "timesteps": args.timesteps, "budget_s": args.budget_s,
+        if args.algo is not None:
+            use = f"--method {args.algo}" if args.algo in METHODS else f"--method with one of {', '.join(METHODS)}"
+            raise ConfigError(f"--algo was replaced by --method; use {use}")
+        given = {"timesteps": args.timesteps, "budget_s": args.budget_s,
                  "inputs": args.inputs, "reward": args.reward, "action_mode": args.action_mode,
                  "n_envs": args.n_envs, "decision_hz": args.decision_hz, "checkpoint_every": args.checkpoint_every,
                  "vec_env": args.vec_env, "stagger": args.stagger}

@@ -136,6 +136,15 @@ def test_training_wrapper_and_evaluation_policy_see_the_same_inputs_and_apply_th
 
 
 def test_cli_registers_train(capsys):
-    assert main(["train", "--algo", "dqn", "--out", "x"]) == 2
+    assert main(["train", "--method", "dqn", "--out", "x"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("hwp train: error: argument --algo: invalid choice: 'dqn'")
+    assert len(err) == 1 and err[0].startswith("hwp train: error: argument --method: invalid choice: 'dqn'")
+
+
+@pytest.mark.parametrize("algo, hint", [("ppo", "--method ppo"), ("sac", "--method sac"),
+                                        ("dqn", "--method with one of bc, dagger, ppo, sac, residual-ppo")])
+def test_the_old_algo_selector_is_refused_naming_its_replacement(tmp_path, capsys, algo, hint):
+    assert main(["train", "--algo", algo, "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"hwp train: error: --algo was replaced by --method; use {hint}"]
+    assert not (tmp_path / "run").exists()
