@@ -27,10 +27,10 @@ from personalization.headway import SteadyFollowingRule, steady_following_mask
 from personalization.idm_simulation import (
     PARAM_NAMES,
     SIM_NAMES,
-    _as_pairs,
-    _Batch,
-    _run,
-    _sim_vector,
+    as_pairs,
+    PairBatch,
+    simulate_batch,
+    simulation_vector,
     params_from_vector,
     params_to_vector,
     simulate_gap,
@@ -261,11 +261,11 @@ class IDMCalibrator:
         sample's squared spacing error, e.g. the block multiplicities of a bootstrap
         (:mod:`personalization.identifiability`); the simulation still runs the whole pair.
         """
-        pairs = _as_pairs(pairs)
+        pairs = as_pairs(pairs)
         names, limits, fixed = self._space()
         if isinstance(sample_weight, np.ndarray) and sample_weight.ndim == 1:
             sample_weight = [sample_weight]
-        batch = _Batch.of(pairs, sample_weight)
+        batch = PairBatch.of(pairs, sample_weight)
         total_obs_sq = float(batch.obs_sq.sum())
         # Row weights of the per-pair squared errors: pooled RMSPE^2 or mean of RMSPE^2.
         if self.pair_weighting == "equal":
@@ -290,7 +290,7 @@ class IDMCalibrator:
             x = x[:, None] if flat else x
             theta = np.repeat(base[:, None], x.shape[1], axis=1)
             theta[index] = x
-            sse, _ = _run(batch, theta)
+            sse, _ = simulate_batch(batch, theta)
             value = (sse * pair_w).sum(axis=0)
             if p_idx:
                 z = (prior.transform(x[p_idx]) - p_centre) / p_scale  # type: ignore[union-attr]
@@ -314,7 +314,7 @@ class IDMCalibrator:
         self.params_ = params_from_vector(theta[:7])
         self.reaction_time_s_ = float(theta[7])
         self.calibrated_ = dict(zip(SIM_NAMES, theta.tolist()))
-        sse, _ = _run(batch, theta[:, None])
+        sse, _ = simulate_batch(batch, theta[:, None])
         self.rmspe_ = float(np.sqrt(sse.sum() / total_obs_sq))
         self.objective_ = float(result.fun)
         self.fitted_names_ = tuple(names)
@@ -336,8 +336,8 @@ class IDMCalibrator:
     def rmspe(self, pairs: CarFollowingPair | Sequence[CarFollowingPair]) -> float:
         """Pooled spacing RMSPE of the fitted parameters on ``pairs`` (lower is better)."""
         self._check_fitted()
-        pairs = _as_pairs(pairs)
-        sse, _ = _run(_Batch.of(pairs), _sim_vector(self.params_, self.reaction_time_s_)[:, None])
+        pairs = as_pairs(pairs)
+        sse, _ = simulate_batch(PairBatch.of(pairs), simulation_vector(self.params_, self.reaction_time_s_)[:, None])
         return float(np.sqrt(sse.sum() / sum(float(np.sum(p.gap_m**2)) for p in pairs)))
 
 
@@ -406,15 +406,15 @@ def fit_time_headway_only(
     Returns:
         (fitted parameters, RMSPE on ``pairs``).
     """
-    pairs = _as_pairs(pairs)
-    batch = _Batch.of(pairs)
+    pairs = as_pairs(pairs)
+    batch = PairBatch.of(pairs)
     base = params_to_vector(table1_params(1.0))
     lo, hi = bounds
     for _ in range(2):
         grid = np.linspace(lo, hi, n_grid)
         theta = np.repeat(base[:, None], n_grid, axis=1)
         theta[PARAM_NAMES.index("time_headway_s")] = grid
-        sse, _ = _run(batch, theta)
+        sse, _ = simulate_batch(batch, theta)
         best = int(np.argmin(sse.sum(axis=0)))
         step = grid[1] - grid[0]
         lo, hi = max(bounds[0], grid[best] - step), min(bounds[1], grid[best] + step)

@@ -23,10 +23,14 @@ from personalization.car_following import CarFollowingPair
 __all__ = [
     "PARAM_NAMES",
     "SIM_NAMES",
+    "PairBatch",
+    "as_pairs",
     "params_from_vector",
     "params_to_vector",
     "simulate_gap",
+    "simulate_batch",
     "simulate_gaps",
+    "simulation_vector",
     "spacing_rmspe",
 ]
 
@@ -56,7 +60,7 @@ def params_from_vector(vector: Sequence[float] | np.ndarray) -> IDMParams:
 
 
 @dataclass(frozen=True)
-class _Batch:
+class PairBatch:
     """Pairs padded to one length: time along axis 0, pair along axis 1, a trailing axis
     of length 1 that broadcasts against the parameter sets."""
 
@@ -74,7 +78,7 @@ class _Batch:
 
     @classmethod
     def of(cls, pairs: Sequence[CarFollowingPair],
-           sample_weight: Sequence[np.ndarray] | None = None) -> _Batch:
+           sample_weight: Sequence[np.ndarray] | None = None) -> PairBatch:
         """Stack ``pairs``; ``sample_weight`` (one array per pair) weighs each sample's
         squared error (a block bootstrap's multiplicities), default 1."""
         n = max(p.n_samples for p in pairs)
@@ -116,8 +120,8 @@ class _Batch:
         )
 
 
-def _delay_reader(batch: _Batch, tau: np.ndarray, n_sets: int) -> Callable[[int, np.ndarray], np.ndarray]:
-    """The reaction time of :func:`_run`: ``read(k, accel)`` stores the IDM acceleration of
+def _delay_reader(batch: PairBatch, tau: np.ndarray, n_sets: int) -> Callable[[int, np.ndarray], np.ndarray]:
+    """The reaction time of :func:`simulate_batch`: ``read(k, accel)`` stores the IDM acceleration of
     step ``k`` and returns the one of ``t_k - tau``, linearly interpolated between samples
     (the initial state's before ``t_0 + tau``)."""
     n, n_pairs, _ = batch.valid.shape
@@ -164,7 +168,7 @@ def _delay_reader(batch: _Batch, tau: np.ndarray, n_sets: int) -> Callable[[int,
     return read_general
 
 
-def _run(batch: _Batch, theta: np.ndarray, keep: bool = False) -> tuple[np.ndarray, np.ndarray]:
+def simulate_batch(batch: PairBatch, theta: np.ndarray, keep: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Closed-loop simulation of every pair for every parameter column of ``theta``.
 
     With a reaction time tau > 0 the follower applies at time t the IDM acceleration of
@@ -226,7 +230,8 @@ def _run(batch: _Batch, theta: np.ndarray, keep: bool = False) -> tuple[np.ndarr
     return sse, gaps
 
 
-def _as_pairs(pairs: CarFollowingPair | Sequence[CarFollowingPair]) -> list[CarFollowingPair]:
+def as_pairs(pairs: CarFollowingPair | Sequence[CarFollowingPair]) -> list[CarFollowingPair]:
+    """``pairs`` as a non-empty list (one pair becomes a list of one)."""
     out = [pairs] if isinstance(pairs, CarFollowingPair) else list(pairs)
     if not out:
         raise ValueError("no car-following pair given")
@@ -246,7 +251,7 @@ def simulate_gaps(pair: CarFollowingPair, theta: np.ndarray) -> np.ndarray:
     """
     theta = np.asarray(theta, dtype=float)
     flat = theta.ndim == 1
-    _, gaps = _run(_Batch.of([pair]), theta[:, None] if flat else theta, keep=True)
+    _, gaps = simulate_batch(PairBatch.of([pair]), theta[:, None] if flat else theta, keep=True)
     gaps = gaps[: pair.n_samples, 0, :]
     return gaps[:, 0] if flat else gaps
 
@@ -259,10 +264,11 @@ def simulate_gap(pair: CarFollowingPair, params: IDMParams, reaction_time_s: flo
         params: IDM parameters.
         reaction_time_s: The follower applies the acceleration of its state this long ago.
     """
-    return simulate_gaps(pair, _sim_vector(params, reaction_time_s))
+    return simulate_gaps(pair, simulation_vector(params, reaction_time_s))
 
 
-def _sim_vector(params: IDMParams, reaction_time_s: float = 0.0) -> np.ndarray:
+def simulation_vector(params: IDMParams, reaction_time_s: float = 0.0) -> np.ndarray:
+    """One column of a simulation parameter array (:data:`SIM_NAMES`)."""
     return np.append(params_to_vector(params), float(reaction_time_s))
 
 

@@ -14,8 +14,8 @@ from personalization.car_following import load_pair
 from personalization.idm_calibration import DEFAULT_BOUNDS, IDMCalibrator
 from personalization.idm_simulation import (
     SIM_NAMES,
-    _Batch,
-    _run,
+    PairBatch,
+    simulate_batch,
     params_to_vector,
     simulate_gap,
 )
@@ -42,11 +42,11 @@ def test_block_weights_sum_to_n_in_whole_blocks_and_repeat_under_a_seed() -> Non
 def test_weighted_error_sum_is_the_weighted_sum_of_squared_gap_errors() -> None:
     weights = ident.block_weights(PAIR.n_samples, np.random.default_rng(1))
     theta = _theta(CAR, 0.4)
-    sse, _ = _run(_Batch.of([PAIR], [weights]), theta[:, None])
+    sse, _ = simulate_batch(PairBatch.of([PAIR], [weights]), theta[:, None])
     err = simulate_gap(PAIR, CAR, 0.4) - PAIR.gap_m
     assert sse[0, 0] == pytest.approx(float(np.sum(weights[1:] * err[1:] ** 2)), rel=1e-9)
     with pytest.raises(ValueError, match="one array per pair"):
-        _Batch.of([PAIR], [weights[:-1]])
+        PairBatch.of([PAIR], [weights[:-1]])
 
 
 def test_unit_weights_give_the_unweighted_fit() -> None:

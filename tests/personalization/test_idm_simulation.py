@@ -12,8 +12,8 @@ from controllers.idm import IDMParams, equilibrium_gap_m
 from personalization.car_following import CarFollowingPair, load_pair
 from personalization.idm_calibration import table1_params
 from personalization.idm_simulation import (
-    _Batch,
-    _run,
+    PairBatch,
+    simulate_batch,
     params_to_vector,
     simulate_gap,
     simulate_gaps,
@@ -76,10 +76,10 @@ def test_delay_on_uniform_and_variable_steps_agree() -> None:
     # The constant-step shortcut and the general interpolation are the same model.
     pair = load_pair(DATA / "run-20-veh-30-pair-2103.csv")
     theta = np.stack([np.append(params_to_vector(TRUTH), tau) for tau in (0.0, 0.03, 0.45, 1.3)], axis=1)
-    batch = _Batch.of([pair])
+    batch = PairBatch.of([pair])
     assert batch.uniform_dt_s is not None
-    _, uniform = _run(batch, theta, keep=True)
-    _, general = _run(replace(batch, uniform_dt_s=None), theta, keep=True)
+    _, uniform = simulate_batch(batch, theta, keep=True)
+    _, general = simulate_batch(replace(batch, uniform_dt_s=None), theta, keep=True)
     np.testing.assert_allclose(uniform, general, rtol=0, atol=1e-9)
 
 
