@@ -19,7 +19,7 @@ LAYERS = ("hwp_env", "controllers", "personalization", "experiments")
 #: experiments/ subpackages bottom-up (same rule). Modules directly in experiments/ are
 #: shared infrastructure, and ``cli.options`` (the options every command shares) sits just
 #: above the runner whose options it parses; the dispatcher ``cli`` is on top.
-ROOMS = ("runner", "cli.options", "analysis", "studies", "data", "rl", "bench", "cli")
+ROOMS = ("runner", "cli.options", "analysis", "data", "studies", "rl", "bench", "cli")
 
 
 #: Known exceptions to the private-name rule, each removed by the branch named beside it.

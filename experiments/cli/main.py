@@ -32,7 +32,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "experiments.data.import_gaze",
     "experiments.studies.render",
     "experiments.studies.drive",
-    "experiments.data.study",
+    "experiments.studies.study",
     "experiments.bench",
     "experiments.rl.train",
     "experiments.rl.compare",

@@ -20,7 +20,7 @@ from experiments.cli import main
 from experiments.data.import_drive import export_drive_csv
 from experiments.data.import_gaze import export_gaze_csv
 from experiments.data.synthetic_highd import synthesise_recording
-from experiments.data.synthetic_study import synthesise_study
+from experiments.studies.synthetic_study import synthesise_study
 from experiments.studies.manual import run_manual_experiment
 from experiments.studies.reproduce import QUICK_CONFIGS
 from hwp_env.logs import GAZE_SCHEMA, load_episode, load_table

@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 
 from experiments.cli import main
-from experiments.data.synthetic_study import PAPER_EFFECTS, TRUTH_FILE, synthesise_study
+from experiments.studies.synthetic_study import PAPER_EFFECTS, TRUTH_FILE, synthesise_study
 
 
 @pytest.fixture(scope="module")

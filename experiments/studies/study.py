@@ -42,7 +42,7 @@ from hwp_env.io import (
     ensure_folder,
 )
 from experiments.studies.drive.command import DriveArgs, run_drive
-from experiments.data.synthetic_study import PAPER_EFFECTS, synthetic_rr_ms, write_synthetic_ecg_edf
+from experiments.studies.synthetic_study import PAPER_EFFECTS, synthetic_rr_ms, write_synthetic_ecg_edf
 from hwp_env.logs import load_episode
 from experiments.data.import_gaze import import_gaze
 from experiments.studies.personalize import PersonalizeArgs, run as run_personalize

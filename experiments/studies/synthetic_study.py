@@ -28,7 +28,7 @@ from controllers.profiles import load_profiles
 from experiments.studies.comparators import comparator_specs
 from experiments.studies.manual import run_manual_experiment
 from experiments.studies.personalize import PersonalizeArgs, run as run_personalize
-from experiments.studies.validate import drive_logged
+from experiments.episodes import drive_logged
 from hwp_env.logs import load_episode
 
 __all__ = ["PAPER_EFFECTS", "STUDY_CONFIGS", "TRUTH_FILE", "synthesise_study", "synthetic_rr_ms",

@@ -13,8 +13,8 @@ import pytest
 
 from experiments.analysis.questionnaire import read_responses
 from experiments.cli import main
-from experiments.data import study
-from experiments.data.study import (
+from experiments.studies import study
+from experiments.studies.study import (
     MANIFEST,
     PILOTS,
     StudyArgs,
@@ -261,7 +261,7 @@ def test_a_persons_session_stops_for_missing_recordings_and_asks_the_questionnai
             result.gaze_path.unlink()
         return result
 
-    monkeypatch.setattr(command, "run_drive", headless)
+    monkeypatch.setattr(study, "run_drive", headless)
     prompts, grades = [], iter([5, 4, 4, 3, 5] + [3, 3, 2, 4, 3] + [2, 3, 3, 4, 2])
 
     def ask(prompt):
