@@ -42,9 +42,8 @@ from personalization.lateral_fit import (
     LateralCase,
     LateralFit,
     fit_cases_grid,
-    fit_paper,
-    fit_pooled,
 )
+from personalization.lateral_methods import DEFAULT_METHOD, LATERAL_METHODS, lateral_method
 from personalization.cluster_validity import DEFAULT_N_REFERENCES, GapStatistic, gap_statistic
 from personalization.significance import (
     DEFAULT_FDR_Q,
@@ -71,8 +70,8 @@ __all__ = [
     "personalize",
 ]
 
-#: Lateral fit methods: ``pooled`` (default) or ``paper``.
-METHODS: tuple[str, ...] = ("pooled", "paper")
+#: Lateral fit methods, the default first (the registry: :mod:`personalization.lateral_methods`).
+METHODS: tuple[str, ...] = tuple(LATERAL_METHODS)
 #: Style rules: ``permutation`` (default: affected = a responder after the FDR) or
 #: ``kmeans`` (the paper's two K-means clusters on pc_a, pc_g).
 STYLE_RULES: tuple[str, ...] = ("permutation", "kmeans")
@@ -87,7 +86,8 @@ class PersonalizationConfig:
     """Every choice of the pipeline (the steps are described in ``docs/personalization.md``).
 
     Attributes:
-        method: Lateral fit written to the profiles: ``"pooled"`` or ``"paper"``.
+        method: Lateral fit written to the profiles, a name of :data:`METHODS`
+            (``"pooled"``, the default, or ``"paper"``).
         affected_test: Parameters of the affected test.
         steady_cases: T_p uses the last this many case windows of each stage; ``None``:
             the whole stage.
@@ -109,7 +109,7 @@ class PersonalizationConfig:
         n_gap_references: Reference sets of the gap statistic, >= 10.
     """
 
-    method: Literal["pooled", "paper"] = "pooled"
+    method: str = DEFAULT_METHOD
     affected_test: AffectedTest = AffectedTest()
     steady_cases: int | None = STEADY_CASES
     steady_rule: SteadyFollowingRule = SteadyFollowingRule()
@@ -159,8 +159,9 @@ class DriverAnalysis:
         time_headway_s: T_p per band [km/h -> s], every band of the log.
         headway_samples: Steady samples per band.
         filled_bands: Bands whose T_p was filled from the nearest measured band.
-        paper: The paper's grid fit (means over the affected cases).
-        pooled: The pooled joint fit over all cases.
+        fits: Method name -> its lateral fit, every method of :data:`METHODS` (``paper``:
+            the paper's grid fit, means over the affected cases; ``pooled``: the pooled
+            joint fit over all cases).
         sample_time_s: Sample time of the log [s].
         bound_m: Safe bound used in the fits [m].
         notes: Remarks for the report (filled bands, missing free-driving gaze).
@@ -178,17 +179,26 @@ class DriverAnalysis:
     time_headway_s: dict[int, float]
     headway_samples: dict[int, int]
     filled_bands: tuple[int, ...]
-    paper: LateralFit
-    pooled: LateralFit
+    fits: dict[str, LateralFit]
     sample_time_s: float
     bound_m: float
     notes: tuple[str, ...] = ()
 
     def fit(self, method: str) -> LateralFit:
-        """The lateral fit of ``method`` (``"pooled"`` or ``"paper"``)."""
-        if method not in METHODS:
+        """The lateral fit of ``method`` (a name of :data:`METHODS`)."""
+        if method not in self.fits:
             raise ConfigError(f"method = {method!r} is not one of {METHODS}")
-        return self.pooled if method == "pooled" else self.paper
+        return self.fits[method]
+
+    @property
+    def paper(self) -> LateralFit:
+        """The paper's grid fit."""
+        return self.fit("paper")
+
+    @property
+    def pooled(self) -> LateralFit:
+        """The pooled joint fit."""
+        return self.fit("pooled")
 
 
 @dataclass(frozen=True, eq=False)
@@ -260,7 +270,7 @@ class PersonalizationResult:
             }
             for band, value in analysis.time_headway_s.items():
                 row[f"T_p_{band}"] = value
-            for method in ("paper", "pooled"):
+            for method in sorted(analysis.fits):
                 fit = analysis.fit(method)
                 row[f"alpha_{method}"] = fit.alpha
                 row[f"tau_s_{method}"] = fit.tau_s
@@ -520,8 +530,8 @@ def analyse_driver(
     table["tau_s"] = grid.tau_s
     table["rmse_m"] = grid.rmse_m
     affected = table["affected"].to_numpy(bool)
-    paper = fit_paper(lateral_cases, affected, sample_time_s=ts, bound_m=bound, grid_fit=grid)
-    pooled = fit_pooled(lateral_cases, sample_time_s=ts, bound_m=bound)
+    fits = {name: lateral_method(name).fit(lateral_cases, affected, sample_time_s=ts, bound_m=bound,
+                                           grid_fit=grid).result_ for name in METHODS}
 
     notes: list[str] = []
     response = _response_test(table, lateral_cases, ts, config, notes)
@@ -545,8 +555,7 @@ def analyse_driver(
         time_headway_s=headways,
         headway_samples=counts,
         filled_bands=filled,
-        paper=paper,
-        pooled=pooled,
+        fits=fits,
         sample_time_s=ts,
         bound_m=bound,
         notes=tuple(notes),
@@ -616,8 +625,7 @@ def _profile(analysis: DriverAnalysis, style: str, method: str,
             "affected_cases": [int(c) for c in cases["case"][cases["affected"]]],
             "paper_affected_cases": [int(c) for c in cases["case"][cases["paper_affected"]]],
             "skipped_cases": [{"case": c, "reason": r} for c, r in analysis.skipped_cases],
-            "paper": _fit_dict(analysis.paper),
-            "pooled": _fit_dict(analysis.pooled),
+            **{name: _fit_dict(analysis.fit(name)) for name in sorted(analysis.fits)},
             "headway_samples": {str(b): n for b, n in analysis.headway_samples.items()},
             "filled_bands": list(analysis.filled_bands),
             "rule_style": style,

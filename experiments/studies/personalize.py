@@ -25,6 +25,7 @@ from experiments.cli.options import add_seed_option, integer, number
 from hwp_env.io import atomic_write_json, atomic_write_text, check_output_file
 from hwp_env.errors import ConfigError
 from personalization.discovery import discover_driver_logs
+from personalization.lateral_methods import DEFAULT_METHOD, LATERAL_METHODS
 from personalization.pipeline import (
     METHODS,
     STYLE_RULES,
@@ -45,7 +46,7 @@ class PersonalizeArgs:
 
     log_dir: str
     out: str
-    method: str = "pooled"
+    method: str = DEFAULT_METHOD
     seed: int = 0
     skip_bad_cases: bool = False
     direction: str = "closer"
@@ -201,8 +202,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "has a truth.json.")
     parser.add_argument("log_dir", metavar="LOGDIR", help="folder with the logs (searched recursively)")
     parser.add_argument("--out", required=True, help="profiles file to write (hwp.profiles/1)")
-    parser.add_argument("--method", choices=METHODS, default="pooled",
-                        help="alpha/tau written to the profiles: pooled (default) or paper")
+    parser.add_argument("--method", choices=tuple(LATERAL_METHODS), default=DEFAULT_METHOD,
+                        help=f"alpha/tau written to the profiles: {', '.join(LATERAL_METHODS)} "
+                             f"(default {DEFAULT_METHOD}; the registry: personalization/lateral_methods.py)")
     add_seed_option(parser, "seed of the K-means, the permutations and the gap statistic")
     parser.add_argument("--skip-bad-cases", action="store_true",
                         help="leave out (and list) cases with NaNs, too few samples or an unsettled "
