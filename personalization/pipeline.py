@@ -124,8 +124,8 @@ class PersonalizationConfig:
     n_gap_references: int = DEFAULT_N_REFERENCES
 
     def __post_init__(self) -> None:
-        if self.method not in METHODS:
-            raise ConfigError(f"method = {self.method!r} is not one of {METHODS}")
+        if self.method not in LATERAL_METHODS:
+            raise ConfigError(f"method = {self.method!r} is not one of {tuple(LATERAL_METHODS)}")
         if self.styles not in STYLE_RULES:
             raise ConfigError(f"styles = {self.styles!r} is not one of {STYLE_RULES}")
         check_scalar(self.n_permutations, "n_permutations", min_val=1, integer=True)
@@ -187,7 +187,7 @@ class DriverAnalysis:
     def fit(self, method: str) -> LateralFit:
         """The lateral fit of ``method`` (a name of :data:`METHODS`)."""
         if method not in self.fits:
-            raise ConfigError(f"method = {method!r} is not one of {METHODS}")
+            raise ConfigError(f"method = {method!r} is not one of {tuple(self.fits)}")
         return self.fits[method]
 
     @property
@@ -531,7 +531,7 @@ def analyse_driver(
     table["rmse_m"] = grid.rmse_m
     affected = table["affected"].to_numpy(bool)
     fits = {name: lateral_method(name).fit(lateral_cases, affected, sample_time_s=ts, bound_m=bound,
-                                           grid_fit=grid).result_ for name in METHODS}
+                                           grid_fit=grid).result_ for name in LATERAL_METHODS}
 
     notes: list[str] = []
     response = _response_test(table, lateral_cases, ts, config, notes)

@@ -27,7 +27,6 @@ from hwp_env.errors import ConfigError
 from personalization.discovery import discover_driver_logs
 from personalization.lateral_methods import DEFAULT_METHOD, LATERAL_METHODS
 from personalization.pipeline import (
-    METHODS,
     STYLE_RULES,
     PersonalizationConfig,
     PersonalizationResult,
@@ -135,8 +134,8 @@ def _summary_markdown(result: PersonalizationResult, args: PersonalizeArgs, seco
 
 def run(args: PersonalizeArgs) -> tuple[PersonalizationResult, RecoveryReport | None]:
     """The whole command: load, personalize, write the outputs, compare with the truth."""
-    if args.method not in METHODS:
-        raise ConfigError(f"--method {args.method!r} is not one of {METHODS}")
+    if args.method not in LATERAL_METHODS:
+        raise ConfigError(f"--method {args.method!r} is not one of {tuple(LATERAL_METHODS)}")
     start = time.perf_counter()
     config = PersonalizationConfig(
         method=args.method,  # type: ignore[arg-type]
