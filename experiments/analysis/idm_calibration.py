@@ -559,7 +559,7 @@ def write_identifiability(path: Path, args: CalibrateIdmArgs, pair_fits: Sequenc
 
 def spacing_figure(pairs: Sequence[CarFollowingPair], fits: dict[str, PairFit], path: Path) -> None:
     """Observed versus simulated spacing for ``pairs`` (full IDM and T_p-only fits)."""
-    from experiments.analysis.figures import plt, save_figure
+    from experiments.analysis.figures import plt, save_figure  # matplotlib only when drawing
 
     fig, axes = plt.subplots(len(pairs), 1, figsize=(7, 2.2 * len(pairs)), squeeze=False)
     for ax, pair in zip(axes[:, 0], pairs):

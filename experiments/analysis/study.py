@@ -53,7 +53,7 @@ def _pilots(table: pd.DataFrame, order: Sequence[str]) -> list[str]:
 
 def plot_fig11(workload: pd.DataFrame, path: str | os.PathLike[str], order: Sequence[str] = ("P", "C1", "C2")) -> Path:
     """Fig. 11: every participant's mean RRI [s] (white bars) and LF/HF (blue bars) per pilot."""
-    from experiments.analysis.figures import plt, save_figure
+    from experiments.analysis.figures import plt, save_figure  # matplotlib only when drawing
 
     pilots = _pilots(workload, order)
     participants = list(pd.unique(workload["participant"]))
@@ -79,7 +79,7 @@ def plot_fig11(workload: pd.DataFrame, path: str | os.PathLike[str], order: Sequ
 def plot_fig12(workload: pd.DataFrame, tests: dict[str, ConditionComparison], path: str | os.PathLike[str],
                order: Sequence[str] = ("P", "C1", "C2")) -> Path:
     """Fig. 12: distribution of mean RRI and LF/HF per pilot, with the tests across pilots."""
-    from experiments.analysis.figures import plt, save_figure
+    from experiments.analysis.figures import plt, save_figure  # matplotlib only when drawing
 
     pilots = _pilots(workload, order)
     fig, axes = plt.subplots(1, 2, figsize=(10.0, 4.6))

@@ -47,7 +47,7 @@ __all__ = ["register", "run_highd", "write_outputs"]
 
 
 def _plot_pair(result: NaturalisticResult, index: int, path: Path) -> Path:
-    from experiments.analysis.figures import plt, save_figure
+    from experiments.analysis.figures import plt, save_figure  # matplotlib only when drawing
 
     row = result.table.loc[index]
     pair = result.pairs[index]
@@ -68,7 +68,7 @@ def _plot_pair(result: NaturalisticResult, index: int, path: Path) -> Path:
 
 
 def _plot_distributions(result: NaturalisticResult, path: Path) -> Path:
-    from experiments.analysis.figures import plt, save_figure
+    from experiments.analysis.figures import plt, save_figure  # matplotlib only when drawing
 
     hit = result.table[result.table["affected"]]
     fig, axes = plt.subplots(1, 3, figsize=(10, 3))

@@ -44,7 +44,7 @@ _N_OBS = len(OBSERVATION_FIELDS)
 def _algorithms() -> dict[str, Any]:
     from stable_baselines3 import PPO, SAC
 
-    from experiments.rl.bc import BCModel
+    from experiments.rl.bc import BCModel  # torch only for BC/DAgger
 
     return {"ppo": PPO, "sac": SAC, "bc": BCModel}
 

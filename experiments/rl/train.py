@@ -288,7 +288,7 @@ def _train_imitation(args: TrainArgs, clock: _Clock) -> TrainResult:
     """``bc`` / ``dagger``: :func:`experiments.rl.bc.train_bc` on the driver's session-A drive."""
     import torch
 
-    from experiments.rl.bc import train_bc
+    from experiments.rl.bc import train_bc  # torch only for BC/DAgger
 
     profile = _resolve_profile(args)
     demos = Path(args.demos)
@@ -546,7 +546,7 @@ def read_learning_curve(out: str | os.PathLike[str]):
 def plot_learning_curve(out: str | os.PathLike[str], path: str | os.PathLike[str] | None = None,
                         title: str = "") -> Path | None:
     """Episode return and the episode diagnostics against agent steps; ``None`` if nothing was logged."""
-    from experiments.analysis.figures import plt, save_figure
+    from experiments.analysis.figures import plt, save_figure  # matplotlib only when drawing
 
     data = read_learning_curve(out)
     x_key = "time/total_timesteps"

@@ -19,10 +19,10 @@ import pyarrow.parquet as pq
 import pytest
 
 from hwp_env import logs
-from hwp_env.errors import ConfigError, LogFormatError
+from hwp_env.errors import ConfigError, HwpError, LogFormatError
 from hwp_env.logs import EPISODE_INFO_KEYS, EPISODE_SCHEMA, Column, TableSchema, load_episode, load_episodes, load_table, SCHEMAS, schema_markdown, write_table
 from hwp_env.io import OutputError
-from hwp_env.recording import EpisodeRecorder
+from hwp_env.recording import EpisodeRecorder, record_episode_atomically
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -571,3 +571,33 @@ def test_loading_a_log_starts_no_pyarrow_threads(episode_file: Path):
                           env={**os.environ, "PYTHONPATH": str(REPO)}, timeout=120)
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == "0"
+
+
+# --------------------------------------------------------------------------- atomic episode files
+
+
+def test_an_atomic_recording_moves_its_companions_then_the_log_into_place(tmp_path: Path):
+    target = tmp_path / "runs" / "P.parquet"
+    stale = tmp_path / "runs" / ".tmp-P-killed"
+    stale.mkdir(parents=True)
+    with record_episode_atomically(FakeEnv(duration_steps=4), target, extra_metadata={"driver_id": "7"}) as stage:
+        assert not target.exists() and stage.folder.parent == target.parent
+        run(stage.recorder, seed=3)
+        (stage.folder / "note.txt").write_text("x")
+        stage.add(stage.folder / "note.txt", tmp_path / "runs" / "P-note.txt")
+    assert sorted(p.name for p in target.parent.iterdir()) == ["P-note.txt", "P.parquet"]  # stale one gone
+    log = load_episode(target)
+    assert log.metadata["driver_id"] == "7" and log.metadata["seed"] == 3 and log.metadata["complete"]
+
+
+def test_a_failed_atomic_recording_leaves_nothing_behind(tmp_path: Path):
+    target = tmp_path / "P.parquet"
+    with pytest.raises(RuntimeError, match="killed"):
+        with record_episode_atomically(FakeEnv(duration_steps=4), target) as stage:
+            run(stage.recorder, seed=3)
+            raise RuntimeError("killed")
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(HwpError, match=r"P.parquet: the recorder wrote 0 episode logs instead of one"):
+        with record_episode_atomically(FakeEnv(duration_steps=4), target):
+            pass
+    assert list(tmp_path.iterdir()) == []
