@@ -9,13 +9,16 @@ that often (wall clock) it rewrites the episode's file atomically as a loadable 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import operator
 import os
 import re
+import shutil
+import tempfile
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any, SupportsFloat
 
@@ -24,8 +27,8 @@ import numpy as np
 import pandas as pd
 
 from hwp_env.checks import check_scalar
-from hwp_env.errors import ConfigError, LogFormatError
-from hwp_env.io import ensure_folder
+from hwp_env.errors import ConfigError, HwpError, LogFormatError
+from hwp_env.io import atomic_move, ensure_folder
 from hwp_env.logs import (
     EPISODE_INFO_KEYS,
     EPISODE_SCHEMA,
@@ -35,15 +38,16 @@ from hwp_env.logs import (
     Column,
     EpisodeLog,
     TableLog,
-    _encode_metadata,
-    _glob_escape,
+    encode_metadata,
+    glob_escape,
     load_episode,
     load_episodes,
     load_table,
     write_table,
 )
 
-__all__ = ["EpisodeRecorder", "episode_metadata", "episode_frame", "EPISODE_SCHEMA", "EPISODE_INFO_KEYS", "GAZE_AOIS", "GAZE_SCHEMA",
+__all__ = ["EpisodeRecorder", "episode_metadata", "episode_frame", "StagedFiles", "StagedRecording", "staged_files", "record_episode_atomically",
+           "EPISODE_SCHEMA", "EPISODE_INFO_KEYS", "GAZE_AOIS", "GAZE_SCHEMA",
            "EpisodeLog", "TableLog", "load_episode", "load_episodes", "load_table", "write_table"]
 
 # --------------------------------------------------------------------------- recorder
@@ -115,7 +119,7 @@ class EpisodeRecorder(gymnasium.Wrapper):
             )
         self.directory = Path(directory)
         ensure_folder(self.directory)
-        existing = sorted(self.directory.glob(f"{_glob_escape(name_prefix)}-*.parquet"))
+        existing = sorted(self.directory.glob(f"{glob_escape(name_prefix)}-*.parquet"))
         if existing:
             raise ConfigError(
                 f"{self.directory} already holds {len(existing)} log(s) named {name_prefix}-*.parquet "
@@ -305,7 +309,7 @@ def _checked_extra(extra_metadata: Mapping[str, Any]) -> dict[str, Any]:
     if clash:
         raise ConfigError(f"extra_metadata keys {clash} are reserved for the episode metadata; rename them")
     try:
-        _encode_metadata(extra)
+        encode_metadata(extra)
     except (TypeError, ValueError) as exc:
         raise ConfigError(
             f"extra_metadata is not JSON serialisable ({exc}); pass plain numbers, strings, lists and dicts"
@@ -389,4 +393,83 @@ def _value_error(column: Column, row: int, value: Any, expected: str) -> LogForm
         f"needs {expected}; fix the env's info dict (see {LOG_FORMAT_DOC})"
     )
 
+
+
+
+# --------------------------------------------------------------------------- atomic episode files
+
+
+class StagedFiles:
+    """What :func:`staged_files` yields: a hidden folder beside the target and the files to move.
+
+    Attributes:
+        folder: the hidden staging folder; write files here and name their targets with
+            :meth:`add`. They are moved into place in the order added (the primary last).
+        recorder: the :class:`EpisodeRecorder` of :func:`record_episode_atomically` (else ``None``).
+    """
+
+    def __init__(self, folder: Path) -> None:
+        self.folder = folder
+        self.recorder: EpisodeRecorder | None = None
+        self.companions: list[tuple[Path, Path]] = []
+
+    def add(self, staged: str | os.PathLike[str], path: str | os.PathLike[str]) -> None:
+        """Move ``staged`` (a file in :attr:`folder`) to ``path`` when the block ends."""
+        self.companions.append((Path(staged), Path(path)))
+
+
+#: What :func:`record_episode_atomically` yields (its recorder set).
+StagedRecording = StagedFiles
+
+
+@contextlib.contextmanager
+def staged_files(path: str | os.PathLike[str]) -> Iterator[StagedFiles]:
+    """Write files that belong together so that none is in place before all are written.
+
+    They are written into a fresh hidden folder ``.tmp-<stem>-*`` beside ``path`` (the
+    primary file, added last with :meth:`StagedFiles.add`); on a clean exit they are
+    renamed into place in the order added, so a killed run leaves only the hidden folder
+    (removed by the next attempt on the same ``path``) and never a primary that could be
+    taken for complete. On an error nothing is moved.
+    """
+    path = Path(path)
+    folder = ensure_folder(path.parent)
+    prefix = f".tmp-{path.stem}-"
+    for stale in folder.glob(f"{glob_escape(prefix)}*"):
+        shutil.rmtree(stale, ignore_errors=True)
+    tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=folder))
+    try:
+        stage = StagedFiles(tmp)
+        yield stage
+        for staged, target in stage.companions:
+            atomic_move(staged, target)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def record_episode_atomically(env: gymnasium.Env, path: str | os.PathLike[str], *,
+                              name_prefix: str | None = None,
+                              extra_metadata: Mapping[str, Any] | None = None) -> Iterator[StagedFiles]:
+    """Record exactly one episode of ``env`` and rename its log to ``path`` when the block ends.
+
+    :func:`staged_files` with an :class:`EpisodeRecorder` writing into the hidden folder
+    (``stage.recorder``): files added in the block are moved first, then the episode log.
+    The recorder (and ``env``) is closed at the end of the block.
+
+    Raises:
+        HwpError: the block recorded no episode or more than one.
+    """
+    path = Path(path)
+    with staged_files(path) as stage:
+        stage.recorder = EpisodeRecorder(env, stage.folder, name_prefix=name_prefix or path.stem,
+                                         extra_metadata=dict(extra_metadata or {}))
+        try:
+            yield stage
+        finally:
+            stage.recorder.close()
+        written = stage.recorder.written_paths
+        if len(written) != 1:
+            raise HwpError(f"{path}: the recorder wrote {len(written)} episode logs instead of one")
+        stage.add(written[0], path)
 

@@ -31,15 +31,8 @@ from controllers.profiles import (
     table2_profiles,
 )
 from experiments.rl.rewards import REWARDS, GenericRewardWeights, PersonalizedRewardWeights
-from experiments.rl.envs import (
-    INPUTS,
-    VEC_ENVS,
-    AgentEnvFactory,
-    frames_per_decision,
-    history_length,
-    make_features,
-    make_training_venv,
-)
+from experiments.rl.envs import INPUTS, frames_per_decision, history_length, make_features
+from experiments.rl.venv import VEC_ENVS, AgentEnvFactory, make_training_venv
 from experiments.rl.policy import (
     ALGORITHMS,
     HYPERPARAMETERS_FILE,
@@ -53,6 +46,8 @@ from experiments.cli.options import json_object_option, add_seed_option, integer
 from hwp_env.config import ACTION_MODES, ScenarioConfig, make_config
 from hwp_env.checks import check_scalar
 from hwp_env.errors import ConfigError, DataFormatError
+from experiments.studies.manual import driver_log_paths
+from hwp_env.logs import load_episode
 
 __all__ = ["TrainArgs", "TrainResult", "train", "register", "METHODS", "METHOD_PRESETS",
            "read_learning_curve", "CHECKPOINT_DIR"]
@@ -293,8 +288,7 @@ def _train_imitation(args: TrainArgs, clock: _Clock) -> TrainResult:
     """``bc`` / ``dagger``: :func:`experiments.rl.bc.train_bc` on the driver's session-A drive."""
     import torch
 
-    from experiments.rl.bc import train_bc
-    from experiments.studies.manual import driver_log_paths
+    from experiments.rl.bc import train_bc  # torch only for BC/DAgger
 
     profile = _resolve_profile(args)
     demos = Path(args.demos)
@@ -332,7 +326,7 @@ def _train_imitation(args: TrainArgs, clock: _Clock) -> TrainResult:
     samples = record["samples"]
     result = TrainResult(out=out, model_path=out / "model.pt", timesteps=samples, steps_this_run=samples,
                          seconds=record["wall_s"], steps_per_s=math.nan, frames_per_s=math.nan, model=model)
-    _write_json({**_summary(result), **clock.usage(),
+    _write_json({**training_summary(result), **clock.usage(),
                  "data": {k: record[k] for k in ("log_frames", "demonstrator_frames", "env_frames")}},
                 out / SUMMARY_FILE)
     return result
@@ -340,8 +334,6 @@ def _train_imitation(args: TrainArgs, clock: _Clock) -> TrainResult:
 
 def load_episode_config(path: Path) -> dict[str, Any]:
     """The scenario config a logged episode was driven on."""
-    from hwp_env.logs import load_episode
-
     return dict(load_episode(path).metadata["config"])
 
 
@@ -554,7 +546,7 @@ def read_learning_curve(out: str | os.PathLike[str]):
 def plot_learning_curve(out: str | os.PathLike[str], path: str | os.PathLike[str] | None = None,
                         title: str = "") -> Path | None:
     """Episode return and the episode diagnostics against agent steps; ``None`` if nothing was logged."""
-    from experiments.analysis.figures import plt, save_figure
+    from experiments.analysis.figures import plt, save_figure  # matplotlib only when drawing
 
     data = read_learning_curve(out)
     x_key = "time/total_timesteps"
@@ -577,7 +569,8 @@ def plot_learning_curve(out: str | os.PathLike[str], path: str | os.PathLike[str
     return save_figure(fig, path or Path(out) / CURVE_FILE)
 
 
-def _summary(result: TrainResult) -> dict[str, Any]:
+def training_summary(result: TrainResult) -> dict[str, Any]:
+    """The JSON-ready fields of ``result`` (``training_summary.json``): no model, no NaN."""
     out = {}
     for f in dataclasses.fields(result):
         value = getattr(result, f.name)
@@ -639,7 +632,7 @@ def train(args: TrainArgs) -> TrainResult:
     _write_json(scenario.to_dict(), out / SCENARIO_FILE)
     save_profiles([profile], out / PROFILE_FILE)
 
-    # 3. vectorised, normalised envs (the one factory: experiments.rl.envs.make_training_venv)
+    # 3. vectorised, normalised envs (the one factory: experiments.rl.venv.make_training_venv)
     factory = AgentEnvFactory(scenario.to_dict(), reward=args.reward, profile=profile,
                               decision_hz=args.decision_hz, history_len=history_len, inputs=args.inputs,
                               residual_bound=args.residual_bound)
@@ -679,7 +672,7 @@ def train(args: TrainArgs) -> TrainResult:
                          steps_this_run=steps, seconds=seconds,
                          steps_per_s=steps / seconds if seconds > 0 else math.nan,
                          frames_per_s=steps * frames / seconds if seconds > 0 else math.nan, model=model)
-    _write_json({**_summary(result), **clock.usage(), "data": {"env_frames": steps * frames, "log_frames": 0,
+    _write_json({**training_summary(result), **clock.usage(), "data": {"env_frames": steps * frames, "log_frames": 0,
                                                                 "demonstrator_frames": 0}}, out / SUMMARY_FILE)
     if (out / "progress.csv").is_file() and (out / "progress.csv").stat().st_size:
         plot_learning_curve(out, title=f"{args.algo.upper()}, {args.reward} reward, {args.action_mode} "
@@ -694,9 +687,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "train", help="train a learned baseline: bc, dagger, ppo, sac or residual-ppo",
         description="--method selects a baseline with its stated preset (docs/learned-baselines.md); options "
-                    "given explicitly override the preset. Without --method: --algo with the plain defaults.")
-    parser.add_argument("--method", choices=METHODS, default=None)
-    parser.add_argument("--algo", choices=ALGORITHMS, default=None)
+                    "given explicitly override the preset. Without --method: PPO with the plain defaults.")
+    parser.add_argument("--method", choices=METHODS, default=None,
+                        help="the baseline and its preset (default: PPO with the plain defaults)")
+    # The old second selector, kept only to say what replaced it (a one-line error).
+    parser.add_argument("--algo", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--timesteps", type=integer(1), default=None, help="total agent steps")
     parser.add_argument("--budget-s", type=float, default=None, metavar="S",
                         help="wall budget of the run, demonstrations included (a --method's default: 900)")
@@ -723,7 +718,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     def run(args: argparse.Namespace) -> int:
-        given = {"algo": args.algo, "timesteps": args.timesteps, "budget_s": args.budget_s,
+        if args.algo is not None:
+            use = f"--method {args.algo}" if args.algo in METHODS else f"--method with one of {', '.join(METHODS)}"
+            raise ConfigError(f"--algo was replaced by --method; use {use}")
+        given = {"timesteps": args.timesteps, "budget_s": args.budget_s,
                  "inputs": args.inputs, "reward": args.reward, "action_mode": args.action_mode,
                  "n_envs": args.n_envs, "decision_hz": args.decision_hz, "checkpoint_every": args.checkpoint_every,
                  "vec_env": args.vec_env, "stagger": args.stagger}

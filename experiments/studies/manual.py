@@ -19,19 +19,15 @@ import argparse
 import functools
 import math
 import os
-import shutil
 import sys
-import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 import pandas as pd
 
-import hwp_env  # noqa: F401  (registers the hwp envs)
 from controllers.gaze import GAZE_SAMPLE_RATE_HZ, gaze_sequence
 from controllers.profiles import DriverProfile, load_profiles, save_profiles
 from experiments.runner import RunnerOptions, make_backend
@@ -50,9 +46,9 @@ from experiments.runner import RunReport, UnitResult, WorkUnit, output_lock, run
 from hwp_env.config import ScenarioConfig, make_config
 from hwp_env.checks import check_known_keys
 from hwp_env.errors import ConfigError, HwpError
-from hwp_env.io import atomic_move, check_output_file, ensure_folder
+from hwp_env.io import check_output_file
 from hwp_env.logs import GAZE_SCHEMA, load_episode, load_table, write_table
-from hwp_env.recording import EPISODE_SCHEMA
+from hwp_env.recording import EPISODE_SCHEMA, staged_files
 from hwp_env.scenario import LeaderScript
 
 __all__ = [
@@ -204,20 +200,12 @@ def _drive_and_write(jobs: Sequence[_DriveJob], scenario: str, config: Mapping[s
         gaze_metadata = {"driver_id": job.profile.driver_id, "scenario": scenario,
                          "sample_rate_hz": GAZE_SAMPLE_RATE_HZ, "episode_file": job.episode_path.name}
         gaze_metadata.update({k: v for k, v in job.extra_metadata.items() if k not in gaze_metadata})
-        folder = job.episode_path.parent
-        ensure_folder(folder)
-        prefix = f".tmp-{job.episode_path.name[: -len('.parquet')]}-"
-        for stale in folder.glob(f"{prefix}*"):
-            shutil.rmtree(stale, ignore_errors=True)
-        tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=folder))
-        try:
-            episode_tmp, gaze_tmp = tmp / "episode.parquet", tmp / "gaze.parquet"
+        with staged_files(job.episode_path) as stage:
+            episode_tmp, gaze_tmp = stage.folder / "episode.parquet", stage.folder / "gaze.parquet"
             write_table(episode.frame, episode_tmp, EPISODE_SCHEMA, episode.metadata(job.extra_metadata))
             write_table(pd.DataFrame({"time_s": time_s, "aoi": aoi}), gaze_tmp, GAZE_SCHEMA, gaze_metadata)
-            atomic_move(gaze_tmp, job.gaze_path)
-            atomic_move(episode_tmp, job.episode_path)
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
+            stage.add(gaze_tmp, job.gaze_path)
+            stage.add(episode_tmp, job.episode_path)
         frame = episode.frame
         crossed = int(frame["safe_boundary_crossed"].to_numpy()[1:].sum())
         out.append(_Drive(env_seed=job.env_seed, n_steps=steps, terminated=episode.terminated,
