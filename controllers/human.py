@@ -47,6 +47,7 @@ __all__ = [
     "HumanDriverBase",
     "HumanDriver",
     "DriverPopulation",
+    "take_rows",
     "MAX_CRUISE_SPEED_MPS",
     "HUMAN_EDGE_MARGIN_M",
     "RESPONSE_TRACKING_MARGIN_M",
@@ -220,34 +221,9 @@ def _param_arrays(params: Sequence[HumanDriverParams]) -> SimpleNamespace:
     return SimpleNamespace(**out)
 
 
-def _take(table: SimpleNamespace, index: np.ndarray) -> SimpleNamespace:
+def take_rows(table: SimpleNamespace, index: np.ndarray) -> SimpleNamespace:
     """The rows ``index`` of every array of ``table`` (per-copy parameters of a batch)."""
     return SimpleNamespace(**{k: v[index] for k, v in vars(table).items()})
-
-
-def _headway_tables(headways: Sequence[PersonalHeadway]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Band speeds and T_p per driver, padded to one width: ``(xp, fp, n_bands)``."""
-    width = max(len(h.band_speeds_mps) for h in headways)
-    xp = np.full((len(headways), width), np.inf)
-    fp = np.empty((len(headways), width))
-    for k, h in enumerate(headways):
-        n = len(h.band_speeds_mps)
-        xp[k, :n], fp[k, :n], fp[k, n:] = h.band_speeds_mps, h.headways_s, h.headways_s[-1]
-    return xp, fp, np.array([len(h.band_speeds_mps) for h in headways])
-
-
-def _interp_rows(x: np.ndarray, xp: np.ndarray, fp: np.ndarray, n_bands: np.ndarray) -> np.ndarray:
-    """``np.interp(x[k], xp[k], fp[k])`` for every row k at once, with numpy's own arithmetic."""
-    rows = np.arange(x.shape[0])
-    last = n_bands - 1
-    j = np.minimum(np.sum(xp <= x[:, None], axis=1) - 1, np.maximum(last - 1, 0))
-    j = np.maximum(j, 0)
-    j1 = np.minimum(j + 1, last)
-    x0, x1, f0, f1 = xp[rows, j], xp[rows, j1], fp[rows, j], fp[rows, j1]
-    with np.errstate(invalid="ignore", divide="ignore"):  # one-band rows: 0/0, discarded below
-        inner = (f1 - f0) / (x1 - x0) * (x - x0) + f0
-    inner = np.where(x == x0, f0, inner)
-    return np.where(x <= xp[:, 0], fp[:, 0], np.where(x >= xp[rows, last], fp[rows, last], inner))
 
 
 class _Noise:
@@ -310,7 +286,7 @@ class HumanState:
     delay: np.ndarray
     count: np.ndarray
     gains: SimpleNamespace
-    headway: tuple[np.ndarray, np.ndarray, np.ndarray]
+    headway: PersonalHeadway
     response_rate_mps: np.ndarray
     tracking_target_m: np.ndarray
 
@@ -374,7 +350,7 @@ class HumanDriverBase(PerEnvPolicy):
         self._dt = cfg.policy_dt_s
         self._p = _param_arrays(drivers)
         self._delays = np.array([int(round(p.reaction_time_s / self._dt)) for p in drivers])
-        self._headway_table = _headway_tables([PersonalHeadway.from_kph(p.time_headway_s) for p in drivers])
+        self._headway = PersonalHeadway.from_kph([p.time_headway_s for p in drivers])
         safe = safe_lateral_bound_m(cfg.lane_width_m, cfg.ego_width_m, SAFE_BOUNDARY_MARGIN_M)
         self.response_bound_m = safe - RESPONSE_TRACKING_MARGIN_M
         self.desired_bound_m = 0.5 * cfg.lane_width_m - 0.5 * cfg.ego_width_m - HUMAN_EDGE_MARGIN_M
@@ -405,7 +381,7 @@ class HumanDriverBase(PerEnvPolicy):
 
     def _new_array_state(self, n: int) -> HumanState:
         index = self._rows_of(n)
-        p = _take(self._p, index)
+        p = take_rows(self._p, index)
         delay = self._delays[index]
         state = HumanState(
             p=p,
@@ -415,7 +391,7 @@ class HumanDriverBase(PerEnvPolicy):
             count=np.zeros(n, dtype=np.int64),
             gains=SimpleNamespace(lateral_gain_per_s=p.lateral_gain_per_s, heading_gain_per_s=p.heading_gain_per_s,
                                   max_lateral_accel_mps2=self._max_lateral_accel),
-            headway=tuple(table[index] for table in self._headway_table),  # type: ignore[arg-type]
+            headway=self._headway.rows(index),
             response_rate_mps=np.zeros(n), tracking_target_m=np.zeros(n))
         self._extend_state(state, index)
         self._reset_array_rows(state, np.arange(n))
@@ -487,7 +463,7 @@ class HumanDriverBase(PerEnvPolicy):
         vs = p.gap_estimation_error
         s_est = s_hat * np.exp(vs * w_gap + 0.5 * vs * vs)
         rel_est = rel_hat + np.maximum(s_hat, 0.0) * p.relative_speed_error_per_s * w_rate
-        t_idm = idm_time_headway_array(_interp_rows(v_leader, *state.headway), v_leader, self.idm_params)
+        t_idm = idm_time_headway_array(state.headway.at(v_leader), v_leader, self.idm_params)
         a_idm = idm_acceleration_array(v_est, s_est, -rel_est, self.idm_params.desired_speed_mps, t_idm,
                                        p.max_accel_mps2, p.comfort_decel_mps2, *self._idm_shared)
         a_idm = np.where(seen_targeted, a_idm, np.inf)

@@ -251,24 +251,27 @@ def idm_time_headway_array(desired_headway_s: ArrayLike, speed_mps: ArrayLike, p
 def _interpolate(band_speeds: np.ndarray, headways: np.ndarray, speed: np.ndarray) -> np.ndarray:
     """``np.interp``'s arithmetic (slope, then ``slope * (x - x_j) + y_j``), row by row.
 
-    ``headways`` is (k,) (any speed shape) or (n, k) (row i interpolated at ``speed[i]``),
-    so one driver and a population of drivers are one code path.
+    ``band_speeds`` and ``headways`` are (k,) (one driver, any speed shape) or (n, k) (row i
+    interpolated at ``speed[i]``; a row with fewer bands is padded with ``inf`` speeds and
+    its last headway), so one driver and a population of drivers are one code path.
     """
-    k = band_speeds.shape[0]
-    shape = np.broadcast_shapes(speed.shape, headways.shape[:-1])
-    if k == 1:
-        return np.broadcast_to(headways[..., 0], shape).copy()
-    x = speed if speed.shape == shape else np.broadcast_to(speed, shape)
-    j = np.minimum(np.maximum(np.searchsorted(band_speeds, x, side="right") - 1, 0), k - 2)
-    if headways.ndim == 1:
-        low, high, first, last = headways[j], headways[j + 1], headways[0], headways[-1]
-    else:
-        rows = np.arange(headways.shape[0])
-        low, high, first, last = headways[rows, j], headways[rows, j + 1], headways[:, 0], headways[:, -1]
-    x_low = band_speeds[j]
-    value = (high - low) / (band_speeds[j + 1] - x_low) * (x - x_low) + low
+    shape = np.broadcast_shapes(speed.shape, band_speeds.shape[:-1], headways.shape[:-1])
+    k = band_speeds.shape[-1]
+    x = np.broadcast_to(speed, shape)
+    xp = np.broadcast_to(band_speeds, shape + (k,))
+    fp = np.broadcast_to(headways, shape + (k,))
+    last = np.sum(xp < np.inf, axis=-1) - 1
+    j = np.minimum(np.sum(xp <= x[..., None], axis=-1) - 1, np.maximum(last - 1, 0))
+    j = np.maximum(j, 0)
+
+    def at(table: np.ndarray, index: np.ndarray) -> np.ndarray:
+        return np.take_along_axis(table, index[..., None], axis=-1)[..., 0]
+
+    x_low, x_high, low, high = at(xp, j), at(xp, np.minimum(j + 1, last)), at(fp, j), at(fp, np.minimum(j + 1, last))
+    with np.errstate(invalid="ignore", divide="ignore"):  # one-band rows: 0 / 0, not selected below
+        value = (high - low) / (x_high - x_low) * (x - x_low) + low
     value = np.where(x == x_low, low, value)
-    return np.where(x >= band_speeds[-1], last, np.where(x <= band_speeds[0], first, value))
+    return np.where(x >= at(xp, last), at(fp, last), np.where(x <= xp[..., 0], fp[..., 0], value))
 
 
 def interpolate_headway(
@@ -314,31 +317,50 @@ class PersonalHeadway:
     Which speed selects the headway is the caller's choice. The pilot uses the LEADER's
     speed when a leader is present (the stage speed, so the headway does not chase the
     ego's own speed transients while it closes in or falls back) and the ego speed
-    otherwise. A population (copy i = driver i, bands shared) stores ``headways_s`` as one
-    tuple per copy; :meth:`at` then takes one speed per copy.
+    otherwise. A population (copy i = driver i) stores one tuple of headways per copy, and
+    one tuple of band speeds per copy where the copies' bands differ; :meth:`at` then takes
+    one speed per copy.
 
     Attributes:
-        band_speeds_mps: Strictly increasing band speeds [m/s] (e.g. 90..120 km/h).
-        headways_s: T_p of each band [s]: a tuple of floats, or a tuple of such tuples
-            (one per copy).
+        band_speeds_mps: Strictly increasing band speeds [m/s] (e.g. 90..120 km/h): a tuple
+            of floats, or one such tuple per copy.
+        headways_s: T_p of each band [s]: a tuple of floats, or one such tuple per copy.
 
     Raises:
         ConfigError: See :func:`interpolate_headway`.
     """
 
-    band_speeds_mps: tuple[float, ...]
+    band_speeds_mps: tuple[float, ...] | tuple[tuple[float, ...], ...]
     headways_s: tuple[float, ...] | tuple[tuple[float, ...], ...]
 
     def __post_init__(self) -> None:
-        speeds = tuple(float(s) for s in self.band_speeds_mps)
-        rows = np.ndim(self.headways_s) == 2
+        def nested(values: object) -> bool:
+            return len(values) > 0 and isinstance(values[0], (tuple, list, np.ndarray))
+
+        per_copy_bands = nested(self.band_speeds_mps)
+        rows = per_copy_bands or nested(self.headways_s)
         headways = tuple(tuple(float(h) for h in row) for row in self.headways_s) if rows else \
             tuple(float(h) for h in self.headways_s)
-        interpolate_headway(speeds, headways, speeds[0] if speeds else 0.0)
+        if per_copy_bands:
+            speeds = tuple(tuple(float(v) for v in row) for row in self.band_speeds_mps)
+            if len(speeds) != len(headways):
+                raise ConfigError(f"{len(speeds)} rows of band speeds for {len(headways)} rows of headways")
+            for row_speeds, row_headways in zip(speeds, headways):
+                interpolate_headway(row_speeds, row_headways, row_speeds[0] if row_speeds else 0.0)
+            width = max(len(row) for row in speeds)
+            table = np.full((len(speeds), width), np.inf)
+            values = np.empty((len(speeds), width))
+            for i, (row_speeds, row_headways) in enumerate(zip(speeds, headways)):
+                k = len(row_speeds)
+                table[i, :k], values[i, :k], values[i, k:] = row_speeds, row_headways, row_headways[-1]
+        else:
+            speeds = tuple(float(v) for v in self.band_speeds_mps)
+            interpolate_headway(speeds, headways, speeds[0] if speeds else 0.0)
+            table, values = np.array(speeds), np.array(headways)
         object.__setattr__(self, "band_speeds_mps", speeds)
         object.__setattr__(self, "headways_s", headways)
-        object.__setattr__(self, "_speeds", np.array(speeds))
-        object.__setattr__(self, "_headways", np.array(headways))
+        object.__setattr__(self, "_speeds", table)
+        object.__setattr__(self, "_headways", values)
 
     @property
     def copies(self) -> int | None:
@@ -348,10 +370,10 @@ class PersonalHeadway:
     @classmethod
     def from_kph(cls, headway_by_band_kph: Mapping[int, float] | Sequence[Mapping[int, float]]) -> PersonalHeadway:
         """Builds it from ``{band speed [km/h]: T_p [s]}`` (the profile format), or a sequence
-        of such mappings with the same bands (one per copy).
+        of such mappings (one per copy; their bands may differ).
 
         Raises:
-            ConfigError: The copies' bands differ, or a headway is invalid.
+            ConfigError: An empty sequence, or a headway is invalid.
         """
         if isinstance(headway_by_band_kph, Mapping):
             bands = sorted(headway_by_band_kph)
@@ -359,12 +381,29 @@ class PersonalHeadway:
         mappings = list(headway_by_band_kph)
         if not mappings:
             raise ConfigError("headway_by_band_kph: give one mapping or a non-empty sequence of them")
-        bands = sorted(mappings[0])
-        for k, mapping in enumerate(mappings):
-            if sorted(mapping) != bands:
-                raise ConfigError(f"copy {k} has the bands {sorted(mapping)} km/h but copy 0 has {bands}: "
-                                  "the copies must share their bands")
-        return cls(tuple(b * KMH for b in bands), tuple(tuple(m[b] for b in bands) for m in mappings))
+        bands = [sorted(m) for m in mappings]
+        headways = tuple(tuple(m[b] for b in row) for m, row in zip(mappings, bands))
+        if all(row == bands[0] for row in bands):
+            return cls(tuple(b * KMH for b in bands[0]), headways)
+        return cls(tuple(tuple(b * KMH for b in row) for row in bands), headways)
+
+    def rows(self, index: ArrayLike) -> PersonalHeadway:
+        """The copies ``index`` (indices into the copies; any index 0 for one shared row)."""
+        index = np.asarray(index, dtype=np.int64)
+        headways = self._headways if self._headways.ndim == 2 else self._headways[None, :]
+        speeds = self._speeds if self._speeds.ndim == 2 else self._speeds[None, :]
+        out = object.__new__(PersonalHeadway)
+        per_copy = speeds.shape[0] > 1
+        object.__setattr__(out, "_speeds", speeds[index] if per_copy else speeds[0])
+        object.__setattr__(out, "_headways", headways[index if headways.shape[0] > 1 else np.zeros_like(index)])
+        object.__setattr__(out, "band_speeds_mps", tuple(map(tuple, out._speeds)) if per_copy
+                           else self._speeds_tuple())
+        object.__setattr__(out, "headways_s", tuple(map(tuple, out._headways)))
+        return out
+
+    def _speeds_tuple(self) -> tuple[float, ...]:
+        row = self._speeds if self._speeds.ndim == 1 else self._speeds[0]
+        return tuple(float(v) for v in row)
 
     def at(self, speed_mps: ArrayLike) -> float | np.ndarray:
         """T_p [s] at ``speed_mps`` [m/s], linear between bands, constant outside.

@@ -25,7 +25,7 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import ArrayLike
 
-from controllers.human import HumanDriverBase, HumanDriverParams, HumanState, _take
+from controllers.human import HumanDriverBase, HumanDriverParams, HumanState, take_rows
 from hwp_env.checks import check_known_keys, check_scalar
 from hwp_env.config import ScenarioConfig
 from hwp_env.errors import ConfigError
@@ -349,7 +349,7 @@ class TwoPointDriver(_LateralDriver):
 
     def _extend_state(self, state: HumanState, index: np.ndarray) -> None:
         n = index.size
-        state.lat = _take(self._lat, index)
+        state.lat = take_rows(self._lat, index)
         state.perception_delay = self._perception_delay[index]
         state.seen_buffer = np.zeros((n, int(state.perception_delay.max()) + 1, 2))
         state.steering_rad, state.blend = np.zeros(n), np.zeros(n)
@@ -410,7 +410,7 @@ class _FilteredResponseDriver(_LateralDriver):
 
     def _extend_state(self, state: HumanState, index: np.ndarray) -> None:
         n = index.size
-        state.lat = _take(self._lat, index)
+        state.lat = take_rows(self._lat, index)
         state.response_delay = self._response_delay[index]
         state.sample_buffer = np.zeros((n, int(state.response_delay.max()) + 1, 3))
         state.intended_m, state.response_m, state.response_speed_mps = np.zeros(n), np.zeros(n), np.zeros(n)

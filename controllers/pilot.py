@@ -134,10 +134,10 @@ class HighwayPilot(PerEnvPolicy):
         """A pilot for batches of ``len(specs)`` envs whose copy ``k`` uses ``specs[k]``.
 
         Copy ``k`` gets the lateral behaviour and the T_p per band of ``specs[k]`` (the specs
-        must share their bands); ``kwargs`` (headway mode, IDM parameters...) are common.
+        may differ in their bands); ``kwargs`` (headway mode, IDM parameters...) are common.
 
         Raises:
-            ConfigError: No specs, an item that is not a PilotSpec, or specs with different bands.
+            ConfigError: No specs, or an item that is not a PilotSpec.
         """
         specs = tuple(specs)
         if not specs:

@@ -454,8 +454,14 @@ def test_personal_headway_per_copy() -> None:
                                                            for d, v in zip(drivers, speeds)])
     np.testing.assert_array_equal(population.at(95 * KMH), [(1.5 + 1.1) / 2, (1.0 + 1.2) / 2])
     assert hash(population) == hash(PersonalHeadway.from_kph(drivers))
-    message = "copy 1 has the bands [90, 100] km/h but copy 0 has [90, 100, 110, 120]: the copies must share their bands"
-    with pytest.raises(ConfigError, match=_exactly(message)):
-        PersonalHeadway.from_kph([drivers[0], {90: 1.0, 100: 1.2}])
+    # Copies with their own bands: each row interpolates its own, as a driver alone.
+    mixed = PersonalHeadway.from_kph([drivers[0], {90: 1.0, 100: 1.2}, {110: 1.7}])
+    speeds = np.array([95 * KMH, 130 * KMH, 60 * KMH])
+    np.testing.assert_array_equal(mixed.at(speeds), [1.3, 1.2, 1.7])
+    np.testing.assert_array_equal(mixed.rows([2, 0]).at(speeds[:2]), [1.7, 1.25])
+    np.testing.assert_array_equal(PersonalHeadway.from_kph(drivers[1]).rows([0, 0, 0]).at(speeds),
+                                  [PersonalHeadway.from_kph(drivers[1]).at(v) for v in speeds])
+    with pytest.raises(ConfigError, match="give one mapping or a non-empty sequence"):
+        PersonalHeadway.from_kph([])
     with pytest.raises(ConfigError, match=r"headways_s = \[\[1.0, 2.0\], \[1.0, 0.0\]\] must be finite and in"):
         PersonalHeadway((25.0, 30.0), ((1.0, 2.0), (1.0, 0.0)))

@@ -147,9 +147,11 @@ def test_a_population_pilot_refuses_a_batch_of_another_size():
         HighwayPilot.from_specs([])
     with pytest.raises(ConfigError, match=r"^specs\[1\] = 'P' must be a PilotSpec$"):
         HighwayPilot.from_specs([specs[0], "P"])
+    # Copies may have their own bands: copy 1 acts as that spec's pilot alone.
     other_bands = PilotSpec("P", LateralBehaviour.typical(), {90: 1.0, 100: 1.2})
-    with pytest.raises(ConfigError, match=r"^copy 1 has the bands \[90, 100\] km/h but copy 0 has"):
-        HighwayPilot.from_specs([specs[0], other_bands])
+    batch = np.stack([observation(ego_speed_mps=25.0, leader_present=1.0, leader_gap_m=30.0)] * 2)
+    mixed = HighwayPilot.from_specs([specs[0], other_bands]).predict(batch)[0]
+    np.testing.assert_array_equal(mixed[1], HighwayPilot.from_spec(other_bands).predict(batch[1])[0])
 
 
 def test_a_batch_of_a_new_size_starts_fresh():
