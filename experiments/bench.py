@@ -43,7 +43,7 @@ from experiments.rl.train import CHECKPOINT_DIR, TrainArgs, train, training_summ
 from experiments.rl.venv import AgentEnvFactory, make_training_venv
 from experiments.runner import UnitResult, WorkUnit, journal_path, run_units
 from experiments.studies.drive.command import DriveArgs, run_drive
-from experiments.studies.validate import execute_validation_unit, validation_units
+from experiments.studies.validate import execute_validation_units, validation_units
 from hwp_env.config import make_config
 from hwp_env.driver_view import CameraSpec, DriverView
 from hwp_env.errors import ConfigError
@@ -296,7 +296,7 @@ def bench_runner(drivers: int = 8, workers: int = 2, out: Callable[[str], None] 
 
     profiles = table2_profiles()[:drivers]
     units = validation_units(profiles, 0)
-    execute = functools.partial(execute_validation_unit, fitted={p.driver_id: p for p in profiles},
+    execute = functools.partial(execute_validation_units, fitted={p.driver_id: p for p in profiles},
                                 truth={p.driver_id: p for p in profiles}, config=RUNNER_BENCH_CONFIG)
 
     def digest(folder: Path) -> str:
@@ -308,7 +308,9 @@ def bench_runner(drivers: int = 8, workers: int = 2, out: Callable[[str], None] 
     def timed(backend: str, n: int) -> tuple[float, str]:
         with tempfile.TemporaryDirectory() as tmp:
             start = time.perf_counter()
-            report = run_units(units, execute, tmp, backend=backend, workers=n, progress=False)
+            # One episode per unit of work: the benchmark measures the backends' scaling.
+            report = run_units(units, None, tmp, backend=backend, workers=n, progress=False,
+                               execute_chunk=execute, chunk_size=1)
             elapsed = time.perf_counter() - start
             if not report.ok:
                 raise RuntimeError(f"benchmark unit failed: {report.failed}")

@@ -86,7 +86,7 @@ def default_workers() -> int:
 
 
 def add_runner_options(parser: argparse.ArgumentParser, *, workers: int | None = 1) -> None:
-    """Add ``--backend``, ``--workers`` and ``--ray-address`` to a command's parser.
+    """Add ``--backend``, ``--workers``, ``--ray-address`` and ``--chunk-size`` to a command's parser.
 
     Args:
         parser: The subcommand's parser.
@@ -102,6 +102,9 @@ def add_runner_options(parser: argparse.ArgumentParser, *, workers: int | None =
                             f"(default {default})")
     group.add_argument("--ray-address", default=None, metavar="ADDR",
                        help="join the Ray cluster at ADDR (HOST:PORT or 'auto'); default: start a local Ray")
+    group.add_argument("--chunk-size", type=integer(), default=None, metavar="N",
+                       help="episodes simulated together as copies of one batch, a unit of work "
+                            "(default: the command's; the results do not depend on it)")
 
 
 def runner_options(args: argparse.Namespace) -> RunnerOptions:
@@ -111,4 +114,4 @@ def runner_options(args: argparse.Namespace) -> RunnerOptions:
         ConfigError: ``--workers`` < 1 or ``--ray-address`` without ``--backend ray``.
     """
     workers = default_workers() if args.workers is None else args.workers
-    return RunnerOptions(args.backend, workers, args.ray_address)
+    return RunnerOptions(args.backend, workers, args.ray_address, getattr(args, "chunk_size", None))

@@ -3,6 +3,7 @@
 
 from experiments.runner.backends import BACKENDS, BackendError, RunnerOptions, make_backend
 from experiments.runner.core import (
+    DEFAULT_CHUNK_SIZE,
     MANIFEST_SCHEMA,
     OutputLockedError,
     RunReport,
@@ -14,6 +15,6 @@ from experiments.runner.core import (
 )
 from experiments.runner.manifest import journal_path
 
-__all__ = ["BACKENDS", "BackendError", "RunnerOptions", "make_backend", "MANIFEST_SCHEMA",
+__all__ = ["BACKENDS", "BackendError", "RunnerOptions", "make_backend", "DEFAULT_CHUNK_SIZE", "MANIFEST_SCHEMA",
            "OutputLockedError", "RunReport", "UnitResult", "WorkUnit", "journal_path", "load_manifest",
            "output_lock", "run_units"]

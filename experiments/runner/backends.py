@@ -52,6 +52,8 @@ class RunnerOptions:
             of a local Ray), >= 1.
         ray_address: Address of an existing Ray cluster (``ray`` backend only; ``None``
             starts a local Ray).
+        chunk_size: Units simulated together as copies of one batch (commands that batch
+            their episodes); ``None``: the command's default. Results do not depend on it.
 
     Raises:
         ConfigError: Unknown backend, ``workers < 1``, or an address without ``ray``.
@@ -60,6 +62,7 @@ class RunnerOptions:
     backend: str = "local"
     workers: int = 1
     ray_address: str | None = None
+    chunk_size: int | None = None
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
@@ -68,6 +71,9 @@ class RunnerOptions:
             raise ConfigError(f"--workers {self.workers!r} is invalid; give a number of processes >= 1")
         if self.ray_address is not None and self.backend != "ray":
             raise ConfigError(f"--ray-address {self.ray_address} needs --backend ray")
+        if self.chunk_size is not None and (isinstance(self.chunk_size, bool) or not isinstance(self.chunk_size, int)
+                                            or self.chunk_size < 1):
+            raise ConfigError(f"--chunk-size {self.chunk_size!r} is invalid; give a number of copies >= 1")
         if self.ray_address is not None and not self.ray_address.strip():
             raise ConfigError("--ray-address is empty; give HOST:PORT or 'auto', or leave it out for a local Ray")
 

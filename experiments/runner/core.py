@@ -261,6 +261,11 @@ def _execute_one(execute: Callable[[WorkUnit, Path], UnitResult], unit: WorkUnit
     return result, None
 
 
+#: Episodes simulated together by default (an ``execute_chunk`` unit of work): enough
+#: copies for the batched simulator's speed, few enough to share work among workers.
+DEFAULT_CHUNK_SIZE = 32
+
+
 def run_units(
     units: Sequence[WorkUnit],
     execute: Callable[[WorkUnit, Path], UnitResult] | None,
@@ -277,7 +282,7 @@ def run_units(
     description: str = "units",
     manifest_name: str = "manifest.json",
     execute_chunk: Callable[[Sequence[WorkUnit], Path], Sequence[UnitResult]] | None = None,
-    chunk_size: int = 1,
+    chunk_size: int = DEFAULT_CHUNK_SIZE,
     chunk_key: Callable[[WorkUnit], Any] | None = None,
 ) -> RunReport:
     """Runs every unit not already complete in ``out_dir`` and keeps the manifest.
@@ -305,7 +310,8 @@ def run_units(
             batched simulation of all of them). Each unit must still derive everything from
             its own seed, so the files do not depend on the chunking; a chunk that raises
             fails all its units.
-        chunk_size: Pending units per chunk (``execute_chunk`` only); stated in the manifest.
+        chunk_size: Pending units per chunk (``execute_chunk`` only; ``options.chunk_size``
+            overrides it); stated in the manifest.
         chunk_key: Units of one chunk share this key (default: scenario and algorithm).
 
     Returns:
@@ -320,6 +326,8 @@ def run_units(
     units = list(units)
     if (execute is None) == (execute_chunk is None):
         raise ConfigError("pass exactly one of execute and execute_chunk")
+    if options is not None and options.chunk_size is not None:
+        chunk_size = options.chunk_size
     if isinstance(chunk_size, bool) or not isinstance(chunk_size, int) or chunk_size < 1:
         raise ConfigError(f"chunk_size = {chunk_size!r} must be a positive integer")
     keys = [u.key for u in units]

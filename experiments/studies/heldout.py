@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import json
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -30,8 +31,8 @@ from experiments.analysis.statistics import PairedComparison, paired_comparison
 from experiments.runner import RunnerOptions, RunReport, UnitResult, WorkUnit, load_manifest, make_backend, \
     output_lock, run_units
 from experiments.studies.comparators import COMPARATORS, comparator_specs
-from experiments.episodes import drive_logged
-from experiments.studies.manual import replicate_drive
+from experiments.episodes import LoggedRun, drive_logged_runs
+from experiments.studies.manual import replicate_drives
 from hwp_env.checks import check_scalar
 from hwp_env.errors import DataFormatError
 from hwp_env.io import atomic_write_text, json_ready
@@ -86,22 +87,38 @@ def _unit_runs(specs: Mapping[str, PilotSpec | None]) -> dict[str, str]:
     return runs
 
 
-def _execute(unit: WorkUnit, out_dir: Path, *, jobs: Mapping[str, Any]) -> UnitResult:
-    """Drive one run (a pilot, or the human again for the floor) and score it against B."""
-    job = jobs[unit.key]
-    human = load_episode(job["human_log"])
-    config, env_seed = human.metadata["config"], int(human.metadata["seed"])
-    path = out_dir / RUNS_DIR / f"driver-{unit.driver_id}" / f"{unit.algorithm}.parquet"
-    if job["spec"] is None:
-        noise_seed = int(unit.seed_sequence().generate_state(1)[0])
-        replicate_drive(job["truth"], config, env_seed, noise_seed, path)
-        run = load_episode(path)
-    else:
-        _, run = drive_logged(path, job["spec"], config, env_seed,
-                              {"driver_id": unit.driver_id, "algorithm": unit.algorithm, "heldout_seed": env_seed})
-    metrics = heldout_metrics(run.data, human.data, human.metadata["cases"], len(config["stage_speeds_kmh"]))
-    return UnitResult(files=(path.relative_to(out_dir).as_posix(),),
-                      summary={"env_seed": env_seed, "metrics": json_ready(metrics.as_dict())})
+def _execute(units: Sequence[WorkUnit], out_dir: Path, *, jobs: Mapping[str, Any]) -> list[UnitResult]:
+    """Drive the units' runs (pilots, or the human again for the floor) as copies of batches
+    (one per scenario config), score each against its driver's B drive (``execute_chunk``)."""
+    humans = {unit.key: load_episode(jobs[unit.key]["human_log"]) for unit in units}
+    paths = {unit.key: out_dir / RUNS_DIR / f"driver-{unit.driver_id}" / f"{unit.algorithm}.parquet"
+             for unit in units}
+    groups: dict[str, list[WorkUnit]] = {}
+    for unit in units:  # the session's drives share one config; any others get their own batch
+        groups.setdefault(json.dumps(humans[unit.key].metadata["config"], sort_keys=True), []).append(unit)
+    runs: dict[str, Any] = {}
+    for members in groups.values():
+        config = humans[members[0].key].metadata["config"]
+        seed_of = {u.key: int(humans[u.key].metadata["seed"]) for u in members}
+        pilots = [u for u in members if jobs[u.key]["spec"] is not None]
+        floors = [u for u in members if jobs[u.key]["spec"] is None]
+        logged = drive_logged_runs(
+            [LoggedRun(paths[u.key], jobs[u.key]["spec"], seed_of[u.key],
+                       {"driver_id": u.driver_id, "algorithm": u.algorithm, "heldout_seed": seed_of[u.key]})
+             for u in pilots], config)
+        runs.update({u.key: log for u, (_, log) in zip(pilots, logged)})
+        replicate_drives([(jobs[u.key]["truth"], seed_of[u.key], int(u.seed_sequence().generate_state(1)[0]),
+                           paths[u.key]) for u in floors], config)
+        runs.update({u.key: load_episode(paths[u.key]) for u in floors})
+    results = []
+    for unit in units:
+        human = humans[unit.key]
+        metrics = heldout_metrics(runs[unit.key].data, human.data, human.metadata["cases"],
+                                  len(human.metadata["config"]["stage_speeds_kmh"]))
+        results.append(UnitResult(files=(paths[unit.key].relative_to(out_dir).as_posix(),),
+                                  summary={"env_seed": int(human.metadata["seed"]),
+                                           "metrics": json_ready(metrics.as_dict())}))
+    return results
 
 
 def _jobs(profiles: Sequence[DriverProfile], sessions: Mapping[str, Any], truth: Mapping[str, DriverProfile],
@@ -151,8 +168,10 @@ def run_heldout_validation(out_dir: str | os.PathLike[str], profiles: Sequence[D
                 "heldout": {d: hashlib.sha256(Path(log.path).read_bytes()).hexdigest() for d, log in sessions.items()},
                 "floor": bool(truth)}
     with output_lock(out_dir) as out:
-        report = run_units(units, functools.partial(_execute, jobs=jobs), out, run_info=run_info, options=options,
-                           progress=progress, description="hwp validate --heldout", manifest_name=MANIFEST_FILE)
+        report = run_units(units, None, out, run_info=run_info, options=options, progress=progress,
+                           description="hwp validate --heldout", manifest_name=MANIFEST_FILE,
+                           execute_chunk=functools.partial(_execute, jobs=jobs),
+                           chunk_key=lambda unit: jobs[unit.key]["spec"] is None)
         if not report.ok:
             first = next(iter(report.failed.items()))
             raise DataFormatError(f"{len(report.failed)} held-out run(s) failed, first {first[0]}: {first[1]}; "

@@ -42,7 +42,7 @@ from experiments.studies.population import (
     parse_population,
 )
 from experiments.rollout import drive_copies
-from experiments.runner import RunReport, UnitResult, WorkUnit, output_lock, run_units
+from experiments.runner import DEFAULT_CHUNK_SIZE, RunReport, UnitResult, WorkUnit, output_lock, run_units
 from hwp_env.config import ScenarioConfig, make_config
 from hwp_env.checks import check_known_keys
 from hwp_env.errors import ConfigError, HwpError
@@ -66,9 +66,9 @@ __all__ = [
     "session_seeds",
     "manual_units",
     "execute_manual_units",
-    "DEFAULT_CHUNK_SIZE",
     "run_manual_experiment",
     "replicate_drive",
+    "replicate_drives",
     "register",
 ]
 
@@ -83,8 +83,6 @@ LOGS_DIR = "logs"
 SESSION_PREFIX = "session-"
 #: At most this many sessions (``a`` to ``z``).
 MAX_SESSIONS = 26
-#: Drivers driven together in one batched simulation (a runner unit of ``hwp manual``).
-DEFAULT_CHUNK_SIZE = 32
 #: Spawn-key offset of the seeds of sessions b, c, ... (session a uses the unit's own seeds).
 _SESSION_SPAWN_KEY = 1000
 
@@ -428,7 +426,8 @@ def replicate_drive(profile: DriverProfile, scenario_config: ScenarioConfig | Ma
     The env is reset with ``env_seed`` (a logged drive's metadata ``seed``), so the leader
     and the traffic are those of that drive; the driver's wander, perception noise and gaze
     come from ``noise_seed`` instead. This is the "floor" of held-out scoring: how well a
-    second drive of the same person matches the first.
+    second drive of the same person matches the first. :func:`replicate_drives` drives
+    many at once.
 
     Args:
         profile: The driver's truth profile.
@@ -446,26 +445,36 @@ def replicate_drive(profile: DriverProfile, scenario_config: ScenarioConfig | Ma
     Raises:
         ConfigError: Bad seeds, scenario or config, or ``path`` cannot be written.
     """
+    return replicate_drives([(profile, env_seed, noise_seed, path)], scenario_config, scenario=scenario)[0]
+
+
+def replicate_drives(drives: Sequence[tuple[DriverProfile, int, int, str | os.PathLike[str]]],
+                     scenario_config: ScenarioConfig | Mapping[str, Any] | None, *,
+                     scenario: str = "following") -> list[Path]:
+    """:func:`replicate_drive` of every ``(profile, env_seed, noise_seed, path)``, as copies of one batch."""
     if scenario not in SCENARIO_ENV_IDS:
         raise ConfigError(f"scenario = {scenario!r} is not one of {tuple(SCENARIO_ENV_IDS)}")
-    for name, value in (("env_seed", env_seed), ("noise_seed", noise_seed)):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
-            raise ConfigError(f"{name} = {value!r} must be a non-negative integer")
     config = make_config(scenario_config)
     if config.action_mode != "control":
         raise ConfigError("scenario_config: a human steers; action_mode must be 'control'")
-    path = check_output_file(path)
-    driver_seq, gaze_seq = np.random.SeedSequence(int(noise_seed)).spawn(2)
-    metadata = {**_log_metadata(profile, scenario, "replicate"), "noise_seed": int(noise_seed)}
-    job = _DriveJob(profile, int(env_seed), driver_seq, gaze_seq, path, gaze_log_path(path), metadata)
-    _drive_and_write([job], scenario, config.to_dict())
-    return path
+    jobs = []
+    for profile, env_seed, noise_seed, path in drives:
+        for name, value in (("env_seed", env_seed), ("noise_seed", noise_seed)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+                raise ConfigError(f"{name} = {value!r} must be a non-negative integer")
+        path = check_output_file(path)
+        driver_seq, gaze_seq = np.random.SeedSequence(int(noise_seed)).spawn(2)
+        metadata = {**_log_metadata(profile, scenario, "replicate"), "noise_seed": int(noise_seed)}
+        jobs.append(_DriveJob(profile, int(env_seed), driver_seq, gaze_seq, path, gaze_log_path(path), metadata))
+    if jobs:
+        _drive_and_write(jobs, scenario, config.to_dict())
+    return [job.episode_path for job in jobs]
 
 
 def _main(args: argparse.Namespace) -> int:
     report = run_manual_experiment(args.out, args.population, args.seed, human_model=args.human_model,
                                    sessions=args.sessions, options=runner_options(args),
-                                   progress=not args.no_progress, chunk_size=args.chunk_size)
+                                   progress=not args.no_progress)
     for name, session in (report.sessions or {"": report}).items():
         run = session.run
         where = f" session {name}:" if name else ""
@@ -495,8 +504,5 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_seed_option(parser)
     parser.add_argument("--out", required=True, help="output folder")
     add_runner_options(parser)
-    parser.add_argument("--chunk-size", type=integer(1), default=DEFAULT_CHUNK_SIZE, metavar="N",
-                        help=f"drivers simulated together as copies of one batch (default {DEFAULT_CHUNK_SIZE}; "
-                             "the logs do not depend on it)")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     parser.set_defaults(func=_main)

@@ -33,7 +33,8 @@ from experiments.cli.options import add_runner_options, runner_options
 from experiments.analysis.metrics import RunMetrics
 from experiments.studies.population import make_population, parse_population
 from experiments.runner import RunReport, UnitResult, WorkUnit, load_manifest, output_lock, run_units
-from experiments.studies.validate import drive_scored_run, json_metrics, scenario_seed
+from experiments.episodes import LoggedRun
+from experiments.studies.validate import drive_scored_runs, json_metrics, scenario_seed
 from hwp_env.checks import check_known_keys, unknown_key_error
 from hwp_env.config import ScenarioConfig, make_config
 from hwp_env.errors import ConfigError
@@ -250,20 +251,25 @@ def run_path(out_dir: str | os.PathLike[str], unit: WorkUnit) -> Path:
     return Path(out_dir) / RUNS_DIR / unit.scenario / f"driver-{unit.driver_id}" / f"{unit.algorithm}.parquet"
 
 
-def execute_sweep_unit(unit: WorkUnit, out_dir: Path, *, profiles: Mapping[str, DriverProfile],
-                       points: Mapping[str, Mapping[str, Any]],
-                       pilot_points: Sequence[tuple[float, float]]) -> UnitResult:
-    """Drive one run, write its log and score it (the runner's ``execute``)."""
-    profile = profiles[unit.driver_id]
-    spec = _spec(unit.algorithm, profile, pilot_points)
-    env_seed = scenario_seed(unit.seed, unit.driver_index)
-    path = run_path(out_dir, unit)
-    outcome, metrics = drive_scored_run(path, spec, points[unit.scenario], env_seed, profile,
-                                        {"driver_id": unit.driver_id, "algorithm": unit.algorithm,
-                                         "grid_point": unit.scenario})
-    summary = {"env_seed": env_seed, "terminated": outcome.terminated, "alpha": spec.lateral.alpha,
-               "tau_s": spec.lateral.tau_s, "metrics": json_metrics(metrics)}
-    return UnitResult(files=(path.relative_to(out_dir).as_posix(),), summary=summary)
+def execute_sweep_units(units: Sequence[WorkUnit], out_dir: Path, *, profiles: Mapping[str, DriverProfile],
+                        points: Mapping[str, Mapping[str, Any]],
+                        pilot_points: Sequence[tuple[float, float]]) -> list[UnitResult]:
+    """Drive the units' runs of one grid point as copies of one batch, write and score them
+    (the runner's ``execute_chunk``)."""
+    names = {unit.scenario for unit in units}
+    if len(names) != 1:
+        raise ConfigError(f"a chunk of sweep units drives one grid point, got {sorted(names)}")
+    config = points[names.pop()]
+    specs = [_spec(unit.algorithm, profiles[unit.driver_id], pilot_points) for unit in units]
+    runs = [LoggedRun(run_path(out_dir, unit), spec, scenario_seed(unit.seed, unit.driver_index),
+                      {"driver_id": unit.driver_id, "algorithm": unit.algorithm, "grid_point": unit.scenario})
+            for unit, spec in zip(units, specs)]
+    scored = drive_scored_runs(runs, [profiles[unit.driver_id] for unit in units], config)
+    return [UnitResult(files=(run.path.relative_to(out_dir).as_posix(),),
+                       summary={"env_seed": run.env_seed, "terminated": episode.terminated,
+                                "alpha": spec.lateral.alpha, "tau_s": spec.lateral.tau_s,
+                                "metrics": json_metrics(metrics)})
+            for run, spec, (episode, metrics) in zip(runs, specs, scored)]
 
 
 def _cell(value: Any) -> Any:
@@ -309,13 +315,14 @@ def run_sweep(config: SweepConfig, out_dir: str | os.PathLike[str], *, options: 
     profiles = make_population(config.population, config.seed)[: config.drivers]
     for profile in profiles:
         comparison_algorithms(profile)
-    execute = functools.partial(execute_sweep_unit, profiles={p.driver_id: p for p in profiles},
+    execute = functools.partial(execute_sweep_units, profiles={p.driver_id: p for p in profiles},
                                 points={point_name(i): p for i, p in enumerate(config.scenario_points)},
                                 pilot_points=config.pilot_points)
     with output_lock(out_dir) as out:
-        report = run_units(sweep_units(config, profiles), execute, out,
+        report = run_units(sweep_units(config, profiles), None, out,
                            run_info={"experiment": "sweep", **config.to_json()}, options=options,
-                           progress=progress, description="hwp sweep", manifest_name=MANIFEST_FILE)
+                           progress=progress, description="hwp sweep", manifest_name=MANIFEST_FILE,
+                           execute_chunk=execute, chunk_key=lambda unit: unit.scenario)
         if not report.ok:
             return SweepResult(out, None, report)
         table = sweep_table(config, profiles, load_manifest(out / MANIFEST_FILE))

@@ -23,11 +23,10 @@ import numpy as np
 import pandas as pd
 
 from controllers import comparison_algorithms
-from controllers.algorithms import PilotSpec
 from controllers.profiles import DriverProfile, load_profiles
 from experiments.analysis.metrics import RunMetrics, run_metrics
-from experiments.episodes import drive_logged
-from experiments.runner import RunnerOptions, make_backend
+from experiments.episodes import LoggedRun, drive_logged_runs
+from experiments.runner import DEFAULT_CHUNK_SIZE, RunnerOptions, make_backend
 from experiments.cli.options import add_runner_options, runner_options, add_seed_option
 from experiments.runner import RunReport, UnitResult, WorkUnit, load_manifest, output_lock, run_units
 from experiments.analysis.statistics import ConditionComparison, compare_conditions
@@ -90,16 +89,21 @@ def true_preferences(truth: DriverProfile) -> dict[str, Any]:
             "tau_s": float(truth.tau_s), "bias_m": float(human.get("lane_bias_m", 0.0))}
 
 
-def drive_scored_run(path: Path, spec: PilotSpec, config: Mapping[str, Any], env_seed: int,
-                     truth: DriverProfile, metadata: Mapping[str, Any]) -> tuple[Any, RunMetrics]:
-    """:func:`drive_logged`, then the run's metrics against ``truth``'s (Eq. 5) preferences."""
-    outcome, log = drive_logged(path, spec, config, env_seed, metadata)
+def run_metrics_against(log: Any, truth: DriverProfile, config: Mapping[str, Any]) -> RunMetrics:
+    """A logged run's metrics against ``truth``'s (Eq. 5) preferences."""
     cfg = make_config(config)
     wanted = true_preferences(truth)
-    metrics = run_metrics(log.data, log.metadata["cases"], wanted["time_headway_s"], wanted["alpha"],
-                          wanted["tau_s"], bias_m=wanted["bias_m"], stage_speeds_kmh=cfg.stage_speeds_kmh,
-                          lane_width_m=cfg.lane_width_m, ego_width_m=cfg.ego_width_m)
-    return outcome, metrics
+    return run_metrics(log.data, log.metadata["cases"], wanted["time_headway_s"], wanted["alpha"],
+                       wanted["tau_s"], bias_m=wanted["bias_m"], stage_speeds_kmh=cfg.stage_speeds_kmh,
+                       lane_width_m=cfg.lane_width_m, ego_width_m=cfg.ego_width_m)
+
+
+def drive_scored_runs(runs: Sequence[LoggedRun], truths: Sequence[DriverProfile],
+                      config: Mapping[str, Any]) -> list[tuple[Any, RunMetrics]]:
+    """:func:`~experiments.episodes.drive_logged_runs` (all runs as copies of one batch), then
+    each run's metrics against its driver's truth."""
+    return [(episode, run_metrics_against(log, truth, config))
+            for (episode, log), truth in zip(drive_logged_runs(runs, config), truths)]
 
 
 def json_metrics(metrics: RunMetrics) -> dict[str, Any]:
@@ -107,19 +111,24 @@ def json_metrics(metrics: RunMetrics) -> dict[str, Any]:
     return json_ready(metrics.as_dict())
 
 
-def execute_validation_unit(unit: WorkUnit, out_dir: Path, *, fitted: Mapping[str, DriverProfile],
-                            truth: Mapping[str, DriverProfile], config: Mapping[str, Any]) -> UnitResult:
-    """Drive one algorithm for one driver, write its log, score it (the runner's ``execute``)."""
-    path = run_paths(out_dir, unit.driver_id)[unit.algorithm]
-    spec = comparison_algorithms(fitted[unit.driver_id])[unit.algorithm]
-    order = algorithm_order(unit.seed, unit.driver_index)
-    env_seed = scenario_seed(unit.seed, unit.driver_index)
-    outcome, metrics = drive_scored_run(
-        path, spec, config, env_seed, truth[unit.driver_id],
-        {"driver_id": unit.driver_id, "algorithm": unit.algorithm, "order_position": order.index(unit.algorithm)})
-    summary = {"env_seed": env_seed, "order_position": order.index(unit.algorithm),
-               "terminated": outcome.terminated, "metrics": json_metrics(metrics)}
-    return UnitResult(files=(path.relative_to(out_dir).as_posix(),), summary=summary)
+def execute_validation_units(units: Sequence[WorkUnit], out_dir: Path, *, fitted: Mapping[str, DriverProfile],
+                             truth: Mapping[str, DriverProfile], config: Mapping[str, Any]) -> list[UnitResult]:
+    """Drive each unit's algorithm for its driver (all as copies of one batch), write the
+    logs, score them (the runner's ``execute_chunk``)."""
+    runs, positions = [], []
+    for unit in units:
+        order = algorithm_order(unit.seed, unit.driver_index)
+        positions.append(order.index(unit.algorithm))
+        runs.append(LoggedRun(run_paths(out_dir, unit.driver_id)[unit.algorithm],
+                              comparison_algorithms(fitted[unit.driver_id])[unit.algorithm],
+                              scenario_seed(unit.seed, unit.driver_index),
+                              {"driver_id": unit.driver_id, "algorithm": unit.algorithm,
+                               "order_position": positions[-1]}))
+    scored = drive_scored_runs(runs, [truth[unit.driver_id] for unit in units], config)
+    return [UnitResult(files=(run.path.relative_to(out_dir).as_posix(),),
+                       summary={"env_seed": run.env_seed, "order_position": position,
+                                "terminated": episode.terminated, "metrics": json_metrics(metrics)})
+            for run, position, (episode, metrics) in zip(runs, positions, scored)]
 
 
 def verify_validation_unit(unit: WorkUnit, out_dir: Path, files: Sequence[str]) -> bool:
@@ -158,7 +167,8 @@ def _check_drivers(fitted: Sequence[DriverProfile], truth: Sequence[DriverProfil
 def run_validation(out_dir: str | os.PathLike[str], fitted: Sequence[DriverProfile],
                    truth: Sequence[DriverProfile], *, seed: int = 0, workers: int = 1,
                    progress: bool = True, config: Mapping[str, Any] | None = None,
-                   options: RunnerOptions | None = None) -> ValidationResult:
+                   options: RunnerOptions | None = None,
+                   chunk_size: int = DEFAULT_CHUNK_SIZE) -> ValidationResult:
     """Run (or resume) the validation experiment and write its tables.
 
     Args:
@@ -169,7 +179,8 @@ def run_validation(out_dir: str | os.PathLike[str], fitted: Sequence[DriverProfi
         workers: worker processes (local backend; ignored when ``options`` is given).
         progress: show a progress bar.
         config: FollowingDriving config overrides (validated).
-        options: backend, workers and Ray address.
+        options: backend, workers, Ray address and chunk size.
+        chunk_size: runs driven together as copies of one batch (a runner unit).
     """
     fitted, truth = list(fitted), list(truth)
     _check_drivers(fitted, truth)
@@ -181,18 +192,19 @@ def run_validation(out_dir: str | os.PathLike[str], fitted: Sequence[DriverProfi
     options = options if options is not None else RunnerOptions(workers=workers)
     make_backend(options)
     with output_lock(out_dir) as out:
-        return _run_locked(out, fitted, truth, seed, config, options, progress)
+        return _run_locked(out, fitted, truth, seed, config, options, progress, chunk_size)
 
 
 def _run_locked(out: Path, fitted: list[DriverProfile], truth: list[DriverProfile], seed: int,
-                config: dict[str, Any], options: RunnerOptions, progress: bool) -> ValidationResult:
+                config: dict[str, Any], options: RunnerOptions, progress: bool, chunk_size: int) -> ValidationResult:
     run_info = {"experiment": "validation", "seed": seed, "config": config,
                 "profiles": [p.to_json_dict() for p in fitted]}
-    execute = functools.partial(execute_validation_unit, fitted={p.driver_id: p for p in fitted},
+    execute = functools.partial(execute_validation_units, fitted={p.driver_id: p for p in fitted},
                                 truth={p.driver_id: p for p in truth}, config=config)
-    report = run_units(validation_units(fitted, seed), execute, out, run_info=run_info, options=options,
+    report = run_units(validation_units(fitted, seed), None, out, run_info=run_info, options=options,
                        verify=verify_validation_unit, progress=progress, description="hwp validate",
-                       manifest_name=MANIFEST_FILE)
+                       manifest_name=MANIFEST_FILE, execute_chunk=execute, chunk_size=chunk_size,
+                       chunk_key=lambda unit: unit.scenario)
     if not report.ok:
         first = next(iter(report.failed.items()))
         raise DataFormatError(f"{len(report.failed)} validation run(s) failed, first {first[0]}: {first[1]}; "

@@ -85,8 +85,9 @@ def test_repeated_sigkill_and_restart_give_the_bytes_of_an_uninterrupted_run(ref
     partial_kills = 0
     for attempt in range(5):
         workers = str(1 + attempt % 2)  # serial and two worker processes (which must die with the run)
+        # One episode per unit of work, so that kills land between units as well as inside them.
         process = subprocess.Popen(_hwp("sweep", str(config), "--out", str(out), "--workers", workers,
-                                        "--no-progress"), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                                        "--chunk-size", "1", "--no-progress"), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         # A random moment of the run proper, after this attempt completed a unit (however slow
         # the machine): during a unit, between units, while a manifest or a log is written.
         done_before = _complete(out)
@@ -114,15 +115,15 @@ def test_repeated_sigkill_and_restart_give_the_bytes_of_an_uninterrupted_run(ref
 def test_a_unit_that_raises_fails_alone_and_a_rerun_retries_only_it(reference, tmp_path, monkeypatch, capsys):
     config, clean = reference
     out = tmp_path / "failing"
-    real = sweep.execute_sweep_unit
+    real = sweep.execute_sweep_units
 
-    def flaky(unit, out_dir, **kwargs):
-        if unit.key == FAILING:
+    def flaky(units, out_dir, **kwargs):
+        if any(unit.key == FAILING for unit in units):
             raise RuntimeError("injected fault")
-        return real(unit, out_dir, **kwargs)
+        return real(units, out_dir, **kwargs)
 
-    monkeypatch.setattr(sweep, "execute_sweep_unit", flaky)
-    assert main(["sweep", str(config), "--out", str(out), "--no-progress"]) == 1
+    monkeypatch.setattr(sweep, "execute_sweep_units", flaky)
+    assert main(["sweep", str(config), "--out", str(out), "--no-progress", "--chunk-size", "1"]) == 1
     captured = capsys.readouterr()
     assert f"hwp sweep: unit {FAILING} failed: RuntimeError: injected fault (test_faults.py:" in captured.err
     assert f"{N_UNITS} units: {N_UNITS} run now (1 failed)" in captured.out
@@ -130,7 +131,7 @@ def test_a_unit_that_raises_fails_alone_and_a_rerun_retries_only_it(reference, t
     statuses = {e["key"]: e["status"] for e in load_manifest(out / "manifest.json")["units"]}
     assert statuses.pop(FAILING) == "failed" and set(statuses.values()) == {"complete"}
 
-    monkeypatch.setattr(sweep, "execute_sweep_unit", real)
+    monkeypatch.setattr(sweep, "execute_sweep_units", real)
     assert main(["sweep", str(config), "--out", str(out), "--no-progress"]) == 0
     assert f"{N_UNITS} units: 1 run now (0 failed), {N_UNITS - 1} already complete" in capsys.readouterr().out
     assert _snapshot(out) == _snapshot(clean)
