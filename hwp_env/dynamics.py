@@ -113,10 +113,11 @@ def _speed_ratio_power(rel: np.ndarray, delta: ArrayLike) -> np.ndarray:
     if isinstance(delta, float):
         return np.square(np.square(rel)) if delta == 4.0 else np.power(rel, delta)
     four = np.equal(delta, 4.0)
+    if not _any(four, axis=None):  # a calibration's fitted exponents: one test, then power
+        return np.power(rel, delta)
     if _all(four, axis=None):
         return np.square(np.square(rel))
-    power = np.power(rel, delta)
-    return np.where(four, np.square(np.square(rel)), power) if _any(four, axis=None) else power
+    return np.where(four, np.square(np.square(rel)), np.power(rel, delta))
 
 
 def idm_acceleration_array(

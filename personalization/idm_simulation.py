@@ -127,19 +127,20 @@ def _delay_reader(batch: _Batch, tau: np.ndarray, n_sets: int) -> Callable[[int,
     flat_js = np.arange(step).reshape(n_pairs, n_sets)
     if batch.uniform_dt_s is not None:
         # Constant steps: t - tau is k - L samples back, L = tau / dt, so the
-        # interpolation weight is the same at every step and the index moves by one.
+        # interpolation weight is the same at every step and the index moves by one;
+        # both indices of every step are tabulated once, outside the time loop.
         lag = tau[None, :] / batch.uniform_dt_s[:, None]
         back = np.floor(-lag)
         weight = -lag - back
-        offset = back.astype(np.intp) * step + flat_js
+        keep_weight = 1.0 - weight
+        at_k = (np.arange(n) * step)[:, None, None]
+        i0 = back.astype(np.intp) * step + flat_js + at_k
+        i1 = np.maximum(np.minimum(i0 + step, at_k + flat_js), flat_js)
+        i0 = np.maximum(i0, flat_js)
 
         def read_uniform(k: int, accel: np.ndarray) -> np.ndarray:
             history[k] = accel
-            now = k * step + flat_js
-            i0 = offset + k * step
-            i1 = np.maximum(np.minimum(i0 + step, now), flat_js)
-            i0 = np.maximum(i0, flat_js)
-            return history_flat[i0] * (1.0 - weight) + history_flat[i1] * weight
+            return history_flat.take(i0[k]) * keep_weight + history_flat.take(i1[k]) * weight
 
         return read_uniform
     # Pairs laid end to end on one increasing time axis, so that one np.interp
@@ -189,21 +190,25 @@ def _run(batch: _Batch, theta: np.ndarray, keep: bool = False) -> tuple[np.ndarr
     if tau.max() > 0.0:
         check_scalar(float(tau.min()), "reaction_time_s", min_val=0.0, unit="s")
         delayed = _delay_reader(batch, tau, n_sets)
-    x = np.repeat(batch.x0_m, n_sets, axis=1)
+    # Where every set shares delta = 4 or s1 = 0, a Python float takes the IDM's scalar
+    # shortcuts (two squarings, no square root), which give the array path's values exactly.
+    if not (theta[6] != 4.0).any():
+        delta = 4.0
+    if not theta[5].any():
+        s1 = 0.0
+    # Positions of every step are kept, so that the errors are taken after the loop in a
+    # few whole-array passes; the loop is the whole cost of a calibration, hence the terse
+    # in-place arithmetic.
+    x_all = np.empty((n, n_pairs, n_sets))
+    x = x_all[0]
+    x[...] = batch.x0_m
     v = np.repeat(batch.v0_mps, n_sets, axis=1)
-    sse = np.zeros((n_pairs, n_sets))
-    gaps = np.empty((n, n_pairs, n_sets)) if keep else np.empty(0)
-    if keep:
-        gaps[0] = batch.lead_rear_m[0] - x
-    # One numpy pass per sample over all pairs and parameter sets; this loop is the whole
-    # cost of a calibration, hence the terse in-place arithmetic.
+    rear, lead_v, dts = batch.lead_rear_m, batch.leader_speed_mps, batch.dt_s
     for k in range(n - 1):
-        accel = idm_acceleration_array(
-            v, batch.lead_rear_m[k] - x, v - batch.leader_speed_mps[k], v0, t_h, a, b, delta, s0, s1
-        )
+        accel = idm_acceleration_array(v, rear[k] - x, v - lead_v[k], v0, t_h, a, b, delta, s0, s1)
         if delayed is not None:
             accel = delayed(k, accel)
-        dt = batch.dt_s[k]
+        dt = dts[k]
         dv = accel * dt
         v_next = v + dv
         if v_next.min() < 0.0:
@@ -214,15 +219,16 @@ def _run(batch: _Batch, theta: np.ndarray, keep: bool = False) -> tuple[np.ndarr
             v_next[stops] = 0.0
         else:
             dx = (v + 0.5 * dv) * dt
-        x += dx
+        x = np.add(x, dx, out=x_all[k + 1])
         v = v_next
-        err = batch.offset_m[k + 1] - x
-        err *= err
-        if batch.padded:
-            err *= batch.valid[k + 1]
-        sse += err
-        if keep:
-            gaps[k + 1] = batch.lead_rear_m[k + 1] - x
+    err = batch.offset_m[1:] - x_all[1:]
+    err *= err
+    if batch.padded:
+        err *= batch.valid[1:]
+    # accumulate adds the steps in time order, as a running sum would (a plain sum may
+    # add pairwise, which rounds differently).
+    sse = np.add.accumulate(err, axis=0)[-1] if n > 1 else np.zeros((n_pairs, n_sets))
+    gaps = batch.lead_rear_m - x_all if keep else np.empty(0)
     return sse, gaps
 
 
