@@ -225,9 +225,9 @@ def _run(batch: _Batch, theta: np.ndarray, keep: bool = False) -> tuple[np.ndarr
     err *= err
     if batch.padded:
         err *= batch.valid[1:]
-    # accumulate adds the steps in time order, as a running sum would (a plain sum may
-    # add pairwise, which rounds differently).
-    sse = np.add.accumulate(err, axis=0)[-1] if n > 1 else np.zeros((n_pairs, n_sets))
+    # accumulate adds the steps in time order, as the running sum did (a plain sum may add
+    # pairwise, which rounds differently); a pair has at least two samples, so n > 1.
+    sse = np.add.accumulate(err, axis=0)[-1]
     gaps = batch.lead_rear_m - x_all if keep else np.empty(0)
     return sse, gaps
 

@@ -95,3 +95,33 @@ def test_delayed_follower_in_steady_state_keeps_the_equilibrium_gap() -> None:
         gap_m=np.full(n, gap0),
     )
     np.testing.assert_allclose(simulate_gap(pair, TRUTH, 1.0), gap0, rtol=1e-6)
+
+
+#: Weighted, delayed runs of two pairs: the squared-error sums of the step-by-step loop
+#: before the errors moved out of it (hwp 5cf7f92), bit for bit. delta = 4 in every set,
+#: so that no CPU-dependent ``np.power`` enters (only exactly rounded IEEE operations).
+_GOLDEN_THETA = np.array([[33.0, 25.0, 40.0], [1.2, 0.8, 2.1], [1.1, 0.6, 2.5], [1.8, 1.2, 3.0],
+                          [2.5, 1.0, 4.0], [0.0, 2.0, 4.5], [4.0, 4.0, 4.0], [0.0, 0.7, 1.45]])
+_GOLDEN_SSE = [[120764.1509496049, 917662.0145064037, 168239.88255762536],
+               [39515.33037107066, 196155.7903098633, 753448.1043748194]]
+
+
+def test_error_sums_are_those_of_the_step_by_step_loop_bit_for_bit() -> None:
+    pairs = [load_pair(DATA / "run-20-veh-30-pair-2030.csv"), load_pair(DATA / "run-20-veh-30-pair-2103.csv")]
+    weights = [np.linspace(0.0, 2.0, p.n_samples) for p in pairs]
+    sse, _ = _run(_Batch.of(pairs, weights), _GOLDEN_THETA)
+    assert sse.tolist() == _GOLDEN_SSE
+
+
+def test_a_set_simulates_the_same_whatever_its_companions() -> None:
+    # All sets at delta = 4 and s1 = 0 take the IDM's scalar shortcuts; a companion with
+    # delta = 3 and s1 = 1 forces the per-element array path: the shared sets are unchanged.
+    pair = load_pair(DATA / "run-20-veh-30-pair-2103.csv")
+    shared = _GOLDEN_THETA.copy()
+    shared[5] = 0.0
+    odd = np.append(params_to_vector(replace(TRUTH, accel_exponent=3.0, jam_distance_nonlinear_m=1.0)), 0.4)
+    alone_sse, alone_gaps = _run(_Batch.of([pair]), shared, keep=True)
+    mixed_sse, mixed_gaps = _run(_Batch.of([pair]), np.column_stack([shared, odd]), keep=True)
+    assert np.array_equal(mixed_sse[:, :3], alone_sse)
+    assert np.array_equal(mixed_gaps[:, :, :3], alone_gaps)
+
