@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -33,6 +33,7 @@ from controllers.lateral import safe_lateral_bound_m
 from controllers.profiles import DriverProfile
 from experiments.rl.batched import BatchedFeatures
 from experiments.rl.envs import AgentFeatures, frames_per_decision, make_features
+from experiments.studies.population import human_drivers
 from hwp_env.config import SAFE_BOUNDARY_MARGIN_M, ScenarioConfig, make_config
 from hwp_env.errors import DataFormatError
 from hwp_env.logs import load_episode
@@ -183,35 +184,35 @@ def log_demonstrations(log_path: str | Path, make: Callable[[ScenarioConfig], Ag
 
 
 class DemonstratorLabels:
-    """The human-driver model queried on the states a learner visits (DAgger's expert).
+    """The human-driver model queried on the states a learner visits (DAgger's expert), in
+    ``len(rngs)`` copies at once (copy k draws from ``rngs[k]`` only).
 
     It runs beside the learner on every frame (its reaction delay and noise evolve on the
     learner's trajectory); its label is its acceleration command and the offset it wants
     to steer to (its :attr:`~controllers.human.HumanDriverBase.tracking_target_m`).
     """
 
-    def __init__(self, truth: DriverProfile, config: ScenarioConfig, rng: np.random.Generator) -> None:
-        from experiments.studies.population import human_driver
-
-        self.driver = human_driver(truth, make_config(config, action_mode="control"), rng)
+    def __init__(self, truth: DriverProfile, config: ScenarioConfig, rngs: Sequence[np.random.Generator]) -> None:
+        self.driver = human_drivers([truth] * len(rngs), make_config(config, action_mode="control"), list(rngs))
         self.reference_range_m = config.reference_range_m
 
     def reset(self) -> None:
         self.driver.reset()
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
+        """Labels ``(n, 2)`` of the copies' observations ``(n, n_obs)``."""
         action, _ = self.driver.predict(obs)
         bound = self.driver.desired_bound_m
-        desired = float(self.driver.tracking_target_m[0])
-        return np.array([action[0], min(max(desired, -bound), bound) / self.reference_range_m], np.float32)
+        desired = np.minimum(np.maximum(self.driver.tracking_target_m, -bound), bound)
+        return np.stack([action[:, 0], desired / self.reference_range_m], axis=1).astype(np.float32)
 
 
-def learner_rollout(model: BCModel | None, demonstrators: list[DemonstratorLabels], features: AgentFeatures,
+def learner_rollout(model: BCModel | None, demonstrator: DemonstratorLabels, features: AgentFeatures,
                     config: ScenarioConfig, decision_hz: int, seed: int, noise: tuple[float, float],
                     rngs: list[np.random.Generator], deadline: float) -> tuple[np.ndarray, np.ndarray, int]:
     """One reference-mode episode in each of ``len(demonstrators)`` copies of the batched
     simulator, driven by the learner (the demonstrator if ``model`` is None) plus Gaussian
-    action noise, labelled by copy k's demonstrator at every decision.
+    action noise, labelled by the demonstrator's copy k at every decision.
 
     Copy ``k`` is seeded ``seed + k`` and draws its noise from ``rngs[k]``, so it gives
     exactly the data of a single env reset with that seed (the demonstrator labels every
@@ -219,7 +220,7 @@ def learner_rollout(model: BCModel | None, demonstrators: list[DemonstratorLabel
     labels, frames)``, the copies' decisions one copy after another and the frames
     simulated; stops early at the wall-clock ``deadline``.
     """
-    n = len(demonstrators)
+    n = len(rngs)
     config = _reference_config(config)
     frames = frames_per_decision(config, decision_hz)
     venv = hwp_env.make_batched(n, config=config, seed=seed)
@@ -228,8 +229,7 @@ def learner_rollout(model: BCModel | None, demonstrators: list[DemonstratorLabel
     obs = core.observe()
     batch = BatchedFeatures(n, features)
     batch.reset(np.arange(n))
-    for demonstrator in demonstrators:
-        demonstrator.reset()
+    demonstrator.reset()
     inputs: list[list[np.ndarray]] = [[] for _ in range(n)]
     labels: list[list[np.ndarray]] = [[] for _ in range(n)]
     action = np.zeros((n, 2), np.float32)
@@ -237,7 +237,7 @@ def learner_rollout(model: BCModel | None, demonstrators: list[DemonstratorLabel
     t = simulated = 0
     while running.any() and time.perf_counter() < deadline:
         rows = np.flatnonzero(running)
-        label = {k: demonstrators[k](obs[k]) for k in rows}
+        label = demonstrator(obs)
         if t % frames == 0:
             x = batch.decide(obs, rows)
             chosen = np.stack([label[k] for k in rows]) if model is None else model.predict(x)[0]
@@ -321,8 +321,8 @@ def train_bc(*, log_path: str | Path, profile: DriverProfile | None, inputs: str
         if truth is None or time.perf_counter() > deadline:
             break
         rngs = rng.spawn(dagger_envs)
-        demonstrators = [DemonstratorLabels(truth, config, child) for child in rngs]
-        xi, yi, frames = learner_rollout(model, demonstrators, make(_reference_config(config)), config, decision_hz,
+        demonstrator = DemonstratorLabels(truth, config, rngs)
+        xi, yi, frames = learner_rollout(model, demonstrator, make(_reference_config(config)), config, decision_hz,
                                          seed=10_000 * (seed + 1) + (k - 1) * dagger_envs, noise=noise, rngs=rngs,
                                          deadline=deadline)
         queries += frames

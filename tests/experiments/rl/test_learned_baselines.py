@@ -150,7 +150,7 @@ def _one_env_rollout(model, demonstrator, features, config, decision_hz, seed, n
     demonstrator.reset()
     inputs, labels, t, action, done = [], [], 0, np.zeros(2, np.float32), False
     while not done:
-        label = demonstrator(obs)
+        label = demonstrator(obs[None])[0]  # a demonstrator of one copy
         if t % frames == 0:
             x = features(obs)
             chosen = label if model is None else model.predict(x[None])[0][0]
@@ -181,12 +181,12 @@ def test_dagger_rollout_copy_k_equals_one_env_with_seed_plus_k(sessions, learner
     truth = get_profile(load_profiles(sessions / "session-a" / "truth.json"), "0")
     profile = get_profile(load_profiles(sessions / "profiles.json"), "0")
     rngs = np.random.default_rng(4).spawn(3)
-    x, y, frames = learner_rollout(learner, [DemonstratorLabels(truth, config, g) for g in rngs],
+    x, y, frames = learner_rollout(learner, DemonstratorLabels(truth, config, rngs),
                                    make_features("informed", 10, profile, config), config, 5, seed=70,
                                    noise=(0.1, 0.1), rngs=rngs, deadline=float("inf"))
     parts, total = [], 0
     for k, g in enumerate(np.random.default_rng(4).spawn(3)):
-        xk, yk, tk = _one_env_rollout(learner, DemonstratorLabels(truth, config, g),
+        xk, yk, tk = _one_env_rollout(learner, DemonstratorLabels(truth, config, [g]),
                                       make_features("informed", 10, profile, config), config, 5, 70 + k,
                                       (0.1, 0.1), g)
         parts.append((xk, yk))
