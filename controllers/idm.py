@@ -253,25 +253,31 @@ def _interpolate(band_speeds: np.ndarray, headways: np.ndarray, speed: np.ndarra
 
     ``band_speeds`` and ``headways`` are (k,) (one driver, any speed shape) or (n, k) (row i
     interpolated at ``speed[i]``; a row with fewer bands is padded with ``inf`` speeds and
-    its last headway), so one driver and a population of drivers are one code path.
+    its last headway), so one driver and a population of drivers are one code path: the
+    tables are read through flat indices ``row * k + j``.
     """
-    shape = np.broadcast_shapes(speed.shape, band_speeds.shape[:-1], headways.shape[:-1])
     k = band_speeds.shape[-1]
-    x = np.broadcast_to(speed, shape)
-    xp = np.broadcast_to(band_speeds, shape + (k,))
-    fp = np.broadcast_to(headways, shape + (k,))
-    last = np.sum(xp < np.inf, axis=-1) - 1
-    j = np.minimum(np.sum(xp <= x[..., None], axis=-1) - 1, np.maximum(last - 1, 0))
-    j = np.maximum(j, 0)
-
-    def at(table: np.ndarray, index: np.ndarray) -> np.ndarray:
-        return np.take_along_axis(table, index[..., None], axis=-1)[..., 0]
-
-    x_low, x_high, low, high = at(xp, j), at(xp, np.minimum(j + 1, last)), at(fp, j), at(fp, np.minimum(j + 1, last))
+    if band_speeds.ndim == 1 and headways.ndim == 1:
+        x = speed  # any shape
+        n_rows, x_rows, f_rows, last = 1, 0, 0, k - 1
+    else:
+        n_rows = max(a.shape[0] for a in (band_speeds, headways) if a.ndim == 2)
+        x = np.broadcast_to(speed, (n_rows,))
+        x_rows = np.arange(n_rows) * k if band_speeds.ndim == 2 else 0
+        f_rows = np.arange(n_rows) * k if headways.ndim == 2 else 0
+        last = np.sum(band_speeds < np.inf, axis=-1) - 1
+    xp, fp = band_speeds.reshape(-1), headways.reshape(-1)
+    if band_speeds.ndim == 1:
+        j = np.searchsorted(band_speeds, x, side="right") - 1
+    else:
+        j = np.sum(band_speeds <= x[:, None], axis=1) - 1
+    j = np.maximum(np.minimum(j, np.maximum(last - 1, 0)), 0)
+    j1 = np.minimum(j + 1, last)
+    x_low, x_high, low, high = xp[x_rows + j], xp[x_rows + j1], fp[f_rows + j], fp[f_rows + j1]
     with np.errstate(invalid="ignore", divide="ignore"):  # one-band rows: 0 / 0, not selected below
         value = (high - low) / (x_high - x_low) * (x - x_low) + low
     value = np.where(x == x_low, low, value)
-    return np.where(x >= at(xp, last), at(fp, last), np.where(x <= xp[..., 0], fp[..., 0], value))
+    return np.where(x >= xp[x_rows + last], fp[f_rows + last], np.where(x <= xp[x_rows], fp[f_rows], value))
 
 
 def interpolate_headway(
