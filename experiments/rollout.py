@@ -22,7 +22,7 @@ from hwp_env.batched import BatchedScenario
 from hwp_env.config import ScenarioConfig, make_config
 from hwp_env.errors import ConfigError
 from hwp_env.envs import HighwayScenarioEnv
-from hwp_env.recording import episode_frame, episode_metadata
+from hwp_env.recording import EPISODE_SCHEMA, episode_frame, episode_metadata
 from hwp_env.scenario import get_scenario
 
 __all__ = ["EpisodeOutcome", "drive_episode", "CopyEpisode", "drive_copies"]
@@ -130,37 +130,39 @@ def drive_copies(env_id: str, config: ScenarioConfig | Mapping[str, Any] | None,
     core = BatchedScenario(cfg, [np_random(int(s))[0] for s in seeds], scenario)
     core.reset()
     n = core.n
+    # The episode's rows at most (the reset row, then one per action), recorded straight into
+    # the log's columns in their dtypes: no per-step objects, no second copy at the end.
+    rows = -(-core.max_steps // cfg.frames_per_action) + 1 if max_steps is None else max_steps + 1
+    columns = {c.name: np.empty((rows, n), dtype=c.dtype) for c in EPISODE_SCHEMA.columns}
+    columns["action_0"][0] = columns["action_1"][0] = columns["reward"][0] = np.nan
+
+    def record(row: int, info: Mapping[str, np.ndarray]) -> None:
+        for key, values in info.items():
+            columns[key][row] = values
+
     obs = core.observe()
-    infos = [core.info_arrays()]
-    actions: list[np.ndarray] = [np.full((n, 2), np.nan, dtype=np.float32)]
-    rewards: list[np.ndarray] = [np.full(n, np.nan)]
+    record(0, core.info_arrays())
     active = np.ones(n, dtype=bool)
     last = np.zeros(n, dtype=np.int64)  # each copy's last recorded row
     terminated = np.zeros(n, dtype=bool)
     truncated = np.zeros(n, dtype=bool)
-    start = True
-    while active.any():
+    row, start = 0, True
+    while active.any() and row + 1 < rows:
         action, _ = policy.predict(obs, episode_start=start, deterministic=deterministic)
         start = False
         action = np.asarray(action, dtype=np.float32).reshape(n, 2)
         obs, reward, term, trunc = core.step(action, rows=active)
-        infos.append(core.info_arrays())
-        actions.append(action.copy())
-        rewards.append(reward)
-        last[active] = len(infos) - 1
+        row += 1
+        record(row, core.info_arrays())
+        columns["action_0"][row], columns["action_1"][row], columns["reward"][row] = action[:, 0], action[:, 1], reward
+        last[active] = row
         terminated |= active & term
         truncated |= active & trunc
         active &= ~(term | trunc)
-        if max_steps is not None and len(infos) - 1 >= max_steps:
-            break
-    columns = {key: np.stack([info[key] for info in infos]) for key in infos[0]}
-    columns["action_0"] = np.stack([a[:, 0] for a in actions])
-    columns["action_1"] = np.stack([a[:, 1] for a in actions])
-    columns["reward"] = np.stack(rewards)
     cases = core.script.cases if core.script is not None else ()
     out = []
     for k, seed in enumerate(seeds):
-        rows = slice(0, int(last[k]) + 1)
-        frame = episode_frame({key: values[rows, k] for key, values in columns.items()})
+        kept = slice(0, int(last[k]) + 1)
+        frame = episode_frame({key: values[kept, k] for key, values in columns.items()})
         out.append(CopyEpisode(int(seed), frame, bool(terminated[k]), bool(truncated[k]), env_id, cfg, cases))
     return out

@@ -263,7 +263,7 @@ def _execute_one(execute: Callable[[WorkUnit, Path], UnitResult], unit: WorkUnit
 
 #: Episodes simulated together by default (an ``execute_chunk`` unit of work): enough
 #: copies for the batched simulator's speed, few enough to share work among workers.
-DEFAULT_CHUNK_SIZE = 32
+DEFAULT_CHUNK_SIZE = 128
 
 
 def run_units(
