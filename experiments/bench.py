@@ -20,6 +20,7 @@ import argparse
 import functools
 import hashlib
 import os
+import resource
 import statistics
 import tempfile
 import time
@@ -41,14 +42,18 @@ from experiments.rl.compare import compare
 from experiments.rl.envs import history_length
 from experiments.rl.train import CHECKPOINT_DIR, TrainArgs, train, training_summary
 from experiments.rl.venv import AgentEnvFactory, make_training_venv
-from experiments.runner import UnitResult, WorkUnit, journal_path, run_units
+from experiments.runner import RunnerOptions, UnitResult, WorkUnit, journal_path, run_units
 from experiments.studies.drive.command import DriveArgs, run_drive
+from experiments.studies.heldout import run_heldout_validation
+from experiments.studies.manual import run_manual_experiment
 from experiments.studies.validate import execute_validation_units, validation_units
 from hwp_env.config import make_config
 from hwp_env.driver_view import CameraSpec, DriverView
 from hwp_env.errors import ConfigError
 from hwp_env.io import atomic_write_json
+from personalization.discovery import discover_driver_logs
 from personalization.highd import load_recording
+from personalization.pipeline import PersonalizationConfig, personalize
 from personalization.naturalistic import analyse_recording
 
 __all__ = ["register", "bench_env", "bench_batched", "bench_observations", "BATCH_SIZES", "OBSERVATION_TYPES", "bench_drive", "bench_runner", "bench_runner_scale", "tiny_unit", "bench_calibration", "bench_highd", "bench_rl",
@@ -572,6 +577,54 @@ def _post_keys(stop: Any, pygame: Any, seed: int) -> None:
             return
 
 
+#: Population sizes of ``hwp bench study`` (1,000 drivers take minutes: pass it with --drivers).
+STUDY_SIZES = (16, 96)
+
+
+def bench_study(sizes: tuple[int, ...] = STUDY_SIZES, workers: int = 2, human_model: str = "eq5",
+                out: Callable[[str], None] = print) -> list[dict[str, Any]]:
+    """Drivers per second of the held-out study's three commands on ``random:N`` populations.
+
+    Per size: ``hwp manual --sessions 2`` (both sessions, free and following drives),
+    ``hwp personalize`` of session A and ``hwp validate --heldout`` of session B (every
+    comparator and the floor), each timed in wall seconds with ``workers`` processes, and
+    the CPU seconds of this process and its workers.
+    """
+    results = []
+    for n in sizes:
+        with tempfile.TemporaryDirectory(prefix="hwp-bench-study-") as tmp:
+            root = Path(tmp)
+            row: dict[str, Any] = {"drivers": n, "workers": workers, "human_model": human_model}
+            options = RunnerOptions(workers=workers)
+
+            def timed(name: str, work: Callable[[], Any]) -> Any:
+                wall, cpu = time.perf_counter(), _cpu_seconds()
+                value = work()
+                row[f"{name}_wall_s"] = time.perf_counter() - wall
+                row[f"{name}_cpu_s"] = _cpu_seconds() - cpu
+                return value
+
+            timed("manual", lambda: run_manual_experiment(root / "manual", f"random:{n}", 0, human_model=human_model,
+                                                          sessions=2, options=options, progress=False))
+            profiles = timed("personalize", lambda: personalize(
+                discover_driver_logs(root / "manual" / "session-a"), PersonalizationConfig(random_state=0)).profiles)
+            timed("heldout", lambda: run_heldout_validation(root / "heldout", profiles, root / "manual" / "session-b",
+                                                            options=options, progress=False))
+            results.append(row)
+            out(f"random:{n} {human_model}, {workers} workers: manual (2 sessions) {row['manual_wall_s']:.1f} s "
+                f"({n / row['manual_wall_s']:.2f} drivers/s, {row['manual_cpu_s']:.0f} CPU-s), personalize "
+                f"{row['personalize_wall_s']:.1f} s ({n / row['personalize_wall_s']:.2f} drivers/s), "
+                f"validate --heldout {row['heldout_wall_s']:.1f} s ({n / row['heldout_wall_s']:.2f} drivers/s, "
+                f"{row['heldout_cpu_s']:.0f} CPU-s)")
+    return results
+
+
+def _cpu_seconds() -> float:
+    """CPU seconds of this process and of its finished children (the runner's workers)."""
+    own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
 def bench_drive(rounds: int = 3, seconds: float = 2.0, out: Callable[[str], None] = print) -> dict[str, Any]:
     """Frames/s of the driver's-eye view (offscreen and in a window) and a paced drive's latency."""
     import threading
@@ -639,6 +692,7 @@ BENCHMARKS: dict[str, Callable[[argparse.Namespace], Any]] = {
                          bench_env(rounds=args.rounds, seconds=args.seconds) if args.stock else None),
     "drive": lambda args: bench_drive(rounds=args.rounds, seconds=args.seconds),
     "training": lambda args: bench_training(rounds=args.rounds, seconds=args.seconds),
+    "study": lambda args: bench_study(tuple(args.drivers), workers=args.workers),
     "calibration": _bench_calibration,
     "highd": _bench_highd,
     "rl": _bench_rl,
@@ -663,7 +717,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="calibration: folder of car-following CSV files "
         "(default: ../shared/data/fhwa-car-following/HV beside the repository)",
     )
-    parser.add_argument("--workers", type=integer(1), default=2, metavar="N", help="calibration, runner: processes (default 2)")
+    parser.add_argument("--workers", type=integer(1), default=2, metavar="N",
+                        help="calibration, runner, study: processes (default 2)")
+    parser.add_argument("--drivers", type=integer(2), nargs="+", default=list(STUDY_SIZES), metavar="N",
+                        help="study: population sizes (default 16 96; 1000 takes minutes)")
     parser.add_argument("--units", type=integer(1), nargs="+", default=None, metavar="N",
                         help="runner: time the runner on N tiny units per configuration instead "
                         "(e.g. --units 1000 10000)")

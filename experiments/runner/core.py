@@ -350,12 +350,20 @@ def _default_chunk_key(unit: WorkUnit) -> tuple[str, str]:
     return unit.scenario, unit.algorithm
 
 
-def _chunks(pending: Sequence[WorkUnit], size: int, key: Callable[[WorkUnit], Any]) -> list[tuple[WorkUnit, ...]]:
-    """Pending units in chunks of at most ``size`` with one key each, in pending order."""
+def _chunks(pending: Sequence[WorkUnit], size: int, key: Callable[[WorkUnit], Any],
+            workers: int = 1) -> list[tuple[WorkUnit, ...]]:
+    """Pending units in chunks of at most ``size`` with one key each, in pending order.
+
+    A group smaller than ``size * workers`` is split evenly into ``workers`` chunks (or
+    fewer), so every worker gets some of it.
+    """
     groups: dict[Any, list[WorkUnit]] = {}
     for unit in pending:
         groups.setdefault(key(unit), []).append(unit)
-    chunks = [tuple(g[i:i + size]) for g in groups.values() for i in range(0, len(g), size)]
+    chunks = []
+    for g in groups.values():
+        step = max(1, min(size, -(-len(g) // workers)))
+        chunks += [tuple(g[i:i + step]) for i in range(0, len(g), step)]
     order = {u.key: i for i, u in enumerate(pending)}
     return sorted(chunks, key=lambda c: order[c[0].key])
 
@@ -429,7 +437,7 @@ def _run_locked(units: list[WorkUnit], keys: list[str], execute: Callable[[WorkU
     else:
         execute_chunk, size, key = chunking
         task = functools.partial(_execute_chunk, execute_chunk, out_dir=out)
-        work = _chunks(pending, size, key)
+        work = _chunks(pending, size, key, runner.workers)
     try:
         for item, outcome in runner.run(task, work):
             done = zip((item,), (outcome,)) if chunking is None else zip(item, outcome)
