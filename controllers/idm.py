@@ -396,20 +396,17 @@ class PersonalHeadway:
     def rows(self, index: ArrayLike) -> PersonalHeadway:
         """The copies ``index`` (indices into the copies; any index 0 for one shared row)."""
         index = np.asarray(index, dtype=np.int64)
-        headways = self._headways if self._headways.ndim == 2 else self._headways[None, :]
         speeds = self._speeds if self._speeds.ndim == 2 else self._speeds[None, :]
-        out = object.__new__(PersonalHeadway)
-        per_copy = speeds.shape[0] > 1
-        object.__setattr__(out, "_speeds", speeds[index] if per_copy else speeds[0])
-        object.__setattr__(out, "_headways", headways[index if headways.shape[0] > 1 else np.zeros_like(index)])
-        object.__setattr__(out, "band_speeds_mps", tuple(map(tuple, out._speeds)) if per_copy
-                           else self._speeds_tuple())
-        object.__setattr__(out, "headways_s", tuple(map(tuple, out._headways)))
-        return out
+        headways = self._headways if self._headways.ndim == 2 else self._headways[None, :]
 
-    def _speeds_tuple(self) -> tuple[float, ...]:
-        row = self._speeds if self._speeds.ndim == 1 else self._speeds[0]
-        return tuple(float(v) for v in row)
+        def pick(table: np.ndarray) -> np.ndarray:
+            return table[index] if table.shape[0] > 1 else table[np.zeros_like(index)]
+
+        if speeds.shape[0] == 1:
+            return PersonalHeadway(tuple(speeds[0].tolist()), tuple(map(tuple, pick(headways).tolist())))
+        bands = [row[row < np.inf] for row in pick(speeds)]
+        return PersonalHeadway(tuple(tuple(b.tolist()) for b in bands),
+                               tuple(tuple(h[:len(b)].tolist()) for b, h in zip(bands, pick(headways))))
 
     def at(self, speed_mps: ArrayLike) -> float | np.ndarray:
         """T_p [s] at ``speed_mps`` [m/s], linear between bands, constant outside.
