@@ -51,7 +51,7 @@ from hwp_env.config import make_config
 from hwp_env.driver_view import CameraSpec, DriverView
 from hwp_env.errors import ConfigError
 from hwp_env.io import atomic_write_json
-from personalization.discovery import discover_driver_logs
+from personalization.discovery import iter_driver_logs
 from personalization.highd import load_recording
 from personalization.pipeline import PersonalizationConfig, personalize
 from personalization.naturalistic import analyse_recording
@@ -607,7 +607,7 @@ def bench_study(sizes: tuple[int, ...] = STUDY_SIZES, workers: int = 2, human_mo
             timed("manual", lambda: run_manual_experiment(root / "manual", f"random:{n}", 0, human_model=human_model,
                                                           sessions=2, options=options, progress=False))
             profiles = timed("personalize", lambda: personalize(
-                discover_driver_logs(root / "manual" / "session-a"), PersonalizationConfig(random_state=0)).profiles)
+                iter_driver_logs(root / "manual" / "session-a"), PersonalizationConfig(random_state=0)).profiles)
             timed("heldout", lambda: run_heldout_validation(root / "heldout", profiles, root / "manual" / "session-b",
                                                             options=options, progress=False))
             results.append(row)

@@ -23,7 +23,7 @@ from sklearn.cluster import KMeans
 from hwp_env.checks import check_scalar
 from hwp_env.errors import ConfigError
 
-__all__ = ["DEFAULT_N_REFERENCES", "GapStatistic", "gap_statistic", "two_means_wss"]
+__all__ = ["DEFAULT_N_REFERENCES", "EXACT_MAX_POINTS", "GapStatistic", "gap_statistic", "two_means_wss"]
 
 #: Uniform reference sets of the gap statistic (B).
 DEFAULT_N_REFERENCES = 500
@@ -74,6 +74,10 @@ class GapStatistic:
         }
 
 
+#: Up to this many points the two-cluster optimum in the plane is found exactly.
+EXACT_MAX_POINTS = 128
+
+
 def _wss1(X: np.ndarray) -> float:
     return float(np.sum((X - X.mean(axis=0)) ** 2))
 
@@ -109,8 +113,9 @@ def _two_means_wss_planar(Z: np.ndarray) -> float:
 def two_means_wss(X: ArrayLike, random_state: int | np.random.Generator | None = None) -> float:
     """Smallest within-cluster sum of squares of a split into two clusters.
 
-    Exact for one or two features (every linearly separable split is tried); for more
-    features the best of 10 K-means runs (``random_state`` seeds them).
+    Exact for one or two features and at most :data:`EXACT_MAX_POINTS` points (every
+    linearly separable split is tried: O(n^3) time and memory, 24 GB at 1,000 points);
+    otherwise the best of 10 K-means runs (``random_state`` seeds them).
 
     Args:
         X: Points, shape (n, d) with n >= 2.
@@ -122,7 +127,7 @@ def two_means_wss(X: ArrayLike, random_state: int | np.random.Generator | None =
     X = np.asarray(X, dtype=float)
     if X.ndim != 2 or X.shape[0] < 2:
         raise ConfigError(f"two_means_wss needs points of shape (n >= 2, d), got {X.shape}")
-    if X.shape[1] <= 2:
+    if X.shape[1] <= 2 and X.shape[0] <= EXACT_MAX_POINTS:
         planar = X if X.shape[1] == 2 else np.column_stack((X, np.zeros(X.shape[0])))
         return _two_means_wss_planar(planar - planar.mean(axis=0))
     seed = np.random.default_rng(random_state).integers(2**31 - 1)

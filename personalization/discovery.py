@@ -9,6 +9,7 @@ gaze log is attributed by its ``driver_id`` metadata key. The log formats are in
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -24,7 +25,7 @@ from hwp_env.logs import (
     read_metadata,
 )
 
-__all__ = ["DriverLogs", "discover_driver_logs"]
+__all__ = ["DriverLogs", "DriverLogFiles", "find_driver_logs", "iter_driver_logs", "discover_driver_logs"]
 
 
 @dataclass(frozen=True)
@@ -113,13 +114,43 @@ def _driver_order(driver_id: str) -> tuple[Any, ...]:
     return (not driver_id.isdigit(), int(driver_id) if driver_id.isdigit() else 0, driver_id)
 
 
-def discover_driver_logs(log_dir: str | Path) -> list[DriverLogs]:
+@dataclass(frozen=True)
+class DriverLogFiles:
+    """Where one driver's logs are (nothing loaded); :meth:`load` reads them.
+
+    Attributes:
+        driver_id: The driver.
+        following: Following-driving episode log.
+        following_gaze: Its gaze log, or ``None``.
+        free: Free-driving episode log, or ``None``.
+        free_gaze: Its gaze log, or ``None``.
+    """
+
+    driver_id: str
+    following: Path
+    following_gaze: Path | None
+    free: Path | None = None
+    free_gaze: Path | None = None
+
+    def load(self) -> DriverLogs:
+        """The driver's logs, loaded and validated."""
+        return DriverLogs(
+            driver_id=self.driver_id,
+            following=load_episode(self.following),
+            following_gaze=load_table(self.following_gaze, GAZE_SCHEMA) if self.following_gaze else None,
+            free=load_episode(self.free) if self.free is not None else None,
+            free_gaze=load_table(self.free_gaze, GAZE_SCHEMA) if self.free_gaze else None,
+        )
+
+
+def find_driver_logs(log_dir: str | Path) -> list[DriverLogFiles]:
     """Finds every driver's logs under ``log_dir`` (recursively) from the files' metadata.
 
     Gaze logs (``*.gaze.parquet``, :data:`~hwp_env.logs.GAZE_SCHEMA`) name their
     driver, scenario (``following``/``free``) and episode file (next to the gaze log).
     An episode log without a gaze log is attributed by a ``driver_id`` metadata key; a
-    following episode is one with case labels.
+    following episode is one with case labels. Only metadata is read: a study of a
+    thousand drivers is found without holding its logs in memory.
 
     Returns:
         Drivers sorted by id (numbers as numbers).
@@ -155,11 +186,16 @@ def discover_driver_logs(log_dir: str | Path) -> list[DriverLogs]:
             )
         following, following_gaze = entry["following"]
         free, free_gaze = entry.get("free", (None, None))
-        drivers.append(DriverLogs(
-            driver_id=driver_id,
-            following=load_episode(following),
-            following_gaze=load_table(following_gaze, GAZE_SCHEMA) if following_gaze else None,
-            free=load_episode(free) if free is not None else None,
-            free_gaze=load_table(free_gaze, GAZE_SCHEMA) if free_gaze else None,
-        ))
+        drivers.append(DriverLogFiles(driver_id, following, following_gaze, free, free_gaze))
     return drivers
+
+
+def iter_driver_logs(log_dir: str | Path) -> Iterator[DriverLogs]:
+    """:func:`find_driver_logs`, then each driver's logs loaded when the iteration reaches it
+    (one driver in memory at a time; the search and its errors come first)."""
+    return (files.load() for files in find_driver_logs(log_dir))
+
+
+def discover_driver_logs(log_dir: str | Path) -> list[DriverLogs]:
+    """Every driver's logs under ``log_dir``, loaded (:func:`find_driver_logs`)."""
+    return [files.load() for files in find_driver_logs(log_dir)]

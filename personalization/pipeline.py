@@ -16,7 +16,7 @@ and the outputs are described in ``docs/personalization.md``.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -663,8 +663,13 @@ def _kmeans(features: np.ndarray, config: PersonalizationConfig
     return clustering, tuple(str(s) for s in clustering.styles_)
 
 
+def _too_few(count: int, styles: str, minimum: int) -> str:
+    return (f"{count} driver(s): the {styles} styles need at least {minimum} "
+            "driver(s)" + (" (the K-means clustering)" if minimum == 2 else ""))
+
+
 def personalize(
-    drivers: Sequence[DriverLogs], config: PersonalizationConfig = PersonalizationConfig()
+    drivers: Iterable[DriverLogs], config: PersonalizationConfig = PersonalizationConfig()
 ) -> PersonalizationResult:
     """Analyses every driver, decides the styles and builds the profiles.
 
@@ -676,7 +681,9 @@ def personalize(
     the following-driving gaze shares of the chosen styles.
 
     Args:
-        drivers: The drivers' logs (unique ids; at least 2 for ``styles="kmeans"``).
+        drivers: The drivers' logs (unique ids; at least 2 for ``styles="kmeans"``): a
+            sequence, or an iterator such as :func:`~personalization.discovery.iter_driver_logs`
+            (one driver in memory at a time).
         config: The pipeline's choices.
 
     Returns:
@@ -687,18 +694,24 @@ def personalize(
             drivers or features that cannot be clustered.
         DataFormatError: See :func:`analyse_driver`.
     """
-    drivers = list(drivers)
-    ids = [d.driver_id for d in drivers]
-    duplicates = sorted({i for i in ids if ids.count(i) > 1})
-    if duplicates:
-        raise ConfigError(f"duplicate driver_id {duplicates[0]!r} in the population")
     minimum = 2 if config.styles == "kmeans" else 1
-    if len(drivers) < minimum:
-        raise ConfigError(
-            f"{len(drivers)} driver(s): the {config.styles} styles need at least {minimum} "
-            "driver(s)" + (" (the K-means clustering)" if minimum == 2 else "")
-        )
-    analyses = tuple(analyse_driver(d, config) for d in drivers)
+    if isinstance(drivers, Sequence):
+        ids = [d.driver_id for d in drivers]
+        duplicates = sorted({i for i in ids if ids.count(i) > 1})
+        if duplicates:
+            raise ConfigError(f"duplicate driver_id {duplicates[0]!r} in the population")
+        if len(drivers) < minimum:
+            raise ConfigError(_too_few(len(drivers), config.styles, minimum))
+    # One driver's logs at a time (an iterator of drivers loads each when reached).
+    analyses_list, seen = [], set()
+    for d in drivers:
+        if d.driver_id in seen:
+            raise ConfigError(f"duplicate driver_id {d.driver_id!r} in the population")
+        seen.add(d.driver_id)
+        analyses_list.append(analyse_driver(d, config))
+    if len(analyses_list) < minimum:
+        raise ConfigError(_too_few(len(analyses_list), config.styles, minimum))
+    analyses = tuple(analyses_list)
     features = np.array([[a.pc_a, a.pc_g] for a in analyses])
     q_values, responders = _responders(analyses, config)
     clustering, kmeans_styles = _kmeans(features, config)

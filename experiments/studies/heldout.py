@@ -37,7 +37,7 @@ from hwp_env.checks import check_scalar
 from hwp_env.errors import DataFormatError
 from hwp_env.io import atomic_write_text, json_ready
 from hwp_env.logs import load_episode
-from personalization.discovery import discover_driver_logs
+from personalization.discovery import find_driver_logs
 
 __all__ = ["FLOOR", "HeldoutResult", "run_heldout_validation", "heldout_statistics", "heldout_markdown"]
 
@@ -67,9 +67,10 @@ class HeldoutResult:
     run: RunReport
 
 
-def _sessions(heldout_dir: Path, profiles: Sequence[DriverProfile]) -> dict[str, Any]:
-    """Driver -> its session-B following log, for the drivers with a fitted profile."""
-    logs = {d.driver_id: d.following for d in discover_driver_logs(heldout_dir)}
+def _sessions(heldout_dir: Path, profiles: Sequence[DriverProfile]) -> dict[str, Path]:
+    """Driver -> its session-B following log's path, for the drivers with a fitted profile
+    (found from the files' metadata; each log is loaded by the units that score against it)."""
+    logs = {d.driver_id: d.following for d in find_driver_logs(heldout_dir)}
     missing = [p.driver_id for p in profiles if p.driver_id not in logs]
     if missing:
         raise DataFormatError(f"driver {missing[0]!r} has a profile but no following drive in {heldout_dir}; "
@@ -135,7 +136,7 @@ def _jobs(profiles: Sequence[DriverProfile], sessions: Mapping[str, Any], truth:
         for label, spec in labels.items():
             unit = WorkUnit(driver, index, SCENARIO, label, seed)
             units.append(unit)
-            jobs[unit.key] = {"spec": spec, "human_log": str(sessions[driver].path), "truth": truth.get(driver)}
+            jobs[unit.key] = {"spec": spec, "human_log": str(sessions[driver]), "truth": truth.get(driver)}
     return units, jobs, pilot_runs
 
 
@@ -165,7 +166,7 @@ def run_heldout_validation(out_dir: str | os.PathLike[str], profiles: Sequence[D
     units, jobs, pilot_runs = _jobs(profiles, sessions, truth, seed)
     run_info = {"experiment": "heldout-validation", "seed": seed, "profiles": [p.to_json_dict() for p in profiles],
                 # The held-out drives by content, not by path: a moved results folder still resumes.
-                "heldout": {d: hashlib.sha256(Path(log.path).read_bytes()).hexdigest() for d, log in sessions.items()},
+                "heldout": {d: hashlib.sha256(path.read_bytes()).hexdigest() for d, path in sessions.items()},
                 "floor": bool(truth)}
     with output_lock(out_dir) as out:
         report = run_units(units, None, out, run_info=run_info, options=options, progress=progress,

@@ -24,7 +24,7 @@ from controllers.profiles import load_profiles, save_profiles
 from experiments.cli.options import add_seed_option, integer, number
 from hwp_env.io import atomic_write_json, atomic_write_text, check_output_file
 from hwp_env.errors import ConfigError
-from personalization.discovery import discover_driver_logs
+from personalization.discovery import iter_driver_logs
 from personalization.lateral_methods import DEFAULT_METHOD, LATERAL_METHODS
 from personalization.pipeline import (
     STYLE_RULES,
@@ -147,7 +147,7 @@ def run(args: PersonalizeArgs) -> tuple[PersonalizationResult, RecoveryReport | 
         fdr_q=args.fdr,
     )
     out = Path(args.out)
-    drivers = discover_driver_logs(args.log_dir)
+    drivers = iter_driver_logs(args.log_dir)  # one driver in memory at a time; finds them all first
     check_output_file(out)
     result = personalize(drivers, config)
     seconds = time.perf_counter() - start

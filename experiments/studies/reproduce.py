@@ -31,7 +31,7 @@ from hwp_env.checks import check_scalar
 from hwp_env.errors import ConfigError
 from hwp_env.io import atomic_write_bytes, atomic_write_text, check_output_folder, ensure_folder
 from hwp_env.logs import load_episode
-from personalization.discovery import discover_driver_logs
+from personalization.discovery import iter_driver_logs
 from personalization.pipeline import PersonalizationConfig, personalize
 from personalization.recovery import recovery_report
 from personalization.styles import STYLE_NAMES
@@ -109,7 +109,7 @@ def _manual(args: ReproduceArgs, folder: Path, options: RunnerOptions, human_mod
 def _personalize(args: ReproduceArgs, logs: Path) -> _Stage:
 
     truth = load_profiles(logs / "truth.json")
-    result = personalize(discover_driver_logs(logs), PersonalizationConfig(random_state=args.seed))
+    result = personalize(iter_driver_logs(logs), PersonalizationConfig(random_state=args.seed))
     return _Stage(result, truth, recovery_report(result, truth), logs)
 
 

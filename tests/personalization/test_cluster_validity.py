@@ -77,3 +77,15 @@ def test_degenerate_populations():
         gap_statistic(np.zeros((2, 2)))
     with pytest.raises(ConfigError, match=r"n_references = 5 is out of range \[10, inf\)"):
         gap_statistic(np.zeros((4, 2)), n_references=5)
+
+
+def test_many_points_take_k_means_and_find_the_separated_split():
+    """Above EXACT_MAX_POINTS the O(n^3) enumeration gives way to K-means (10 starts): on
+    two far-apart blobs the optimum is the blobs, whose WSS is known in closed form."""
+    from personalization.cluster_validity import EXACT_MAX_POINTS
+
+    rng = np.random.default_rng(3)
+    for n in (EXACT_MAX_POINTS, EXACT_MAX_POINTS + 1, 1000):
+        a, b = rng.normal(0.0, 1.0, (n // 2, 2)), rng.normal(40.0, 1.0, (n - n // 2, 2))
+        blobs = float(np.sum((a - a.mean(axis=0)) ** 2) + np.sum((b - b.mean(axis=0)) ** 2))
+        assert two_means_wss(np.vstack([a, b]), random_state=0) == pytest.approx(blobs, rel=1e-9)
