@@ -2,8 +2,9 @@
 
 :class:`BatchedAgentVecEnv` is what :func:`experiments.rl.envs.make_agent_env` builds, for
 ``n_envs`` copies at once and behind SB3's ``VecEnv``: the 50 Hz batched scenario
-(:func:`hwp_env.make_batched`), the reward of :mod:`experiments.rl.rewards` on every frame,
-the action held for ``frames`` frames, the agent's input (blind or informed) and, for
+(:func:`hwp_env.make_batched`), the reward of :class:`experiments.rl.rewards.RewardTerms` on
+every frame, the action held for ``frames`` frames, the agent's input
+(:class:`experiments.rl.envs.AgentFeatures` of ``n_envs`` copies, blind or informed) and, for
 residual policies, C1 under the residual. Copy ``k`` equals ``make_agent_env(...)`` reset
 with ``seed + k`` and given the same actions (``tests/experiments/rl/test_batched_training.py``).
 ``stagger`` cuts copy k's first episode after (k + 1) / N of its decisions, so the copies
@@ -18,200 +19,14 @@ import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
 import hwp_env
-from controllers.idm import PersonalHeadway
-from controllers.lateral import LateralReference, safe_lateral_bound_m
 from controllers.profiles import DriverProfile
-from experiments.rl.envs import (
-    MAX_HEADWAY_S,
-    SIMULATION_HZ,
-    AgentFeatures,
-    InformedFeatures,
-    frames_per_decision,
-    make_features,
-    residual_base,
-)
-from experiments.rl.rewards import (
-    MAX_DIAGNOSTIC_HEADWAY_ERROR_S,
-    REWARDS,
-    GenericRewardWeights,
-    PersonalizedRewardWeights,
-    generic_reward,
-    personalized_reward,
-)
-from hwp_env.config import SAFE_BOUNDARY_MARGIN_M, ScenarioConfig, make_config
+from experiments.rl.envs import SIMULATION_HZ, frames_per_decision, make_features, residual_base
+from experiments.rl.rewards import RewardTerms
+from hwp_env.config import ScenarioConfig, make_config
 from hwp_env.errors import ConfigError
-from hwp_env.observation import OBS, OBSERVATION_FIELDS
-from hwp_env.units import KMH
+from hwp_env.observation import OBSERVATION_FIELDS
 
-__all__ = ["BatchedReward", "BatchedFeatures", "BatchedAgentVecEnv"]
-
-
-class BatchedReward:
-    """The reward wrappers of :mod:`experiments.rl.rewards` for ``n`` copies (same terms, same order).
-
-    Args:
-        n: copies.
-        reward: ``generic`` or ``personalized``.
-        profile: the driver (``personalized``).
-        scenario: the scenario (its 50 Hz step, lane width, speed limit).
-    """
-
-    def __init__(self, n: int, reward: str, profile: DriverProfile | None, scenario: ScenarioConfig) -> None:
-        if reward not in REWARDS:
-            raise ConfigError(f"reward = {reward!r} must be one of {REWARDS}")
-        if reward == "personalized" and profile is None:
-            raise ConfigError("reward 'personalized' needs a driver profile (--profiles P.json --driver ID)")
-        self.name, self.n, self.scenario = reward, n, scenario
-        self.dt_s = scenario.policy_dt_s
-        self.desired_speed_mps = scenario.speed_limit_kmh * KMH
-        if reward == "personalized":
-            bound = safe_lateral_bound_m(scenario.lane_width_m, scenario.ego_width_m, SAFE_BOUNDARY_MARGIN_M)
-            self.headway = PersonalHeadway.from_kph(profile.time_headway_s)
-            self.preferred = LateralReference(profile.alpha, profile.tau_s, self.dt_s, bound_m=bound, n=n)
-            self.weights: Any = PersonalizedRewardWeights()
-        else:
-            self.weights = GenericRewardWeights()
-        self._accel, self._heading = np.zeros(n), np.zeros(n)
-        self._sums = {key: np.zeros(n) for key in ("headway_abs", "headway_n", "lateral_sq", "lateral_n",
-                                                   "boundary", "steps")}
-
-    def reset(self, rows: np.ndarray, info: dict[str, np.ndarray]) -> None:
-        """New episodes in ``rows``; ``info``: the info arrays right after their reset."""
-        self._accel[rows] = info["ego_accel_mps2"][rows]
-        self._heading[rows] = info["ego_heading_rad"][rows]
-        for values in self._sums.values():
-            values[rows] = 0.0
-        if self.name == "personalized":
-            self.preferred.reset(rows)
-
-    def step(self, info: dict[str, np.ndarray], rows: np.ndarray) -> np.ndarray:
-        """The reward of one frame in every copy (meaningful where ``rows``, a bool mask)."""
-        accel, heading, v = info["ego_accel_mps2"], info["ego_heading_rad"], info["ego_speed_mps"]
-        accel_change = accel - self._accel
-        lateral_accel = v * (heading - self._heading) / self.dt_s
-        self._accel = np.where(rows, accel, self._accel)
-        self._heading = np.where(rows, heading, self._heading)
-        y = info["ego_lateral_offset_m"]
-        settled = info["leader_settled"]
-        crashed = info["collision"] | info["off_road"]
-        present = info["leader_present"]
-        if self.name == "generic":
-            self._account(info, rows, None, np.where(settled, y, np.nan))
-            reward, _ = generic_reward(
-                speed_mps=v, desired_speed_mps=self.desired_speed_mps, lateral_offset_m=y,
-                accel_change_mps2=accel_change, lateral_accel_mps2=lateral_accel,
-                boundary_crossed=info["safe_boundary_crossed"], crashed=crashed, dt_s=self.dt_s,
-                weights=self.weights)
-            return reward
-        y_pref = self.preferred.update(np.where(present, info["leader_lateral_offset_m"], np.nan), settled, rows)
-        lateral_error = y - y_pref
-        with np.errstate(invalid="ignore"):
-            targeted = present & (np.abs(info["leader_lane_position_m"]) < 0.5 * self.scenario.lane_width_m)
-        leader_speed = info["leader_speed_mps"]
-        speed = np.where(np.isnan(leader_speed), v, leader_speed)
-        preferred_headway = np.asarray(self.headway.at(np.maximum(speed, 0.1)), dtype=float)
-        thw = info["time_headway_s"]
-        self._account(info, rows, np.where(targeted & ~np.isnan(thw), thw - preferred_headway, np.nan),
-                      np.where(settled, lateral_error, np.nan))
-        reward, _ = personalized_reward(
-            targeted=targeted, time_headway_s=thw, preferred_headway_s=preferred_headway, speed_mps=v,
-            desired_speed_mps=np.where(present, leader_speed, self.desired_speed_mps),
-            lateral_error_m=lateral_error, accel_change_mps2=accel_change, lateral_accel_mps2=lateral_accel,
-            boundary_crossed=info["safe_boundary_crossed"], crashed=crashed, dt_s=self.dt_s, weights=self.weights)
-        return reward
-
-    def _account(self, info: dict[str, np.ndarray], rows: np.ndarray, headway_error: np.ndarray | None,
-                 lateral_error: np.ndarray) -> None:
-        s = self._sums
-        s["steps"] += rows
-        s["boundary"] += rows & info["safe_boundary_crossed"]
-        if headway_error is not None:
-            has = rows & ~np.isnan(headway_error)
-            s["headway_abs"] += np.where(has, np.minimum(np.abs(headway_error), MAX_DIAGNOSTIC_HEADWAY_ERROR_S), 0.0)
-            s["headway_n"] += has
-        has = rows & ~np.isnan(lateral_error)
-        s["lateral_sq"] += np.where(has, lateral_error, 0.0) ** 2
-        s["lateral_n"] += has
-
-    def episode_terms(self, k: int, info: dict[str, np.ndarray]) -> dict[str, float]:
-        """Copy ``k``'s episode diagnostics, as the wrappers' ``info["episode_terms"]``."""
-        s = {key: float(values[k]) for key, values in self._sums.items()}
-        return {
-            "headway_error_s": s["headway_abs"] / s["headway_n"] if s["headway_n"] else float("nan"),
-            "lateral_error_m": float(np.sqrt(s["lateral_sq"] / s["lateral_n"])) if s["lateral_n"] else float("nan"),
-            "boundary_share": s["boundary"] / max(s["steps"], 1),
-            "crash": float(info["collision"][k] or info["off_road"][k]),
-        }
-
-
-class BatchedFeatures:
-    """:class:`~experiments.rl.envs.AgentFeatures` / ``InformedFeatures`` for ``n`` copies.
-
-    Args:
-        n: copies.
-        single: the one-copy input builder (:func:`~experiments.rl.envs.make_features`) whose
-            layout, space and parameters the batch takes.
-    """
-
-    def __init__(self, n: int, single: AgentFeatures) -> None:
-        self.n, self.history_len = n, single.history_len
-        self.space, self.size = single.space, single.size
-        self.informed = isinstance(single, InformedFeatures)
-        if self.informed:
-            self.headway = single.headway
-            law = single.preferred
-            self.preferred = LateralReference(law.alpha[0], law.tau_s[0], law.sample_time_s, bound_m=law.bound_m[0],
-                                              n=n)
-        self._history = np.zeros((n, self.history_len), dtype=np.float32)
-        self.previous_action = np.zeros((n, 2), dtype=np.float32)
-        self._y_pref = np.zeros(n)
-
-    def reset(self, rows: np.ndarray) -> None:
-        self._history[rows] = 0.0
-        self.previous_action[rows] = 0.0
-        self._y_pref[rows] = 0.0
-        if self.informed:
-            self.preferred.reset(rows)
-
-    def record_action(self, actions: np.ndarray) -> np.ndarray:
-        self.previous_action = np.clip(np.asarray(actions, dtype=np.float32).reshape(self.n, 2), -1.0, 1.0)
-        return self.previous_action
-
-    def frame(self, obs: np.ndarray, rows: np.ndarray) -> None:
-        """A 50 Hz frame of the copies in ``rows`` (a bool mask); only the informed input keeps per-frame state."""
-        if self.informed:
-            present = obs[:, OBS.leader_present] > 0.5
-            settled = present & (obs[:, OBS.leader_settled] > 0.5)
-            offset = np.where(present, obs[:, OBS.leader_lateral_offset_m].astype(float), np.nan)
-            self._y_pref = self.preferred.update(offset, settled, rows).copy()
-
-    def decide(self, obs: np.ndarray, rows: np.ndarray) -> np.ndarray:
-        """The inputs of the copies in ``rows`` (indices) at their decision; remembers their leader offsets."""
-        mask = np.zeros(self.n, dtype=bool)
-        mask[rows] = True
-        self.frame(obs, mask)
-        o = obs[rows]
-        present = o[:, OBS.leader_present] > 0.5
-        gap = np.maximum(o[:, OBS.leader_gap_m].astype(float), 0.0)
-        speed = np.maximum(o[:, OBS.ego_speed_mps].astype(float), 1.0)
-        headway = np.minimum(np.where(present, gap / speed, MAX_HEADWAY_S), MAX_HEADWAY_S)
-        parts = [o, headway.astype(np.float32)[:, None], self._history[rows], self.previous_action[rows]]
-        if self.informed:
-            v = o[:, OBS.ego_speed_mps].astype(float)
-            v = np.where(present, v + o[:, OBS.leader_relative_speed_mps].astype(float), v)
-            t_p = np.asarray(self.headway.at(np.maximum(v, 0.1)), dtype=float)
-            y_pref = self._y_pref[rows]
-            extra = np.stack([t_p, headway - t_p, y_pref, y_pref - o[:, OBS.ego_lateral_offset_m].astype(float)],
-                             axis=1)
-            parts.append(extra.astype(np.float32))
-        out = np.concatenate(parts, axis=1)
-        if self.history_len:
-            settled = present & (o[:, OBS.leader_settled] > 0.5)
-            history = self._history[rows]
-            history[:, 1:] = history[:, :-1].copy()
-            history[:, 0] = np.where(settled, o[:, OBS.leader_lateral_offset_m], 0.0)
-            self._history[rows] = history
-        return out
+__all__ = ["BatchedAgentVecEnv"]
 
 
 class BatchedAgentVecEnv(VecEnv):
@@ -234,8 +49,8 @@ class BatchedAgentVecEnv(VecEnv):
         self.core, self.scenario_config = self.inner.core, config
         n = self.inner.num_envs
         self.frames = frames_per_decision(config, decision_hz)
-        self.features = BatchedFeatures(n, make_features(inputs, history_len, profile, config))
-        self.reward = BatchedReward(n, reward, profile, config)
+        self.features = make_features(inputs, history_len, profile, config, n=n)
+        self.reward = RewardTerms(n, reward, profile, config)
         self.base = residual_base(profile, config) if residual_bound is not None else None
         self.bound = None if residual_bound is None else np.asarray(residual_bound, dtype=np.float32).reshape(2)
         self.stagger = bool(stagger)
@@ -292,7 +107,7 @@ class BatchedAgentVecEnv(VecEnv):
                 env_action = np.clip(base + self.bound * action, -1.0, 1.0)
             raw, _, term, trunc = self.core.step(env_action, rows=running)
             info = self.core.info_arrays()
-            total += np.where(running, self.reward.step(info, running), 0.0)
+            total += np.where(running, self.reward.step(info, running)[0], 0.0)
             self._raw[running] = raw[running]
             ended = np.flatnonzero(running & (term | trunc))
             if ended.size:

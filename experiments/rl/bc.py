@@ -31,7 +31,6 @@ import hwp_env
 from controllers.idm import IDMParams, idm_acceleration_array
 from controllers.lateral import safe_lateral_bound_m
 from controllers.profiles import DriverProfile
-from experiments.rl.batched import BatchedFeatures
 from experiments.rl.envs import AgentFeatures, frames_per_decision, make_features
 from experiments.studies.population import human_drivers
 from hwp_env.config import SAFE_BOUNDARY_MARGIN_M, ScenarioConfig, make_config
@@ -227,7 +226,7 @@ def learner_rollout(model: BCModel | None, demonstrator: DemonstratorLabels, fea
     venv.reset()
     core = venv.core
     obs = core.observe()
-    batch = BatchedFeatures(n, features)
+    batch = features.copies(n)
     batch.reset(np.arange(n))
     demonstrator.reset()
     inputs: list[list[np.ndarray]] = [[] for _ in range(n)]

@@ -32,7 +32,7 @@ from hwp_env.observation import OBS, OBSERVATION_FIELDS, observation_bounds
 
 __all__ = ["AgentFeatures", "InformedFeatures", "InformedObservation", "DecisionWrapper", "ResidualAction",
            "INPUTS", "frames_per_decision", "history_length", "make_features", "make_agent_env",
-           "SIMULATION_HZ", "MAX_HEADWAY_S"]
+           "SIMULATION_HZ", "MAX_HEADWAY_S", "time_headway_s"]
 
 #: The agent's inputs: ``informed`` (what P is told, from the driver's profile) or ``blind``.
 INPUTS = ("informed", "blind")
@@ -61,16 +61,26 @@ def history_length(history_s: float, decision_hz: int) -> int:
 
 
 class AgentFeatures:
-    """The agent's input at successive decisions of one episode (module docstring).
+    """The agent's input at successive decisions of ``n`` copies' episodes (module docstring).
+
+    One env is a batch of one: ``features(obs)`` of a 1-D observation returns a 1-D input,
+    ``record_action`` of a 2-vector returns the clipped 2-vector. The batched training env
+    and the DAgger rollouts use the ``rows`` of :meth:`decide` and :meth:`frame`.
 
     Args:
         history_len: K, the number of past leader offsets.
+        n: copies.
     """
 
-    def __init__(self, history_len: int) -> None:
-        self.history_len = int(history_len)
+    def __init__(self, history_len: int, n: int = 1) -> None:
+        self.history_len, self.n = int(history_len), int(n)
         self.size = _N_OBS + 1 + self.history_len + 2
-        self.reset()
+        self._history = np.zeros((self.n, self.history_len), dtype=np.float32)
+        self.previous_action = np.zeros((self.n, 2), dtype=np.float32)
+
+    def copies(self, n: int) -> AgentFeatures:
+        """A fresh input builder of the same layout and parameters for ``n`` copies."""
+        return AgentFeatures(self.history_len, n)
 
     @property
     def space(self) -> spaces.Box:
@@ -81,39 +91,60 @@ class AgentFeatures:
                                np.ones(2)]).astype(np.float32)
         return spaces.Box(low, high, dtype=np.float32)
 
-    def reset(self) -> None:
-        self._history = np.zeros(self.history_len, dtype=np.float32)
-        self._previous_action = np.zeros(2, dtype=np.float32)
+    def reset(self, rows: np.ndarray | None = None) -> None:
+        """New episodes in ``rows`` (indices or a bool mask; every copy if None)."""
+        rows = slice(None) if rows is None else rows
+        self._history[rows] = 0.0
+        self.previous_action[rows] = 0.0
+
+    def record_action(self, actions: np.ndarray) -> np.ndarray:
+        """Remember the actions taken (clipped to [-1, 1], as the env applies them); returns them."""
+        self.previous_action = np.clip(np.asarray(actions, dtype=np.float32).reshape(self.n, 2), -1.0, 1.0)
+        return self.previous_action[0] if np.ndim(actions) == 1 else self.previous_action
+
+    def frame(self, obs: np.ndarray, rows: np.ndarray | None = None) -> None:
+        """See a 50 Hz frame between two decisions of the copies in ``rows`` (a bool mask; all
+        if None); the blind input keeps no per-frame state."""
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        """The input for the decision at raw observation ``obs``; then remembers its leader offset."""
+        """The inputs of every copy at a decision: ``(n, n_obs) -> (n, size)``, or 1-D for one env."""
         obs = np.asarray(obs, dtype=np.float32)
-        if obs[OBS.leader_present] > 0.5:
-            headway = max(float(obs[OBS.leader_gap_m]), 0.0) / max(float(obs[OBS.ego_speed_mps]), 1.0)
-        else:
-            headway = MAX_HEADWAY_S
-        headway = np.array([min(headway, MAX_HEADWAY_S)], dtype=np.float32)
-        out = np.concatenate([obs, headway, self._history, self._previous_action])
+        if obs.ndim == 1:
+            return self.decide(obs[None], np.arange(1))[0]
+        return self.decide(obs, np.arange(self.n))
+
+    def decide(self, obs: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """The inputs of the copies in ``rows`` (indices) at their decision, from the raw
+        observations ``obs`` of all copies; then remembers their leader offsets."""
+        mask = np.zeros(self.n, dtype=bool)
+        mask[rows] = True
+        self.frame(obs, mask)
+        o = obs[rows]
+        present = o[:, OBS.leader_present] > 0.5
+        headway = time_headway_s(o)
+        parts = [o, headway.astype(np.float32)[:, None], self._history[rows], self.previous_action[rows]]
+        parts += self._extra(o, rows, headway)
+        out = np.concatenate(parts, axis=1)
         if self.history_len:
-            settled = obs[OBS.leader_present] > 0.5 and obs[OBS.leader_settled] > 0.5
-            self._history[1:] = self._history[:-1]
-            self._history[0] = obs[OBS.leader_lateral_offset_m] if settled else 0.0
+            settled = present & (o[:, OBS.leader_settled] > 0.5)
+            history = self._history[rows]
+            history[:, 1:] = history[:, :-1].copy()
+            history[:, 0] = np.where(settled, o[:, OBS.leader_lateral_offset_m], 0.0)
+            self._history[rows] = history
         return out
 
-    def record_action(self, action: np.ndarray) -> np.ndarray:
-        """Remember the action taken (clipped to [-1, 1], as the env applies it); returns it."""
-        self._previous_action = np.clip(np.asarray(action, dtype=np.float32).reshape(2), -1.0, 1.0)
-        return self._previous_action
-
-    def frame(self, obs: np.ndarray) -> None:
-        """See a 50 Hz frame between two decisions (the blind input keeps no per-frame state)."""
+    def _extra(self, obs: np.ndarray, rows: np.ndarray, headway: np.ndarray) -> list[np.ndarray]:
+        """Columns appended to the blind input (none)."""
+        return []
 
 
-def _time_headway_s(obs: np.ndarray) -> float:
-    """Net gap over ego speed, as :class:`AgentFeatures` computes it (``MAX_HEADWAY_S`` without a leader)."""
-    if obs[OBS.leader_present] <= 0.5:
-        return MAX_HEADWAY_S
-    return min(max(float(obs[OBS.leader_gap_m]), 0.0) / max(float(obs[OBS.ego_speed_mps]), 1.0), MAX_HEADWAY_S)
+def time_headway_s(obs: np.ndarray) -> np.ndarray:
+    """Net gap over ego speed (at least 1 m/s) of raw observations ``(n, n_obs)``, capped at
+    ``MAX_HEADWAY_S`` (which it is without a leader) [s]."""
+    present = obs[:, OBS.leader_present] > 0.5
+    gap = np.maximum(obs[:, OBS.leader_gap_m].astype(float), 0.0)
+    speed = np.maximum(obs[:, OBS.ego_speed_mps].astype(float), 1.0)
+    return np.minimum(np.where(present, gap / speed, MAX_HEADWAY_S), MAX_HEADWAY_S)
 
 
 class InformedFeatures(AgentFeatures):
@@ -129,17 +160,22 @@ class InformedFeatures(AgentFeatures):
         history_len: K of :class:`AgentFeatures`.
         profile: the driver whose preferences are given.
         scenario: the scenario (its 50 Hz step and safe boundary).
+        n: copies.
     """
 
     EXTRA = ("preferred_headway_s", "headway_minus_preferred_s", "preferred_offset_m", "offset_error_m")
 
-    def __init__(self, history_len: int, profile: DriverProfile, scenario: ScenarioConfig) -> None:
+    def __init__(self, history_len: int, profile: DriverProfile, scenario: ScenarioConfig, n: int = 1) -> None:
+        super().__init__(history_len, n)
+        self.profile, self.scenario = profile, scenario
         self.headway = PersonalHeadway.from_kph(profile.time_headway_s)
         bound = safe_lateral_bound_m(scenario.lane_width_m, scenario.ego_width_m, SAFE_BOUNDARY_MARGIN_M)
-        self.preferred = LateralReference(profile.alpha, profile.tau_s, scenario.policy_dt_s, bound_m=bound)
-        self._fresh = True
-        super().__init__(history_len)
+        self.preferred = LateralReference(profile.alpha, profile.tau_s, scenario.policy_dt_s, bound_m=bound, n=n)
+        self._y_pref = np.zeros(self.n)
         self.size += len(self.EXTRA)
+
+    def copies(self, n: int) -> InformedFeatures:
+        return InformedFeatures(self.history_len, self.profile, self.scenario, n)
 
     @property
     def space(self) -> spaces.Box:
@@ -149,42 +185,42 @@ class InformedFeatures(AgentFeatures):
                                            2 * _LEADER_OFFSET_BOUND_M]])
         return spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
 
-    def reset(self) -> None:
-        super().reset()
-        self.preferred.reset()
-        self._y_pref = 0.0
+    def reset(self, rows: np.ndarray | None = None) -> None:
+        super().reset(rows)
+        self._y_pref[slice(None) if rows is None else rows] = 0.0
+        self.preferred.reset(rows)
 
-    def frame(self, obs: np.ndarray) -> None:
-        present = obs[OBS.leader_present] > 0.5
-        settled = bool(present and obs[OBS.leader_settled] > 0.5)
-        self._y_pref = float(self.preferred.update(float(obs[OBS.leader_lateral_offset_m]) if present else None,
-                                                   settled)[0])
+    def frame(self, obs: np.ndarray, rows: np.ndarray | None = None) -> None:
+        obs = np.asarray(obs, dtype=np.float32).reshape(self.n, -1)
+        rows = np.ones(self.n, dtype=bool) if rows is None else rows
+        present = obs[:, OBS.leader_present] > 0.5
+        settled = present & (obs[:, OBS.leader_settled] > 0.5)
+        offset = np.where(present, obs[:, OBS.leader_lateral_offset_m].astype(float), np.nan)
+        self._y_pref = self.preferred.update(offset, settled, rows).copy()
 
-    def preferred_headway_s(self, obs: np.ndarray) -> float:
-        """T_p behind the leader at its speed (``ego speed + relative speed``), else at the ego's speed [s]."""
-        v = float(obs[OBS.ego_speed_mps])
-        if obs[OBS.leader_present] > 0.5:
-            v = v + float(obs[OBS.leader_relative_speed_mps])
-        return float(self.headway.at(max(v, 0.1)))
+    def preferred_headway_s(self, obs: np.ndarray) -> np.ndarray:
+        """T_p behind the leader at its speed (``ego speed + relative speed``), else at the ego's
+        speed, of raw observations ``(n, n_obs)`` [s]."""
+        v = obs[:, OBS.ego_speed_mps].astype(float)
+        v = np.where(obs[:, OBS.leader_present] > 0.5, v + obs[:, OBS.leader_relative_speed_mps].astype(float), v)
+        return np.asarray(self.headway.at(np.maximum(v, 0.1)), dtype=float)
 
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        obs = np.asarray(obs, dtype=np.float32)
-        self.frame(obs)
+    def _extra(self, obs: np.ndarray, rows: np.ndarray, headway: np.ndarray) -> list[np.ndarray]:
         t_p = self.preferred_headway_s(obs)
-        extra = np.array([t_p, _time_headway_s(obs) - t_p, self._y_pref,
-                          self._y_pref - float(obs[OBS.ego_lateral_offset_m])], dtype=np.float32)
-        return np.concatenate([super().__call__(obs), extra])
+        y_pref = self._y_pref[rows]
+        extra = np.stack([t_p, headway - t_p, y_pref, y_pref - obs[:, OBS.ego_lateral_offset_m].astype(float)], axis=1)
+        return [extra.astype(np.float32)]
 
 
 def make_features(inputs: str, history_len: int, profile: DriverProfile | None,
-                  scenario: ScenarioConfig) -> AgentFeatures:
-    """The agent's input builder: ``informed`` (needs the profile) or ``blind``."""
+                  scenario: ScenarioConfig, n: int = 1) -> AgentFeatures:
+    """The agent's input builder of ``n`` copies: ``informed`` (needs the profile) or ``blind``."""
     if inputs == "blind":
-        return AgentFeatures(history_len)
+        return AgentFeatures(history_len, n)
     if inputs == "informed":
         if profile is None:
             raise ConfigError("inputs 'informed' need a driver profile (--profiles P.json --driver ID)")
-        return InformedFeatures(history_len, profile, scenario)
+        return InformedFeatures(history_len, profile, scenario, n)
     raise ConfigError(f"inputs = {inputs!r} must be one of {INPUTS}")
 
 

@@ -3,9 +3,10 @@
 Both replace the env's reward; they are computed on every 50 Hz frame from the ``info``
 dict as a rate per second of driving times ``dt`` plus per-event terms, so a return does
 not depend on the decision rate. :func:`generic_reward` and :func:`personalized_reward`
-hold the maths; the wrappers read the info, keep the one-step history and add
-``info["reward_terms"]`` and, at an episode's end, ``info["episode_terms"]`` (the learning
-curve's diagnostics). Terms, weights and why: ``docs/rl-baselines.md``.
+hold the maths; :class:`RewardTerms` keeps the one-step history and the episode sums of
+``n`` copies (the batched training env's), and the wrappers are its batch of one on the
+env's info dict, adding ``info["reward_terms"]`` and, at an episode's end,
+``info["episode_terms"]`` (the learning curve's diagnostics). Terms, weights and why: ``docs/rl-baselines.md``.
 """
 
 from __future__ import annotations
@@ -37,6 +38,8 @@ __all__ = [
     "PersonalizedRewardWeights",
     "generic_reward",
     "personalized_reward",
+    "RewardTerms",
+    "info_arrays_of_one",
     "GenericReward",
     "PersonalizedReward",
     "make_reward_wrapper",
@@ -187,79 +190,163 @@ def personalized_reward(*, targeted: bool, time_headway_s: float | None, preferr
     return _total(terms, ("headway", "lateral", "lateral_accel", "boundary", "close_following"), dt_s)
 
 
+#: The env ``info`` keys the reward reads, with their array dtypes (None becomes NaN).
+_INFO_FLOATS = ("ego_accel_mps2", "ego_heading_rad", "ego_speed_mps", "ego_lateral_offset_m",
+                "leader_lateral_offset_m", "leader_lane_position_m", "leader_speed_mps", "time_headway_s")
+_INFO_FLAGS = ("leader_present", "leader_settled", "safe_boundary_crossed", "collision", "off_road")
+
+
+def info_arrays_of_one(info: dict[str, Any]) -> dict[str, np.ndarray]:
+    """An env's ``info`` dict as the batched scenario's ``info_arrays()`` of one copy (NaN for None)."""
+    arrays = {key: np.array([math.nan if info[key] is None else info[key]], dtype=float) for key in _INFO_FLOATS}
+    arrays.update({key: np.array([bool(info[key])]) for key in _INFO_FLAGS})
+    return arrays
+
+
+class RewardTerms:
+    """The reward of every 50 Hz frame and the episode diagnostics of ``n`` copies.
+
+    The one implementation behind the wrappers (``n = 1``) and the batched training env:
+    it keeps each copy's one-step history (acceleration, heading), the driver's preferred
+    offset (Eq. 5, ``personalized``) and the episode sums.
+
+    Args:
+        n: copies.
+        reward: ``generic`` or ``personalized``.
+        profile: the driver (``personalized``).
+        scenario: the scenario (its 50 Hz step, lane width, speed limit).
+        weights: the term weights (the reward's defaults if None).
+    """
+
+    def __init__(self, n: int, reward: str, profile: DriverProfile | None, scenario: ScenarioConfig,
+                 weights: GenericRewardWeights | PersonalizedRewardWeights | None = None) -> None:
+        if reward not in REWARDS:
+            raise ConfigError(f"reward = {reward!r} must be one of {REWARDS}")
+        if reward == "personalized" and profile is None:
+            raise ConfigError("reward 'personalized' needs a driver profile (--profiles P.json --driver ID)")
+        self.name, self.n, self.scenario, self.profile = reward, n, scenario, profile
+        self.dt_s = scenario.policy_dt_s
+        self.desired_speed_mps = scenario.speed_limit_kmh * KMH
+        self.safe_bound_m = safe_lateral_bound_m(scenario.lane_width_m, scenario.ego_width_m, SAFE_BOUNDARY_MARGIN_M)
+        if reward == "personalized":
+            self.headway = PersonalHeadway.from_kph(profile.time_headway_s)
+            self.preferred = LateralReference(profile.alpha, profile.tau_s, self.dt_s, bound_m=self.safe_bound_m,
+                                              n=n)
+            self.weights: Any = PersonalizedRewardWeights() if weights is None else weights
+        else:
+            self.weights = GenericRewardWeights() if weights is None else weights
+        #: The driver's preferred offset of each copy after the last frame [m] (``personalized``).
+        self.preferred_offset_m = np.zeros(n)
+        self._accel, self._heading = np.zeros(n), np.zeros(n)
+        self._sums = {key: np.zeros(n) for key in ("headway_abs", "headway_n", "lateral_sq", "lateral_n",
+                                                   "boundary", "steps")}
+
+    def reset(self, rows: np.ndarray, info: dict[str, np.ndarray]) -> None:
+        """New episodes in ``rows``; ``info``: the info arrays right after their reset."""
+        self._accel[rows] = info["ego_accel_mps2"][rows]
+        self._heading[rows] = info["ego_heading_rad"][rows]
+        for values in self._sums.values():
+            values[rows] = 0.0
+        self.preferred_offset_m[rows] = 0.0
+        if self.name == "personalized":
+            self.preferred.reset(rows)
+
+    def preferred_headway_s(self, info: dict[str, np.ndarray]) -> np.ndarray:
+        """The driver's T_p behind each copy's leader (at its speed; the ego's without one) [s]."""
+        leader_speed = info["leader_speed_mps"]
+        speed = np.where(np.isnan(leader_speed), info["ego_speed_mps"], leader_speed)
+        return np.asarray(self.headway.at(np.maximum(speed, 0.1)), dtype=float)
+
+    def step(self, info: dict[str, np.ndarray], rows: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """``(reward, terms)`` of one frame in every copy (meaningful where ``rows``, a bool mask)."""
+        accel, heading, v = info["ego_accel_mps2"], info["ego_heading_rad"], info["ego_speed_mps"]
+        accel_change = accel - self._accel
+        lateral_accel = v * (heading - self._heading) / self.dt_s
+        self._accel = np.where(rows, accel, self._accel)
+        self._heading = np.where(rows, heading, self._heading)
+        y = info["ego_lateral_offset_m"]
+        settled = info["leader_settled"]
+        crashed = info["collision"] | info["off_road"]
+        present = info["leader_present"]
+        if self.name == "generic":
+            self._account(info, rows, None, np.where(settled, y, np.nan))
+            return generic_reward(
+                speed_mps=v, desired_speed_mps=self.desired_speed_mps, lateral_offset_m=y,
+                accel_change_mps2=accel_change, lateral_accel_mps2=lateral_accel,
+                boundary_crossed=info["safe_boundary_crossed"], crashed=crashed, dt_s=self.dt_s,
+                weights=self.weights)
+        y_pref = self.preferred.update(np.where(present, info["leader_lateral_offset_m"], np.nan), settled, rows)
+        self.preferred_offset_m = np.where(rows, y_pref, self.preferred_offset_m)
+        lateral_error = y - y_pref
+        with np.errstate(invalid="ignore"):
+            targeted = present & (np.abs(info["leader_lane_position_m"]) < 0.5 * self.scenario.lane_width_m)
+        preferred_headway = self.preferred_headway_s(info)
+        thw = info["time_headway_s"]
+        self._account(info, rows, np.where(targeted & ~np.isnan(thw), thw - preferred_headway, np.nan),
+                      np.where(settled, lateral_error, np.nan))
+        return personalized_reward(
+            targeted=targeted, time_headway_s=thw, preferred_headway_s=preferred_headway, speed_mps=v,
+            desired_speed_mps=np.where(present, info["leader_speed_mps"], self.desired_speed_mps),
+            lateral_error_m=lateral_error, accel_change_mps2=accel_change, lateral_accel_mps2=lateral_accel,
+            boundary_crossed=info["safe_boundary_crossed"], crashed=crashed, dt_s=self.dt_s, weights=self.weights)
+
+    def _account(self, info: dict[str, np.ndarray], rows: np.ndarray, headway_error: np.ndarray | None,
+                 lateral_error: np.ndarray) -> None:
+        s = self._sums
+        s["steps"] += rows
+        s["boundary"] += rows & info["safe_boundary_crossed"]
+        if headway_error is not None:
+            has = rows & ~np.isnan(headway_error)
+            s["headway_abs"] += np.where(has, np.minimum(np.abs(headway_error), MAX_DIAGNOSTIC_HEADWAY_ERROR_S), 0.0)
+            s["headway_n"] += has
+        has = rows & ~np.isnan(lateral_error)
+        s["lateral_sq"] += np.where(has, lateral_error, 0.0) ** 2
+        s["lateral_n"] += has
+
+    def episode_terms(self, k: int, info: dict[str, np.ndarray]) -> dict[str, float]:
+        """Copy ``k``'s episode diagnostics (the wrappers' ``info["episode_terms"]``)."""
+        s = {key: float(values[k]) for key, values in self._sums.items()}
+        return {
+            "headway_error_s": s["headway_abs"] / s["headway_n"] if s["headway_n"] else math.nan,
+            "lateral_error_m": float(np.sqrt(s["lateral_sq"] / s["lateral_n"])) if s["lateral_n"] else math.nan,
+            "boundary_share": s["boundary"] / max(s["steps"], 1),
+            "crash": float(info["collision"][k] or info["off_road"][k]),
+        }
+
+
 class _RewardWrapper(gym.Wrapper):
-    """Shared bookkeeping: the one-step history and the episode diagnostics."""
+    """A gymnasium reward wrapper: :class:`RewardTerms` of one copy on the env's info dict."""
 
     name = ""
 
-    def __init__(self, env: gym.Env) -> None:
+    def __init__(self, env: gym.Env, profile: DriverProfile | None,
+                 weights: GenericRewardWeights | PersonalizedRewardWeights) -> None:
         super().__init__(env)
         config = getattr(env.unwrapped, "scenario_config", None)
         if not isinstance(config, ScenarioConfig):
             raise ConfigError(f"{type(self).__name__} needs an hwp scenario env, got {env.unwrapped!r}")
         self.scenario: ScenarioConfig = config
-        self.dt_s = config.policy_dt_s
-        self.desired_speed_mps = config.speed_limit_kmh * KMH
-        self.safe_bound_m = safe_lateral_bound_m(config.lane_width_m, config.ego_width_m,
-                                                 SAFE_BOUNDARY_MARGIN_M)
-        self._reset_history(None)
-
-    def _reset_history(self, info: dict[str, Any] | None) -> None:
-        self._accel = info["ego_accel_mps2"] if info else 0.0
-        self._heading = info["ego_heading_rad"] if info else 0.0
-        self._sums = {"headway_abs": 0.0, "headway_n": 0, "lateral_sq": 0.0, "lateral_n": 0,
-                      "boundary": 0, "steps": 0}
+        self.terms = RewardTerms(1, self.name, profile, config, weights)
+        self.weights = weights
+        self.dt_s, self.desired_speed_mps, self.safe_bound_m = (
+            self.terms.dt_s, self.terms.desired_speed_mps, self.terms.safe_bound_m)
+        self._one = np.ones(1, dtype=bool)
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
-        self._reset_history(info)
-        self._on_reset()
+        self.terms.reset(np.arange(1), info_arrays_of_one(info))
         return obs, info
-
-    def _on_reset(self) -> None:
-        pass
-
-    def _kinematics(self, info: dict[str, Any]) -> tuple[float, float]:
-        accel_change = info["ego_accel_mps2"] - self._accel
-        lateral_accel = info["ego_speed_mps"] * (info["ego_heading_rad"] - self._heading) / self.dt_s
-        self._accel, self._heading = info["ego_accel_mps2"], info["ego_heading_rad"]
-        return accel_change, lateral_accel
-
-    def _targeted(self, info: dict[str, Any]) -> bool:
-        position = info["leader_lane_position_m"]
-        return bool(info["leader_present"] and position is not None
-                    and abs(position) < 0.5 * self.scenario.lane_width_m)
-
-    def _account(self, info: dict[str, Any], headway_error: float | None, lateral_error: float | None) -> None:
-        s = self._sums
-        s["steps"] += 1
-        s["boundary"] += int(info["safe_boundary_crossed"])
-        if headway_error is not None:
-            s["headway_abs"] += min(abs(headway_error), MAX_DIAGNOSTIC_HEADWAY_ERROR_S)
-            s["headway_n"] += 1
-        if lateral_error is not None:
-            s["lateral_sq"] += lateral_error ** 2
-            s["lateral_n"] += 1
-
-    def _episode_terms(self, info: dict[str, Any]) -> dict[str, float]:
-        s = self._sums
-        return {
-            "headway_error_s": s["headway_abs"] / s["headway_n"] if s["headway_n"] else math.nan,
-            "lateral_error_m": math.sqrt(s["lateral_sq"] / s["lateral_n"]) if s["lateral_n"] else math.nan,
-            "boundary_share": s["boundary"] / max(s["steps"], 1),
-            "crash": float(info["collision"] or info["off_road"]),
-        }
 
     def step(self, action):
         obs, _, terminated, truncated, info = self.env.step(action)
-        reward, terms = self._reward(info)
-        info["reward_terms"] = terms
+        arrays = info_arrays_of_one(info)
+        reward, terms = self.terms.step(arrays, self._one)
+        info["reward_terms"] = {key: float(value[0]) for key, value in terms.items()}
+        if self.name == "personalized":
+            info["preferred_lateral_offset_m"] = float(self.terms.preferred_offset_m[0])
         if terminated or truncated:
-            info["episode_terms"] = self._episode_terms(info)
-        return obs, reward, terminated, truncated, info
-
-    def _reward(self, info: dict[str, Any]) -> tuple[float, dict[str, float]]:
-        raise NotImplementedError
+            info["episode_terms"] = self.terms.episode_terms(0, arrays)
+        return obs, float(reward[0]), terminated, truncated, info
 
 
 class GenericReward(_RewardWrapper):
@@ -273,18 +360,7 @@ class GenericReward(_RewardWrapper):
     name = "generic"
 
     def __init__(self, env: gym.Env, weights: GenericRewardWeights = GenericRewardWeights()) -> None:
-        super().__init__(env)
-        self.weights = weights
-
-    def _reward(self, info: dict[str, Any]) -> tuple[float, dict[str, float]]:
-        accel_change, lateral_accel = self._kinematics(info)
-        y = info["ego_lateral_offset_m"]
-        self._account(info, None, y if info["leader_settled"] else None)
-        return generic_reward(
-            speed_mps=info["ego_speed_mps"], desired_speed_mps=self.desired_speed_mps, lateral_offset_m=y,
-            accel_change_mps2=accel_change, lateral_accel_mps2=lateral_accel,
-            boundary_crossed=bool(info["safe_boundary_crossed"]),
-            crashed=bool(info["collision"] or info["off_road"]), dt_s=self.dt_s, weights=self.weights)
+        super().__init__(env, None, weights)
 
 
 class PersonalizedReward(_RewardWrapper):
@@ -302,39 +378,8 @@ class PersonalizedReward(_RewardWrapper):
                  weights: PersonalizedRewardWeights = PersonalizedRewardWeights()) -> None:
         if not isinstance(profile, DriverProfile):
             raise ConfigError(f"PersonalizedReward needs a DriverProfile, got {profile!r}")
-        super().__init__(env)
+        super().__init__(env, profile, weights)
         self.profile = profile
-        self.weights = weights
-        self.headway = PersonalHeadway.from_kph(profile.time_headway_s)
-        self.preferred = LateralReference(profile.alpha, profile.tau_s, self.dt_s, bound_m=self.safe_bound_m)
-
-    def _on_reset(self) -> None:
-        self.preferred.reset()
-
-    def preferred_headway_s(self, info: dict[str, Any]) -> float:
-        """The driver's T_p behind the current leader (at its speed) [s]."""
-        speed = info["leader_speed_mps"] if info["leader_speed_mps"] is not None else info["ego_speed_mps"]
-        return float(self.headway.at(max(speed, 0.1)))
-
-    def _reward(self, info: dict[str, Any]) -> tuple[float, dict[str, float]]:
-        accel_change, lateral_accel = self._kinematics(info)
-        settled = bool(info["leader_settled"])
-        y_pref = float(self.preferred.update(info["leader_lateral_offset_m"] if info["leader_present"] else None,
-                                             settled)[0])
-        lateral_error = info["ego_lateral_offset_m"] - y_pref
-        targeted = self._targeted(info)
-        preferred_headway = self.preferred_headway_s(info)
-        thw = info["time_headway_s"]
-        headway_error = thw - preferred_headway if targeted and thw is not None else None
-        self._account(info, headway_error, lateral_error if settled else None)
-        info["preferred_lateral_offset_m"] = y_pref
-        return personalized_reward(
-            targeted=targeted, time_headway_s=thw, preferred_headway_s=preferred_headway,
-            speed_mps=info["ego_speed_mps"],
-            desired_speed_mps=info["leader_speed_mps"] if info["leader_present"] else self.desired_speed_mps,
-            lateral_error_m=lateral_error, accel_change_mps2=accel_change, lateral_accel_mps2=lateral_accel,
-            boundary_crossed=bool(info["safe_boundary_crossed"]),
-            crashed=bool(info["collision"] or info["off_road"]), dt_s=self.dt_s, weights=self.weights)
 
 
 def make_reward_wrapper(env: gym.Env, reward: str, profile: DriverProfile | None = None) -> gym.Wrapper:
