@@ -7,9 +7,11 @@ import math
 import numpy as np
 import pytest
 
+import hwp_env
 from controllers import table2_profiles
 from experiments.rl.batched import BatchedAgentVecEnv
-from experiments.rl.envs import make_agent_env
+from experiments.rl.envs import make_agent_env, make_features
+from hwp_env.config import make_config
 from hwp_env.errors import ConfigError
 
 #: One short stage (12 s: merge, two offsets, exit), reference actions, the default traffic.
@@ -88,3 +90,26 @@ def test_bad_arguments_get_the_agent_envs_one_line_errors():
     with pytest.raises(ConfigError, match="reward 'personalized' needs a driver profile"):
         BatchedAgentVecEnv(SHORT, n_envs=2, seed=0, reward="personalized", profile=None, decision_hz=5,
                            history_len=0)
+
+
+def test_features_of_n_copies_step_only_the_given_rows_and_copy_k_equals_a_batch_of_one():
+    config = make_config(SHORT)
+    batch = hwp_env.make_batched(3, config=config, seed=SEED)
+    batch.reset()
+    core = batch.core
+    many = make_features("informed", 4, PROFILE, config, n=3)
+    one = many.copies(1)
+    assert type(one) is type(many) and (one.n, one.size) == (1, many.size)
+    many.reset()
+    rows = np.array([True, False, True])
+    for t in range(120):
+        obs, *_ = core.step(np.zeros((3, 2), dtype=np.float32))
+        if t % 5:
+            many.frame(obs, rows)
+            one.frame(obs[2])
+        else:
+            x = many.decide(obs, np.array([0, 2]))
+            np.testing.assert_array_equal(x[1], one(obs[2]), err_msg=f"frame {t}")
+            assert one.record_action(np.array([2.0, -0.5], np.float32)).shape == (2,)
+            many.record_action(np.tile([2.0, -0.5], (3, 1)))
+    np.testing.assert_array_equal(many.decide(obs, np.array([1]))[0, 19:25], [0, 0, 0, 0, 1, -0.5])  # no history yet

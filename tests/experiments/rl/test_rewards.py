@@ -14,11 +14,14 @@ from experiments.rl.rewards import (
     GenericRewardWeights,
     PersonalizedReward,
     PersonalizedRewardWeights,
+    RewardTerms,
     generic_reward,
+    info_arrays_of_one,
     make_reward_wrapper,
     personalized_reward,
     tent,
 )
+from hwp_env.config import make_config
 from hwp_env.errors import ConfigError
 from hwp_env.logs import load_episode
 from hwp_env.recording import EpisodeRecorder
@@ -143,3 +146,41 @@ def test_reward_errors_are_one_line_config_errors():
         GenericRewardWeights(crash=-1.0)
     with pytest.raises(ConfigError, match=r"needs an hwp scenario env"):
         GenericReward(gym.make("CartPole-v1"))
+
+
+def test_the_wrapper_is_the_reward_terms_of_one_copy_on_the_info_dict():
+    profile = table2_profiles()[1]
+    batch = hwp_env.make_batched(2, config=SHORT, seed=4)
+    batch.reset()
+    core = batch.core
+    terms = RewardTerms(2, "personalized", profile, make_config(SHORT))
+    terms.reset(np.arange(2), core.info_arrays())
+    env = PersonalizedReward(gym.make(hwp_env.FOLLOWING_DRIVING_ID, config=SHORT), profile)
+    env.reset(seed=5)
+    rows = np.ones(2, dtype=bool)
+    actions = np.random.default_rng(0).normal(0.0, 0.3, (400, 2, 2)).astype(np.float32)
+    for t in range(400):
+        core.step(actions[t], rows=rows)
+        reward, _ = terms.step(core.info_arrays(), rows)
+        _, single, _, _, info = env.step(actions[t, 1])
+        assert single == reward[1], t  # copy 1 was seeded 5, bit for bit
+        assert info["preferred_lateral_offset_m"] == terms.preferred_offset_m[1]
+    arrays = info_arrays_of_one(info)
+    assert terms.episode_terms(1, core.info_arrays()) == env.terms.episode_terms(0, arrays)
+
+
+def test_info_arrays_of_one_give_nan_for_none_and_bool_flags():
+    env = gym.make(hwp_env.FOLLOWING_DRIVING_ID, config=SHORT)
+    _, info = env.reset(seed=0)
+    info = dict(info, leader_speed_mps=None, collision=True)
+    arrays = info_arrays_of_one(info)
+    assert np.isnan(arrays["leader_speed_mps"]).all() and arrays["leader_speed_mps"].shape == (1,)
+    assert arrays["collision"].dtype == bool and arrays["collision"][0]
+    assert arrays["ego_speed_mps"][0] == info["ego_speed_mps"]
+
+
+def test_reward_terms_refuse_an_unknown_reward_and_a_missing_profile():
+    with pytest.raises(ConfigError, match=r"reward = 'dense' must be one of \('generic', 'personalized'\)"):
+        RewardTerms(2, "dense", None, make_config(SHORT))
+    with pytest.raises(ConfigError, match=r"reward 'personalized' needs a driver profile"):
+        RewardTerms(2, "personalized", None, make_config(SHORT))
