@@ -109,7 +109,7 @@ _GOLDEN_SSE = [[120764.1509496049, 917662.0145064037, 168239.88255762536],
 def test_error_sums_are_those_of_the_step_by_step_loop_bit_for_bit() -> None:
     pairs = [load_pair(DATA / "run-20-veh-30-pair-2030.csv"), load_pair(DATA / "run-20-veh-30-pair-2103.csv")]
     weights = [np.linspace(0.0, 2.0, p.n_samples) for p in pairs]
-    sse, _ = _run(_Batch.of(pairs, weights), _GOLDEN_THETA)
+    sse, _ = simulate_batch(PairBatch.of(pairs, weights), _GOLDEN_THETA)
     assert sse.tolist() == _GOLDEN_SSE
 
 
@@ -120,8 +120,8 @@ def test_a_set_simulates_the_same_whatever_its_companions() -> None:
     shared = _GOLDEN_THETA.copy()
     shared[5] = 0.0
     odd = np.append(params_to_vector(replace(TRUTH, accel_exponent=3.0, jam_distance_nonlinear_m=1.0)), 0.4)
-    alone_sse, alone_gaps = _run(_Batch.of([pair]), shared, keep=True)
-    mixed_sse, mixed_gaps = _run(_Batch.of([pair]), np.column_stack([shared, odd]), keep=True)
+    alone_sse, alone_gaps = simulate_batch(PairBatch.of([pair]), shared, keep=True)
+    mixed_sse, mixed_gaps = simulate_batch(PairBatch.of([pair]), np.column_stack([shared, odd]), keep=True)
     assert np.array_equal(mixed_sse[:, :3], alone_sse)
     assert np.array_equal(mixed_gaps[:, :, :3], alone_gaps)
 
