@@ -10,6 +10,7 @@ an :class:`OutputError` with one line that says what is wrong.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -24,7 +25,17 @@ from hwp_env.errors import HwpError
 
 __all__ = ["OutputError", "atomic_path", "atomic_write_text", "atomic_write_json", "atomic_write_bytes",
            "atomic_move", "ensure_folder", "check_output_folder", "check_output_file", "json_ready",
-           "new_file_mode"]
+           "new_file_mode", "file_sha256"]
+
+
+def file_sha256(path: str | os.PathLike[str]) -> str:
+    """SHA-256 of a file's bytes (hex), read in 1 MiB blocks (the runner, the study and
+    the held-out validation identify files by it)."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 class OutputError(HwpError, OSError):

@@ -15,7 +15,6 @@ from __future__ import annotations
 import errno
 import fcntl
 import functools
-import hashlib
 import json
 import os
 import re
@@ -33,7 +32,7 @@ from tqdm.auto import tqdm
 
 from experiments.runner.backends import Backend, RunnerOptions, make_backend
 from experiments.runner.manifest import MANIFEST_SCHEMA, ManifestWriter, load_manifest
-from hwp_env.io import check_output_folder, ensure_folder
+from hwp_env.io import check_output_folder, ensure_folder, file_sha256
 from hwp_env.errors import ConfigError, HwpError, LogFormatError
 
 __all__ = [
@@ -207,14 +206,6 @@ def output_lock(out_dir: str | os.PathLike[str]) -> Iterator[Path]:
         os.close(fd)
 
 
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for chunk in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
-
-
 def _entry(unit: WorkUnit, status: str = "pending", files: Sequence[Mapping[str, Any]] = (),
            summary: Mapping[str, Any] | None = None, error: str | None = None) -> dict[str, Any]:
     return {"key": unit.key, "driver_id": unit.driver_id, "driver_index": unit.driver_index,
@@ -228,7 +219,7 @@ def _file_records(out_dir: Path, files: Iterable[str]) -> list[dict[str, Any]]:
         path = out_dir / name
         if not path.is_file():
             raise LogFormatError(f"execute reported {name} but {path} does not exist; fix the unit function")
-        records.append({"path": Path(name).as_posix(), "bytes": path.stat().st_size, "sha256": _sha256(path)})
+        records.append({"path": Path(name).as_posix(), "bytes": path.stat().st_size, "sha256": file_sha256(path)})
     return records
 
 
@@ -239,7 +230,7 @@ def _is_complete(entry: Mapping[str, Any] | None, unit: WorkUnit, out_dir: Path,
     try:
         for record in entry["files"]:
             path = out_dir / record["path"]
-            if not path.is_file() or path.stat().st_size != record["bytes"] or _sha256(path) != record["sha256"]:
+            if not path.is_file() or path.stat().st_size != record["bytes"] or file_sha256(path) != record["sha256"]:
                 return False
         return verify is None or bool(verify(unit, out_dir, [r["path"] for r in entry["files"]]))
     except (HwpError, OSError, KeyError, TypeError):

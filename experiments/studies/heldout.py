@@ -35,7 +35,7 @@ from experiments.episodes import LoggedRun, drive_logged_runs
 from experiments.studies.manual import replicate_drives
 from hwp_env.checks import check_scalar
 from hwp_env.errors import DataFormatError
-from hwp_env.io import atomic_write_text, json_ready
+from hwp_env.io import atomic_write_text, file_sha256, json_ready
 from hwp_env.logs import load_episode
 from personalization.discovery import find_driver_logs
 
@@ -166,7 +166,7 @@ def run_heldout_validation(out_dir: str | os.PathLike[str], profiles: Sequence[D
     units, jobs, pilot_runs = _jobs(profiles, sessions, truth, seed)
     run_info = {"experiment": "heldout-validation", "seed": seed, "profiles": [p.to_json_dict() for p in profiles],
                 # The held-out drives by content, not by path: a moved results folder still resumes.
-                "heldout": {d: hashlib.sha256(path.read_bytes()).hexdigest() for d, path in sessions.items()},
+                "heldout": {d: file_sha256(path) for d, path in sessions.items()},
                 "floor": bool(truth)}
     with output_lock(out_dir) as out:
         report = run_units(units, None, out, run_info=run_info, options=options, progress=progress,

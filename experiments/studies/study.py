@@ -15,7 +15,6 @@ change a recorded step are refused. Walk-through: ``docs/study.md``.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import os
 import shutil
@@ -40,6 +39,7 @@ from hwp_env.io import (
     atomic_write_text,
     check_output_folder,
     ensure_folder,
+    file_sha256,
 )
 from experiments.studies.drive.command import DriveArgs, run_drive
 from experiments.studies.synthetic_study import PAPER_EFFECTS, synthetic_rr_ms, write_synthetic_ecg_edf
@@ -99,14 +99,6 @@ def plan(order: list[str], heldout: bool) -> list[str]:
     return steps + [f"record-{p}" for p in order] + ["questionnaire"]
 
 
-def sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 class Session:
     """The participant folder and its manifest (``session.json``)."""
 
@@ -129,7 +121,7 @@ class Session:
             if (self.folder / rel).exists():
                 raise ConfigError(f"{self.folder / rel} exists but step {step} is not recorded; move it away "
                                   "(hwp study never overwrites a file), then rerun")
-        journal = {rel: {"staged": str(p.relative_to(self.folder)), "sha256": sha256(p)} for rel, p in files.items()}
+        journal = {rel: {"staged": str(p.relative_to(self.folder)), "sha256": file_sha256(p)} for rel, p in files.items()}
         self.manifest["steps"][step] = {"state": "committing", "files": journal, "inputs": inputs}
         self.save()
         self.finish(step)
@@ -141,7 +133,7 @@ class Session:
             staged, final = self.folder / item["staged"], self.folder / rel
             if not final.exists():
                 atomic_move(staged, final)
-            if sha256(final) != item["sha256"]:
+            if file_sha256(final) != item["sha256"]:
                 raise DataFormatError(f"{final}: its checksum is not the one journalled for step {step}; "
                                       "the file was changed: restore it or start a new participant folder")
         entry["files"] = {rel: item["sha256"] for rel, item in entry["files"].items()}
@@ -168,7 +160,7 @@ class Session:
                 continue
             for rel, digest in entry["files"].items():
                 path = self.folder / rel
-                if not path.is_file() or sha256(path) != digest:
+                if not path.is_file() or file_sha256(path) != digest:
                     raise DataFormatError(f"{path} (step {step}) is missing or changed since it was recorded; "
                                           "restore it from a backup or start a new participant folder")
 
@@ -192,7 +184,7 @@ def _check_args(args: StudyArgs) -> None:
 
 def _options(args: StudyArgs) -> dict[str, Any]:
     return {"seed": args.seed, "virtual_participant": args.virtual_participant,
-            "profiles_sha256": sha256(Path(args.profiles)) if args.profiles else None, "short": args.short,
+            "profiles_sha256": file_sha256(Path(args.profiles)) if args.profiles else None, "short": args.short,
             "free_duration_s": args.free_duration_s, "heldout": args.heldout}
 
 
@@ -238,7 +230,7 @@ def _drive_folder(drive: str) -> str:
 def _truth_profiles(session: Session) -> str | None:
     opts = session.manifest["options"]
     path = opts.get("profiles")
-    if path is not None and (not Path(path).is_file() or sha256(Path(path)) != opts["profiles_sha256"]):
+    if path is not None and (not Path(path).is_file() or file_sha256(Path(path)) != opts["profiles_sha256"]):
         raise ConfigError(f"--profiles {path}: missing or changed since {session.manifest['participant']} started; "
                           "restore it, or use a new --participant")
     return path
@@ -323,7 +315,7 @@ def _record(session: Session, args: StudyArgs, step: str) -> None:
             raise ConfigError(f"--ecg {drive}={heart}: a ride's heart recording must end in {'/'.join(HEART_SUFFIXES)}")
         name = source.name if drive in PILOTS else f"recordings/{drive}-{source.name}"
         files[f"{folder}/{name}"] = _copy(source, stage / "heart" / source.name)
-        inputs["ecg"] = {"source": str(source.resolve()), "sha256": sha256(source)}
+        inputs["ecg"] = {"source": str(source.resolve()), "sha256": file_sha256(source)}
     elif virtual:
         name = "ecg.edf" if drive in PILOTS else f"recordings/{drive}-ecg.edf"
         files[f"{folder}/{name}"] = _synthetic_heart(session, drive, stage)
@@ -344,7 +336,7 @@ def _record(session: Session, args: StudyArgs, step: str) -> None:
             _copy(session.folder / episode, stage / Path(episode).name)
             import_gaze(source, stage / f"{stem}.gaze.parquet", stage / Path(episode).name)
             files[gaze_log] = stage / f"{stem}.gaze.parquet"
-        inputs["gaze"] = {"source": str(source.resolve()), "sha256": sha256(source)}
+        inputs["gaze"] = {"source": str(source.resolve()), "sha256": file_sha256(source)}
     elif drive in ("following", "heldout") and not (session.folder / gaze_log).exists():
         raise ConfigError(f"the {drive} drive has no gaze log (hwp personalize needs it): give --gaze {drive}=FILE "
                           "(the eye tracker's CSV or a hwp.gaze/1 log) and rerun the same command")
@@ -421,7 +413,7 @@ def _check_recorded_inputs(session: Session, args: StudyArgs) -> None:
             if entry.get("state") != "done":
                 continue
             recorded = entry["inputs"].get(option) or {}
-            if recorded.get("sha256") != sha256(Path(path)):
+            if recorded.get("sha256") != file_sha256(Path(path)):
                 was = recorded.get("source", "nothing")
                 raise ConfigError(f"--{option} {drive}={path}: the {drive} drive's recordings are recorded already "
                                   f"(--{option}: {was}); leave --{option} {drive} out, or use a new --participant")

@@ -20,8 +20,8 @@ from experiments.studies.study import (
     StudyArgs,
     plan,
     run_study,
-    sha256,
 )
+from hwp_env.io import file_sha256 as sha256
 from experiments.studies.analyse_study import analyse_study
 from experiments.studies.drive import session as drive_session
 from hwp_env.errors import ConfigError
