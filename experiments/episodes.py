@@ -54,7 +54,7 @@ def write_episode_log(episode: CopyEpisode, path: str | Path, metadata: Mapping[
         staged = stage.folder / path.name
         write_table(episode.frame, staged, EPISODE_SCHEMA, full)
         stage.add(staged, path)
-    return EpisodeLog(path, episode.frame, {"schema": EPISODE_SCHEMA.id, **full})
+    return EpisodeLog(path, episode.frame, full)
 
 
 def drive_logged_runs(runs: Sequence[LoggedRun], config: ScenarioConfig | Mapping[str, Any] | None

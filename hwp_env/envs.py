@@ -92,8 +92,7 @@ class HighwayScenarioEnv(AbstractEnv):
     @property
     def episode_duration_s(self) -> float:
         """Length of an episode [s]: the leader script, or ``duration_s`` for FreeDriving."""
-        script = self._world.script
-        return script.duration_s if script is not None else self.scenario_config.duration_s
+        return self._world.scenario.episode_duration_s(self.scenario_config, self._world.script)
 
     @property
     def cases(self) -> tuple[CaseLabel, ...]:

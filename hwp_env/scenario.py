@@ -289,6 +289,13 @@ class Scenario:
     def entry_point(self) -> str:
         return f"hwp_env.envs:{self.class_name}"
 
+    def episode_duration_s(self, config: ScenarioConfig, script: LeaderScript | None = None) -> float:
+        """Length of an episode [s]: the leader script's (``script``, if built already), or
+        ``config.duration_s`` without a leader."""
+        if not self.has_leader:
+            return config.duration_s
+        return (script if script is not None else LeaderScript(config)).duration_s
+
 
 FOLLOWING_DRIVING = Scenario(
     name="following", env_id="hwp/FollowingDriving-v0", class_name="FollowingDrivingEnv", has_leader=True,

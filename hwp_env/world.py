@@ -152,8 +152,7 @@ class World:
         self.config, self.scenario, self.rngs, self.n, self.ops = config, scenario, rngs, len(rngs), ops
         self.script = LeaderScript(config) if scenario.has_leader else None
         self.dt = config.simulation_dt_s
-        duration = self.script.duration_s if self.script is not None else config.duration_s
-        self.max_steps = int(round(duration / self.dt))
+        self.max_steps = int(round(scenario.episode_duration_s(config, self.script) / self.dt))
         self.timeline = self.script.timeline(self.dt, self.max_steps + 2) if self.script is not None else None
         # Per-frame tables of the script: Python lists read one element per frame (floats), or
         # contiguous arrays read with ``take`` (cheaper than gathering rows of a stacked table).

@@ -238,15 +238,20 @@ def _is_complete(entry: Mapping[str, Any] | None, unit: WorkUnit, out_dir: Path,
         return False
 
 
+def _one_line(exc: Exception) -> str:
+    """An exception as the manifest's one-line error: type, message, where it was raised."""
+    where = traceback.extract_tb(exc.__traceback__)[-1]
+    message = " ".join(str(exc).split()) or type(exc).__name__
+    return f"{type(exc).__name__}: {message} ({Path(where.filename).name}:{where.lineno})"
+
+
 def _execute_one(execute: Callable[[WorkUnit, Path], UnitResult], unit: WorkUnit,
                  out_dir: Path) -> tuple[UnitResult | None, str | None]:
     """Runs one unit; an exception becomes a one-line error for the manifest."""
     try:
         result = execute(unit, out_dir)
     except Exception as exc:  # recorded as a failed unit and reported, never swallowed
-        where = traceback.extract_tb(exc.__traceback__)[-1]
-        message = " ".join(str(exc).split()) or type(exc).__name__
-        return None, f"{type(exc).__name__}: {message} ({Path(where.filename).name}:{where.lineno})"
+        return None, _one_line(exc)
     if not isinstance(result, UnitResult):
         return None, f"execute returned {type(result).__name__}, expected UnitResult"
     return result, None
@@ -365,10 +370,7 @@ def _execute_chunk(execute_chunk: Callable[[Sequence[WorkUnit], Path], Sequence[
     try:
         results = list(execute_chunk(chunk, out_dir))
     except Exception as exc:  # recorded as failed units and reported, never swallowed
-        where = traceback.extract_tb(exc.__traceback__)[-1]
-        message = " ".join(str(exc).split()) or type(exc).__name__
-        error = f"{type(exc).__name__}: {message} ({Path(where.filename).name}:{where.lineno})"
-        return [(None, error)] * len(chunk)
+        return [(None, _one_line(exc))] * len(chunk)
     if len(results) != len(chunk):
         return [(None, f"execute_chunk returned {len(results)} results for {len(chunk)} units")] * len(chunk)
     return [(r, None) if isinstance(r, UnitResult) else

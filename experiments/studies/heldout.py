@@ -91,7 +91,8 @@ def _unit_runs(specs: Mapping[str, PilotSpec | None]) -> dict[str, str]:
 def _execute(units: Sequence[WorkUnit], out_dir: Path, *, jobs: Mapping[str, Any]) -> list[UnitResult]:
     """Drive the units' runs (pilots, or the human again for the floor) as copies of batches
     (one per scenario config), score each against its driver's B drive (``execute_chunk``)."""
-    humans = {unit.key: load_episode(jobs[unit.key]["human_log"]) for unit in units}
+    logs = {path: load_episode(path) for path in {jobs[unit.key]["human_log"] for unit in units}}  # once each
+    humans = {unit.key: logs[jobs[unit.key]["human_log"]] for unit in units}
     paths = {unit.key: out_dir / RUNS_DIR / f"driver-{unit.driver_id}" / f"{unit.algorithm}.parquet"
              for unit in units}
     groups: dict[str, list[WorkUnit]] = {}

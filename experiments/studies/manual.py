@@ -49,7 +49,7 @@ from hwp_env.errors import ConfigError, HwpError
 from hwp_env.io import check_output_file
 from hwp_env.logs import GAZE_SCHEMA, load_episode, load_table, write_table
 from hwp_env.recording import EPISODE_SCHEMA, staged_files
-from hwp_env.scenario import LeaderScript
+from hwp_env.scenario import get_scenario
 
 __all__ = [
     "SCENARIO_ENV_IDS",
@@ -181,7 +181,7 @@ def _drive_and_write(jobs: Sequence[_DriveJob], scenario: str, config: Mapping[s
     logs are those of driving the job alone (its own seeds only).
     """
     cfg = make_config(config)
-    script_s = _episode_duration_s(scenario, cfg)
+    script_s = get_scenario(SCENARIO_ENV_IDS[scenario]).episode_duration_s(cfg)
     planned_s = int(round(script_s / cfg.policy_dt_s)) * cfg.simulation_dt_s * cfg.frames_per_action
     gazes = [gaze_sequence(gaze_params(job.profile), scenario, planned_s, np.random.default_rng(job.gaze_seq))
              for job in jobs]
@@ -211,11 +211,6 @@ def _drive_and_write(jobs: Sequence[_DriveJob], scenario: str, config: Mapping[s
                           crossed_fraction=round(crossed / max(steps, 1), 6), gaze_samples=int(time_s.size),
                           trials=[{k: round(v, 6) for k, v in t.items()} for t in policy.trial_log(k)]))
     return out
-
-
-def _episode_duration_s(scenario: str, config: ScenarioConfig) -> float:
-    """The planned length of a scenario's episode [s] (the leader script, or ``duration_s``)."""
-    return LeaderScript(config).duration_s if scenario == "following" else config.duration_s
 
 
 def _log_metadata(profile: DriverProfile, scenario: str, session: str | None) -> dict[str, Any]:
