@@ -20,7 +20,7 @@ import pandas as pd
 
 from controllers.lateral import lateral_reference_trajectory, safe_lateral_bound_m
 from hwp_env.errors import DataFormatError
-from hwp_env.scenario import steady_following_window
+from hwp_env.scenario import STEADY_CASES, steady_following_window
 from hwp_env.units import PAPER_SPEED_BANDS_KMH
 
 __all__ = [
@@ -113,13 +113,15 @@ def check_following_table(data: pd.DataFrame) -> np.ndarray:
     return settled
 
 
-def steady_headways_s(data: pd.DataFrame, cases: Sequence[Mapping[str, Any]], n_stages: int) -> list[float]:
-    """Mean time headway of each stage over its steady following (its last case windows) [s]."""
+def steady_headways_s(data: pd.DataFrame, cases: Sequence[Mapping[str, Any]], n_stages: int,
+                      n_cases: int | None = STEADY_CASES) -> list[float]:
+    """Mean time headway of each stage over its steady following [s]: its last ``n_cases``
+    case windows (``None``: all of them, from the first case's start to the last one's end)."""
     t = data["time_s"].to_numpy(dtype=float)
     headway = data["time_headway_s"].to_numpy(dtype=float)
     means = []
     for k in range(n_stages):
-        start, end = steady_following_window(cases, k)
+        start, end = steady_following_window(cases, k, len(cases) if n_cases is None else n_cases)
         window = (t >= start) & (t <= end)
         means.append(float(np.nanmean(headway[window])) if np.isfinite(headway[window]).any() else math.nan)
     return means

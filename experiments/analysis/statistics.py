@@ -5,13 +5,16 @@ The paper compares its three algorithms (P, C1, C2) with a one-way ANOVA
 groups are not independent; :func:`repeated_measures_anova` (subjects x conditions) and
 :func:`friedman_with_posthoc` (rank-based, with Holm-corrected paired Wilcoxon tests)
 are the tests that respect that design. :func:`compare_conditions` runs all of them on
-one long table; :func:`paired_comparison` tests one treatment against one comparator
-(Wilcoxon, effect size, bootstrap interval) for the held-out validation.
+one long table; :func:`paired_comparison` tests one treatment against one comparator for the held-out
+validation (sign-flip test, BCa intervals, a four-way verdict with an equivalence margin), and
+:func:`retest_reliability` the test-retest ICC of a fitted parameter.
 """
 
 from __future__ import annotations
 
 import itertools
+import math
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -19,6 +22,7 @@ import numpy as np
 import pandas as pd
 import scipy.stats
 
+from hwp_env.checks import check_scalar
 from hwp_env.errors import DataFormatError
 
 __all__ = [
@@ -26,6 +30,12 @@ __all__ = [
     "FriedmanResult",
     "OneWayAnova",
     "PairedComparison",
+    "Reliability",
+    "VERDICTS",
+    "bca_interval",
+    "paired_verdict",
+    "sign_flip_p",
+    "retest_reliability",
     "PairwiseTest",
     "RepeatedMeasuresAnova",
     "compare_conditions",
@@ -355,22 +365,32 @@ def compare_conditions(
     )
 
 
+#: The four verdicts of a paired comparison of a lower-is-better endpoint (docs/validation.md).
+VERDICTS = ("helps", "equivalent", "harms", "inconclusive")
+#: Above this many non-zero differences the sign-flip test samples sign vectors instead of
+#: enumerating all ``2**m``.
+EXACT_SIGN_FLIP_MAX = 20
+
+
 @dataclass(frozen=True)
 class PairedComparison:
     """A treatment against one comparator on the same subjects (``difference = a - b``).
 
     Attributes:
         a, b: the two conditions.
-        n: subjects with a finite value in both.
-        n_tied: of them, subjects with no difference (the Wilcoxon test drops them).
+        n: subjects with a finite value in both (every test and interval uses these).
+        n_tied: of them, subjects with no difference.
         mean_a, mean_b: the conditions' means over those subjects.
-        mean_difference: mean of ``a - b`` (negative: ``a`` lower).
-        ci_low, ci_high: percentile bootstrap 95 % interval of the mean difference.
-        wilcoxon_p: two-sided Wilcoxon signed-rank p-value (1 when every pair ties).
-        rank_biserial: matched-pairs rank-biserial correlation in [-1, 1]: (sum of ranks of
-            positive differences - sum of negative ones) / total; -1 means ``a`` is lower for
-            every non-tied subject.
+        mean_difference: the estimate, mean of ``a - b`` (negative: ``a`` lower).
+        ci_low, ci_high: BCa bootstrap 95 % interval of the mean difference.
+        ci90_low, ci90_high: BCa bootstrap 90 % interval (the equivalence test's).
+        p: two-sided sign-flip permutation p-value of the mean difference.
+        p_method: ``"exact"`` (all sign vectors) or ``"monte-carlo"``.
+        rank_biserial: matched-pairs rank-biserial correlation in [-1, 1] (-1: ``a`` lower
+            for every non-tied subject).
         a_lower_share: share of subjects for whom ``a`` is strictly lower.
+        smallest_effect: the smallest difference of interest (``None``: no equivalence test).
+        verdict: one of :data:`VERDICTS` for a lower-is-better measure (:func:`paired_verdict`).
     """
 
     a: str
@@ -382,29 +402,110 @@ class PairedComparison:
     mean_difference: float
     ci_low: float
     ci_high: float
-    wilcoxon_p: float
+    ci90_low: float
+    ci90_high: float
+    p: float
+    p_method: str
     rank_biserial: float
     a_lower_share: float
+    smallest_effect: float | None
+    verdict: str
 
     @property
     def a_better(self) -> bool:
-        """``a`` significantly lower (p < 0.05 and the whole interval below 0)."""
-        return self.wilcoxon_p < 0.05 and self.ci_high < 0.0
+        """``a`` significantly lower (the verdict ``helps``)."""
+        return self.verdict == "helps"
+
+
+def sign_flip_p(differences: Sequence[float], *, n_samples: int = 100_000, random_state: int = 0) -> tuple[float, str]:
+    """Two-sided sign-flip permutation p-value of the mean of paired differences.
+
+    Under the null that each difference is symmetric about 0, every sign vector is
+    equally likely; p is the share of them whose sum is at least as far from 0 as the
+    observed one. Exact over all ``2**m`` vectors for ``m <= EXACT_SIGN_FLIP_MAX`` non-zero
+    differences (zeros do not change the sum), else ``n_samples`` seeded vectors with
+    the ``(1 + hits) / (1 + n_samples)`` estimate.
+
+    Returns:
+        ``(p, "exact" | "monte-carlo")``; ``(1.0, "exact")`` when every difference is 0.
+    """
+    d = np.asarray(differences, dtype=float)
+    d = d[d != 0.0]
+    observed = abs(float(d.sum()))
+    tolerance = 1e-9 * max(1.0, float(np.abs(d).sum()))
+    if d.size <= EXACT_SIGN_FLIP_MAX:
+        sums = np.zeros(1)
+        for value in d:  # the sums of all sign vectors, doubling per difference
+            sums = np.concatenate((sums + value, sums - value))
+        return float(np.mean(np.abs(sums) >= observed - tolerance)), "exact"
+    rng = np.random.default_rng(random_state)
+    hits, done = 0, 0
+    while done < n_samples:
+        size = min(10_000, n_samples - done)
+        signs = rng.integers(0, 2, size=(size, d.size), dtype=np.int8) * 2 - 1
+        hits += int(np.sum(np.abs(signs @ d) >= observed - tolerance))
+        done += size
+    return (1.0 + hits) / (1.0 + n_samples), "monte-carlo"
+
+
+def bca_interval(values: Sequence[float], confidence: float, *, n_boot: int = 10_000,
+                 random_state: int = 0) -> tuple[float, float]:
+    """Bias-corrected and accelerated bootstrap interval of the mean (``scipy.stats.bootstrap``).
+
+    Resamples subjects ``n_boot`` times (seeded). All values equal: the interval is that
+    value; where BCa is undefined (e.g. two values) the percentile interval is returned.
+    """
+    x = np.asarray(values, dtype=float)
+    if np.ptp(x) == 0.0:
+        return float(x[0]), float(x[0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for method in ("BCa", "percentile"):
+            result = scipy.stats.bootstrap((x,), np.mean, confidence_level=confidence, n_resamples=n_boot,
+                                           method=method, random_state=np.random.default_rng(random_state))
+            low, high = float(result.confidence_interval.low), float(result.confidence_interval.high)
+            if np.isfinite(low) and np.isfinite(high):
+                return low, high
+    return math.nan, math.nan
+
+
+def paired_verdict(p: float, ci95: tuple[float, float], ci90: tuple[float, float],
+                   smallest_effect: float | None, alpha: float = 0.05) -> str:
+    """The verdict on a lower-is-better measure from the tests of ``a - b``.
+
+    ``equivalent`` when the 90 % interval lies inside ``(-smallest_effect, +smallest_effect)``
+    (two one-sided tests at 5 %, TOST); otherwise ``helps`` when p < ``alpha`` and the 95 %
+    interval lies below 0, ``harms`` when p < ``alpha`` and it lies above 0, else
+    ``inconclusive`` (too few subjects, or too much spread, to decide). A difference
+    smaller than the smallest effect of interest is ``equivalent`` even when significant.
+    """
+    if smallest_effect is not None and -smallest_effect < ci90[0] and ci90[1] < smallest_effect:
+        return "equivalent"
+    if p < alpha and ci95[1] < 0.0:
+        return "helps"
+    if p < alpha and ci95[0] > 0.0:
+        return "harms"
+    return "inconclusive"
 
 
 def paired_comparison(a: Sequence[float], b: Sequence[float], *, names: tuple[str, str] = ("a", "b"),
-                      n_boot: int = 10_000, random_state: int = 0) -> PairedComparison:
-    """Wilcoxon signed-rank test, rank-biserial effect size and a bootstrap interval of ``a - b``.
+                      smallest_effect: float | None = None, alpha: float = 0.05, n_boot: int = 10_000,
+                      random_state: int = 0) -> PairedComparison:
+    """``a`` against ``b`` on the same subjects: sign-flip test, BCa intervals, effect size, verdict.
 
-    Pairs with a non-finite value are dropped. The bootstrap resamples subjects
-    (``n_boot`` times, seeded by ``random_state``).
+    Pairs with a non-finite value are dropped; the test, the intervals and the effect size
+    use the same remaining subjects. Seeded by ``random_state``.
 
     Raises:
         DataFormatError: the two sequences differ in length or fewer than 2 pairs remain.
+        ConfigError: ``smallest_effect`` is not a positive number.
     """
     x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     if x.shape != y.shape or x.ndim != 1:
         raise DataFormatError(f"paired values must be two sequences of one length, got {x.shape} and {y.shape}")
+    if smallest_effect is not None:
+        smallest_effect = check_scalar(smallest_effect, "smallest_effect", min_val=0.0,
+                                       include_boundaries="neither")
     keep = np.isfinite(x) & np.isfinite(y)
     x, y = x[keep], y[keep]
     if x.size < 2:
@@ -416,13 +517,70 @@ def paired_comparison(a: Sequence[float], b: Sequence[float], *, names: tuple[st
         ranks = scipy.stats.rankdata(np.abs(nonzero))
         r_plus, r_minus = ranks[nonzero > 0].sum(), ranks[nonzero < 0].sum()
         rank_biserial = float((r_plus - r_minus) / (r_plus + r_minus))
-        p = float(scipy.stats.wilcoxon(nonzero).pvalue)
     else:
-        rank_biserial, p = 0.0, 1.0
-    rng = np.random.default_rng(random_state)
-    boot = d[rng.integers(0, d.size, size=(n_boot, d.size))].mean(axis=1)
-    low, high = np.percentile(boot, [2.5, 97.5])
+        rank_biserial = 0.0
+    p, method = sign_flip_p(d, random_state=random_state)
+    ci95 = bca_interval(d, 0.95, n_boot=n_boot, random_state=random_state)
+    ci90 = bca_interval(d, 0.90, n_boot=n_boot, random_state=random_state)
     return PairedComparison(a=names[0], b=names[1], n=int(d.size), n_tied=int(d.size - nonzero.size),
                             mean_a=float(x.mean()), mean_b=float(y.mean()), mean_difference=float(d.mean()),
-                            ci_low=float(low), ci_high=float(high), wilcoxon_p=p, rank_biserial=rank_biserial,
-                            a_lower_share=float((d < 0).mean()))
+                            ci_low=ci95[0], ci_high=ci95[1], ci90_low=ci90[0], ci90_high=ci90[1], p=p,
+                            p_method=method, rank_biserial=rank_biserial, a_lower_share=float((d < 0).mean()),
+                            smallest_effect=smallest_effect,
+                            verdict=paired_verdict(p, ci95, ci90, smallest_effect, alpha))
+
+
+@dataclass(frozen=True)
+class Reliability:
+    """Test-retest agreement of one parameter measured twice per subject.
+
+    Attributes:
+        n: subjects with both values.
+        icc: ICC(A,1), two-way random effects, absolute agreement, single measurement
+            (McGraw and Wong 1996; Shrout and Fleiss' ICC(2,1)).
+        ci_low, ci_high: percentile bootstrap 95 % interval of the ICC over subjects.
+        between_sd: standard deviation of the subjects' mean values (the spread a
+            personalization can exploit).
+        within_sd: standard deviation of a single measurement around the subject's mean,
+            ``sqrt(MSE)`` of the two-way model (how far a repeat moves).
+    """
+
+    n: int
+    icc: float
+    ci_low: float
+    ci_high: float
+    between_sd: float
+    within_sd: float
+
+
+def _icc_a1(y: np.ndarray) -> tuple[float, float]:
+    n, k = y.shape
+    grand = y.mean()
+    ss_rows = k * np.sum((y.mean(axis=1) - grand) ** 2)
+    ss_cols = n * np.sum((y.mean(axis=0) - grand) ** 2)
+    ss_error = np.sum((y - grand) ** 2) - ss_rows - ss_cols
+    ms_rows, ms_cols = ss_rows / (n - 1), ss_cols / (k - 1)
+    ms_error = ss_error / ((n - 1) * (k - 1))
+    denominator = ms_rows + (k - 1) * ms_error + k * (ms_cols - ms_error) / n
+    icc = (ms_rows - ms_error) / denominator if denominator > 0 else math.nan
+    return float(icc), float(np.sqrt(max(ms_error, 0.0)))
+
+
+def retest_reliability(first: Sequence[float], second: Sequence[float], *, n_boot: int = 2_000,
+                            random_state: int = 0) -> Reliability:
+    """ICC(A,1) of a parameter fitted on two sessions of the same subjects, with its spread.
+
+    Subjects with a non-finite value in either session are dropped. Fewer than 3
+    subjects, or no variation at all: NaN ICC.
+    """
+    y = np.column_stack([np.asarray(first, dtype=float), np.asarray(second, dtype=float)])
+    y = y[np.isfinite(y).all(axis=1)]
+    n = int(y.shape[0])
+    if n < 3 or np.ptp(y) == 0.0:
+        return Reliability(n, math.nan, math.nan, math.nan, float(np.std(y.mean(axis=1), ddof=1)) if n > 1
+                           else math.nan, math.nan)
+    icc, within = _icc_a1(y)
+    rng = np.random.default_rng(random_state)
+    boots = [_icc_a1(y[rng.integers(0, n, n)])[0] for _ in range(n_boot)]
+    low, high = np.nanpercentile(boots, [2.5, 97.5])
+    return Reliability(n, icc, float(low), float(high), float(np.std(y.mean(axis=1), ddof=1)), within)

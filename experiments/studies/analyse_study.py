@@ -19,7 +19,7 @@ from pathlib import Path
 import pandas as pd
 
 from experiments.analysis.ecg import load_heart_recording, workload_table
-from experiments.analysis.heldout import HELDOUT_MEASURES, heldout_metrics
+from experiments.analysis.heldout import HELDOUT_MEASURES, SMALLEST_EFFECTS, heldout_metrics
 from experiments.analysis.questionnaire import (
     compare_algorithms,
     driver_scores,
@@ -120,10 +120,12 @@ def _heldout_statistics(heldout: pd.DataFrame) -> pd.DataFrame:
     for other in PILOTS[1:]:
         for measure, table in wide.items():
             if {"P", other} <= set(table.columns) and table[["P", other]].dropna().shape[0] >= 2:
-                r = paired_comparison(table["P"], table[other], names=("P", other))
+                r = paired_comparison(table["P"], table[other], names=("P", other),
+                                      smallest_effect=SMALLEST_EFFECTS.get(measure))
                 rows.append({"measure": measure, "a": "P", "b": other, "n": r.n, "mean_a": r.mean_a,
                              "mean_b": r.mean_b, "mean_difference": r.mean_difference, "ci_low": r.ci_low,
-                             "ci_high": r.ci_high, "wilcoxon_p": r.wilcoxon_p, "rank_biserial": r.rank_biserial})
+                             "ci_high": r.ci_high, "p": r.p, "rank_biserial": r.rank_biserial,
+                             "verdict": r.verdict})
     return pd.DataFrame(rows)
 
 
@@ -181,8 +183,8 @@ def _markdown(result: StudyResult, study: str) -> str:
     if result.heldout_statistics.empty:
         lines.append("Not computed: fewer than 2 participants with a held-out drive and ride logs.")
     else:
-        lines += ["| measure | a | b | n | mean a | mean b | Wilcoxon p |", "|---|---|---|---|---|---|---|"]
-        lines += [f"| {r.measure} | {r.a} | {r.b} | {r.n} | {r.mean_a:.4g} | {r.mean_b:.4g} | {r.wilcoxon_p:.3g} |"
+        lines += ["| measure | a | b | n | mean a | mean b | sign-flip p | verdict |", "|---|---|---|---|---|---|---|---|"]
+        lines += [f"| {r.measure} | {r.a} | {r.b} | {r.n} | {r.mean_a:.4g} | {r.mean_b:.4g} | {r.p:.3g} | {r.verdict} |"
                   for r in result.heldout_statistics.itertuples()]
     lines += ["", "## Notes", ""] + ([f"- {n}" for n in result.notes] or ["- none"])
     return "\n".join(lines) + "\n"

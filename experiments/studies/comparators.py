@@ -1,22 +1,26 @@
 """The pilots a held-out validation compares: the paper's P, C1, C2 and fair comparators.
 
 A claim that personalization helps needs P to beat pilots that use the same pipeline but
-not the driver's own parameters (docs/validation.md):
+not the driver's own parameters (docs/validation.md). Every comparator but
+``shuffled-headway`` keeps the driver's own time headways, so it differs laterally only:
 
-* ``population-average``: Following with the mean alpha and tau of the drivers the
-  pipeline profiled affected, for every driver it profiled affected (Typical otherwise);
+* ``population-average``: Following with the mean alpha and tau of the *other* drivers the
+  pipeline profiled affected (leave-one-out: the driver's own fit is not in it), for every
+  driver it profiled affected (Typical otherwise); the headline comparator;
 * ``style-only``: Following with a fixed, a-priori alpha 0.5 and tau 1.0 s for the drivers
   profiled affected (Typical otherwise): the style without any fitted parameter;
-* ``shuffled``: P of another driver of the same profiled style (a seeded derangement),
-  headways included;
-* ``lane-centring``: Typical for everybody.
-
-All but ``shuffled`` keep the driver's own time headways, so they differ laterally only.
+* ``shuffled-lateral``: the lateral behaviour of P of another driver of the same profiled
+  style (a seeded derangement);
+* ``shuffled-headway``: the driver's own lateral behaviour with another driver's headways
+  (a seeded derangement over all drivers): P against it tests the headways alone;
+* ``lane-centring``: Typical for everybody;
+* ``oracle``: P built from the driver's true parameters (simulated populations only): the
+  best an Eq. 5 pilot with this pipeline's headway model can attain.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
@@ -25,36 +29,59 @@ from controllers.algorithms import LateralBehaviour, PilotSpec
 from controllers.profiles import DriverProfile
 from hwp_env.errors import ConfigError
 
-__all__ = ["COMPARATORS", "PAPER_ALGORITHMS", "STYLE_ONLY_ALPHA", "STYLE_ONLY_TAU_S", "comparator_specs"]
+__all__ = ["COMPARATORS", "HEADLINE_COMPARATOR", "PAPER_ALGORITHMS", "STYLE_ONLY_ALPHA", "STYLE_ONLY_TAU_S",
+           "comparator_specs"]
 
 PAPER_ALGORITHMS = ("P", "C1", "C2")
 #: Every pilot of the held-out validation, P first.
-COMPARATORS = (*PAPER_ALGORITHMS, "population-average", "style-only", "shuffled", "lane-centring")
+COMPARATORS = (*PAPER_ALGORITHMS, "population-average", "style-only", "shuffled-lateral", "shuffled-headway",
+               "lane-centring", "oracle")
+#: The comparator of the validation's headline verdict.
+HEADLINE_COMPARATOR = "population-average"
 #: The style-only pilot's a-priori parameters (one size for every affected driver).
 STYLE_ONLY_ALPHA = 0.5
 STYLE_ONLY_TAU_S = 1.0
 
 
-def _shuffled_partners(profiles: Sequence[DriverProfile], seed: int) -> dict[str, str | None]:
-    """Driver -> another driver of the same style (a seeded derangement per style; None if alone)."""
+def _derangement(ids: Sequence[str], rng: np.random.Generator) -> dict[str, str | None]:
+    """Each id -> another (a cycle through a random order: nobody keeps their own; None if alone)."""
+    if len(ids) < 2:
+        return {i: None for i in ids}
+    order = rng.permutation(len(ids))
+    return {ids[order[k]]: ids[order[(k + 1) % len(ids)]] for k in range(len(ids))}
+
+
+def _partners(profiles: Sequence[DriverProfile], seed: int) -> tuple[dict[str, str | None], dict[str, str | None]]:
+    """(lateral partner within the profiled style, headway partner over everybody)."""
     rng = np.random.default_rng(np.random.SeedSequence((seed, 0x5AFF1E)))
-    partner: dict[str, str | None] = {}
+    lateral: dict[str, str | None] = {}
     for style in ("affected", "unaffected"):
-        ids = [p.driver_id for p in profiles if p.style == style]
-        if len(ids) < 2:
-            partner.update({i: None for i in ids})
-            continue
-        order = rng.permutation(len(ids))  # a cycle through a random order: nobody keeps their own
-        partner.update({ids[order[k]]: ids[order[(k + 1) % len(ids)]] for k in range(len(ids))})
-    return partner
+        lateral.update(_derangement([p.driver_id for p in profiles if p.style == style], rng))
+    headway = _derangement([p.driver_id for p in profiles], rng)
+    return lateral, headway
 
 
-def comparator_specs(profiles: Sequence[DriverProfile], *, seed: int = 0) -> dict[str, dict[str, PilotSpec | None]]:
+def _leave_one_out_average(profiles: Sequence[DriverProfile]) -> dict[str, LateralBehaviour | None]:
+    """Driver -> Following with the mean alpha and tau of the other affected drivers (None if none)."""
+    affected = [p for p in profiles if p.style == "affected"]
+    alphas = np.array([p.alpha for p in affected])
+    taus = np.array([p.tau_s for p in affected])
+    out: dict[str, LateralBehaviour | None] = {}
+    for profile in profiles:
+        others = np.array([p.driver_id != profile.driver_id for p in affected], dtype=bool)
+        out[profile.driver_id] = LateralBehaviour.following(float(alphas[others].mean()),
+                                                            float(taus[others].mean())) if others.any() else None
+    return out
+
+
+def comparator_specs(profiles: Sequence[DriverProfile], *, seed: int = 0,
+                     truth: Mapping[str, DriverProfile] | None = None) -> dict[str, dict[str, PilotSpec | None]]:
     """Driver -> comparator -> its pilot (``None`` where a comparator does not exist for the driver).
 
     Args:
         profiles: the fitted profiles of the whole population (session A).
-        seed: seed of the shuffled pilot's pairing.
+        seed: seed of the shuffled pilots' pairings.
+        truth: driver -> true profile (simulated populations); ``oracle`` exists for those.
 
     Raises:
         ConfigError: no profile given.
@@ -62,26 +89,29 @@ def comparator_specs(profiles: Sequence[DriverProfile], *, seed: int = 0) -> dic
     profiles = list(profiles)
     if not profiles:
         raise ConfigError("comparators need at least one fitted profile")
-    affected = [p for p in profiles if p.style == "affected"]
-    average = LateralBehaviour.following(float(np.mean([p.alpha for p in affected])),
-                                         float(np.mean([p.tau_s for p in affected]))) if affected else None
+    truth = truth or {}
+    average = _leave_one_out_average(profiles)
     style_only = LateralBehaviour.following(STYLE_ONLY_ALPHA, STYLE_ONLY_TAU_S)
-    partner = _shuffled_partners(profiles, seed)
+    lateral_partner, headway_partner = _partners(profiles, seed)
     by_id = {p.driver_id: p for p in profiles}
     specs: dict[str, dict[str, PilotSpec | None]] = {}
     for profile in profiles:
         own = comparison_algorithms(profile)
-        is_affected = profile.style == "affected"
-        lateral = {
-            "population-average": average if is_affected else LateralBehaviour.typical(),
-            "style-only": style_only if is_affected else LateralBehaviour.typical(),
-            "lane-centring": LateralBehaviour.typical(),
-        }
+        driver, is_affected = profile.driver_id, profile.style == "affected"
         row: dict[str, PilotSpec | None] = dict(own)
-        for name, behaviour in lateral.items():
-            row[name] = PilotSpec(name, behaviour, profile.time_headway_s)
-        other = partner[profile.driver_id]
-        row["shuffled"] = None if other is None else \
-            PilotSpec("shuffled", comparison_algorithms(by_id[other])["P"].lateral, by_id[other].time_headway_s)
-        specs[profile.driver_id] = {name: row[name] for name in COMPARATORS}
+        behaviour = average[driver] if is_affected else LateralBehaviour.typical()
+        row["population-average"] = None if behaviour is None else \
+            PilotSpec("population-average", behaviour, profile.time_headway_s)
+        row["style-only"] = PilotSpec("style-only", style_only if is_affected else LateralBehaviour.typical(),
+                                      profile.time_headway_s)
+        row["lane-centring"] = PilotSpec("lane-centring", LateralBehaviour.typical(), profile.time_headway_s)
+        other = lateral_partner[driver]
+        row["shuffled-lateral"] = None if other is None else PilotSpec(
+            "shuffled-lateral", comparison_algorithms(by_id[other])["P"].lateral, profile.time_headway_s)
+        other = headway_partner[driver]
+        row["shuffled-headway"] = None if other is None else PilotSpec(
+            "shuffled-headway", own["P"].lateral, by_id[other].time_headway_s)
+        row["oracle"] = PilotSpec("oracle", comparison_algorithms(truth[driver])["P"].lateral,
+                                  truth[driver].time_headway_s) if driver in truth else None
+        specs[driver] = {name: row[name] for name in COMPARATORS}
     return specs

@@ -161,6 +161,7 @@ def _reproduce_locked(args: ReproduceArgs, out: Path, options: RunnerOptions) ->
                                      sessions / "session-b", seed=args.seed, options=options, progress=args.progress)
     atomic_write_text(tables / "heldout-metrics.csv", heldout.metrics.to_csv(index=False, float_format="%.6g"))
     atomic_write_text(tables / "heldout-statistics.csv", heldout.statistics.to_csv(index=False, float_format="%.6g"))
+    atomic_write_text(tables / "heldout-reliability.csv", heldout.reliability.to_csv(index=False, float_format="%.6g"))
 
     _log("5/5 figures and report")
     shown = _figures(paper, validation, heldout, figures)
@@ -202,8 +203,9 @@ def _figures(paper: _Stage, validation: Any, heldout: Any, figures: Path) -> str
     paper_figures.plot_measure_by_algorithm(validation.metrics, figures / "preference_distance.png",
                                             anova=(distance.one_way.f, distance.one_way.p) if distance else None,
                                             ylabel="distance to the Eq. 5 truth")
-    paper_figures.plot_measure_by_algorithm(heldout.metrics, figures / "heldout_distance.png",
-                                            measure="heldout_distance", ylabel="held-out distance",
+    paper_figures.plot_measure_by_algorithm(heldout.metrics, figures / "heldout_response_mismatch.png",
+                                            measure="response_mismatch_m",
+                                            ylabel="response mismatch to the B drive [m]",
                                             column="pilot", conditions=(*COMPARATORS, FLOOR))
     return shown
 
@@ -284,18 +286,19 @@ Tables: `tables/metrics.csv`, `tables/statistics.csv`.
 
 # Part II. Held-out ({args.human_model} drivers)
 
-The drivers drove two sessions with independent noise and traffic; they were personalized
-on session A, and every pilot drove each driver's session-B realisation and is scored
-against what the driver did there (`docs/validation.md`).
+The drivers drove two sessions with independent noise and traffic, session B on a leader
+script of its own; they were personalized on session A, and every pilot drove each
+driver's session-B realisation and is scored against what the driver did there
+(`docs/validation.md`). The verdicts are also in `heldout/validation/heldout-verdict.json`.
 
 {held_recovery}
 
 {_demote(heldout_markdown(heldout), 1)}
 
-Figure: [held-out distance per driver and pilot](figures/heldout_distance.png).
-Tables: `tables/heldout-metrics.csv`, `tables/heldout-statistics.csv`.
+Figure: [response mismatch per driver and pilot](figures/heldout_response_mismatch.png).
+Tables: `tables/heldout-metrics.csv`, `tables/heldout-statistics.csv`, `tables/heldout-reliability.csv`.
 
-![held-out](figures/heldout_distance.png)
+![held-out](figures/heldout_response_mismatch.png)
 """
 
 

@@ -30,6 +30,7 @@ from experiments.runner import DEFAULT_CHUNK_SIZE, RunnerOptions, make_backend
 from experiments.cli.options import add_runner_options, runner_options, add_seed_option
 from experiments.runner import RunReport, UnitResult, WorkUnit, load_manifest, output_lock, run_units
 from experiments.analysis.statistics import ConditionComparison, compare_conditions
+from experiments.analysis.heldout import SMALLEST_EFFECTS
 from experiments.studies.heldout import heldout_markdown, run_heldout_validation
 from hwp_env.config import make_config
 from hwp_env.checks import check_scalar
@@ -285,6 +286,20 @@ def _write_outputs(result: ValidationResult) -> None:
         atomic_write_text(out / "validation.md", summary_markdown(result))
 
 
+def _smallest_effects(items: Sequence[str]) -> dict[str, float]:
+    """``["response_mismatch_m=0.02", ...]`` -> ``{"response_mismatch_m": 0.02}`` (checked by the validation)."""
+    out = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        try:
+            out[name.strip()] = float(value)
+        except ValueError:
+            sep = ""
+        if not sep:
+            raise ConfigError(f"--smallest-effect {item!r} must be ENDPOINT=VALUE, e.g. response_mismatch_m=0.01")
+    return out
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "validate", help="the automated-driving experiment: pilots against the drivers' truth or held-out drives",
@@ -297,6 +312,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="the drivers' held-out session (e.g. hwp manual --sessions 2's session-b)")
     parser.add_argument("--no-floor", action="store_true",
                         help="--heldout: skip the floor (a second drive of each simulated driver)")
+    parser.add_argument("--smallest-effect", action="append", default=[], metavar="ENDPOINT=VALUE",
+                        help="--heldout: the smallest difference of interest of an endpoint, in its unit (repeatable; "
+                             "defaults: " + ", ".join(f"{k}={v:g}" for k, v in SMALLEST_EFFECTS.items())
+                             + "; docs/validation.md)")
     parser.add_argument("--out", required=True, help="output folder")
     add_seed_option(parser)
     add_runner_options(parser)
@@ -315,7 +334,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             print(f"hwp validate: {result.run.summary_line()}")
         if args.heldout is not None:
             heldout = run_heldout_validation(args.out, profiles, args.heldout, seed=args.seed, options=options,
-                                             progress=not args.no_progress, floor=not args.no_floor)
+                                             progress=not args.no_progress, floor=not args.no_floor,
+                                             smallest_effects=_smallest_effects(args.smallest_effect))
             print(heldout_markdown(heldout))
             print(f"hwp validate --heldout: {heldout.run.summary_line()}")
         return 0

@@ -11,7 +11,7 @@ from controllers.profiles import load_profiles
 from experiments.studies.reproduce import QUICK_DRIVERS, ReproduceArgs, reproduce
 
 FIGURES = ("fig4_10_gaze.png", "fig5_cases.png", "fig6_affected.png", "fig9_clustering.png",
-           "preference_distance.png", "heldout_distance.png")
+           "preference_distance.png", "heldout_response_mismatch.png")
 TABLES = ("personalization-cases.csv", "personalization-drivers.csv", "recovery.md", "metrics.csv",
           "statistics.csv", "aoi-anova.csv", "heldout-metrics.csv", "heldout-statistics.csv")
 
@@ -40,7 +40,8 @@ def test_quick_run_writes_report_profiles_truth_tables_and_figures(quick_run):
     assert not metrics["collision"].any()
     heldout = pd.read_csv(out / "tables" / "heldout-metrics.csv")
     assert set(heldout["driver_id"].astype(str)) == {p.driver_id for p in load_profiles(out / "profiles.json")}
-    assert {"P", "population-average", "shuffled", "lane-centring", "human-replicate"} <= set(heldout["pilot"])
+    assert {"P", "population-average", "shuffled-lateral", "shuffled-headway", "lane-centring", "oracle",
+            "human-replicate"} <= set(heldout["pilot"])
 
 
 def test_an_interrupted_run_resumes_to_the_same_results(quick_run, tmp_path):
