@@ -16,7 +16,7 @@ import pandas as pd  # noqa: E402
 from hwp_env.io import atomic_path  # noqa: E402
 from hwp_env.units import mps_to_kmh  # noqa: E402
 
-__all__ = ["save_figure", "plot_episode_trajectory"]
+__all__ = ["save_figure", "plot_episode_trajectory", "plot_power"]
 
 
 def save_figure(fig: plt.Figure, path: str | os.PathLike[str], dpi: int = 120) -> Path:
@@ -69,3 +69,29 @@ def plot_episode_trajectory(data: pd.DataFrame, cases: Sequence[Mapping[str, Any
         fig.suptitle(title)
     return save_figure(fig, path)
 
+
+
+#: Colour of each verdict in :func:`plot_power`.
+VERDICT_COLOURS = {"helps": "tab:green", "equivalent": "tab:blue", "harms": "tab:red", "inconclusive": "tab:grey"}
+
+
+def plot_power(table: pd.DataFrame, path: str | os.PathLike[str], comparator: str, title: str = "",
+               endpoints: Sequence[str] = ("response_mismatch_m", "mean_headway_error_s")) -> Path:
+    """Share of each verdict of P vs ``comparator`` against the number of participants (``hwp power``)."""
+    shown = [e for e in endpoints if e in set(table["endpoint"])]
+    fig, axes = plt.subplots(1, len(shown), figsize=(5.5 * len(shown), 3.8), squeeze=False)
+    for ax, endpoint in zip(axes[0], shown):
+        rows = table[(table["comparator"] == comparator) & (table["endpoint"] == endpoint)]
+        for verdict, colour in VERDICT_COLOURS.items():
+            ax.plot(rows["participants"], rows[f"share_{verdict}"], "o-", color=colour, label=verdict)
+        ax.set_xscale("log", base=2)
+        ax.set_xticks(rows["participants"], [str(n) for n in rows["participants"]])
+        ax.set_ylim(-0.03, 1.03)
+        ax.axhline(0.8, color="black", lw=0.6, ls=":")
+        ax.set_xlabel("participants")
+        ax.set_ylabel("share of simulated studies")
+        ax.set_title(f"P vs {comparator}: {endpoint}", fontsize=10)
+        ax.legend(fontsize=8, loc="center right")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return save_figure(fig, path, dpi=110)

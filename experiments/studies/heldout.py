@@ -40,7 +40,7 @@ from hwp_env.checks import check_scalar
 from hwp_env.errors import ConfigError, DataFormatError, HwpError
 from hwp_env.io import atomic_write_text, file_sha256, json_ready
 from hwp_env.logs import load_episode, read_metadata
-from personalization.discovery import find_driver_logs, iter_driver_logs
+from personalization.discovery import DriverLogFiles, find_driver_logs
 from personalization.pipeline import PersonalizationConfig, personalize
 
 __all__ = ["ENDPOINTS", "FLOOR", "SMALLEST_EFFECTS", "VERDICT_FILE", "HeldoutResult", "headline", "heldout_markdown",
@@ -91,10 +91,10 @@ class HeldoutResult:
     context: Mapping[str, Any]
 
 
-def _sessions(heldout_dir: Path, profiles: Sequence[DriverProfile]) -> dict[str, Path]:
-    """Driver -> its session-B following log's path, for the drivers with a fitted profile
-    (found from the files' metadata; each log is loaded by the units that score against it)."""
-    logs = {d.driver_id: d.following for d in find_driver_logs(heldout_dir)}
+def _sessions(heldout_dir: Path, profiles: Sequence[DriverProfile]) -> dict[str, DriverLogFiles]:
+    """Driver -> its session-B logs (found from the files' metadata, nothing loaded), for the
+    drivers with a fitted profile."""
+    logs = {d.driver_id: d for d in find_driver_logs(heldout_dir)}
     missing = [p.driver_id for p in profiles if p.driver_id not in logs]
     if missing:
         raise DataFormatError(f"driver {missing[0]!r} has a profile but no following drive in {heldout_dir}; "
@@ -147,10 +147,21 @@ def _execute(units: Sequence[WorkUnit], out_dir: Path, *, jobs: Mapping[str, Any
     return results
 
 
+def _check_comparators(names: Sequence[str] | None) -> tuple[str, ...]:
+    if names is None:
+        return COMPARATORS
+    unknown = [n for n in names if n not in COMPARATORS]
+    if unknown:
+        raise ConfigError(f"unknown comparator {unknown[0]!r}; choose from {', '.join(COMPARATORS[1:])}")
+    return ("P", *(c for c in COMPARATORS[1:] if c in names))
+
+
 def _jobs(profiles: Sequence[DriverProfile], sessions: Mapping[str, Any], truth: Mapping[str, DriverProfile],
-          seed: int, floor: bool) -> tuple[list[WorkUnit], dict[str, Any], dict[str, dict[str, str]],
-                                          dict[str, dict[str, PilotSpec | None]]]:
-    specs = comparator_specs(profiles, seed=seed, truth=truth)
+          seed: int, floor: bool, comparators: Sequence[str]) -> tuple[list[WorkUnit], dict[str, Any],
+                                                                    dict[str, dict[str, str]],
+                                                                    dict[str, dict[str, PilotSpec | None]]]:
+    specs = {driver: {name: spec for name, spec in row.items() if name in comparators}
+             for driver, row in comparator_specs(profiles, seed=seed, truth=truth).items()}
     units, jobs, pilot_runs = [], {}, {}
     for index, profile in enumerate(profiles):
         driver = profile.driver_id
@@ -166,10 +177,11 @@ def _jobs(profiles: Sequence[DriverProfile], sessions: Mapping[str, Any], truth:
     return units, jobs, pilot_runs, specs
 
 
-def _retest_profiles(heldout_dir: Path, config: PersonalizationConfig, notes: list[str]) -> dict[str, DriverProfile]:
+def _retest_profiles(logs: Mapping[str, DriverLogFiles], config: PersonalizationConfig,
+                     notes: list[str]) -> dict[str, DriverProfile]:
     """The drivers personalized on their session-B drives (empty, with a note, where that fails)."""
     try:
-        result = personalize(iter_driver_logs(heldout_dir), config)
+        result = personalize((files.load() for files in logs.values()), config)
     except HwpError as exc:
         notes.append(f"the drivers could not be personalized on session B ({exc}); no alpha/tau endpoints and "
                      "no test-retest reliability")
@@ -190,7 +202,8 @@ def run_heldout_validation(out_dir: str | os.PathLike[str], profiles: Sequence[D
                            heldout_dir: str | os.PathLike[str], *, seed: int = 0,
                            options: RunnerOptions | None = None, progress: bool = True,
                            floor: bool = True, smallest_effects: Mapping[str, float] | None = None,
-                           retest: PersonalizationConfig | None = None) -> HeldoutResult:
+                           retest: PersonalizationConfig | None = None,
+                           comparators: Sequence[str] | None = None) -> HeldoutResult:
     """Drive every pilot on every driver's held-out realisation, score, compare (resumable).
 
     Args:
@@ -203,22 +216,25 @@ def run_heldout_validation(out_dir: str | os.PathLike[str], profiles: Sequence[D
         smallest_effects: endpoint -> smallest difference of interest, over
             :data:`SMALLEST_EFFECTS`.
         retest: the pipeline's choices for the session-B fit (default: the defaults, seeded).
+        comparators: drive only these comparators beside P (default: all of :data:`COMPARATORS`).
     """
     profiles, heldout_dir = list(profiles), Path(heldout_dir)
     if not profiles:
         raise DataFormatError("the profiles file lists no driver")
     check_scalar(seed, "seed", min_val=0, integer=True)
     effects = _check_smallest_effects(smallest_effects)
-    sessions = _sessions(heldout_dir, profiles)
+    logs = _sessions(heldout_dir, profiles)
+    sessions = {driver: files.following for driver, files in logs.items()}
     truth_path = heldout_dir / TRUTH_FILE
     truth = {p.driver_id: p for p in load_profiles(truth_path)} if truth_path.is_file() else {}
     options = options or RunnerOptions()
     make_backend(options)
-    units, jobs, pilot_runs, specs = _jobs(profiles, sessions, truth, seed, floor)
+    comparators = _check_comparators(comparators)
+    units, jobs, pilot_runs, specs = _jobs(profiles, sessions, truth, seed, floor, comparators)
     run_info = {"experiment": "heldout-validation", "seed": seed, "profiles": [p.to_json_dict() for p in profiles],
                 # The held-out drives by content, not by path: a moved results folder still resumes.
                 "heldout": {d: file_sha256(path) for d, path in sessions.items()},
-                "floor": bool(floor and truth)}
+                "floor": bool(floor and truth), "comparators": list(comparators)}
     notes: list[str] = []
     with output_lock(out_dir) as out:
         report = run_units(units, None, out, run_info=run_info, options=options, progress=progress,
@@ -229,11 +245,11 @@ def run_heldout_validation(out_dir: str | os.PathLike[str], profiles: Sequence[D
             first = next(iter(report.failed.items()))
             raise DataFormatError(f"{len(report.failed)} held-out run(s) failed, first {first[0]}: {first[1]}; "
                                   "fix the cause and rerun to redo only those")
-        retest_profiles = _retest_profiles(heldout_dir, retest or PersonalizationConfig(random_state=seed), notes)
+        retest_profiles = _retest_profiles(logs, retest or PersonalizationConfig(random_state=seed), notes)
         table = _metrics_table(out, profiles, pilot_runs, specs, truth, retest_profiles)
         stats = heldout_statistics(table, seed=seed, smallest_effects=effects)
         reliability = retest_table(profiles, retest_profiles, seed=seed)
-        notes += _missing_notes(table, profiles)
+        notes += _missing_notes(table, profiles, comparators)
         context = _context(heldout_dir, sessions, truth)
         result = HeldoutResult(out, table, stats, report, reliability, tuple(notes), context)
         if retest_profiles:
@@ -298,10 +314,10 @@ def _metrics_table(out: Path, profiles: Sequence[DriverProfile], pilot_runs: Map
     return pd.DataFrame(rows)
 
 
-def _missing_notes(table: pd.DataFrame, profiles: Sequence[DriverProfile]) -> list[str]:
+def _missing_notes(table: pd.DataFrame, profiles: Sequence[DriverProfile], comparators: Sequence[str]) -> list[str]:
     """A note for every comparator that some drivers do not have (its n is smaller)."""
     notes = []
-    for pilot in COMPARATORS[1:]:
+    for pilot in comparators[1:]:
         have = set(table.loc[table["pilot"] == pilot, "driver_id"])
         missing = [p.driver_id for p in profiles if p.driver_id not in have]
         if missing and len(missing) < len(profiles):
