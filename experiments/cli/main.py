@@ -22,7 +22,6 @@ COMMAND_MODULES: tuple[str, ...] = (
     "experiments.studies.manual",
     "experiments.studies.personalize",
     "experiments.studies.validate",
-    "experiments.studies.power",
     "experiments.studies.scores",
     "experiments.studies.analyse_study",
     "experiments.studies.sweep",
