@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,7 +33,7 @@ from experiments.studies.heldout import VERDICT_FILE, run_heldout_validation
 from experiments.studies.manual import run_manual_experiment, session_folder
 from experiments.studies.population import NOISE_LEVELS, POPULATION_MODELS, check_human_model, parse_population
 from hwp_env.errors import ConfigError
-from hwp_env.io import atomic_write_text
+from hwp_env.io import atomic_write_text, json_ready
 from personalization.discovery import find_driver_logs
 from personalization.pipeline import PersonalizationConfig, personalize
 
@@ -57,6 +57,8 @@ class PowerArgs:
         participants: the designs, numbers of participants (each >= 2).
         replicates: simulated studies per design.
         comparators: the pilots validated beside P (default: the headline comparator only).
+        scenario_configs: ``{"free" | "following": overrides}`` of the scenarios (shortened
+            scenarios in tests; :func:`~experiments.studies.manual.run_manual_experiment`).
     """
 
     population: str
@@ -70,6 +72,7 @@ class PowerArgs:
     comparators: tuple[str, ...] = (HEADLINE_COMPARATOR,)
     options: RunnerOptions = field(default_factory=RunnerOptions)
     progress: bool = True
+    scenario_configs: Mapping[str, Mapping[str, Any]] | None = None
 
 
 def _check(args: PowerArgs) -> str:
@@ -98,7 +101,8 @@ def _check(args: PowerArgs) -> str:
 def _inputs(args: PowerArgs, kind: str) -> dict[str, Any]:
     return {"schema": POWER_SCHEMA, "population": kind, "participants": sorted(args.participants),
             "replicates": args.replicates, "seed": args.seed, "human_model": args.human_model, "noise": args.noise,
-            "same_script": args.same_script, "comparators": sorted(args.comparators)}
+            "same_script": args.same_script, "comparators": sorted(args.comparators),
+            "scenario_configs": json_ready(args.scenario_configs or {})}
 
 
 def _check_manifest(out: Path, inputs: dict[str, Any]) -> None:
@@ -142,7 +146,7 @@ def run_power(args: PowerArgs) -> pd.DataFrame:
         manual = out / "manual"
         run_manual_experiment(manual, f"{kind}:{largest * args.replicates}", args.seed, human_model=args.human_model,
                               sessions=2, options=args.options, progress=args.progress, noise=args.noise,
-                              same_script=args.same_script)
+                              same_script=args.same_script, scenario_configs=args.scenario_configs)
         a_logs = {d.driver_id: d for d in find_driver_logs(session_folder(manual, 0))}
         rows = []
         for n in designs:
