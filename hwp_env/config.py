@@ -25,6 +25,9 @@ __all__ = ["ScenarioConfig", "make_config", "SAFE_BOUNDARY_MARGIN_M"]
 #: The safe boundaries lie this far inside the ego lane's markings (paper Fig. 8) [m].
 SAFE_BOUNDARY_MARGIN_M = 0.2
 
+#: The allowed range of a case's hold at its offset (``offset_hold_s``, ``offset_holds_s``) [s].
+OFFSET_HOLD_RANGE_S = (0.0, 60.0)
+
 ACTION_MODES = ("control", "reference")
 DIRECTIONS = ("left", "right")
 #: highway-env observation types an env can return instead of the hwp vector (config key
@@ -69,10 +72,15 @@ class ScenarioConfig:
 
     Leader script (FollowingDriving):
         stage_speeds_kmh: leader speed of each stage [km/h].
-        offset_magnitudes_m: the leader's in-lane offsets of each stage [m], in order.
+        offset_magnitudes_m: the leader's in-lane offsets of each stage [m], in order (one
+            *case* each; every stage repeats the same cases).
         first_offset_direction: ``"left"`` or ``"right"``; directions alternate.
+        offset_signs: each case's direction (+1 left, -1 right), one per offset; ``()``
+            (the default) alternates from ``first_offset_direction``.
         offset_ramp_s: raised-cosine ramp out (and back) duration [s].
         offset_hold_s: hold at the offset [s].
+        offset_holds_s: each case's hold [s], one per offset; ``()`` (the default) holds
+            every offset ``offset_hold_s``.
         offset_pause_s: settling pause after each offset; the case window ends with it, so
             it must leave room for a follower reacting up to 2 s late [s].
         leader_entry_headway_s: the leader appears on the on-ramp this time headway
@@ -121,8 +129,10 @@ class ScenarioConfig:
     stage_speeds_kmh: tuple[float, ...] = tuple(float(v) for v in PAPER_SPEED_BANDS_KMH)
     offset_magnitudes_m: tuple[float, ...] = (0.2, 0.3, 0.4, 0.5, 0.6)
     first_offset_direction: str = "left"
+    offset_signs: tuple[int, ...] = ()
     offset_ramp_s: float = 2.0
     offset_hold_s: float = 3.0
+    offset_holds_s: tuple[float, ...] = ()
     offset_pause_s: float = 5.0
     leader_entry_headway_s: float = 2.0
     ramp_run_s: float = 3.0
@@ -139,12 +149,17 @@ class ScenarioConfig:
 
     def __post_init__(self) -> None:
         # Normalise sequence fields to tuples of floats so the config stays hashable.
-        for name in ("traffic_speed_range_kmh", "stage_speeds_kmh", "offset_magnitudes_m"):
+        for name in ("traffic_speed_range_kmh", "stage_speeds_kmh", "offset_magnitudes_m", "offset_holds_s",
+                     "offset_signs"):
             value = getattr(self, name)
             if isinstance(value, (str, bytes)) or not hasattr(value, "__iter__") or not all(
                     isinstance(v, numbers.Real) and not isinstance(v, bool) for v in value):
                 raise ConfigError(f"{name} = {value!r} must be a sequence of numbers")
             object.__setattr__(self, name, tuple(float(v) for v in value))
+        for i, sign in enumerate(self.offset_signs):
+            if sign not in (1.0, -1.0):
+                raise ConfigError(f"offset_signs[{i}] = {sign:g} must be +1 (left) or -1 (right)")
+        object.__setattr__(self, "offset_signs", tuple(int(v) for v in self.offset_signs))
         if self.observation is not None:
             # Kept as canonical JSON text: the config stays frozen, hashable and serialisable.
             value = json.loads(self.observation) if isinstance(self.observation, str) else self.observation
@@ -209,8 +224,17 @@ class ScenarioConfig:
         if self.first_offset_direction not in DIRECTIONS:
             raise ConfigError(
                 f"first_offset_direction = {self.first_offset_direction!r} must be one of {DIRECTIONS}")
+        n_offsets = len(self.offset_magnitudes_m)
+        for name, fix in (("offset_signs", "() to alternate from first_offset_direction"),
+                          ("offset_holds_s", "() to hold every offset offset_hold_s")):
+            value = getattr(self, name)
+            if value and len(value) != n_offsets:
+                raise ConfigError(f"{name} = {value!r} has {len(value)} entries but offset_magnitudes_m has "
+                                  f"{n_offsets}; give one per offset, or {fix}")
         _check_range("offset_ramp_s", self.offset_ramp_s, 0.2, 30.0, "s")
-        _check_range("offset_hold_s", self.offset_hold_s, 0.0, 60.0, "s")
+        _check_range("offset_hold_s", self.offset_hold_s, *OFFSET_HOLD_RANGE_S, "s")
+        for i, hold in enumerate(self.offset_holds_s):
+            _check_range(f"offset_holds_s[{i}]", hold, *OFFSET_HOLD_RANGE_S, "s")
         _check_range("offset_pause_s", self.offset_pause_s, 2.0, 60.0,
                      "s (the case window must cover a follower reacting up to 2 s late)")
         _check_range("leader_entry_headway_s", self.leader_entry_headway_s, 0.5, 10.0, "s")
@@ -224,6 +248,20 @@ class ScenarioConfig:
         _check_range("speed_limit_kmh", self.speed_limit_kmh, 30.0, 140.0, "km/h")
 
     # -- derived quantities -------------------------------------------------------------
+    @property
+    def case_signs(self) -> tuple[int, ...]:
+        """Each case's direction (+1 left, -1 right): ``offset_signs``, or alternating from
+        ``first_offset_direction``."""
+        if self.offset_signs:
+            return self.offset_signs
+        first = 1 if self.first_offset_direction == "left" else -1
+        return tuple(first * (-1) ** j for j in range(len(self.offset_magnitudes_m)))
+
+    @property
+    def case_holds_s(self) -> tuple[float, ...]:
+        """Each case's hold at its offset [s]: ``offset_holds_s``, or ``offset_hold_s`` for all."""
+        return self.offset_holds_s or (self.offset_hold_s,) * len(self.offset_magnitudes_m)
+
     @property
     def simulation_dt_s(self) -> float:
         """Physics time step [s]."""

@@ -232,7 +232,7 @@ EPISODE_SCHEMA = TableSchema(
         MetadataKey("terminated", "bool", "`terminated` of the last step (false if incomplete)."),
         MetadataKey("truncated", "bool", "`truncated` of the last step (false if incomplete)."),
         MetadataKey("n_steps", "integer", "Number of `step()` calls; the table has `n_steps + 1` rows."),
-        MetadataKey("cases", "list of objects", "Case labels (`index`, `stage_index`, `offset_index`, `start_s`, `end_s`, `magnitude_m`, `direction`) from `env.cases`, `[]` if none."),
+        MetadataKey("cases", "list of objects", "Case labels (`index`, `stage_index`, `offset_index`, `start_s`, `end_s`, `magnitude_m`, `direction`, `stage_speed_kmh`, `hold_s`) from `env.cases`, `[]` if none."),
     ),
 )
 

@@ -14,6 +14,7 @@ the right. The stage time line and the case windows: ``docs/scenario.md``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -25,7 +26,7 @@ from hwp_env.errors import ConfigError
 from hwp_env.units import KMH
 
 __all__ = ["Scenario", "SCENARIOS", "FOLLOWING_DRIVING", "FREE_DRIVING", "get_scenario", "CaseLabel", "Segment", "LeaderScript", "LeaderTimeline", "PHASES", "STEADY_CASES",
-           "steady_following_window"]
+           "steady_following_window", "draw_leader_script", "DRAW_MAGNITUDE_JITTER_M", "DRAW_HOLD_RANGE_S"]
 
 #: Phases of the leader, in the order they occur in a stage.
 PHASES = ("absent", "ramp", "merging", "settled", "exiting")
@@ -34,6 +35,11 @@ PHASES = ("absent", "ramp", "merging", "settled", "exiting")
 #: merge (the leader enters at a 2 s headway) an IDM-type follower needs about 40 s to
 #: settle on its own headway, which the default ``settle_s`` plus the first cases provide.
 STEADY_CASES = 2
+
+#: A drawn script (:func:`draw_leader_script`) moves each offset magnitude by at most this [m].
+DRAW_MAGNITUDE_JITTER_M = 0.05
+#: A drawn script's holds are uniform in this range [s] (the paper's hold is 3 s).
+DRAW_HOLD_RANGE_S = (2.0, 5.0)
 
 
 @dataclass(frozen=True)
@@ -49,6 +55,7 @@ class CaseLabel:
         magnitude_m: offset magnitude [m].
         direction: +1 left, -1 right.
         stage_speed_kmh: the leader's speed in this stage [km/h].
+        hold_s: the hold at the offset [s] (``ScenarioConfig.case_holds_s``).
     """
 
     index: int
@@ -59,6 +66,7 @@ class CaseLabel:
     magnitude_m: float
     direction: int
     stage_speed_kmh: float
+    hold_s: float
 
 
 @dataclass(frozen=True)
@@ -157,12 +165,12 @@ class LeaderScript:
             offset_start = merge_end + config.settle_s
             segments.append(Segment(merge_end, offset_start, 0.0, 0.0, "settled", k))
             t = offset_start
-            sign = 1 if config.first_offset_direction == "left" else -1
-            for j, magnitude in enumerate(config.offset_magnitudes_m):
+            for j, (magnitude, sign, hold) in enumerate(zip(config.offset_magnitudes_m, config.case_signs,
+                                                            config.case_holds_s)):
                 case_index = k * n_offsets + j
                 y = sign * magnitude
                 out_end = t + config.offset_ramp_s
-                hold_end = out_end + config.offset_hold_s
+                hold_end = out_end + hold
                 back_end = hold_end + config.offset_ramp_s
                 pause_end = back_end + config.offset_pause_s
                 segments += [
@@ -171,9 +179,8 @@ class LeaderScript:
                     Segment(hold_end, back_end, y, 0.0, "settled", k, case_index),
                     Segment(back_end, pause_end, 0.0, 0.0, "settled", k, case_index),
                 ]
-                cases.append(CaseLabel(case_index, k, j, t, pause_end, magnitude, sign, speed))
+                cases.append(CaseLabel(case_index, k, j, t, pause_end, magnitude, sign, speed, hold))
                 t = pause_end
-                sign = -sign
             exit_start = t + config.exit_hold_s
             exit_end = exit_start + config.lane_change_s
             removal = exit_end + config.exit_run_s
@@ -260,6 +267,30 @@ def steady_following_window(cases, stage_index: int, n_cases: int = STEADY_CASES
         raise ValueError(f"no case of stage {stage_index} in the case labels")
     window = stage_cases[-n_cases:]
     return float(get(window[0], "start_s")), float(get(window[-1], "end_s"))
+
+
+def draw_leader_script(config: ScenarioConfig, rng: np.random.Generator) -> ScenarioConfig:
+    """``config`` with another leader script drawn around it: a second protocol of the same study.
+
+    The cases (one per offset, repeated by every stage) become: the config's magnitudes in
+    a random order, each moved by U[-0.05, 0.05] m (clipped into ``(0, lane bound]``,
+    rounded to mm); each direction +1 or -1 with p = 0.5, redrawn until a stage has both
+    (with two or more offsets); each hold U[2, 5] s, rounded to 0.1 s. Ramps, pauses,
+    stages and the rest of the config are kept. A pure function of ``rng``'s state. The
+    distribution and why: ``docs/scenario.md``.
+    """
+    n = len(config.offset_magnitudes_m)
+    order = rng.permutation(n)
+    jitter = rng.uniform(-DRAW_MAGNITUDE_JITTER_M, DRAW_MAGNITUDE_JITTER_M, n)
+    bound_mm = math.floor((config.lane_width_m - config.leader_width_m) / 2.0 * 1000.0 + 1e-9)
+    magnitudes = tuple(min(max(round((config.offset_magnitudes_m[i] + d) * 1000.0), 1), bound_mm) / 1000.0
+                       for i, d in zip(order, jitter))
+    signs = 2 * rng.integers(0, 2, n) - 1
+    while n > 1 and abs(int(signs.sum())) == n:  # every case to one side: draw again
+        signs = 2 * rng.integers(0, 2, n) - 1
+    holds = tuple(round(float(h), 1) for h in rng.uniform(*DRAW_HOLD_RANGE_S, n))
+    return dataclasses.replace(config, offset_magnitudes_m=magnitudes, offset_signs=tuple(int(v) for v in signs),
+                               offset_holds_s=holds)
 
 
 @dataclass(frozen=True)
