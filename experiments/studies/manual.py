@@ -7,8 +7,9 @@ with a gaze sequence from :mod:`controllers.gaze` drawn before the drive (the
 intermittent model steers by it), as units of the resumable runner. Writes
 ``truth.json``, the manifest and per driver ``logs/driver-<id>/{free,following}.parquet``
 with their ``.gaze.parquet`` (:func:`driver_log_paths`); with ``sessions > 1`` one such
-folder per session (``session-a/``, ``session-b/``, ...: the same drivers and scenario,
-independent seeds). :func:`replicate_drive` drives a logged driver again on the same
+folder per session (``session-a/``, ``session-b/``, ...: the same drivers, independent
+seeds; sessions b, c, ... on a leader script of their own, :func:`session_script`, unless
+``same_script``). :func:`replicate_drive` drives a logged driver again on the same
 scenario realisation. Same arguments give byte-identical files, serially or with
 workers. Layout: ``docs/human-driver-model.md``.
 """
@@ -49,7 +50,7 @@ from hwp_env.errors import ConfigError, HwpError
 from hwp_env.io import check_output_file
 from hwp_env.logs import GAZE_SCHEMA, load_episode, load_table, write_table
 from hwp_env.recording import EPISODE_SCHEMA, staged_files
-from hwp_env.scenario import get_scenario
+from hwp_env.scenario import draw_leader_script, get_scenario
 
 __all__ = [
     "SCENARIO_ENV_IDS",
@@ -64,6 +65,8 @@ __all__ = [
     "session_name",
     "session_folder",
     "session_seeds",
+    "session_script",
+    "SCRIPT_KEYS",
     "manual_units",
     "execute_manual_units",
     "run_manual_experiment",
@@ -85,6 +88,10 @@ SESSION_PREFIX = "session-"
 MAX_SESSIONS = 26
 #: Spawn-key offset of the seeds of sessions b, c, ... (session a uses the unit's own seeds).
 _SESSION_SPAWN_KEY = 1000
+#: Spawn-key offset of the generator that draws the leader script of sessions b, c, ...
+_SCRIPT_SPAWN_KEY = 2000
+#: The FollowingDriving config keys a drawn leader script sets (:func:`session_script`).
+SCRIPT_KEYS = ("offset_magnitudes_m", "offset_signs", "offset_holds_s")
 
 
 def driver_log_paths(out_dir: str | os.PathLike[str], driver_id: str) -> dict[str, Path]:
@@ -132,6 +139,26 @@ def session_seeds(unit: WorkUnit, session: int = 0) -> tuple[np.random.SeedSeque
     if session:
         base = np.random.SeedSequence(base.entropy, spawn_key=(_SESSION_SPAWN_KEY + session,))
     return tuple(base.spawn(3))
+
+
+def session_script(following: Mapping[str, Any], seed: int, session: int) -> dict[str, list[Any]]:
+    """The leader script of session ``session`` (>= 1) of a run with base seed ``seed``.
+
+    :func:`~hwp_env.scenario.draw_leader_script` around the run's FollowingDriving config
+    ``following`` (overrides), on a generator seeded by ``seed`` under spawn key
+    ``2000 + session``: a pure function of (config, seed, session), one script for every
+    driver of the session (one second protocol for all participants), so a resumed run
+    draws it again.
+
+    Returns:
+        The :data:`SCRIPT_KEYS` overrides, as lists (what the session's logs and manifest hold).
+    """
+    if isinstance(session, bool) or not isinstance(session, int) or not 1 <= session < MAX_SESSIONS:
+        raise ConfigError(f"session = {session!r} must be an integer in [1, {MAX_SESSIONS - 1}] (session a keeps "
+                          "the run's script)")
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(_SCRIPT_SPAWN_KEY + session,)))
+    drawn = draw_leader_script(make_config(following), rng)
+    return {key: list(getattr(drawn, key)) for key in SCRIPT_KEYS}
 
 
 def manual_units(profiles: Sequence[DriverProfile], seed: int) -> list[WorkUnit]:
@@ -307,7 +334,7 @@ def _check_configs(configs: Mapping[str, Mapping[str, Any]] | None) -> dict[str,
 
 
 def run_manual_experiment(out_dir: str | os.PathLike[str], population: str = "table2", seed: int = 0, *,
-                          human_model: str = "eq5", sessions: int = 1,
+                          human_model: str = "eq5", sessions: int = 1, same_script: bool = False,
                           workers: int = 1, progress: bool = True,
                           scenario_configs: Mapping[str, Mapping[str, Any]] | None = None,
                           max_drivers: int | None = None,
@@ -322,9 +349,14 @@ def run_manual_experiment(out_dir: str | os.PathLike[str], population: str = "ta
         human_model: The drivers' lateral model, one of
             :data:`~experiments.studies.population.POPULATION_MODELS` (default ``"eq5"``,
             the paper-analog population).
-        sessions: Drives per driver and scenario, each with independent seeds on the same
-            scenario script; 1 writes into ``out_dir``, more into ``out_dir/session-a``,
-            ``session-b``, ... (each a complete folder with the same ``truth.json``).
+        sessions: Drives per driver and scenario, each with independent seeds; 1 writes
+            into ``out_dir``, more into ``out_dir/session-a``, ``session-b``, ... (each a
+            complete folder with the same ``truth.json``). Session a drives the run's
+            FollowingDriving script, sessions b, c, ... each a script of their own
+            (:func:`session_script`, in their logs' config and their manifest's
+            ``leader_script``).
+        same_script: Drive every session on session a's script (only new noise and
+            traffic in b, c, ...); recorded as ``same_script`` in every session's manifest.
         workers: Worker processes (local backend; ignored when ``options`` is given).
         progress: Show a progress bar (on a terminal).
         scenario_configs: Optional ``{"free" | "following": {ScenarioConfig field: value}}``
@@ -346,6 +378,8 @@ def run_manual_experiment(out_dir: str | os.PathLike[str], population: str = "ta
     check_human_model(human_model)
     if isinstance(sessions, bool) or not isinstance(sessions, int) or not 1 <= sessions <= MAX_SESSIONS:
         raise ConfigError(f"sessions = {sessions!r} must be an integer in [1, {MAX_SESSIONS}]")
+    if not isinstance(same_script, bool):
+        raise ConfigError(f"same_script = {same_script!r} must be True or False")
     configs = _check_configs(scenario_configs)
     options = options if options is not None else RunnerOptions(workers=workers)
     make_backend(options)  # a missing Ray is reported before anything is written
@@ -368,8 +402,16 @@ def run_manual_experiment(out_dir: str | os.PathLike[str], population: str = "ta
         for k in range(sessions):
             name = session_name(k)
             info = {**run_info, "sessions": sessions, "session": name}
+            session_configs = configs
+            if same_script:
+                info["same_script"] = True  # so a rerun without --same-script is refused, and vice versa
+            elif k:
+                script = session_script(configs.get("following", {}), seed, k)
+                session_configs = {**configs, "following": {**configs.get("following", {}), **script}}
+                info["leader_script"] = script
             with output_lock(session_folder(out, k)) as session_out:
-                reports[name] = _run_locked(session_out, info, configs, profiles, k, options, progress, chunk_size)
+                reports[name] = _run_locked(session_out, info, session_configs, profiles, k, options, progress,
+                                            chunk_size)
         last = reports[name]
         return ManualRunReport(out_dir=out, truth_path=reports["a"].truth_path, profiles=profiles, run=last.run,
                                sessions=reports)
@@ -468,7 +510,8 @@ def replicate_drives(drives: Sequence[tuple[DriverProfile, int, int, str | os.Pa
 
 def _main(args: argparse.Namespace) -> int:
     report = run_manual_experiment(args.out, args.population, args.seed, human_model=args.human_model,
-                                   sessions=args.sessions, options=runner_options(args),
+                                   sessions=args.sessions, same_script=args.same_script,
+                                   options=runner_options(args),
                                    progress=not args.no_progress)
     for name, session in (report.sessions or {"": report}).items():
         run = session.run
@@ -495,7 +538,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              "intermittent, nonlinear, or mixed (one of the three per driver)")
     parser.add_argument("--sessions", type=integer(1), default=1, metavar="N",
                         help="drive every driver N times with independent seeds into session-a/, session-b/, ... "
-                             "(default 1: no session folders)")
+                             "(default 1: no session folders); sessions b, c, ... on a leader script drawn from the "
+                             "seed and the session")
+    parser.add_argument("--same-script", action="store_true",
+                        help="drive every session on session a's leader script (only new noise and traffic)")
     add_seed_option(parser)
     parser.add_argument("--out", required=True, help="output folder")
     add_runner_options(parser)

@@ -14,8 +14,10 @@ from experiments.cli import main
 from experiments.studies.manual import (
     driver_log_paths,
     manual_units,
+    SCRIPT_KEYS,
     replicate_drive,
     run_manual_experiment,
+    session_script,
     session_seeds,
 )
 from experiments.studies.population import human_driver, human_model_of, make_population
@@ -134,7 +136,11 @@ def sessions(tmp_path_factory) -> Path:
     return out
 
 
-def test_sessions_share_truth_and_scenario_with_independent_seeds(sessions) -> None:
+def _following_logs(folder: Path, driver_id: str):
+    return load_episode(driver_log_paths(folder, driver_id)["following"])
+
+
+def test_sessions_share_truth_with_independent_seeds(sessions) -> None:
     a, b = sessions / "session-a", sessions / "session-b"
     assert not (sessions / "truth.json").exists()
     assert (a / "truth.json").read_bytes() == (b / "truth.json").read_bytes()
@@ -149,7 +155,6 @@ def test_sessions_share_truth_and_scenario_with_independent_seeds(sessions) -> N
             logs = [load_episode(driver_log_paths(folder, profile.driver_id)[scenario]) for folder in (a, b)]
             gazes = [load_table(driver_log_paths(folder, profile.driver_id)[f"{scenario}_gaze"], GAZE_SCHEMA)
                      for folder in (a, b)]
-            assert logs[0].metadata["config"] == logs[1].metadata["config"]
             assert logs[0].metadata["seed"] != logs[1].metadata["seed"]
             for log, gaze, name in zip(logs, gazes, "ab"):
                 assert log.metadata["session"] == gaze.metadata["session"] == name
@@ -157,11 +162,80 @@ def test_sessions_share_truth_and_scenario_with_independent_seeds(sessions) -> N
             # Different traffic, wander, perception noise and gaze.
             assert not np.array_equal(logs[0].data.ego_lateral_offset_m[:500], logs[1].data.ego_lateral_offset_m[:500])
             assert not np.array_equal(gazes[0].data.aoi, gazes[1].data.aoi)
-        # The scenario script is the same: the leader moves identically.
-        following = [load_episode(driver_log_paths(folder, profile.driver_id)["following"]) for folder in (a, b)]
-        n = min(len(f.data) for f in following)
-        np.testing.assert_array_equal(following[0].data.leader_offset_reference_m[:n],
-                                      following[1].data.leader_offset_reference_m[:n])
+        free = [load_episode(driver_log_paths(folder, profile.driver_id)["free"]) for folder in (a, b)]
+        assert free[0].metadata["config"] == free[1].metadata["config"]
+
+
+def test_session_b_drives_its_own_leader_script(sessions) -> None:
+    a, b = sessions / "session-a", sessions / "session-b"
+    script = session_script(CONFIGS["following"], 3, 1)
+    assert script == session_script(CONFIGS["following"], 3, 1) != session_script(CONFIGS["following"], 4, 1)
+    assert script != session_script(CONFIGS["following"], 3, 2)
+    assert set(script) == set(SCRIPT_KEYS) and len(script["offset_signs"]) == 2
+    assert json.loads((b / "manifest.json").read_text())["run"]["leader_script"] == script
+    assert not {"leader_script", "same_script"} & set(json.loads((a / "manifest.json").read_text())["run"])
+    for profile in load_profiles(a / "truth.json"):
+        logs = [_following_logs(folder, profile.driver_id) for folder in (a, b)]
+        config_a, config_b = (log.metadata["config"] for log in logs)
+        assert {k for k in config_a if config_a[k] != config_b[k]} == set(SCRIPT_KEYS)
+        assert {k: config_b[k] for k in SCRIPT_KEYS} == script
+        assert config_a["offset_signs"] == config_a["offset_holds_s"] == []
+        assert [c["hold_s"] for c in logs[0].metadata["cases"]] == [3.0, 3.0]
+        assert [(c["magnitude_m"], c["direction"], c["hold_s"]) for c in logs[1].metadata["cases"]] == \
+            list(zip(script["offset_magnitudes_m"], script["offset_signs"], script["offset_holds_s"]))
+        # The leader moves otherwise: each case's plateau at sign * magnitude for hold_s.
+        data = logs[1].data
+        for case in logs[1].metadata["cases"]:
+            t = data.time_s.to_numpy()
+            plateau = (t > case["start_s"] + 2.0 + 0.05) & (t < case["start_s"] + 2.0 + case["hold_s"] - 0.05)
+            np.testing.assert_allclose(data.leader_offset_reference_m[plateau], case["direction"] * case["magnitude_m"],
+                                       atol=1e-6)
+        n = min(len(log.data) for log in logs)
+        assert not np.array_equal(logs[0].data.leader_offset_reference_m[:n], data.leader_offset_reference_m[:n])
+
+
+@pytest.fixture(scope="module")
+def same_script(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("same-script")
+    report = run_manual_experiment(out, POPULATION, seed=3, human_model="mixed", sessions=2, same_script=True,
+                                   progress=False, scenario_configs=CONFIGS)
+    assert report.ok
+    return out
+
+
+def test_same_script_drives_every_session_on_session_a_s_script(sessions, same_script) -> None:
+    a, b = same_script / "session-a", same_script / "session-b"
+    for folder in (a, b):
+        run = json.loads((folder / "manifest.json").read_text())["run"]
+        assert run["same_script"] is True and "leader_script" not in run
+    # Session a is the same drive with or without --same-script; only its manifest differs.
+    assert _tables(a) == _tables(sessions / "session-a")
+    for profile in load_profiles(a / "truth.json"):
+        logs = [_following_logs(folder, profile.driver_id) for folder in (a, b)]
+        assert logs[0].metadata["config"] == logs[1].metadata["config"]
+        assert logs[0].metadata["cases"] == logs[1].metadata["cases"]
+        assert logs[0].metadata["seed"] != logs[1].metadata["seed"]
+        n = min(len(log.data) for log in logs)
+        np.testing.assert_array_equal(logs[0].data.leader_offset_reference_m[:n],
+                                      logs[1].data.leader_offset_reference_m[:n])
+        # Session b's drive (seeds, noise) is the drawn-script run's, on the other script.
+        drawn = _following_logs(sessions / "session-b", profile.driver_id)
+        assert drawn.metadata["seed"] == logs[1].metadata["seed"]
+
+
+def test_a_rerun_with_or_without_same_script_is_refused(sessions, same_script, tmp_path) -> None:
+    for folder, flag in ((sessions, True), (same_script, False)):
+        out = tmp_path / folder.name
+        shutil.copytree(folder, out)
+        with pytest.raises(ConfigError, match=r"session-a holds another run \(manifest.json records run"):
+            run_manual_experiment(out, POPULATION, seed=3, human_model="mixed", sessions=2, same_script=flag,
+                                  progress=False, scenario_configs=CONFIGS)
+        assert _snapshot(out) == _snapshot(folder)
+    with pytest.raises(ConfigError, match=r"same_script = 1 must be True or False"):
+        run_manual_experiment(tmp_path / "x", POPULATION, sessions=2, same_script=1)
+    with pytest.raises(ConfigError, match=r"session = 0 must be an integer in \[1, 25\] \(session a keeps the run's "
+                                          r"script\)"):
+        session_script({}, 3, 0)
 
 
 def test_sessions_are_the_same_bytes_with_two_workers_and_resume(sessions, tmp_path) -> None:
@@ -289,7 +363,12 @@ def test_cli_with_a_model_and_sessions(tmp_path, capsys) -> None:
     assert "session a: 1 drivers, 2 episodes run" in printed and "session b: 1 drivers, 2 episodes run" in printed
     truth = load_profiles(out / "session-b" / "truth.json")
     assert truth == make_population("null:1", 1, "two-point") and truth[0].style == "unaffected"
-    assert load_episode(driver_log_paths(out / "session-b", "0")["following"]).metadata["session"] == "b"
+    following_b = load_episode(driver_log_paths(out / "session-b", "0")["following"])
+    assert following_b.metadata["session"] == "b"
+    assert {k: following_b.metadata["config"][k] for k in SCRIPT_KEYS} == session_script({}, 1, 1)
+    assert main(["manual", "--population", "random:x", "--sessions", "2", "--same-script", "--out",
+                 str(tmp_path / "x")]) == 2
+    assert "hwp manual: error: unknown population 'random:x'" in capsys.readouterr().err
 
 
 def _tables(folder: Path) -> dict[str, bytes]:
