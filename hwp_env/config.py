@@ -74,7 +74,8 @@ class ScenarioConfig:
         stage_speeds_kmh: leader speed of each stage [km/h].
         offset_magnitudes_m: the leader's in-lane offsets of each stage [m], in order (one
             *case* each; every stage repeats the same cases).
-        first_offset_direction: ``"left"`` or ``"right"``; directions alternate.
+        first_offset_direction: ``"left"`` or ``"right"``; directions alternate (unless
+            ``offset_signs`` gives them).
         offset_signs: each case's direction (+1 left, -1 right), one per offset; ``()``
             (the default) alternates from ``first_offset_direction``.
         offset_ramp_s: raised-cosine ramp out (and back) duration [s].
