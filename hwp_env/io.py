@@ -6,6 +6,10 @@ for a new file, the old file's mode for a rewrite), then renamed over the target
 (``os.replace``) and the folder is fsynced: a reader or a crash never sees a half-written
 file, and on any failure the previous file is left untouched. A file system error becomes
 an :class:`OutputError` with one line that says what is wrong.
+
+Before any work, a command checks each output with :func:`check_output`: an output that is,
+or is inside, one of the command's inputs, or that exists already and is not the
+command's own (a folder it resumes, recognised by its manifest), is refused in one line.
 """
 
 from __future__ import annotations
@@ -16,16 +20,17 @@ import math
 import os
 import stat
 import tempfile
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from hwp_env.errors import HwpError
 
 __all__ = ["OutputError", "atomic_path", "atomic_write_text", "atomic_write_json", "atomic_write_bytes",
            "atomic_move", "ensure_folder", "check_output_folder", "check_output_file", "json_ready",
-           "new_file_mode", "file_sha256"]
+           "new_file_mode", "file_sha256", "check_output", "OwnManifest"]
 
 
 def file_sha256(path: str | os.PathLike[str]) -> str:
@@ -131,6 +136,111 @@ def check_output_file(path: str | os.PathLike[str]) -> Path:
     if path.is_dir():
         raise OutputError(f"cannot write {path}: it is a folder; give a file name")
     _check_writable(path.parent, path, "write")
+    return path
+
+
+@dataclass(frozen=True)
+class OwnManifest:
+    """How a command recognises an output folder as its own (one it may resume into): the
+    JSON file ``name`` in it has this ``schema`` and names this ``experiment`` (under
+    ``run``, as ``hwp.manifest/1`` does, or at the top level). Never by file names alone."""
+
+    name: str
+    schema: str
+    experiment: str
+
+    def describe(self) -> str:
+        return f"{self.schema} {self.name} of a {self.experiment!r} run"
+
+    def experiment_of(self, folder: Path) -> str | None:
+        """The experiment the folder's manifest names; ``None`` without a manifest of the schema."""
+        try:
+            document = json.loads((folder / self.name).read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, ValueError):
+            return None
+        if not isinstance(document, dict) or document.get("schema") != self.schema:
+            return None
+        run = document.get("run")
+        experiment = (run if isinstance(run, dict) else document).get("experiment")
+        return None if experiment is None else str(experiment)
+
+
+def _real(path: str | os.PathLike[str]) -> Path:
+    """``path`` absolute, with symlinks and ``..`` resolved (also when it does not exist)."""
+    return Path(os.path.realpath(os.path.abspath(os.fspath(path))))
+
+
+def _visible_entries(folder: Path) -> list[str]:
+    """The folder's entries but hidden ones (hwp's locks and temporary files start with '.')."""
+    return sorted(name for name in os.listdir(folder) if not name.startswith("."))
+
+
+def check_output(path: str | os.PathLike[str], *, inputs: Iterable[str | os.PathLike[str] | None] = (),
+                 kind: Literal["file", "folder"] = "file", resumable: Iterable[OwnManifest] = (),
+                 force: bool = False, force_flag: str | None = None, option: str = "--out") -> Path:
+    """Check, before any work and without creating anything, that a command may write ``path``.
+
+    Refused: ``path`` is, or is inside, an input (symlinks and ``..`` resolved) or, for a
+    folder, holds an input; a file where a folder is expected or the reverse; an existing
+    file, or an existing non-empty folder that is not the command's own (one of the
+    ``resumable`` manifests), unless ``force`` (never onto an input); an unwritable place.
+
+    Args:
+        path: the output file or folder.
+        inputs: every file and folder the command reads (``None`` entries are skipped).
+        kind: ``"file"`` or ``"folder"``.
+        resumable: manifests by which the command recognises a folder it may resume into.
+        force: overwrite an existing file / write into an existing folder (the user asked).
+        force_flag: the command's overwrite option, named in the refusal (``None``: none).
+        option: the command-line option of ``path``, named in messages.
+
+    Returns:
+        ``path`` as a :class:`~pathlib.Path`.
+
+    Raises:
+        OutputError: the one-line refusal.
+    """
+    if kind not in ("file", "folder"):
+        raise ValueError(f"kind = {kind!r} must be 'file' or 'folder'")
+    path = Path(path)
+    target = _real(path)
+    for source in inputs:
+        if source is None:
+            continue
+        real = _real(source)
+        if real == target:
+            raise OutputError(f"{option} {path} is the input {source}; writing it would destroy the input: "
+                              "choose another path")
+        if real in target.parents:
+            raise OutputError(f"{option} {path} is inside the input folder {source}; "
+                              "choose a path outside the inputs")
+        if target in real.parents:
+            raise OutputError(f"{option} {path} holds the input {source}; choose a folder that holds no input")
+    hint = f", or pass {force_flag} to replace it" if force_flag else ""
+    exists = path.exists() or path.is_symlink()
+    if kind == "file":
+        if path.is_dir():
+            raise OutputError(f"cannot write {path}: it is a folder; give a file name")
+        if exists and not force:
+            raise OutputError(f"{option} {path} exists already; choose another name{hint}")
+        _check_writable(path.parent, path, "write")
+        return path
+    if exists and not path.is_dir():
+        raise OutputError(f"cannot write into {path}: it is a file, not a folder; choose another path")
+    if exists and _visible_entries(path):
+        own = list(resumable)
+        found = {m.experiment_of(path) for m in own} - {None}
+        if any(m.experiment in found for m in own):
+            pass  # the command's own folder: it resumes
+        elif found:
+            raise OutputError(f"{option} {path} holds a {' / '.join(sorted(map(repr, found)))} run, not "
+                              f"a {' or '.join(m.describe() for m in own)}; choose another folder")
+        elif not force:
+            what = f" and no {' or '.join(m.describe() for m in own)}" if own else ""
+            raise OutputError(f"{option} {path} exists and holds files{what} (e.g. "
+                              f"{_visible_entries(path)[0]}); choose a new or empty folder"
+                              f"{hint.replace('replace it', 'write into it')}")
+    _check_writable(path, path, "write into" if exists else "create")
     return path
 
 
