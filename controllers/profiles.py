@@ -40,7 +40,9 @@ MAX_BAND_SPEED_KPH = 250
 
 _DRIVER_KEYS = ("driver_id", "style", "time_headway_s", "alpha", "tau_s")
 _OPTIONAL_DRIVER_KEYS = ("extra",)
-_TOP_KEYS = ("schema", "drivers")
+#: ``provenance``: what ``hwp personalize`` fitted the profiles on (optional; written and
+#: checked by :mod:`personalization.provenance`, ignored here).
+_TOP_KEYS = ("schema", "drivers", "provenance")
 
 
 class FrozenMapping(Mapping[Any, Any]):
@@ -312,7 +314,8 @@ def load_profiles(path: str | os.PathLike[str]) -> list[DriverProfile]:
     return _parse_document(text, str(path))
 
 
-def save_profiles(profiles: Iterable[DriverProfile], path: str | os.PathLike[str]) -> None:
+def save_profiles(profiles: Iterable[DriverProfile], path: str | os.PathLike[str], *,
+                  provenance: Mapping[str, Any] | None = None) -> None:
     """Writes profiles as an ``hwp.profiles/1`` file, atomically.
 
     The document goes to a temporary file in the target directory, which then replaces
@@ -321,6 +324,8 @@ def save_profiles(profiles: Iterable[DriverProfile], path: str | os.PathLike[str
     Args:
         profiles: Drivers to write, in order.
         path: Target file; its directory must exist.
+        provenance: What the profiles were fitted on (a JSON object), stored under
+            ``provenance`` (``None``: no such block).
 
     Raises:
         ConfigError: Duplicate driver ids or an entry that is not a DriverProfile.
@@ -334,6 +339,8 @@ def save_profiles(profiles: Iterable[DriverProfile], path: str | os.PathLike[str
         "schema": PROFILES_SCHEMA,
         "drivers": [profile.to_json_dict() for profile in profiles],
     }
+    if provenance is not None:
+        document["provenance"] = dict(provenance)
     atomic_write_json(path, document)
 
 

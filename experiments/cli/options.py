@@ -19,7 +19,10 @@ from experiments.runner import BACKENDS, RunnerOptions
 from hwp_env.errors import ConfigError
 
 __all__ = ["integer", "number", "add_seed_option", "json_object_option", "add_runner_options", "runner_options",
-           "default_workers"]
+           "default_workers", "add_force_option", "FORCE_FLAG"]
+
+#: The one overwrite option (``hwp_env.io.check_output`` names it in its refusals).
+FORCE_FLAG = "--force"
 
 
 def integer(min_value: int | None = None) -> Callable[[str], int]:
@@ -54,6 +57,11 @@ def number(min_value: float | None = None, *, positive: bool = False) -> Callabl
         return value
 
     return parse
+
+
+def add_force_option(parser: argparse.ArgumentParser, what: str = "an existing output file") -> None:
+    """``--force``: replace ``what`` (never an input; :func:`hwp_env.io.check_output`)."""
+    parser.add_argument(FORCE_FLAG, action="store_true", help=f"replace {what} (never an input of the command)")
 
 
 def add_seed_option(parser: argparse.ArgumentParser, what: str = "base seed") -> None:

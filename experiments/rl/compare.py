@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import sys
 import tempfile
 import warnings
 from collections.abc import Iterable, Mapping, Sequence
@@ -38,6 +39,7 @@ from experiments.cli.options import json_object_option, add_seed_option, integer
 from hwp_env.config import ACTION_MODES, ScenarioConfig, make_config
 from hwp_env.checks import check_scalar
 from hwp_env.errors import ConfigError, DataFormatError
+from personalization.provenance import check_heldout
 
 __all__ = ["evaluate_policy_on_driver", "compare", "ComparisonReport", "register",
            "PILOTS"]
@@ -338,6 +340,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         if args.heldout is not None:
             if args.profiles is None:
                 raise ConfigError("--heldout needs --profiles: the profiles fitted on session A (hwp personalize)")
+            warning = check_heldout(args.profiles, args.heldout)  # before any run
+            if warning is not None:
+                print(f"hwp compare: warning: {warning}", file=sys.stderr)
             _, _, markdown = heldout_compare(args.models, profiles=args.profiles, heldout_dir=args.heldout,
                                              drivers=args.drivers, out=args.out, workers=args.workers)
             print(markdown)

@@ -21,10 +21,11 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from controllers.profiles import load_profiles, save_profiles
-from experiments.cli.options import add_seed_option, integer, number
-from hwp_env.io import atomic_write_json, atomic_write_text, check_output_file
+from experiments.cli.options import FORCE_FLAG, add_force_option, add_seed_option, integer, number
+from hwp_env.io import atomic_write_json, atomic_write_text, check_output
 from hwp_env.errors import ConfigError
-from personalization.discovery import iter_driver_logs
+from personalization.discovery import find_driver_logs
+from personalization.provenance import fitted_provenance
 from personalization.lateral_methods import DEFAULT_METHOD, LATERAL_METHODS
 from personalization.pipeline import (
     STYLE_RULES,
@@ -53,6 +54,7 @@ class PersonalizeArgs:
     styles: str = "permutation"
     permutations: int = DEFAULT_N_PERMUTATIONS
     fdr: float = DEFAULT_FDR_Q
+    force: bool = False
 
 
 def _fmt(value: float, spec: str) -> str:
@@ -132,6 +134,23 @@ def _summary_markdown(result: PersonalizationResult, args: PersonalizeArgs, seco
     return "\n".join(lines) + "\n"
 
 
+def output_paths(out: str | Path, *, with_recovery: bool) -> list[Path]:
+    """Every file ``hwp personalize --out FILE`` writes (the profiles first)."""
+    stem = Path(out).with_suffix("")
+    names = ["-cases.csv", "-drivers.csv", ".md"] + (["-recovery.md", "-recovery.json"] if with_recovery else [])
+    return [Path(out), *(Path(f"{stem}{name}") for name in names)]
+
+
+def check_outputs(out: str | Path, log_dir: str | Path, *, with_recovery: bool, force: bool = False) -> None:
+    """Refuse, before any work, outputs inside ``log_dir``, existing ones (unless ``force``)
+    and a profiles name that another output would replace."""
+    paths = output_paths(out, with_recovery=with_recovery)
+    if paths[0] in paths[1:]:
+        raise ConfigError(f"--out {out}: the summary would replace the profiles; name the profiles FILE.json")
+    for path in paths:
+        check_output(path, inputs=[log_dir], force=force, force_flag=FORCE_FLAG)
+
+
 def run(args: PersonalizeArgs) -> tuple[PersonalizationResult, RecoveryReport | None]:
     """The whole command: load, personalize, write the outputs, compare with the truth."""
     if args.method not in LATERAL_METHODS:
@@ -147,18 +166,19 @@ def run(args: PersonalizeArgs) -> tuple[PersonalizationResult, RecoveryReport | 
         fdr_q=args.fdr,
     )
     out = Path(args.out)
-    drivers = iter_driver_logs(args.log_dir)  # one driver in memory at a time; finds them all first
-    check_output_file(out)
-    result = personalize(drivers, config)
+    files = find_driver_logs(args.log_dir)
+    truth_path = Path(args.log_dir) / TRUTH_FILE
+    check_outputs(out, args.log_dir, with_recovery=truth_path.is_file(), force=args.force)
+    provenance = fitted_provenance(files, args.log_dir)
+    result = personalize((f.load() for f in files), config)  # one driver in memory at a time
     seconds = time.perf_counter() - start
     report = None
-    truth_path = Path(args.log_dir) / TRUTH_FILE
     if truth_path.is_file():
         report = recovery_report(result, load_profiles(truth_path))
 
     # Everything is computed before anything is written; each file is written atomically.
     stem = out.with_suffix("")
-    save_profiles(result.profiles, out)
+    save_profiles(result.profiles, out, provenance=provenance)
     atomic_write_text(f"{stem}-cases.csv", result.case_table.to_csv(index=False, float_format="%.6g"))
     atomic_write_text(f"{stem}-drivers.csv", result.driver_table.to_csv(index=False, float_format="%.6g"))
     atomic_write_text(f"{stem}.md", _summary_markdown(result, args, seconds))
@@ -173,7 +193,7 @@ def _main(namespace: argparse.Namespace) -> int:
         log_dir=namespace.log_dir, out=namespace.out, method=namespace.method,
         seed=namespace.seed, skip_bad_cases=namespace.skip_bad_cases,
         direction=namespace.direction, align=namespace.align, styles=namespace.styles,
-        permutations=namespace.permutations, fdr=namespace.fdr,
+        permutations=namespace.permutations, fdr=namespace.fdr, force=namespace.force,
     )
     start = time.perf_counter()
     result, report = run(args)
@@ -222,4 +242,5 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help=f"derangements of each driver's permutation null (default {DEFAULT_N_PERMUTATIONS})")
     parser.add_argument("--fdr", type=number(positive=True), default=DEFAULT_FDR_Q, metavar="Q",
                         help=f"false discovery rate of the responder decision (default {DEFAULT_FDR_Q})")
+    add_force_option(parser, "existing output files (the profiles and the tables beside them)")
     parser.set_defaults(func=_main)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import functools
 import os
+import sys
 import zlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -36,6 +37,7 @@ from hwp_env.checks import check_scalar
 from hwp_env.errors import ConfigError, DataFormatError
 from hwp_env.io import atomic_write_text, json_ready
 from hwp_env.logs import load_episode
+from personalization.provenance import check_heldout
 
 __all__ = ["ALGORITHMS", "MEASURES", "algorithm_order", "run_paths", "validation_units",
            "run_validation", "ValidationResult", "register"]
@@ -308,6 +310,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                               "--heldout SESSION_B_DIR (scoring against held-out drives)")
         options = runner_options(args)
         profiles = load_profiles(args.profiles)
+        if args.heldout is not None:  # before any run, also the --truth one
+            warning = check_heldout(args.profiles, args.heldout)
+            if warning is not None:
+                print(f"hwp validate: warning: {warning}", file=sys.stderr)
         if args.truth is not None:
             result = run_validation(args.out, profiles, load_profiles(args.truth), seed=args.seed, options=options,
                                     progress=not args.no_progress)
