@@ -226,7 +226,7 @@ def check_output(path: str | os.PathLike[str], *, inputs: Iterable[str | os.Path
         _check_writable(path.parent, path, "write")
         return path
     if exists and not path.is_dir():
-        raise OutputError(f"cannot write into {path}: it is a file, not a folder; choose another path")
+        raise OutputError(f"cannot create {path}: it is a file, not a folder; choose another path")
     if exists and _visible_entries(path):
         own = list(resumable)
         found = {m.experiment_of(path) for m in own} - {None}

@@ -23,6 +23,8 @@ import pandas as pd
 
 from controllers.profiles import save_profiles
 from experiments.cli.options import (
+    FORCE_FLAG,
+    add_force_option,
     add_runner_options,
     add_seed_option,
     integer,
@@ -32,7 +34,7 @@ from experiments.cli.options import (
 from experiments.runner import RunnerOptions, make_backend, output_lock
 from hwp_env.checks import check_scalar
 from hwp_env.errors import ConfigError, DataFormatError
-from hwp_env.io import atomic_write_text, check_output_file, check_output_folder
+from hwp_env.io import atomic_write_text, check_output
 from personalization import identifiability as ident
 from personalization.car_following import (
     MIN_CALIBRATION_DURATION_S,
@@ -90,7 +92,20 @@ def long_enough(pairs: Sequence[CarFollowingPair], min_duration_s: float) -> lis
     return kept
 
 
-def run_duration_study(args: CalibrateIdmArgs) -> dict[str, Any]:
+def _check_outputs(args: CalibrateIdmArgs, names: list[str], force: bool) -> None:
+    """Every output file (``<stem><name>``) and the work folder, before any work: none may be or
+    lie inside an input, and no existing file is replaced unless ``force``."""
+    stem = Path(args.out).with_suffix("")
+    paths = [Path(args.out), *(Path(f"{stem}{name}") for name in names)]
+    if paths[0] in paths[1:]:
+        raise ConfigError(f"--out {args.out}: another output has its name; name the profiles FILE.json")
+    for path in paths:
+        check_output(path, inputs=args.paths, force=force, force_flag=FORCE_FLAG)
+    # The work folder is resumed: its units are recognised by their hwp.calibration-unit/1 schema.
+    check_output(args.work_dir(), inputs=args.paths, kind="folder", force=True, option="the work folder")
+
+
+def run_duration_study(args: CalibrateIdmArgs, force: bool = False) -> dict[str, Any]:
     """``--duration-study``: refit the pairs of at least 45 s cut to 2 .. 45 s (how the
     minimum duration was derived; serial, not resumable). Writes ``<stem>-duration-study.md``
     and ``-duration-study.csv`` (one row per pair and cut)."""
@@ -100,7 +115,8 @@ def run_duration_study(args: CalibrateIdmArgs) -> dict[str, Any]:
                               "none was given")
     stem = Path(args.out).with_suffix("")
     md_path, csv_path = Path(f"{stem}-duration-study.md"), Path(f"{stem}-duration-study.csv")
-    check_output_file(md_path)
+    for path in (md_path, csv_path):
+        check_output(path, inputs=args.paths, force=force, force_flag=FORCE_FLAG)
     settings = args.settings()
     rows = ident.truncation_study(pairs, ident.STUDY_DURATIONS_S, settings.calibrator)
     fitted = fitted_names(settings)
@@ -118,8 +134,9 @@ def run_duration_study(args: CalibrateIdmArgs) -> dict[str, Any]:
     return {"outputs": [md_path, csv_path], "rows": rows}
 
 
-def run(args: CalibrateIdmArgs) -> dict[str, Any]:
-    """The whole command; returns the results (also used by the benchmark)."""
+def run(args: CalibrateIdmArgs, *, force: bool = False) -> dict[str, Any]:
+    """The whole command; returns the results (also used by the benchmark). ``force``:
+    replace existing output files (never an input)."""
     out = Path(args.out)
     if isinstance(args.workers, bool) or not isinstance(args.workers, int) or args.workers < 1:
         raise ConfigError(f"--workers {args.workers} is invalid; give a number of processes >= 1")
@@ -130,10 +147,10 @@ def run(args: CalibrateIdmArgs) -> dict[str, Any]:
     if args.identifiability:
         check_scalar(args.bootstrap, "--bootstrap", min_val=2, integer=True)
     if args.duration_study:
-        return run_duration_study(args)
+        return run_duration_study(args, force)
     pairs = long_enough(load_pairs(args.paths), args.min_duration_s)
-    check_output_file(out)
-    check_output_folder(args.work_dir())
+    _check_outputs(args, [".md", "-pairs.csv", "-spacing.png"]
+                   + (["-identifiability.md", "-identifiability.csv"] if args.identifiability else []), force)
     with output_lock(args.work_dir()) as work:
         return _run_locked(args, out, pairs, options, work)
 
@@ -221,7 +238,7 @@ def _main(ns: argparse.Namespace) -> int:
         bootstrap=ns.bootstrap,
         duration_study=ns.duration_study,
     )
-    result = run(args)
+    result = run(args, force=ns.force)
     for path in result["outputs"]:
         print(path)
     return 0
@@ -237,6 +254,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
     parser.add_argument("paths", nargs="+", metavar="PATH", help="CSV files or directories of them")
     parser.add_argument("--out", required=True, metavar="FILE", help="profiles file to write (JSON)")
     add_runner_options(parser)
+    add_force_option(parser, "existing output files (the profiles and the tables and figures beside them)")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     add_seed_option(parser, "optimiser seed")
     parser.add_argument(

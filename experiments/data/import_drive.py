@@ -20,10 +20,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from experiments.cli.options import number
+from experiments.cli.options import FORCE_FLAG, add_force_option, number
 from hwp_env.csv_tables import numeric_column, read_csv_table
-from hwp_env.errors import DataFormatError
-from hwp_env.io import atomic_write_text, check_output_file
+from hwp_env.errors import ConfigError, DataFormatError
+from hwp_env.io import atomic_write_text, check_output
 from hwp_env.logs import EPISODE_SCHEMA, EpisodeLog, write_table, load_episode
 
 __all__ = [
@@ -217,7 +217,7 @@ def _episode_frame(cols: dict[str, np.ndarray], stage: np.ndarray, case: np.ndar
 
 def import_drive(csv_path: str | os.PathLike[str], out: str | os.PathLike[str], *, driver_id: str,
                  lane_width_m: float = 3.75, ego_width_m: float = 2.1,
-                 case_options: CaseOptions = CaseOptions()) -> EpisodeLog:
+                 case_options: CaseOptions = CaseOptions(), force: bool = False) -> EpisodeLog:
     """Convert a drive CSV into an ``hwp.episode/1`` log at ``out`` and return it loaded.
 
     Stage speeds (``config.stage_speeds_kmh``, the T_p bands) are each stage's median
@@ -226,7 +226,9 @@ def import_drive(csv_path: str | os.PathLike[str], out: str | os.PathLike[str], 
     Raises:
         DataFormatError: naming file, column and row of the first bad cell.
     """
-    path, out = Path(csv_path), check_output_file(out)
+    path, out = Path(csv_path), check_output(out, inputs=[csv_path], force=force, force_flag=FORCE_FLAG)
+    if out.suffix.lower() != ".parquet":  # an episode log is Parquet: a name that says otherwise is refused
+        raise ConfigError(f"--out {out}: an episode log is written as Parquet; name it *.parquet")
     cols = _read(path)
     step = float(np.median(np.diff(cols["time_s"])))
     stage = _stages(cols)
@@ -277,7 +279,7 @@ def export_drive_csv(log: EpisodeLog, out: str | os.PathLike[str], *, markers: b
 def _main(args: argparse.Namespace) -> int:
     log = import_drive(args.csv, args.out, driver_id=args.driver_id or Path(args.csv).stem,
                        lane_width_m=args.lane_width_m, ego_width_m=args.ego_width_m,
-                       case_options=CaseOptions(args.case_threshold_m, args.case_pause_s))
+                       case_options=CaseOptions(args.case_threshold_m, args.case_pause_s), force=args.force)
     meta = log.metadata
     print(f"hwp import-drive: {meta['n_steps'] + 1} samples, {len(meta['config']['stage_speeds_kmh'])} stage(s) "
           f"at {meta['config']['stage_speeds_kmh']} km/h, {len(meta['cases'])} case(s) ({meta['source']['cases']}); "
@@ -303,4 +305,5 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="without case markers: a case is a leader excursion beyond this offset (default 0.05)")
     parser.add_argument("--case-pause-s", type=number(0.0), default=5.0, metavar="S",
                         help="without case markers: a case ends this long after the leader is back (default 5)")
+    add_force_option(parser, "an existing log at --out (e.g. a re-import after fixing the CSV)")
     parser.set_defaults(func=_main)

@@ -19,11 +19,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from experiments.cli.options import number
+from experiments.cli.options import FORCE_FLAG, add_force_option, number
 from hwp_env.aoi_layout import AoiLayout, default_layout, load_layout
 from hwp_env.csv_tables import first_row, numeric_column, read_csv_table
 from hwp_env.errors import ConfigError, DataFormatError
-from hwp_env.io import atomic_write_text, check_output_file
+from hwp_env.io import atomic_write_text, check_output
 from hwp_env.logs import (
     GAZE_AOIS,
     GAZE_SCHEMA,
@@ -94,7 +94,7 @@ def _tracker_sync_s(table: pd.DataFrame, times: np.ndarray, path: Path, gaze_syn
 
 
 def import_gaze(csv_path: str | os.PathLike[str], out: str | os.PathLike[str], drive: str | os.PathLike[str], *,
-                layout: AoiLayout | None = None, gaze_sync_s: float | None = None) -> TableLog:
+                layout: AoiLayout | None = None, gaze_sync_s: float | None = None, force: bool = False) -> TableLog:
     """Convert a gaze CSV into the ``hwp.gaze/1`` log of ``drive`` and return it loaded.
 
     Raises:
@@ -102,7 +102,8 @@ def import_gaze(csv_path: str | os.PathLike[str], out: str | os.PathLike[str], d
             sample inside the drive.
         ConfigError: ``out`` not beside ``drive`` or not named ``*.gaze.parquet``.
     """
-    path, out, drive = Path(csv_path), check_output_file(out), Path(drive)
+    path, drive = Path(csv_path), Path(drive)
+    out = check_output(out, inputs=[csv_path, drive], force=force, force_flag=FORCE_FLAG)
     if not out.name.endswith(GAZE_SUFFIX) or out.resolve().parent != drive.resolve().parent:
         raise ConfigError(f"--out {out} must be named *{GAZE_SUFFIX} and lie in the folder of its drive {drive} "
                           "(hwp personalize pairs them there)")
@@ -153,7 +154,7 @@ def export_gaze_csv(gaze: TableLog, out: str | os.PathLike[str], *, tracker_offs
 
 def _main(args: argparse.Namespace) -> int:
     layout = load_layout(args.layout) if args.layout else None
-    gaze = import_gaze(args.csv, args.out, args.drive, layout=layout, gaze_sync_s=args.gaze_sync_s)
+    gaze = import_gaze(args.csv, args.out, args.drive, layout=layout, gaze_sync_s=args.gaze_sync_s, force=args.force)
     source = gaze.metadata["source"]
     shares = np.bincount(gaze.data["aoi"].to_numpy(), minlength=len(GAZE_AOIS)) / len(gaze.data)
     print(f"hwp import-gaze: {len(gaze.data)} samples at {gaze.metadata['sample_rate_hz']:g} Hz ({source['mapping']}, "
@@ -176,4 +177,5 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="screen layout for x_px/y_px (default: hwp_env/data/aoi-layout.toml)")
     parser.add_argument("--gaze-sync-s", type=number(), default=None, metavar="S",
                         help="tracker time of the sync event, when the CSV has no sync row")
+    add_force_option(parser, "an existing gaze log at --out (e.g. a re-import after fixing the CSV)")
     parser.set_defaults(func=_main)

@@ -15,9 +15,9 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-from experiments.cli.options import integer, add_seed_option
+from experiments.cli.options import FORCE_FLAG, add_force_option, integer, add_seed_option
 from hwp_env.errors import ConfigError
-from hwp_env.io import atomic_path, check_output_file
+from hwp_env.io import atomic_path, check_output
 import hwp_env  # noqa: F401  (registers the hwp envs)
 from controllers import HighwayPilot, comparison_algorithms, table2_profiles
 from controllers.profiles import get_profile
@@ -27,7 +27,7 @@ __all__ = ["register", "render_episode"]
 
 def render_episode(out: str | os.PathLike[str], *, env_id: str = "hwp/FollowingDriving-v0",
                    seed: int = 0, start_s: float = 43.0, seconds: float = 20.0, fps: int = 10,
-                   driver: str | None = None, algorithm: str = "P") -> Path:
+                   driver: str | None = None, algorithm: str = "P", force: bool = False) -> Path:
     """Write a GIF of ``seconds`` of an episode starting at ``start_s``; returns its path."""
     import imageio.v2 as imageio
 
@@ -36,7 +36,7 @@ def render_episode(out: str | os.PathLike[str], *, env_id: str = "hwp/FollowingD
         raise ConfigError(f"--out {out} must end in .gif")
     if seconds <= 0 or start_s < 0 or fps <= 0:
         raise ConfigError("--seconds and --fps must be positive and --start-s non-negative")
-    check_output_file(out)
+    check_output(out, force=force, force_flag=FORCE_FLAG)
     env = gym.make(env_id, render_mode="rgb_array")
     cfg = env.unwrapped.scenario_config
     if driver is None:
@@ -77,12 +77,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--fps", type=integer(1), default=10)
     parser.add_argument("--driver", default=None, help="a Table 2 driver id (default: lane centring)")
     parser.add_argument("--algorithm", default="P", choices=("P", "C1", "C2"))
+    add_force_option(parser, "an existing GIF at --out")
 
     def run(args: argparse.Namespace) -> int:
         env_id = "hwp/FollowingDriving-v0" if args.env == "following" else "hwp/FreeDriving-v0"
         path = render_episode(args.out, env_id=env_id, seed=args.seed, start_s=args.start_s,
                               seconds=args.seconds, fps=args.fps, driver=args.driver,
-                              algorithm=args.algorithm)
+                              algorithm=args.algorithm, force=args.force)
         print(f"wrote {path}")
         return 0
 

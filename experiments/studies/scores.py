@@ -17,14 +17,14 @@ from pathlib import Path
 from experiments.analysis.ecg import load_heart_recording, workload_table
 from experiments.analysis.questionnaire import questionnaire_table, read_responses
 from experiments.analysis.workload import BANDS, HrvSettings
-from experiments.cli.options import number
-from hwp_env.io import atomic_write_text, check_output_file
+from experiments.cli.options import FORCE_FLAG, add_force_option, number
+from hwp_env.io import atomic_write_text, check_output
 
 __all__ = ["register"]
 
 
 def _workload(args: argparse.Namespace) -> int:
-    out = check_output_file(args.out)
+    out = check_output(args.out, inputs=args.recordings, force=args.force, force_flag=FORCE_FLAG)
     settings = HrvSettings(bands=args.bands, segment_s=args.segment_s, artefacts=args.artefacts)
     recordings = [load_heart_recording(p, sampling_rate_hz=args.sampling_rate_hz, channel=args.channel)
                   for p in args.recordings]
@@ -40,7 +40,7 @@ def _workload(args: argparse.Namespace) -> int:
 
 
 def _questionnaire(args: argparse.Namespace) -> int:
-    out = check_output_file(args.out)
+    out = check_output(args.out, inputs=[args.answers], force=args.force, force_flag=FORCE_FLAG)
     table = questionnaire_table(read_responses(args.answers))
     atomic_write_text(out, table.to_csv(index=False, float_format="%.6g"))
     overall = table[table["item"] == "all"]
@@ -68,6 +68,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="Welch segment length [s] (default 64; a recording must be at least this long)")
     parser.add_argument("--artefacts", choices=("raise", "remove"), default="raise",
                         help="R-R intervals outside 250-2500 ms: stop with an error (default) or drop them")
+    add_force_option(parser, "an existing CSV at --out")
     parser.set_defaults(func=_workload)
 
     parser = subparsers.add_parser(
@@ -77,4 +78,5 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "driver_id, algorithm, item_1..item_5 (wide). Format: docs/recordings.md.")
     parser.add_argument("answers", metavar="ANSWERS.csv", help="questionnaire answers")
     parser.add_argument("--out", required=True, help="CSV to write (item, text, algorithm, mean_grade, sd, n)")
+    add_force_option(parser, "an existing CSV at --out")
     parser.set_defaults(func=_questionnaire)

@@ -84,7 +84,7 @@ def test_the_wrong_kind_is_one_line(tree):
     with pytest.raises(OutputError, match=f"^cannot write {re.escape(str(tree / 'logs'))}: it is a folder; "
                                           "give a file name$"):
         check_output(tree / "logs", force=True)
-    with pytest.raises(OutputError, match=f"^cannot write into {re.escape(str(tree / 'in.csv'))}: it is a file, "
+    with pytest.raises(OutputError, match=f"^cannot create {re.escape(str(tree / 'in.csv'))}: it is a file, "
                                           "not a folder; choose another path$"):
         check_output(tree / "in.csv", kind="folder", force=True)
     with pytest.raises(OutputError, match=r"in\.csv is a file, not a folder"):

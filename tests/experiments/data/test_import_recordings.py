@@ -21,11 +21,16 @@ from hwp_env.logs import GAZE_AOIS, GAZE_SCHEMA, load_episode, load_table
 PAUSE_S = QUICK_CONFIGS["following"]["offset_pause_s"]
 
 
+def _profiles(logs: Path) -> Path:
+    return logs.with_name(f"{logs.name}-profiles.json")
+
+
 @pytest.fixture(scope="module")
 def manual(tmp_path_factory):
     out = tmp_path_factory.mktemp("manual")
     run_manual_experiment(out, "table2", 0, progress=False, scenario_configs=QUICK_CONFIGS, max_drivers=2)
-    assert main(["personalize", str(out), "--out", str(out / "profiles.json")]) == 0
+    # beside the logs: an output inside the input folder is refused
+    assert main(["personalize", str(out), "--out", str(_profiles(out))]) == 0
     return out
 
 
@@ -45,7 +50,7 @@ def _round_trip(manual: Path, root: Path, *, markers: bool) -> Path:
 
 
 def test_round_trip_with_markers_gives_the_same_profiles(manual, tmp_path):
-    ours = load_profiles(manual / "profiles.json")
+    ours = load_profiles(_profiles(manual))
     imported = load_profiles(_round_trip(manual, tmp_path, markers=True))
     for a, b in zip(ours, imported, strict=True):
         assert (a.driver_id, a.style, a.alpha, a.tau_s) == (b.driver_id, b.style, b.alpha, b.tau_s)
@@ -57,7 +62,7 @@ def test_round_trip_with_markers_gives_the_same_profiles(manual, tmp_path):
 
 
 def test_cases_found_without_markers(manual, tmp_path):
-    ours = {p.driver_id: p for p in load_profiles(manual / "profiles.json")}
+    ours = {p.driver_id: p for p in load_profiles(_profiles(manual))}
     imported = load_profiles(_round_trip(manual, tmp_path, markers=False))
     truth = load_episode(manual / "logs" / "driver-0" / "following.parquet").metadata["cases"]
     found = load_episode(tmp_path / "imported" / "0" / "following.parquet").metadata["cases"]

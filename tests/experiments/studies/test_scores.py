@@ -101,6 +101,8 @@ def test_questionnaire_command_gives_table3_means(tmp_path, capsys):
     assert (item4["mean_grade"], item4["n_answers"]) == (3.5, 2)
     assert "mean score P 4.40, C1 3.10 (2 drivers)" in capsys.readouterr().out
     answers.write_text("\n".join([*rows, "2,C1,2,3,3,9,3"]) + "\n")
-    assert main(["questionnaire", str(answers), "--out", str(out)]) == 2
+    kept = out.read_bytes()
+    assert main(["questionnaire", str(answers), "--out", str(out), "--force"]) == 2
     assert capsys.readouterr().err == f"hwp questionnaire: error: {answers}: column 'item_4', row 6: 9 is invalid; " \
         "use an integer 1-5\n"
+    assert out.read_bytes() == kept  # a refused rerun leaves the old table
