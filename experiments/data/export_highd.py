@@ -28,7 +28,7 @@ import numpy as np
 import pandas as pd
 
 from hwp_env.errors import ConfigError, DataFormatError, LogFormatError
-from hwp_env.io import atomic_write_text, check_output_folder
+from hwp_env.io import atomic_write_text, check_output
 from hwp_env.logs import Column, EpisodeLog, MetadataKey, TableLog, TableSchema, load_episode, load_table, write_table
 from hwp_env.recording import EpisodeRecorder
 from hwp_env.units import kmh_to_mps
@@ -434,7 +434,8 @@ def export_highd(
             multiple of 25 Hz, or a traffic table is missing with ``require_traffic``.
     """
     paths = find_episode_logs(logdir)
-    check_output_folder(out)
+    # Not inside (or around) the logs; an existing folder may hold other recordings (NN_ files).
+    check_output(out, inputs=[logdir], kind="folder", force=True)
     logdir = Path(logdir)
     vehicles: _Vehicles | None = None
     without: list[str] = []

@@ -26,7 +26,7 @@ from pathlib import Path
 
 
 from experiments.cli.options import number
-from hwp_env.io import atomic_write_json, atomic_write_text, ensure_folder, json_ready, check_output_folder
+from hwp_env.io import atomic_write_json, atomic_write_text, ensure_folder, json_ready, check_output
 from personalization.highd import (
     load_recording,
 )
@@ -172,7 +172,7 @@ def run_highd(directory: str | os.PathLike[str], recording: str, out: str | os.P
     """Load, analyse and write; returns the result and the report path."""
     start = time.perf_counter()
     loaded = load_recording(directory, recording)
-    check_output_folder(out)
+    check_output(out, inputs=[directory], kind="folder", force=True)  # never into the recording's folder
     result = analyse_recording(loaded, config)
     seconds = time.perf_counter() - start
     report = write_outputs(result, out, source=Path(directory), seconds=seconds)

@@ -34,8 +34,8 @@ from experiments.analysis.metrics import RunMetrics, preference_distance, run_me
 from experiments.episodes import run_episode
 from experiments.rl.heldout_compare import heldout_compare, plot_learning_curves
 from experiments.rl.policy import RLPolicy
-from hwp_env.io import atomic_write_json, atomic_write_text, json_ready, check_output_folder, ensure_folder
-from experiments.cli.options import json_object_option, add_seed_option, integer
+from hwp_env.io import atomic_write_json, atomic_write_text, json_ready, check_output, check_output_folder, ensure_folder
+from experiments.cli.options import FORCE_FLAG, add_force_option, json_object_option, add_seed_option, integer
 from hwp_env.config import ACTION_MODES, ScenarioConfig, make_config
 from hwp_env.checks import check_scalar
 from hwp_env.errors import ConfigError, DataFormatError
@@ -336,7 +336,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--curves", action="store_true", help="--heldout: also plot the models' learning curves")
     parser.add_argument("--workers", type=integer(1), default=1, help="--heldout: drivers scored in parallel")
 
+    add_force_option(parser, "files of the same names in an existing --out folder")
+
     def run(args: argparse.Namespace) -> int:
+        check_output(args.out, inputs=[args.profiles, args.heldout, *args.models], kind="folder", force=args.force,
+                     force_flag=FORCE_FLAG)
         if args.heldout is not None:
             if args.profiles is None:
                 raise ConfigError("--heldout needs --profiles: the profiles fitted on session A (hwp personalize)")

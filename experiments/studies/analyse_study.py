@@ -29,10 +29,10 @@ from experiments.analysis.questionnaire import (
 from experiments.analysis.statistics import paired_comparison
 from experiments.analysis.study import condition_statistics, plot_fig11, plot_fig12
 from experiments.analysis.workload import BANDS, HrvSettings
-from experiments.cli.options import number
+from experiments.cli.options import FORCE_FLAG, add_force_option, number
 from hwp_env.csv_tables import read_csv_table
 from hwp_env.errors import DataFormatError
-from hwp_env.io import atomic_write_text, check_output_folder
+from hwp_env.io import atomic_write_text, check_output
 from hwp_env.logs import load_episode
 from personalization.discovery import discover_driver_logs
 
@@ -189,7 +189,7 @@ def _markdown(result: StudyResult, study: str) -> str:
 
 
 def _main(args: argparse.Namespace) -> int:
-    out = check_output_folder(args.out)
+    out = check_output(args.out, inputs=[args.study], kind="folder", force=args.force, force_flag=FORCE_FLAG)
     result = analyse_study(args.study, HrvSettings(bands=args.bands, segment_s=args.segment_s,
                                                    artefacts=args.artefacts), args.sampling_rate_hz)
     fmt = "%.6g"
@@ -222,7 +222,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "Fig. 11 and 12, Table 3, and the rides scored against the held-out drive. Layout: "
                     "docs/recordings.md.")
     parser.add_argument("study", metavar="DIR", help="the study folder")
-    parser.add_argument("--out", required=True, help="folder to write the tables, figures and study.md into")
+    parser.add_argument("--out", required=True, help="folder to write the tables, figures and study.md into "
+                                                     "(new or empty, outside the study folder)")
+    add_force_option(parser, "files of the same names in an existing --out folder")
     parser.add_argument("--bands", choices=sorted(BANDS), default="paper", help="HRV bands (default paper)")
     parser.add_argument("--segment-s", type=number(positive=True), default=64.0, metavar="S",
                         help="Welch segment length [s] (default 64)")

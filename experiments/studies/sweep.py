@@ -28,7 +28,7 @@ import pandas as pd
 from controllers import comparison_algorithms
 from controllers.algorithms import LateralBehaviour, PilotSpec
 from controllers.profiles import DriverProfile
-from experiments.runner import RunnerOptions, make_backend
+from experiments.runner import MANIFEST_SCHEMA, RunnerOptions, make_backend
 from experiments.cli.options import add_runner_options, runner_options
 from experiments.analysis.metrics import RunMetrics
 from experiments.studies.population import make_population, parse_population
@@ -38,7 +38,7 @@ from experiments.studies.validate import drive_scored_runs, json_metrics, scenar
 from hwp_env.checks import check_known_keys, unknown_key_error
 from hwp_env.config import ScenarioConfig, make_config
 from hwp_env.errors import ConfigError
-from hwp_env.io import atomic_write_text
+from hwp_env.io import OwnManifest, atomic_write_text, check_output
 
 __all__ = ["SWEEP_SCHEMA", "SweepConfig", "load_sweep_config", "parse_sweep_config", "sweep_units",
            "run_sweep", "SweepResult", "register"]
@@ -333,6 +333,8 @@ def run_sweep(config: SweepConfig, out_dir: str | os.PathLike[str], *, options: 
 def _main(args: argparse.Namespace) -> int:
     options = runner_options(args)
     config = load_sweep_config(args.config)
+    check_output(args.out, inputs=[args.config], kind="folder",
+                 resumable=[OwnManifest(MANIFEST_FILE, MANIFEST_SCHEMA, "sweep")])
     result = run_sweep(config, args.out, options=options, progress=not args.no_progress)
     print(f"hwp sweep: {result.run.summary_line()}")
     for key, error in result.run.failed.items():
@@ -352,7 +354,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "of FollowingDriving and pilot settings; write one tidy table of the validation "
                     "metrics (sweep.csv), the episode logs and the manifest. Rerunning resumes.")
     parser.add_argument("config", metavar="CONFIG.toml", help="the sweep (format: docs/sweep.md)")
-    parser.add_argument("--out", required=True, help="output folder")
+    parser.add_argument("--out", required=True, help="output folder (new, empty, or a sweep's to resume)")
     add_runner_options(parser)
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     parser.set_defaults(func=_main)

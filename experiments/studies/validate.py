@@ -29,13 +29,13 @@ from experiments.analysis.metrics import RunMetrics, run_metrics
 from experiments.episodes import LoggedRun, drive_logged_runs
 from experiments.runner import DEFAULT_CHUNK_SIZE, RunnerOptions, make_backend
 from experiments.cli.options import add_runner_options, runner_options, add_seed_option
-from experiments.runner import RunReport, UnitResult, WorkUnit, load_manifest, output_lock, run_units
+from experiments.runner import MANIFEST_SCHEMA, RunReport, UnitResult, WorkUnit, load_manifest, output_lock, run_units
 from experiments.analysis.statistics import ConditionComparison, compare_conditions
-from experiments.studies.heldout import heldout_markdown, run_heldout_validation
+from experiments.studies.heldout import MANIFEST_FILE as HELDOUT_MANIFEST, heldout_markdown, run_heldout_validation
 from hwp_env.config import make_config
 from hwp_env.checks import check_scalar
 from hwp_env.errors import ConfigError, DataFormatError
-from hwp_env.io import atomic_write_text, json_ready
+from hwp_env.io import OwnManifest, atomic_write_text, check_output, json_ready
 from hwp_env.logs import load_episode
 from personalization.provenance import check_heldout
 
@@ -299,7 +299,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="the drivers' held-out session (e.g. hwp manual --sessions 2's session-b)")
     parser.add_argument("--no-floor", action="store_true",
                         help="--heldout: skip the floor (a second drive of each simulated driver)")
-    parser.add_argument("--out", required=True, help="output folder")
+    parser.add_argument("--out", required=True, help="output folder (new, empty, or a validation's to resume)")
     add_seed_option(parser)
     add_runner_options(parser)
     parser.add_argument("--no-progress", action="store_true")
@@ -310,6 +310,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                               "--heldout SESSION_B_DIR (scoring against held-out drives)")
         options = runner_options(args)
         profiles = load_profiles(args.profiles)
+        check_output(args.out, inputs=[args.profiles, args.truth, args.heldout], kind="folder",
+                     resumable=[OwnManifest(MANIFEST_FILE, MANIFEST_SCHEMA, "validation"),
+                                OwnManifest(HELDOUT_MANIFEST, MANIFEST_SCHEMA, "heldout-validation")])
         if args.heldout is not None:  # before any run, also the --truth one
             warning = check_heldout(args.profiles, args.heldout)
             if warning is not None:
