@@ -305,6 +305,8 @@ def load_profiles(path: str | os.PathLike[str]) -> list[DriverProfile]:
             misses a field, has an unknown key, an out-of-range value or duplicate ids.
     """
     path = Path(path)
+    if path.is_dir():
+        raise DataFormatError(f"{path} is a folder, not a profile file; give the file's path")
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError as exc:

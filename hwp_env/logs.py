@@ -383,6 +383,8 @@ def load_table(path: str | os.PathLike[str], schema: TableSchema) -> TableLog:
 
 
 def _read_parquet(path: Path) -> pa.Table:
+    if path.is_dir():
+        raise LogFormatError(f"{path} is a folder, not a log file; give the log's path")
     if not path.is_file():
         raise LogFormatError(
             f"log file {path} does not exist; check the path or re-run the episode to regenerate it"
@@ -473,6 +475,8 @@ def read_metadata(path: str | os.PathLike[str]) -> dict[str, Any]:
         LogFormatError: The file is missing, not Parquet, or has no readable hwp metadata.
     """
     path = Path(path)
+    if path.is_dir():
+        raise LogFormatError(f"{path} is a folder, not a log file; give the log's path")
     if not path.is_file():
         raise LogFormatError(f"log file {path} does not exist; check the path")
     try:

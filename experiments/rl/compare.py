@@ -339,6 +339,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_force_option(parser, "files of the same names in an existing --out folder")
 
     def run(args: argparse.Namespace) -> int:
+        for model in args.models:  # named as given, not by a file inside it
+            if not Path(model).is_dir():
+                raise ConfigError(f"--models {model}: no such folder; pass folders written by hwp train")
         check_output(args.out, inputs=[args.profiles, args.heldout, *args.models], kind="folder", force=args.force,
                      force_flag=FORCE_FLAG)
         if args.heldout is not None:

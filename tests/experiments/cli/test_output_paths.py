@@ -132,3 +132,114 @@ def test_bad_outputs_get_one_line_and_leave_nothing(command, inputs, tmp_path, c
     code, err = _run([*args, "--out", str(wrong)], capsys)
     assert code == 2 and err == [expected]
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["a-file", "locked", name])
+
+
+def _files(folder: Path) -> dict[Path, bytes]:
+    return {p: p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture
+def own(inputs, tmp_path):
+    """A copy of the manual run (the inputs of the commands below may be changed by none)."""
+    logs = tmp_path / "logs"
+    shutil.copytree(inputs["logs"], logs)
+    return logs
+
+
+#: command -> (arguments with OUT / LOGS placeholders, the one-line error with them) for outputs onto inputs
+#: and onto existing files: issue 27 items 1 and 7.
+ONTO_INPUTS = {
+    "personalize onto the truth": (["personalize", "LOGS", "--out", "LOGS/truth.json"],
+                                   "--out LOGS/truth.json is inside the input folder LOGS; choose a path outside "
+                                   "the inputs"),
+    "personalize through ..": (["personalize", "LOGS", "--out", "LOGS/logs/../truth.json"],
+                               "--out LOGS/logs/../truth.json is inside the input folder LOGS; choose a path "
+                               "outside the inputs"),
+    "import-drive onto its CSV": (["import-drive", "LOGS/drive.csv", "--out", "LOGS/drive.csv"],
+                                  "--out LOGS/drive.csv is the input LOGS/drive.csv; writing it would destroy the "
+                                  "input: choose another path"),
+    "import-drive over another log": (["import-drive", "LOGS/drive.csv", "--out",
+                                       "LOGS/logs/driver-1/following.parquet"],
+                                      "--out LOGS/logs/driver-1/following.parquet exists already; choose another "
+                                      "name, or pass --force to replace it"),
+    "import-drive onto an input with --force": (["import-drive", "LOGS/drive.csv", "--out", "LOGS/drive.csv",
+                                                 "--force"],
+                                                "--out LOGS/drive.csv is the input LOGS/drive.csv; writing it would "
+                                                "destroy the input: choose another path"),
+    "import-drive to .csv": (["import-drive", "LOGS/drive.csv", "--out", "LOGS/x.csv"],
+                             "--out LOGS/x.csv: an episode log is written as Parquet; name it *.parquet"),
+    "import-gaze onto its drive": (["import-gaze", "LOGS/gaze.csv", "--drive", "LOGS/logs/driver-0/following.parquet",
+                                    "--out", "LOGS/logs/driver-0/following.parquet", "--force"],
+                                   "--out LOGS/logs/driver-0/following.parquet is the input "
+                                   "LOGS/logs/driver-0/following.parquet; writing it would destroy the input: "
+                                   "choose another path"),
+    "workload onto its recording": (["workload", "LOGS/rr.csv", "--out", "LOGS/rr.csv"],
+                                    "--out LOGS/rr.csv is the input LOGS/rr.csv; writing it would destroy the "
+                                    "input: choose another path"),
+    "questionnaire onto its answers": (["questionnaire", "LOGS/answers.csv", "--out", "LOGS/answers.csv", "--force"],
+                                       "--out LOGS/answers.csv is the input LOGS/answers.csv; writing it would "
+                                       "destroy the input: choose another path"),
+    "calibrate-idm onto its pair": (["calibrate-idm", "LOGS/pair.csv", "--out", "LOGS/pair.csv"],
+                                    "--out LOGS/pair.csv is the input LOGS/pair.csv; writing it would destroy the "
+                                    "input: choose another path"),
+    "calibrate-idm beside an existing table": (["calibrate-idm", "LOGS/pair.csv", "--out", "LOGS/answers.json"],
+                                               "--out LOGS/answers.json exists already; choose another name, or "
+                                               "pass --force to replace it"),
+    "validate into the held-out session": (["validate", "--profiles", "LOGS/truth.json", "--heldout", "LOGS",
+                                            "--out", "LOGS/v"],
+                                           "--out LOGS/v is inside the input folder LOGS; choose a path outside "
+                                           "the inputs"),
+    "validate into a foreign folder": (["validate", "--profiles", "LOGS/truth.json", "--truth", "LOGS/truth.json",
+                                        "--out", "LOGS/logs"],
+                                       "--out LOGS/logs exists and holds files and no hwp.manifest/1 manifest.json "
+                                       "of a 'validation' run or hwp.manifest/1 heldout-manifest.json of a "
+                                       "'heldout-validation' run (e.g. driver-0); choose a new or empty folder"),
+    "validate around its inputs": (["validate", "--profiles", "LOGS/truth.json", "--truth", "LOGS/truth.json",
+                                    "--out", "LOGS"],
+                                   "--out LOGS holds the input LOGS/truth.json; choose a folder that holds no input"),
+    "validate into a sweep": (["validate", "--profiles", "LOGS/truth.json", "--truth", "LOGS/truth.json",
+                               "--out", "LOGS/sweep"],
+                              "--out LOGS/sweep holds a 'sweep' run, not a hwp.manifest/1 manifest.json of a "
+                              "'validation' run or hwp.manifest/1 heldout-manifest.json of a 'heldout-validation' "
+                              "run; choose another folder"),
+    "sweep into the manual run": (["sweep", "LOGS/sweep.toml", "--out", "LOGS/logs"],
+                                  "--out LOGS/logs exists and holds files and no hwp.manifest/1 manifest.json of a "
+                                  "'sweep' run (e.g. driver-0); choose a new or empty folder"),
+    "analyse-study into its study": (["analyse-study", "LOGS/study", "--out", "LOGS/study/results"],
+                                     "--out LOGS/study/results is inside the input folder LOGS/study; choose a path "
+                                     "outside the inputs"),
+    "analyse-study into a full folder": (["analyse-study", "LOGS/study", "--out", "LOGS/logs"],
+                                         "--out LOGS/logs exists and holds files (e.g. driver-0); choose a new or "
+                                         "empty folder, or pass --force to write into it"),
+    "export-highd into its logs": (["export-highd", "LOGS", "--out", "LOGS/highd"],
+                                   "--out LOGS/highd is inside the input folder LOGS; choose a path outside the "
+                                   "inputs"),
+    "highd into its recording": (["highd", "LOGS/highd", "--out", "LOGS/highd/out"],
+                                 "--out LOGS/highd/out is inside the input folder LOGS/highd; choose a path outside "
+                                 "the inputs"),
+    "compare a missing model": (["compare", "--models", "LOGS/nonexistent", "--out", "LOGS/c"],
+                                "--models LOGS/nonexistent: no such folder; pass folders written by hwp train"),
+    "compare into a full folder": (["compare", "--drivers", "1", "--episodes", "1", "--out", "LOGS/logs"],
+                                   "--out LOGS/logs exists and holds files (e.g. driver-0); choose a new or empty "
+                                   "folder, or pass --force to write into it"),
+    "render over a file": (["render", "--out", "LOGS/a.gif"],
+                           "--out LOGS/a.gif exists already; choose another name, or pass --force to replace it"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(ONTO_INPUTS))
+def test_no_output_onto_an_input_or_an_existing_file(case, inputs, own, capsys):
+    for name in ("drive_csv", "gaze_csv", "rr", "answers", "pair", "sweep"):
+        shutil.copy(inputs[name], own / {"drive_csv": "drive.csv", "gaze_csv": "gaze.csv", "pair": "pair.csv",
+                                         "sweep": "sweep.toml"}.get(name, inputs[name].name))
+    (own / "answers.json").write_text("{}")
+    (own / "a.gif").write_bytes(b"GIF89a")
+    shutil.copytree(inputs["study"], own / "study")
+    shutil.copytree(inputs["highd"], own / "highd")
+    (own / "sweep").mkdir()
+    (own / "sweep" / "manifest.json").write_text('{"schema": "hwp.manifest/1", "run": {"experiment": "sweep"}}')
+    argv, message = ONTO_INPUTS[case]
+    before = _files(own)
+    code, err = _run([a.replace("LOGS", str(own)) for a in argv], capsys)
+    assert code == 2 and err == [f"hwp {argv[0]}: error: {message.replace('LOGS', str(own))}"]
+    assert _files(own) == before and not (own / "v").exists() and not (own / "c").exists()
