@@ -202,3 +202,14 @@ def test_unreadable_profiles_are_one_line(tmp_path):
         read_provenance(tmp_path / "bad.json")
     (tmp_path / "list.json").write_text("[]")
     assert read_provenance(tmp_path / "list.json") is None
+
+
+def test_a_logs_session_metadata_comes_before_its_folder_name(tmp_path):
+    folder = _session(tmp_path / "session-a", session="z", noise=0.0)
+    block = fitted_provenance(find_driver_logs(folder), folder)
+    following = [e for e in block["logs"] if e["role"] in ("following", "free")]
+    assert {e["session"] for e in following} == {"z"}  # the gaze logs carry none: their folder's
+    assert {e["session"] for e in block["logs"] if e["role"] == "following_gaze"} == {"a"}
+    plain = _session(tmp_path / "plain", session="q", noise=1.0)
+    assert {e["session"] for e in fitted_provenance(find_driver_logs(plain), plain)["logs"]
+            if e["role"] == "following"} == {"q"}
