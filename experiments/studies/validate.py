@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import functools
 import os
+import sys
 import zlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -28,15 +29,16 @@ from experiments.analysis.metrics import RunMetrics, run_metrics
 from experiments.episodes import LoggedRun, drive_logged_runs
 from experiments.runner import DEFAULT_CHUNK_SIZE, RunnerOptions, make_backend
 from experiments.cli.options import add_runner_options, runner_options, add_seed_option
-from experiments.runner import RunReport, UnitResult, WorkUnit, load_manifest, output_lock, run_units
+from experiments.runner import MANIFEST_SCHEMA, RunReport, UnitResult, WorkUnit, load_manifest, output_lock, run_units
 from experiments.analysis.statistics import ConditionComparison, compare_conditions
 from experiments.analysis.heldout import SMALLEST_EFFECTS
-from experiments.studies.heldout import heldout_markdown, run_heldout_validation
+from experiments.studies.heldout import MANIFEST_FILE as HELDOUT_MANIFEST, heldout_markdown, run_heldout_validation
 from hwp_env.config import make_config
 from hwp_env.checks import check_scalar
 from hwp_env.errors import ConfigError, DataFormatError
-from hwp_env.io import atomic_write_text, json_ready
+from hwp_env.io import OwnManifest, atomic_write_text, check_output, json_ready
 from hwp_env.logs import load_episode
+from personalization.provenance import check_heldout
 
 __all__ = ["ALGORITHMS", "MEASURES", "algorithm_order", "run_paths", "validation_units",
            "run_validation", "ValidationResult", "register"]
@@ -316,7 +318,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="--heldout: the smallest difference of interest of an endpoint, in its unit (repeatable; "
                              "defaults: " + ", ".join(f"{k}={v:g}" for k, v in SMALLEST_EFFECTS.items())
                              + "; docs/validation.md)")
-    parser.add_argument("--out", required=True, help="output folder")
+    parser.add_argument("--out", required=True, help="output folder (new, empty, or a validation's to resume)")
     add_seed_option(parser)
     add_runner_options(parser)
     parser.add_argument("--no-progress", action="store_true")
@@ -327,6 +329,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                               "--heldout SESSION_B_DIR (scoring against held-out drives)")
         options = runner_options(args)
         profiles = load_profiles(args.profiles)
+        check_output(args.out, inputs=[args.profiles, args.truth, args.heldout], kind="folder",
+                     resumable=[OwnManifest(MANIFEST_FILE, MANIFEST_SCHEMA, "validation"),
+                                OwnManifest(HELDOUT_MANIFEST, MANIFEST_SCHEMA, "heldout-validation")])
+        if args.heldout is not None:  # before any run, also the --truth one
+            warning = check_heldout(args.profiles, args.heldout)
+            if warning is not None:
+                print(f"hwp validate: warning: {warning}", file=sys.stderr)
         if args.truth is not None:
             result = run_validation(args.out, profiles, load_profiles(args.truth), seed=args.seed, options=options,
                                     progress=not args.no_progress)
