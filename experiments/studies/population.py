@@ -1,15 +1,18 @@
-"""Simulated driver populations with known ground truth: ``table2``, ``random:N``, ``null:N``.
+"""Simulated driver populations with known ground truth: ``table2``, ``random:N`` and two controls.
 
 A population is a list of truth profiles (``hwp.profiles/1``) whose ``extra["truth"]``
 holds every true parameter of the human-driver and gaze models. ``table2`` is the paper's
 16 drivers with Table 2's values exactly, the rest drawn from :data:`DISTRIBUTIONS`;
-``random:N`` draws everything; ``null:N`` is ``random:N`` with nobody responding to the
-leader and one gaze distribution for all.
+``random:N`` draws everything. The controls, for which lateral personalization cannot
+help: ``null:N`` is ``random:N`` with nobody responding to the leader, ``uniform:N`` is
+``random:N`` with one lateral response for everybody; both draw gaze from one distribution.
 
 The lateral model (``human_model``) is Eq. 5 (``"eq5"``, the paper-analog population), one
-of :data:`controllers.lateral_models.HUMAN_MODELS`, or ``"mixed"`` (one per driver).
-Non-Eq. 5 populations draw imperfections at literature sizes
-(:data:`LITERATURE_DISTRIBUTIONS`) and gaze from one distribution
+of :data:`controllers.lateral_models.HUMAN_MODELS`, or ``"mixed"`` (one per driver). The
+imperfections (HDM perception errors, lane wander) have the sizes of ``noise``
+(:data:`NOISE_LEVELS`): ``"literature"`` (:data:`LITERATURE_DISTRIBUTIONS`, the default)
+or ``"low"`` (:data:`LOW_NOISE_DISTRIBUTIONS`, the reduced sizes the Eq. 5 population
+had before). Non-Eq. 5 populations draw gaze from one distribution
 (:data:`POOLED_GAZE_MEANS`). :func:`human_driver` builds the driver of any truth profile,
 :func:`human_drivers` one policy for a whole population (copy k = driver k); driver ``i`` is seeded by ``SeedSequence((seed, i, stream))``. Sources:
 ``docs/human-driver-model.md``.
@@ -45,14 +48,20 @@ __all__ = [
     "POOLED_GAZE_MEANS",
     "POPULATION_MODELS",
     "LITERATURE_DISTRIBUTIONS",
+    "LOW_NOISE_DISTRIBUTIONS",
+    "NOISE_LEVELS",
+    "UNIFORM_ALPHA",
+    "UNIFORM_TAU_S",
     "LATERAL_DISTRIBUTIONS",
     "SDLP_PER_WANDER_SD",
     "parse_population",
     "check_human_model",
+    "check_noise",
     "make_population",
     "human_params",
     "gaze_params",
     "human_model_of",
+    "noise_of",
     "lateral_params",
     "human_driver",
     "human_drivers",
@@ -69,7 +78,10 @@ GAZE_GROUP_MEANS: dict[str, dict[str, tuple[float, ...]]] = {
 }
 
 #: Distributions of the drawn parameters: ``(kind, a, b)`` with kind ``uniform`` (a, b
-#: the bounds) or ``normal`` (mean a, standard deviation b, clipped to +-2.5 sd).
+#: the bounds) or ``normal`` (mean a, standard deviation b, clipped to +-2.5 sd). The
+#: imperfections among them (``gap_estimation_error``, ``relative_speed_error_per_s``,
+#: ``wander_sd_m``) are the ``low`` sizes (:data:`LOW_NOISE_DISTRIBUTIONS`); they are drawn
+#: at every level, so the draws after them do not depend on the level.
 DISTRIBUTIONS: dict[str, tuple[str, float, float]] = {
     "cruise_speed_mps": ("uniform", 100.0 * KMH, 120.0 * KMH),
     "cruise_speed_sd_mps": ("uniform", 0.3, 0.8),
@@ -109,7 +121,7 @@ POOLED_GAZE_MEANS: dict[str, tuple[float, ...]] = {
 #: ``--human-model`` choices: the lateral models and ``"mixed"`` (one non-Eq. 5 model per driver).
 POPULATION_MODELS: tuple[str, ...] = (*HUMAN_MODELS, "mixed")
 
-#: Imperfections of the non-Eq. 5 populations at literature sizes (same form as
+#: Imperfections at literature sizes, the default ``noise`` of every model (same form as
 #: :data:`DISTRIBUTIONS`; they replace its entries of the same name). HDM errors around
 #: Treiber, Kesting and Helbing (2006): V_s = 0.1, r_c = 0.01 1/s; ``sdlp_m`` is the
 #: target realised standard deviation of lateral position in free driving (Verster and
@@ -121,13 +133,24 @@ LITERATURE_DISTRIBUTIONS: dict[str, tuple[str, float, float]] = {
     "sdlp_m": ("normal", 0.18, 0.035),
 }
 
-#: Realised free-driving SDLP per metre of ``wander_sd_m`` of each non-Eq. 5 model [-]:
-#: the long-run ratio (the on-the-road test drives an hour), measured on 900 s FreeDriving
-#: episodes of 32 drivers of ``random:32``, seed 5, per model (mean ratio; standard error
-#: about 0.01). The intermittent and nonlinear drivers steer alike without a leader, so
-#: they share the value. A driver's wander SD is its target SDLP over this ratio
-#: (calibration to the literature SDLP; docs/human-driver-model.md).
-SDLP_PER_WANDER_SD: dict[str, float] = {"two-point": 1.06, "intermittent": 0.91, "nonlinear": 0.91}
+#: The reduced imperfections of ``noise="low"`` (the Eq. 5 population's sizes before the
+#: literature became the default; docs/human-driver-model.md says why they existed). A
+#: non-Eq. 5 driver's wander SD is rescaled to the realised SDLP of the Eq. 5 driver
+#: (``wander_sd_m * SDLP_PER_WANDER_SD["eq5"] / SDLP_PER_WANDER_SD[model]``).
+LOW_NOISE_DISTRIBUTIONS: dict[str, tuple[str, float, float]] = {
+    name: DISTRIBUTIONS[name] for name in ("gap_estimation_error", "relative_speed_error_per_s", "wander_sd_m")}
+#: ``noise`` choices: the sizes of the HDM perception errors and the lane wander.
+NOISE_LEVELS: tuple[str, ...] = ("literature", "low")
+
+#: Realised free-driving SDLP per metre of ``wander_sd_m`` of each model [-]: the long-run
+#: ratio (the on-the-road test drives an hour), measured on 900 s FreeDriving episodes of
+#: the 32 drivers of ``random:32``, seed 5, per model (mean ratio; standard error about
+#: 0.01; ``eq5`` on the ``low`` population, the ratio does not depend on the wander size).
+#: The intermittent and nonlinear drivers steer alike without a leader, so they share the
+#: value. A driver's wander SD is its target SDLP over this ratio (calibration to the
+#: literature SDLP; docs/human-driver-model.md).
+SDLP_PER_WANDER_SD: dict[str, float] = {"eq5": 0.89, "two-point": 1.06, "intermittent": 0.91,
+                                        "nonlinear": 0.91}
 
 #: Lateral parameters of the non-Eq. 5 models (same form as :data:`DISTRIBUTIONS`).
 #: Responders only: a driver who does not respond has ``leader_weight`` / ``gain`` /
@@ -155,27 +178,32 @@ LATERAL_DISTRIBUTIONS: dict[str, dict[str, tuple[str, float, float]]] = {
     },
 }
 
+#: The lateral response of every ``uniform:N`` Eq. 5 driver: the middles of ``random:N``'s
+#: ``alpha`` and ``tau_s`` ranges.
+UNIFORM_ALPHA = round(0.5 * (DISTRIBUTIONS["alpha"][1] + DISTRIBUTIONS["alpha"][2]), 6)
+UNIFORM_TAU_S = round(0.5 * (DISTRIBUTIONS["tau_s"][1] + DISTRIBUTIONS["tau_s"][2]), 6)
+
 _STREAM_POPULATION = 0x9E37
 _STREAM_HUMAN_MODEL = 0x51A7
 _STREAM_MIXED = 0x3C6E
-_POPULATION = re.compile(r"(random|null):([0-9]+)")
+_POPULATION = re.compile(r"(random|null|uniform):([0-9]+)")
+_FORMS = "'table2', 'random:N', 'null:N' or 'uniform:N'"
 _MAX_RANDOM = 10_000
 
 
 def parse_population(spec: str) -> tuple[str, int]:
-    """``"table2"`` -> ``("table2", 16)``; ``"random:N"`` -> ``("random", N)``; ``"null:N"`` -> ``("null", N)``.
+    """``"table2"`` -> ``("table2", 16)``; ``"random:N"``, ``"null:N"``, ``"uniform:N"`` -> ``(kind, N)``.
 
     Raises:
         ConfigError: Anything else (the message shows the accepted forms).
     """
     if not isinstance(spec, str):
-        raise ConfigError(f"population {spec!r} must be a string: 'table2', 'random:N' or 'null:N'")
+        raise ConfigError(f"population {spec!r} must be a string: {_FORMS}")
     if spec == "table2":
         return "table2", len(table2_profiles())
     match = _POPULATION.fullmatch(spec)
     if match is None:
-        raise ConfigError(f"unknown population {spec!r}; use 'table2', 'random:N' or 'null:N' with N a "
-                          "positive integer")
+        raise ConfigError(f"unknown population {spec!r}; use {_FORMS} with N a positive integer")
     n = int(match.group(2))
     if not 1 <= n <= _MAX_RANDOM:
         raise ConfigError(f"population {spec!r}: N = {n} is out of range [1, {_MAX_RANDOM}]")
@@ -191,6 +219,17 @@ def check_human_model(name: str) -> str:
     if name not in POPULATION_MODELS:
         raise ConfigError(f"unknown human model {name!r}; use one of {', '.join(POPULATION_MODELS)}")
     return name
+
+
+def check_noise(level: str) -> str:
+    """``level`` if it is one of :data:`NOISE_LEVELS`.
+
+    Raises:
+        ConfigError: Anything else (the message lists the choices).
+    """
+    if level not in NOISE_LEVELS:
+        raise ConfigError(f"unknown noise level {level!r}; use one of {', '.join(NOISE_LEVELS)}")
+    return level
 
 
 def _draw(rng: np.random.Generator, name: str,
@@ -239,7 +278,7 @@ _SHARED = ("cruise_speed_mps", "cruise_speed_sd_mps", "reaction_time_s", "gap_es
            "relative_speed_error_per_s", "max_accel_mps2", "lane_bias_m", "wander_sd_m", "wander_correlation_s")
 
 
-def _driver(index: int, seed: int, base: DriverProfile | None, *, null: bool = False,
+def _driver(index: int, seed: int, base: DriverProfile | None, *, kind: str = "random",
             pooled_gaze: bool = False) -> dict[str, Any]:
     rng = np.random.default_rng(np.random.SeedSequence((seed, index, _STREAM_POPULATION)))
     if base is None:
@@ -248,8 +287,10 @@ def _driver(index: int, seed: int, base: DriverProfile | None, *, null: bool = F
         tau = round(_draw(rng, "tau_s"), 3) if style == "affected" else 0.0
         headways = _random_headways(rng)
         driver_id = str(index)
-        if null:  # random:N driver i with the response switched off
+        if kind == "null":  # random:N driver i with the response switched off
             style, alpha, tau = "unaffected", 0.0, 0.0
+        elif kind == "uniform":  # random:N driver i with everybody's response
+            style, alpha, tau = "affected", UNIFORM_ALPHA, UNIFORM_TAU_S
     else:
         style, alpha, tau = base.style, base.alpha, base.tau_s
         headways = dict(base.time_headway_s)
@@ -293,8 +334,17 @@ def _lateral(model: str, responds: bool, index: int,
                            delay_s=round(v["delay_s"], 3), time_constant_s=round(v["time_constant_s"], 3))
 
 
-def _literature_imperfections(index: int, seed: int, model: str) -> dict[str, float]:
-    """HDM errors and the wander SD of a non-Eq. 5 driver (same draws for every model)."""
+def _imperfections(index: int, seed: int, model: str, noise: str, drawn: Mapping[str, float]) -> dict[str, float]:
+    """HDM errors and the wander SD of a driver at a noise level (the same draws for every model).
+
+    ``low``: the values ``drawn`` from :data:`LOW_NOISE_DISTRIBUTIONS` with the driver's other
+    parameters, the wander rescaled to the Eq. 5 driver's SDLP. ``literature``: a stream of
+    their own, the wander from the target SDLP.
+    """
+    if noise == "low":
+        values = {name: drawn[name] for name in LOW_NOISE_DISTRIBUTIONS}
+        values["wander_sd_m"] *= SDLP_PER_WANDER_SD["eq5"] / SDLP_PER_WANDER_SD[model]  # x 1.0 for eq5
+        return values
     rng = np.random.default_rng(np.random.SeedSequence((seed, index, _STREAM_HUMAN_MODEL)))
     values = {name: _draw(rng, name, LITERATURE_DISTRIBUTIONS) for name in LITERATURE_DISTRIBUTIONS}
     sdlp = values.pop("sdlp_m")
@@ -316,35 +366,43 @@ def _recentre(drivers: list[dict[str, Any]]) -> None:
             assert low > 0.0, f"re-centred gaze proportion {low} is not positive"
 
 
-def make_population(spec: str, seed: int, human_model: str = "eq5") -> list[DriverProfile]:
+def make_population(spec: str, seed: int, human_model: str = "eq5",
+                    noise: str = "literature") -> list[DriverProfile]:
     """The truth profiles of a population.
 
     Args:
-        spec: ``"table2"``, ``"random:N"`` or ``"null:N"``.
+        spec: ``"table2"``, ``"random:N"``, ``"null:N"`` or ``"uniform:N"``.
         seed: Base seed, a non-negative integer.
         human_model: One of :data:`POPULATION_MODELS`; ``"eq5"`` is the paper-analog
-            population (as before this option existed).
+            population.
+        noise: One of :data:`NOISE_LEVELS`: the sizes of the HDM perception errors and the
+            lane wander (``"low"`` with ``"eq5"`` is the Eq. 5 population as it was
+            before this option existed).
 
     Returns:
         One :class:`DriverProfile` per driver, in driver order, with the full truth under
-        ``extra["truth"]``. Its ``style`` is ``"affected"`` exactly when the driver
-        responds to the leader; for non-Eq. 5 drivers ``alpha``/``tau_s`` are the model's
-        nominal labels (``nominal_alpha_tau``; 0/0 for a non-responder), not Eq. 5 values.
+        ``extra["truth"]`` (``noise`` included). Its ``style`` is ``"affected"`` exactly
+        when the driver responds to the leader; for non-Eq. 5 drivers ``alpha``/``tau_s``
+        are the model's nominal labels (``nominal_alpha_tau``; 0/0 for a non-responder),
+        not Eq. 5 values.
 
     Raises:
-        ConfigError: Bad ``spec``, ``seed`` or ``human_model``.
+        ConfigError: Bad ``spec``, ``seed``, ``human_model`` or ``noise``.
     """
     kind, n = parse_population(spec)
     check_human_model(human_model)
+    check_noise(noise)
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ConfigError(f"seed = {seed!r} must be a non-negative integer")
     seed = int(seed)
     eq5 = human_model == "eq5"
     bases = table2_profiles() if kind == "table2" else [None] * n
-    drivers = [_driver(i, seed, base, null=kind == "null", pooled_gaze=kind == "null" or not eq5)
+    drivers = [_driver(i, seed, base, kind=kind, pooled_gaze=kind in ("null", "uniform") or not eq5)
                for i, base in enumerate(bases)]
     if kind == "table2" and eq5:
         _recentre(drivers)
+    # uniform:N: one lateral model and response for all, driver 0's.
+    shared_model = _model_of(0, seed, human_model) if kind == "uniform" else None
     profiles = []
     for i, d in enumerate(drivers):
         following = tuple(float(round(v, 6)) for v in d["following"] / d["following"].sum())
@@ -354,20 +412,22 @@ def make_population(spec: str, seed: int, human_model: str = "eq5") -> list[Driv
         free = free[:-1] + (round(1.0 - sum(free[:-1]), 6),)
         gaze = GazeParams(following, free, mean_dwell_s=_feasible_dwell(np.array(following), np.array(free)))
         style, alpha, tau = d["style"], d["alpha"], d["tau_s"]
+        model = shared_model or _model_of(i, seed, human_model)
+        drawn = {**d["drawn"], **_imperfections(i, seed, model, noise, d["drawn"])}
         if eq5:
             human = HumanDriverParams(time_headway_s=d["time_headway_s"], style=style, alpha=alpha, tau_s=tau,
-                                      **{k: round(v, 6) for k, v in d["drawn"].items()})
-            truth = {"population": spec, "driver_index": i, "human": human.to_dict(), "gaze": gaze.to_dict()}
+                                      **{k: round(v, 6) for k, v in drawn.items()})
+            truth = {"population": spec, "driver_index": i, "noise": noise, "human": human.to_dict(),
+                     "gaze": gaze.to_dict()}
         else:
-            model = _model_of(i, seed, human_model)
-            lateral = _lateral(model, style == "affected", i, seed)
-            drawn = {**d["drawn"], **_literature_imperfections(i, seed, model)}
+            lateral = _lateral(model, style == "affected", 0 if shared_model else i, seed)
             # The Eq. 5 response of HumanDriverParams is off: the lateral model responds.
             human = HumanDriverParams(time_headway_s=d["time_headway_s"],
                                       **{k: round(v, 6) for k, v in drawn.items()})
             alpha, tau = (round(v, 6) for v in lateral.nominal_alpha_tau) if lateral.responds else (0.0, 0.0)
-            truth = {"population": spec, "driver_index": i, "human_model": model, "responds": lateral.responds,
-                     "human": human.to_dict(), "lateral": lateral.to_dict(), "gaze": gaze.to_dict()}
+            truth = {"population": spec, "driver_index": i, "noise": noise, "human_model": model,
+                     "responds": lateral.responds, "human": human.to_dict(), "lateral": lateral.to_dict(),
+                     "gaze": gaze.to_dict()}
         profiles.append(DriverProfile(driver_id=d["driver_id"], style=style,
                                       time_headway_s=d["time_headway_s"], alpha=alpha,
                                       tau_s=tau, extra={"truth": truth}))
@@ -407,6 +467,20 @@ def human_model_of(profile: DriverProfile) -> str:
         raise ConfigError(f"driver {profile.driver_id!r}: unknown human_model {model!r} in its truth; "
                           f"expected one of {HUMAN_MODELS}")
     return model
+
+
+def noise_of(profile: DriverProfile) -> str:
+    """The noise level of a truth profile (one of :data:`NOISE_LEVELS`).
+
+    A truth written before the level was recorded has the sizes its model had then:
+    ``"low"`` for an Eq. 5 driver, ``"literature"`` for the others.
+    """
+    truth = _truth(profile)
+    level = truth.get("noise", "low" if truth.get("human_model", "eq5") == "eq5" else "literature")
+    if level not in NOISE_LEVELS:
+        raise ConfigError(f"driver {profile.driver_id!r}: unknown noise level {level!r} in its truth; "
+                          f"expected one of {NOISE_LEVELS}")
+    return level
 
 
 def lateral_params(profile: DriverProfile) -> TwoPointParams | IntermittentParams | NonlinearParams | None:
