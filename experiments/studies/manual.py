@@ -33,8 +33,10 @@ from controllers.profiles import DriverProfile, load_profiles, save_profiles
 from experiments.runner import RunnerOptions, make_backend
 from experiments.cli.options import add_runner_options, integer, runner_options, add_seed_option
 from experiments.studies.population import (
+    NOISE_LEVELS,
     POPULATION_MODELS,
     check_human_model,
+    check_noise,
     gaze_params,
     human_drivers,
     human_model_of,
@@ -307,7 +309,7 @@ def _check_configs(configs: Mapping[str, Mapping[str, Any]] | None) -> dict[str,
 
 
 def run_manual_experiment(out_dir: str | os.PathLike[str], population: str = "table2", seed: int = 0, *,
-                          human_model: str = "eq5", sessions: int = 1,
+                          human_model: str = "eq5", noise: str = "literature", sessions: int = 1,
                           workers: int = 1, progress: bool = True,
                           scenario_configs: Mapping[str, Mapping[str, Any]] | None = None,
                           max_drivers: int | None = None,
@@ -317,11 +319,13 @@ def run_manual_experiment(out_dir: str | os.PathLike[str], population: str = "ta
 
     Args:
         out_dir: Output folder (layout in the module docstring).
-        population: ``"table2"``, ``"random:N"`` or ``"null:N"``.
+        population: ``"table2"``, ``"random:N"``, ``"null:N"`` or ``"uniform:N"``.
         seed: Base seed (drivers, traffic, noise and gaze all derive from it).
         human_model: The drivers' lateral model, one of
             :data:`~experiments.studies.population.POPULATION_MODELS` (default ``"eq5"``,
             the paper-analog population).
+        noise: Sizes of the drivers' imperfections, one of
+            :data:`~experiments.studies.population.NOISE_LEVELS` (default ``"literature"``).
         sessions: Drives per driver and scenario, each with independent seeds on the same
             scenario script; 1 writes into ``out_dir``, more into ``out_dir/session-a``,
             ``session-b``, ... (each a complete folder with the same ``truth.json``).
@@ -344,20 +348,22 @@ def run_manual_experiment(out_dir: str | os.PathLike[str], population: str = "ta
     """
     parse_population(population)
     check_human_model(human_model)
+    check_noise(noise)
     if isinstance(sessions, bool) or not isinstance(sessions, int) or not 1 <= sessions <= MAX_SESSIONS:
         raise ConfigError(f"sessions = {sessions!r} must be an integer in [1, {MAX_SESSIONS}]")
     configs = _check_configs(scenario_configs)
     options = options if options is not None else RunnerOptions(workers=workers)
     make_backend(options)  # a missing Ray is reported before anything is written
-    profiles = make_population(population, seed, human_model)
+    profiles = make_population(population, seed, human_model, noise)
     if max_drivers is not None:
         if isinstance(max_drivers, bool) or not isinstance(max_drivers, int) or max_drivers < 2:
             raise ConfigError(f"max_drivers = {max_drivers!r} must be an integer >= 2 (or None)")
         profiles = profiles[:max_drivers]
     run_info: dict[str, Any] = {"experiment": "manual", "population": population, "seed": seed,
                                 "scenario_configs": configs, "algorithm": ALGORITHM}
-    if human_model != "eq5":  # the default run's manifest stays as it was
+    if human_model != "eq5":
         run_info["human_model"] = human_model
+    run_info["noise"] = noise
     if max_drivers is not None:
         run_info["max_drivers"] = max_drivers
     with output_lock(out_dir) as out:
@@ -402,7 +408,7 @@ def _run_locked(out: Path, run_info: Mapping[str, Any], configs: dict[str, dict[
             existing = None  # damaged: rewritten below (it is derived from population and seed)
         if existing is not None and existing != profiles:
             raise ConfigError(f"{truth_path} holds another population; rerun with the same --population, "
-                              "--seed and --human-model to resume, or choose another --out")
+                              "--seed, --human-model and --noise to resume, or choose another --out")
     save_profiles(profiles, truth_path)
     execute = functools.partial(execute_manual_units, truth={p.driver_id: p for p in profiles}, configs=configs,
                                 session=session)
@@ -468,7 +474,7 @@ def replicate_drives(drives: Sequence[tuple[DriverProfile, int, int, str | os.Pa
 
 def _main(args: argparse.Namespace) -> int:
     report = run_manual_experiment(args.out, args.population, args.seed, human_model=args.human_model,
-                                   sessions=args.sessions, options=runner_options(args),
+                                   noise=args.noise, sessions=args.sessions, options=runner_options(args),
                                    progress=not args.no_progress)
     for name, session in (report.sessions or {"": report}).items():
         run = session.run
@@ -488,11 +494,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "write the 50 Hz driving logs, 25 Hz gaze logs, truth.json and manifest.json. Rerunning into "
                     "the same folder resumes.")
     parser.add_argument("--population", default="table2",
-                        help="'table2' (the paper's 16 drivers), 'random:N' or 'null:N' (nobody responds to the "
-                             "leader, one gaze distribution)")
+                        help="'table2' (the paper's 16 drivers), 'random:N', 'null:N' (nobody responds to the "
+                             "leader) or 'uniform:N' (one lateral response for all)")
     parser.add_argument("--human-model", default="eq5", choices=POPULATION_MODELS,
                         help="the drivers' lateral model: eq5 (the paper's Eq. 5, default), two-point, "
                              "intermittent, nonlinear, or mixed (one of the three per driver)")
+    parser.add_argument("--noise", default="literature", choices=NOISE_LEVELS,
+                        help="sizes of the drivers' perception errors and lane wander: literature (default) or "
+                             "low (the reduced sizes; docs/human-driver-model.md)")
     parser.add_argument("--sessions", type=integer(1), default=1, metavar="N",
                         help="drive every driver N times with independent seeds into session-a/, session-b/, ... "
                              "(default 1: no session folders)")

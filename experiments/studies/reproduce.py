@@ -25,7 +25,7 @@ from experiments.runner import RunnerOptions, make_backend, output_lock
 from experiments.studies.comparators import COMPARATORS
 from experiments.studies.heldout import FLOOR, heldout_markdown, run_heldout_validation
 from experiments.studies.manual import driver_log_paths, run_manual_experiment
-from experiments.studies.population import check_human_model, parse_population
+from experiments.studies.population import NOISE_LEVELS, check_human_model, check_noise, parse_population
 from experiments.studies.validate import p_lowest_share, run_validation, statistics_table, summary_markdown
 from hwp_env.checks import check_scalar
 from hwp_env.errors import ConfigError
@@ -61,6 +61,7 @@ class ReproduceArgs:
     backend: str = "local"
     ray_address: str | None = None
     human_model: str = "eq5"
+    noise: str = "literature"
 
     def runner_options(self) -> RunnerOptions:
         return RunnerOptions(self.backend, self.workers, self.ray_address)
@@ -77,6 +78,7 @@ def reproduce(args: ReproduceArgs) -> Path:
     out = Path(args.out)
     parse_population(args.population)  # bad input fails before anything is written
     check_human_model(args.human_model)
+    check_noise(args.noise)
     options = args.runner_options()
     make_backend(options)
     check_output_folder(out)
@@ -95,8 +97,8 @@ class _Stage:
 
 
 def _manual(args: ReproduceArgs, folder: Path, options: RunnerOptions, human_model: str, sessions: int) -> Any:
-    manual = run_manual_experiment(folder, args.population, args.seed, human_model=human_model, sessions=sessions,
-                                   options=options, progress=args.progress,
+    manual = run_manual_experiment(folder, args.population, args.seed, human_model=human_model, noise=args.noise,
+                                   sessions=sessions, options=options, progress=args.progress,
                                    scenario_configs=QUICK_CONFIGS if args.quick else {},
                                    max_drivers=QUICK_DRIVERS if args.quick else None)
     if not manual.ok:
@@ -131,7 +133,7 @@ def _reproduce_locked(args: ReproduceArgs, out: Path, options: RunnerOptions) ->
     started = time.perf_counter()
     same_model = args.human_model == "eq5"  # the paper analog's own sessions serve the held-out test too
 
-    _log(f"1/5 manual-driving experiment, Eq. 5 drivers ({args.population}, seed {args.seed})")
+    _log(f"1/5 manual-driving experiment, Eq. 5 drivers ({args.population}, seed {args.seed}, {args.noise} noise)")
     _manual(args, out / "manual", options, "eq5", 2 if same_model else 1)
     paper_logs = out / "manual" / "session-a" if same_model else out / "manual"
     atomic_write_bytes(out / "truth.json", (paper_logs / "truth.json").read_bytes())
@@ -241,6 +243,22 @@ def _construction_verdict(validation: Any) -> str:
             "the drivers, the pilot P and the score are the same Eq. 5 model.")
 
 
+def _recovery_figures(recovery: Any) -> str:
+    return (f"styles {recovery.style_accuracy:.0%} right, alpha MAE {recovery.affected_profile_alpha_mae['pooled']:.3f} "
+            f"and tau MAE {recovery.affected_profile_tau_mae_s['pooled']:.3f} s over the {recovery.n_affected} true "
+            f"responders (pooled profiles), T_p MAE {recovery.time_headway_mae_s:.3f} s")
+
+
+def _noise_line(args: ReproduceArgs, paper: _Stage, held: _Stage) -> str:
+    """The noise level of every driver here and the recovery it allowed."""
+    sizes = "literature sizes" if args.noise == "literature" else "the reduced sizes of `--noise low`"
+    line = (f"**Noise: `{args.noise}`** (HDM perception errors and lane wander at {sizes}; "
+            f"docs/human-driver-model.md). Recovery against the truth: Eq. 5 drivers: {_recovery_figures(paper.recovery)}")
+    if held is not paper:
+        line += f"; {args.human_model} drivers, session A: {_recovery_figures(held.recovery)}"
+    return line + "."
+
+
 def _report_markdown(args: ReproduceArgs, paper: _Stage, validation: Any, held: _Stage, heldout: Any,
                      seconds: float, shown: str) -> str:
 
@@ -254,6 +272,8 @@ def _report_markdown(args: ReproduceArgs, paper: _Stage, validation: Any, held: 
 {args.seed}; ground truth in `truth.json`), not people. No measure here is a workload measure:
 the paper's Fig. 11/12 show ECG workload, which needs real participants (`hwp drive`,
 `hwp workload`). Run: {mode}, {seconds:.0f} s.
+
+{_noise_line(args, paper, held)}
 
 # Part I. By construction (the paper analog)
 
@@ -305,10 +325,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Manual-driving experiment, personalization, validation against the Eq. 5 truth, and the "
                     "held-out validation (resumable); one report.")
     parser.add_argument("--out", default="results", help="output folder (default: results)")
-    parser.add_argument("--population", default="table2", help="'table2' (default), 'random:N' or 'null:N'")
+    parser.add_argument("--population", default="table2",
+                        help="'table2' (default), 'random:N', 'null:N' or 'uniform:N'")
     parser.add_argument("--human-model", default="eq5",
                         help="the drivers of the held-out part: eq5 (default), two-point, intermittent, nonlinear "
                              "or mixed (docs/human-driver-model.md)")
+    parser.add_argument("--noise", default="literature", choices=NOISE_LEVELS,
+                        help="sizes of the drivers' perception errors and lane wander: literature (default) or low "
+                             "(docs/human-driver-model.md)")
     add_seed_option(parser)
     add_runner_options(parser, workers=None)
     parser.add_argument("--quick", action="store_true", help=f"{QUICK_DRIVERS} drivers, shortened scenario")
@@ -319,7 +343,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         report = reproduce(ReproduceArgs(out=args.out, population=args.population, seed=args.seed,
                                          workers=options.workers, quick=args.quick, progress=not args.no_progress,
                                          backend=options.backend, ray_address=options.ray_address,
-                                         human_model=args.human_model))
+                                         human_model=args.human_model, noise=args.noise))
         print(f"wrote {report}")
         return 0
 

@@ -1,5 +1,9 @@
 from __future__ import annotations
 
+import hashlib
+import json
+from dataclasses import replace
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -12,8 +16,14 @@ from controllers.profiles import load_profiles, save_profiles, table2_profiles
 from experiments.studies.population import (
     GAZE_GROUP_MEANS,
     LATERAL_DISTRIBUTIONS,
+    LITERATURE_DISTRIBUTIONS,
+    LOW_NOISE_DISTRIBUTIONS,
+    NOISE_LEVELS,
     POOLED_GAZE_MEANS,
     SDLP_PER_WANDER_SD,
+    UNIFORM_ALPHA,
+    UNIFORM_TAU_S,
+    check_noise,
     gaze_params,
     human_driver,
     human_drivers,
@@ -21,6 +31,7 @@ from experiments.studies.population import (
     human_params,
     lateral_params,
     make_population,
+    noise_of,
     parse_population,
 )
 from hwp_env.config import make_config
@@ -32,7 +43,12 @@ def test_parse() -> None:
     assert parse_population("table2") == ("table2", 16)
     assert parse_population("random:7") == ("random", 7)
     assert parse_population("null:5") == ("null", 5)
-    for bad, match in (("random", r"unknown population 'random'; use 'table2', 'random:N' or 'null:N'"),
+    assert parse_population("uniform:9") == ("uniform", 9)
+    for bad, match in (("random", r"^unknown population 'random'; use 'table2', 'random:N', 'null:N' or "
+                                  r"'uniform:N' with N a positive integer$"),
+                       ("uniform", r"^unknown population 'uniform'; use 'table2', 'random:N', 'null:N' or "
+                                   r"'uniform:N' with N a positive integer$"),
+                       ("uniform:0", r"population 'uniform:0': N = 0 is out of range"),
                        ("null:0", r"population 'null:0': N = 0 is out of range"),
                        ("random:-1", r"unknown population 'random:-1'"),
                        ("random:0", r"population 'random:0': N = 0 is out of range \[1, 10000\]"),
@@ -83,7 +99,8 @@ def test_truth_round_trips_through_the_profiles_format(tmp_path) -> None:
     for profile in loaded:
         assert human_params(profile) == human_params(population[int(profile.driver_id)])
         assert gaze_params(profile) == gaze_params(population[int(profile.driver_id)])
-        assert set(profile.extra["truth"]) == {"population", "driver_index", "human", "gaze"}
+        assert set(profile.extra["truth"]) == {"population", "driver_index", "noise", "human", "gaze"}
+        assert noise_of(profile) == profile.extra["truth"]["noise"] == "literature"
     with pytest.raises(ConfigError, match=r"driver '0' has no extra\['truth'\]"):
         human_params(table2_profiles()[0])
 
@@ -149,7 +166,8 @@ def test_non_eq5_populations(model) -> None:
     models = []
     for profile in population:
         truth = profile.extra["truth"]
-        assert set(truth) == {"population", "driver_index", "human_model", "responds", "human", "lateral", "gaze"}
+        assert set(truth) == {"population", "driver_index", "noise", "human_model", "responds", "human", "lateral",
+                              "gaze"}
         assert truth["responds"] == (profile.style == "affected")
         lateral = lateral_params(profile)
         assert lateral.responds == truth["responds"] and lateral.model == truth["human_model"] == \
@@ -228,7 +246,7 @@ def test_human_driver_builds_the_model_of_the_truth() -> None:
         make_population("table2", 0, "eq6")
 
 
-@pytest.mark.parametrize("model", NON_EQ5[:3])
+@pytest.mark.parametrize("model", ["eq5", *NON_EQ5[:3]])
 def test_realised_free_driving_sdlp_is_in_the_literature_range(model) -> None:
     # Verster and Roth (2011): about 0.18 m for healthy drivers; the population's target
     # is N(0.18, 0.035) m. Three drivers per model on the experiment's 180 s free drive
@@ -276,3 +294,103 @@ def test_human_drivers_copy_k_is_human_driver_k_alone_in_a_mixed_population() ->
     with pytest.raises(ConfigError, match=r"human_drivers needs one generator and one gaze \(or None\) per "
                                           r"profile: got 5 profiles, 1 generators, 5 gazes"):
         human_drivers(profiles, cfg, [np.random.default_rng(0)], gazes)
+
+
+# -- noise levels -------------------------------------------------------------------------------
+
+def _sha256_without_noise(profiles) -> str:
+    entries = [p.to_json_dict() for p in profiles]
+    for entry in entries:
+        entry["extra"]["truth"].pop("noise")
+    return hashlib.sha256(json.dumps(entries, sort_keys=True).encode()).hexdigest()
+
+
+@pytest.mark.parametrize(("spec", "seed", "digest"), [
+    ("table2", 0, "411c56a16e121c40ccb35f73a65e148f08d6bc0d3b620c6b76a47f8d10884d0c"),
+    ("random:16", 0, "c621cbed6857cf63d51f066be53f8aa0da98fb9e07be11679cf922dba97ae205"),
+    ("null:16", 3, "57d3e797e06cc2ce74fd1e4664929c643131060e045d6ab999674800e1281881"),
+])
+def test_low_noise_eq5_population_is_the_former_eq5_population(spec, seed, digest) -> None:
+    # The digests of make_population(spec, seed) recorded at a6ea20f, before noise levels existed.
+    low = make_population(spec, seed, "eq5", noise="low")
+    assert _sha256_without_noise(low) == digest
+    assert {noise_of(p) for p in low} == {"low"}
+    assert _sha256_without_noise(make_population(spec, seed)) != digest  # the default is literature
+
+
+@pytest.mark.parametrize("model", ["eq5", *NON_EQ5])
+def test_noise_levels_give_every_model_the_same_sizes(model) -> None:
+    literature = make_population("random:300", 1, model)
+    low = make_population("random:300", 1, model, noise="low")
+    eq5_low = make_population("random:300", 1, "eq5", noise="low")
+    models = [human_model_of(p) for p in literature]
+    h_lit, h_low = [human_params(p) for p in literature], [human_params(p) for p in low]
+    # Literature: Treiber's HDM errors and Verster and Roth's SDLP, Eq. 5 included.
+    assert np.mean([h.gap_estimation_error for h in h_lit]) == pytest.approx(0.1, abs=0.005)
+    assert np.mean([h.relative_speed_error_per_s for h in h_lit]) == pytest.approx(0.01, abs=0.0005)
+    target = np.array([h.wander_sd_m * SDLP_PER_WANDER_SD[m] for h, m in zip(h_lit, models)])
+    assert target.mean() == pytest.approx(0.18, abs=0.005) and target.std() == pytest.approx(0.035, abs=0.005)
+    # Low: the former Eq. 5 draws, the wander scaled to the Eq. 5 driver's SDLP.
+    for h, h_eq5, m in zip(h_low, (human_params(p) for p in eq5_low), models):
+        assert (h.gap_estimation_error, h.relative_speed_error_per_s) == \
+            (h_eq5.gap_estimation_error, h_eq5.relative_speed_error_per_s)
+        assert h.wander_sd_m * SDLP_PER_WANDER_SD[m] == pytest.approx(h_eq5.wander_sd_m * SDLP_PER_WANDER_SD["eq5"],
+                                                                     abs=1e-6)
+    for name, (_, low_bound, high_bound) in LOW_NOISE_DISTRIBUTIONS.items():
+        if name != "wander_sd_m":
+            values = [getattr(h, name) for h in h_low]
+            assert low_bound - 1e-6 <= min(values) and max(values) <= high_bound + 1e-6
+    # Everything else of driver i is the same at both levels.
+    same = ("cruise_speed_mps", "reaction_time_s", "max_accel_mps2", "lane_bias_m", "wander_correlation_s")
+    assert [[getattr(h, f) for f in same] for h in h_lit] == [[getattr(h, f) for f in same] for h in h_low]
+    assert [(p.style, p.alpha, p.tau_s, p.time_headway_s) for p in literature] == \
+        [(p.style, p.alpha, p.tau_s, p.time_headway_s) for p in low]
+    assert [gaze_params(p) for p in literature] == [gaze_params(p) for p in low]
+    assert [lateral_params(p) for p in literature] == [lateral_params(p) for p in low]
+    # A driver's literature draws are the same under every model (one stream of their own).
+    if model != "eq5":
+        eq5_lit = [human_params(p) for p in make_population("random:300", 1)]
+        assert [h.gap_estimation_error for h in h_lit] == [h.gap_estimation_error for h in eq5_lit]
+
+
+def test_unknown_noise_level_and_legacy_truth() -> None:
+    assert NOISE_LEVELS == ("literature", "low") and set(LITERATURE_DISTRIBUTIONS) >= {"sdlp_m"}
+    assert check_noise("low") == "low"
+    with pytest.raises(ConfigError, match=r"^unknown noise level 'high'; use one of literature, low$"):
+        make_population("table2", 0, noise="high")
+    # A truth written before the level was recorded: Eq. 5 drivers had the low sizes, the others literature.
+    for model, level in (("eq5", "low"), ("two-point", "literature")):
+        profile = make_population("random:1", 0, model)[0]
+        truth = {k: v for k, v in profile.extra["truth"].items() if k != "noise"}
+        assert noise_of(replace(profile, extra={"truth": truth})) == level
+
+
+# -- uniform:N ----------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("model", ["eq5", "two-point", "mixed"])
+def test_uniform_population_shares_one_lateral_response(model) -> None:
+    uniform = make_population("uniform:40", 4, model)
+    random = make_population("random:40", 4, model)
+    assert all(p.style == "affected" for p in uniform)
+    # Headways, imperfections and gaze are random:N's driver i's and differ between drivers ...
+    assert [p.time_headway_s for p in uniform] == [p.time_headway_s for p in random]
+    assert len({p.time_headway_s[90] for p in uniform}) > 30
+    humans = [human_params(p) for p in uniform]
+    assert len({h.lane_bias_m for h in humans}) == 40 and len({h.gap_estimation_error for h in humans}) == 40
+    assert [h.reaction_time_s for h in humans] == [human_params(p).reaction_time_s for p in random]
+    # ... but nobody's gaze tells who would have responded in random:N.
+    assert _front_share_gap(uniform, [p.style == "affected" for p in random]) < 0.02
+    # ... and the lateral model and response are one for all.
+    if model == "eq5":
+        assert (UNIFORM_ALPHA, UNIFORM_TAU_S) == (0.65, 1.0)
+        assert {(p.alpha, p.tau_s, h.style, h.alpha, h.tau_s) for p, h in zip(uniform, humans)} == \
+            {(0.65, 1.0, "affected", 0.65, 1.0)}
+    else:
+        first = make_population("random:1", 4, human_model_of(uniform[0]))[0]
+        laterals = {lateral_params(p) for p in uniform}
+        assert len({human_model_of(p) for p in uniform}) == 1 and len(laterals) == 1
+        (lateral,) = laterals
+        assert lateral.responds and lateral.model == human_model_of(first)
+        assert {(p.alpha, p.tau_s) for p in uniform} == {tuple(round(v, 6) for v in lateral.nominal_alpha_tau)}
+        if first.style == "affected":  # driver 0 of random:N responds: the same parameters
+            assert lateral == lateral_params(first)
