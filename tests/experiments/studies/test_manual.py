@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import hashlib
 import json
 import shutil
 from pathlib import Path
@@ -105,6 +106,42 @@ def test_another_run_into_the_same_folder_is_refused(reference, tmp_path) -> Non
         run_manual_experiment(out, POPULATION, scenario_configs={"city": {}})
     with pytest.raises(ConfigError, match=r"unknown scenario config key 'duration'; did you mean 'duration_s'"):
         run_manual_experiment(out, POPULATION, scenario_configs={"free": {"duration": 5}})
+
+
+#: SHA-256 of the logs of the reference run (random:2, seed 3, CONFIGS) at a6ea20f, before
+#: noise levels existed (the Eq. 5 drivers had the sizes of today's ``noise="low"``).
+LOW_NOISE_LOG_SHA256 = {
+    "logs/driver-0/following.gaze.parquet": "27ff2235ccfb5e643de9dd8af4b8f1df0582f48ff8749a78ad08660158874fea",
+    "logs/driver-0/following.parquet": "b6a1f1bfc17e1269b3d7c44c246665051f4082b717b1830dbf6a26197624b175",
+    "logs/driver-0/free.gaze.parquet": "fbc46ab83c358e4e789bf73a2f1f8993f0e0cdb2f2bac456034327b64a5774ce",
+    "logs/driver-0/free.parquet": "f2a474b15908c84a2c6d5fc3dbbb2d5a72b611912211beef624553c9a87780d0",
+    "logs/driver-1/following.gaze.parquet": "f1d5c79120596162101330ea8f51bfc8582f707dfaf88af613919a148890adcb",
+    "logs/driver-1/following.parquet": "73aa2df61c7dd6b5a73436af536903f9ed44ab5c87327b77ac047fb68c381945",
+    "logs/driver-1/free.gaze.parquet": "178bcdf7679355e8e8cc4e6d10472b811362f171f89121683ec9e5b6a21da2cb",
+    "logs/driver-1/free.parquet": "0d2ed48a9931fd7a21227349c3d2896760f37e3f74f1734ccbe7d7a39c161801",
+}
+
+
+def test_noise_level_is_in_the_truth_and_the_manifest(reference, tmp_path, capsys) -> None:
+    manifest = json.loads((reference / "manifest.json").read_text())
+    assert manifest["run"]["noise"] == "literature"
+    assert {p.extra["truth"]["noise"] for p in load_profiles(reference / "truth.json")} == {"literature"}
+    low = tmp_path / "low"
+    run_manual_experiment(low, POPULATION, seed=3, noise="low", progress=False, scenario_configs=CONFIGS)
+    assert json.loads((low / "manifest.json").read_text())["run"]["noise"] == "low"
+    assert load_profiles(low / "truth.json") == make_population(POPULATION, 3, noise="low")
+    # --noise low drives the Eq. 5 drivers exactly as before the option existed.
+    snapshot = _snapshot(low)
+    assert {name: hashlib.sha256(snapshot[name]).hexdigest() for name in LOW_NOISE_LOG_SHA256} == LOW_NOISE_LOG_SHA256
+    assert _snapshot(reference)["logs/driver-0/free.parquet"] != snapshot["logs/driver-0/free.parquet"]
+    # A rerun into the same folder at another level is refused as changed inputs.
+    with pytest.raises(ConfigError, match=r"truth.json holds another population; rerun with the same --population, "
+                                          r"--seed, --human-model and --noise to resume"):
+        run_manual_experiment(low, POPULATION, seed=3, progress=False, scenario_configs=CONFIGS)
+    with pytest.raises(ConfigError, match=r"^unknown noise level 'none'; use one of literature, low$"):
+        run_manual_experiment(tmp_path / "x", POPULATION, noise="none")
+    assert main(["manual", "--noise", "none", "--out", str(tmp_path / "y")]) == 2
+    assert "argument --noise: invalid choice: 'none'" in capsys.readouterr().err
 
 
 def test_cli(tmp_path, capsys) -> None:
@@ -266,7 +303,7 @@ def test_session_and_model_errors(reference, sessions, tmp_path, capsys) -> None
     with pytest.raises(ConfigError, match=r"holds a single-session run \(truth.json, manifest.json, logs\)"):
         run_manual_experiment(reference, POPULATION, seed=3, sessions=2, progress=False, scenario_configs=CONFIGS)
     with pytest.raises(ConfigError, match=r"truth.json holds another population; rerun with the same --population, "
-                                          r"--seed and --human-model"):
+                                          r"--seed, --human-model and --noise"):
         run_manual_experiment(reference, POPULATION, seed=3, human_model="nonlinear", progress=False,
                               scenario_configs=CONFIGS)
     with pytest.raises(ConfigError, match=r"sessions = 0 must be an integer in \[1, 26\]"):

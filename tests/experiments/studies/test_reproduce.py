@@ -29,6 +29,9 @@ def test_quick_run_writes_report_profiles_truth_tables_and_figures(quick_run):
     assert "Everything in this report is simulated" in report and "No measure here is a workload measure" in report
     assert "# Part I. By construction" in report and "# Part II. Held-out (eq5 drivers)" in report
     assert "P has the lowest mean distance to the Eq. 5 truth" in report and "personalization helps" in report
+    assert "**Noise: `literature`** (HDM perception errors and lane wander at literature sizes" in report
+    assert "Recovery against the truth: Eq. 5 drivers: styles " in report and "T_p MAE " in report
+    assert {p.extra["truth"]["noise"] for p in load_profiles(out / "truth.json")} == {"literature"}
     assert len(load_profiles(out / "profiles.json")) == QUICK_DRIVERS
     assert len(load_profiles(out / "truth.json")) == QUICK_DRIVERS
     for name in FIGURES:
