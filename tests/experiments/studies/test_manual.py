@@ -110,17 +110,21 @@ def test_another_run_into_the_same_folder_is_refused(reference, tmp_path) -> Non
         run_manual_experiment(out, POPULATION, scenario_configs={"free": {"duration": 5}})
 
 
-#: SHA-256 of the logs of the reference run (random:2, seed 3, CONFIGS) at a6ea20f, before
-#: noise levels existed (the Eq. 5 drivers had the sizes of today's ``noise="low"``).
+#: SHA-256 of the gaze logs of the reference run (random:2, seed 3, CONFIGS) at a6ea20f,
+#: before noise levels existed (the Eq. 5 drivers had the sizes of today's ``noise="low"``).
 LOW_NOISE_LOG_SHA256 = {
     "logs/driver-0/following.gaze.parquet": "27ff2235ccfb5e643de9dd8af4b8f1df0582f48ff8749a78ad08660158874fea",
-    "logs/driver-0/following.parquet": "b6a1f1bfc17e1269b3d7c44c246665051f4082b717b1830dbf6a26197624b175",
     "logs/driver-0/free.gaze.parquet": "fbc46ab83c358e4e789bf73a2f1f8993f0e0cdb2f2bac456034327b64a5774ce",
-    "logs/driver-0/free.parquet": "f2a474b15908c84a2c6d5fc3dbbb2d5a72b611912211beef624553c9a87780d0",
     "logs/driver-1/following.gaze.parquet": "f1d5c79120596162101330ea8f51bfc8582f707dfaf88af613919a148890adcb",
-    "logs/driver-1/following.parquet": "73aa2df61c7dd6b5a73436af536903f9ed44ab5c87327b77ac047fb68c381945",
     "logs/driver-1/free.gaze.parquet": "178bcdf7679355e8e8cc4e6d10472b811362f171f89121683ec9e5b6a21da2cb",
-    "logs/driver-1/free.parquet": "0d2ed48a9931fd7a21227349c3d2896760f37e3f74f1734ccbe7d7a39c161801",
+}
+#: SHA-256 of the CSV of each episode log's data table of that run at a6ea20f (the episode
+#: files' metadata has gained the per-case script keys since, their tables have not).
+LOW_NOISE_TABLE_SHA256 = {
+    "logs/driver-0/free.parquet": "8714df9c0a9af615f0d676f3ac98593145f17e5461ab6ad22380db6da5a9751d",
+    "logs/driver-0/following.parquet": "5b607fe8adac6afb904972e9e2434223f427ceb881fcf56e688593966b1ade44",
+    "logs/driver-1/free.parquet": "a10547089b2a61eb4bb840f492f8d106628e9cedc1eaab6b2a6af22ff0d0e0f7",
+    "logs/driver-1/following.parquet": "3a4b329f89ef304621ae91c2c29ced209f433102fc626cb9c2613cdd4ad0e217",
 }
 
 
@@ -135,6 +139,9 @@ def test_noise_level_is_in_the_truth_and_the_manifest(reference, tmp_path, capsy
     # --noise low drives the Eq. 5 drivers exactly as before the option existed.
     snapshot = _snapshot(low)
     assert {name: hashlib.sha256(snapshot[name]).hexdigest() for name in LOW_NOISE_LOG_SHA256} == LOW_NOISE_LOG_SHA256
+    tables = {name: hashlib.sha256(load_episode(low / name).data.to_csv(index=False).encode()).hexdigest()
+              for name in LOW_NOISE_TABLE_SHA256}
+    assert tables == LOW_NOISE_TABLE_SHA256
     assert _snapshot(reference)["logs/driver-0/free.parquet"] != snapshot["logs/driver-0/free.parquet"]
     # A rerun into the same folder at another level is refused as changed inputs.
     with pytest.raises(ConfigError, match=r"truth.json holds another population; rerun with the same --population, "
