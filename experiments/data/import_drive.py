@@ -22,9 +22,21 @@ import pandas as pd
 
 from experiments.cli.options import number
 from hwp_env.csv_tables import numeric_column, read_csv_table
-from hwp_env.errors import DataFormatError
+from hwp_env.errors import ConfigError, DataFormatError
 from hwp_env.io import atomic_write_text, check_output_file
 from hwp_env.logs import EPISODE_SCHEMA, EpisodeLog, write_table, load_episode
+from hwp_env.messages import plural, show_path
+from hwp_env.plausibility import (
+    ACCELERATION,
+    DRIVE_SAMPLING,
+    GAP,
+    LATERAL_OFFSET,
+    SPEED,
+    check_derivative,
+    check_range,
+    check_sampling,
+    check_series,
+)
 
 __all__ = [
     "DRIVE_CSV_FORMAT",
@@ -71,6 +83,30 @@ def _flag_column(table: pd.DataFrame, name: str, path: Path) -> np.ndarray:
     return values.astype(bool)
 
 
+#: The physical range of each numeric column (:mod:`hwp_env.plausibility`).
+QUANTITIES = {"ego_lateral_offset_m": LATERAL_OFFSET, "leader_lateral_offset_m": LATERAL_OFFSET,
+              "ego_speed_mps": SPEED, "leader_speed_mps": SPEED, "gap_m": GAP, "ego_accel_mps2": ACCELERATION}
+
+
+def _check_physics(cols: dict[str, np.ndarray], where: str) -> None:
+    """Ranges, sampling and the speeds against the positions' derivative (``docs/recordings.md``)."""
+    t = check_series(cols["time_s"], where=where, what="times")
+    check_sampling(t, DRIVE_SAMPLING, where=where)
+    # The derivatives first: their ratio tells km/h (3.6) from mph (2.24), a range cannot.
+    if "ego_x_m" in cols:
+        check_derivative(t, cols["ego_x_m"], cols["ego_speed_mps"], where=where, position_column="ego_x_m",
+                         rate_column="ego_speed_mps")
+    relative = cols["leader_speed_mps"] - cols["ego_speed_mps"]
+    check_derivative(t, cols["gap_m"], relative, where=where, position_column="gap_m",
+                     rate_column="leader_speed_mps - ego_speed_mps")
+    for name, quantity in QUANTITIES.items():
+        if name in cols:
+            values = cols[name]
+            if name == "gap_m" and "collision" in cols:  # a collision may end with the cars overlapping
+                values = np.where(cols["collision"], np.nan, values)
+            check_range(values, quantity, where=where, column=name)
+
+
 def _read(path: Path) -> dict[str, np.ndarray]:
     """Every column of the drive CSV, checked; the leader's NaN where there is none."""
     table = read_csv_table(path, what="drive CSV", required=REQUIRED, doc=RECORDINGS_DOC)
@@ -109,6 +145,7 @@ def _read(path: Path) -> dict[str, np.ndarray]:
                                   "drive has one sync event")
         if sync.size:
             cols["sync_time_s"] = cols["time_s"][sync[0]]
+    _check_physics(cols, show_path(path))
     return cols
 
 
@@ -215,6 +252,14 @@ def _episode_frame(cols: dict[str, np.ndarray], stage: np.ndarray, case: np.ndar
     return pd.DataFrame({c.name: np.asarray(data[c.name]).astype(c.dtype) for c in EPISODE_SCHEMA.columns})
 
 
+def _check_driver_id(driver_id: str) -> None:
+    try:
+        str(driver_id).encode("utf-8")
+    except UnicodeEncodeError:
+        raise ConfigError(f"driver id {show_path(driver_id)!r} is not valid UTF-8 (a file name in another "
+                          "encoding?); pass --driver-id") from None
+
+
 def import_drive(csv_path: str | os.PathLike[str], out: str | os.PathLike[str], *, driver_id: str,
                  lane_width_m: float = 3.75, ego_width_m: float = 2.1,
                  case_options: CaseOptions = CaseOptions()) -> EpisodeLog:
@@ -224,9 +269,12 @@ def import_drive(csv_path: str | os.PathLike[str], out: str | os.PathLike[str], 
     leader speed rounded to 1 km/h.
 
     Raises:
-        DataFormatError: naming file, column and row of the first bad cell.
+        DataFormatError: naming file, column and row of the first bad cell, or a column
+            that is physically implausible (its likely unit named; ``docs/recordings.md``).
+        ConfigError: a driver id that is not valid UTF-8.
     """
     path, out = Path(csv_path), check_output_file(out)
+    _check_driver_id(driver_id)
     cols = _read(path)
     step = float(np.median(np.diff(cols["time_s"])))
     stage = _stages(cols)
@@ -246,7 +294,7 @@ def import_drive(csv_path: str | os.PathLike[str], out: str | os.PathLike[str], 
         "config": {"stage_speeds_kmh": speeds, "lane_width_m": lane_width_m, "ego_width_m": ego_width_m},
         "driver_id": str(driver_id), "scenario": "following" if labels else "free",
         **({"sync_time_s": float(cols["sync_time_s"])} if "sync_time_s" in cols else {}),
-        "source": {"format": DRIVE_CSV_FORMAT, "file": path.name,
+        "source": {"format": DRIVE_CSV_FORMAT, "file": show_path(path.name),
                    "cases": f"found from the leader's offsets (threshold {case_options.threshold_m:g} m, pause "
                             f"{case_options.pause_s:g} s)" if found else "case_index markers"},
     }
@@ -279,9 +327,10 @@ def _main(args: argparse.Namespace) -> int:
                        lane_width_m=args.lane_width_m, ego_width_m=args.ego_width_m,
                        case_options=CaseOptions(args.case_threshold_m, args.case_pause_s))
     meta = log.metadata
-    print(f"hwp import-drive: {meta['n_steps'] + 1} samples, {len(meta['config']['stage_speeds_kmh'])} stage(s) "
-          f"at {meta['config']['stage_speeds_kmh']} km/h, {len(meta['cases'])} case(s) ({meta['source']['cases']}); "
-          f"driver {meta['driver_id']!r}, written to {args.out}")
+    print(f"hwp import-drive: {plural(meta['n_steps'] + 1, 'sample')}, "
+          f"{plural(len(meta['config']['stage_speeds_kmh']), 'stage')} at {meta['config']['stage_speeds_kmh']} km/h, "
+          f"{plural(len(meta['cases']), 'case')} ({meta['source']['cases']}); "
+          f"driver {meta['driver_id']!r}, written to {show_path(args.out)}")
     return 0
 
 
@@ -290,7 +339,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "import-drive", help="a drive from another simulator (generic CSV) as an hwp.episode/1 log",
         description="Convert a drive CSV (time_s, ego_lateral_offset_m, ego_speed_mps, leader_lateral_offset_m, "
                     "leader_speed_mps, gap_m; optional ego_accel_mps2, ego_x_m, leader_in_lane, stage_index, "
-                    "case_index, collision) into an hwp.episode/1 log that hwp personalize reads. Without "
+                    "case_index, collision, event with one 'sync' row) into an hwp.episode/1 log that hwp personalize reads. Without "
                     "case_index, cases are found from the leader's lateral excursions. Format: docs/recordings.md.")
     parser.add_argument("csv", metavar="CSV", help="the drive CSV")
     parser.add_argument("--out", required=True, help="episode log to write (.parquet)")

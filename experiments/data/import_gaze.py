@@ -24,6 +24,8 @@ from hwp_env.aoi_layout import AoiLayout, default_layout, load_layout
 from hwp_env.csv_tables import first_row, numeric_column, read_csv_table
 from hwp_env.errors import ConfigError, DataFormatError
 from hwp_env.io import atomic_write_text, check_output_file
+from hwp_env.messages import echo, show_path
+from hwp_env.plausibility import GAZE_SAMPLING, check_sampling, check_screen_coordinates
 from hwp_env.logs import (
     GAZE_AOIS,
     GAZE_SCHEMA,
@@ -55,7 +57,7 @@ def _aoi_from_labels(table: pd.DataFrame, path: Path, layout: AoiLayout) -> np.n
             codes[i] = GAZE_AOIS.index(layout.region_aoi(label))  # type: ignore[arg-type]
         else:
             names = ", ".join([*GAZE_AOIS, *(r.name for r in layout.regions)])
-            raise DataFormatError(f"{path}: column 'aoi', row {i + first_row}: {cell!r} is not an AOI; use one of "
+            raise DataFormatError(f"{path}: column 'aoi', row {i + first_row}: {echo(cell)} is not an AOI; use one of "
                                   f"{names} or a code 0-{len(GAZE_AOIS) - 1}")
     return codes
 
@@ -73,6 +75,7 @@ def _aoi_codes(table: pd.DataFrame, path: Path, layout: AoiLayout) -> np.ndarray
     if half.size:
         raise DataFormatError(f"{path}: column 'y_px', row {half[0] + first_row}: x_px and y_px must be both given "
                               "or both empty (no gaze)")
+    check_screen_coordinates(x, y, layout.width_px, layout.height_px, where=show_path(path))
     codes = layout.aoi_codes(np.nan_to_num(x, nan=-1.0), np.nan_to_num(y, nan=-1.0))
     codes[~np.isfinite(x)] = -1
     return codes
@@ -114,12 +117,17 @@ def import_gaze(csv_path: str | os.PathLike[str], out: str | os.PathLike[str], d
     if back.size:
         raise DataFormatError(f"{path}: column 'time_s', row {back[0] + 1 + first_row}: time goes backwards; "
                               "sort the samples by time")
+    check_sampling(times, GAZE_SAMPLING, where=show_path(path))
     is_sync = (table["event"].str.lower().to_numpy(dtype=str) == "sync") if "event" in table.columns \
         else np.zeros(len(table), dtype=bool)
     codes = _aoi_codes(table, path, layout)
     shift = float(log.metadata.get("sync_time_s", 0.0)) - _tracker_sync_s(table, times, path, gaze_sync_s)
     drive_t = times + shift
     end = float(log.data["time_s"].iloc[-1])
+    if not ((codes >= 0) & ~is_sync).any():
+        column = "aoi" if "aoi" in table.columns else "x_px, y_px"
+        raise DataFormatError(f"{path}: no gaze sample: every {column} cell is empty (the tracker lost the eyes, "
+                              "or the export left the gaze out); export the gaze again")
     keep = (codes >= 0) & ~is_sync & (drive_t >= -1e-9) & (drive_t <= end + 1e-9)
     if not keep.any():
         raise DataFormatError(f"{path}: no gaze sample falls inside the drive (0-{end:g} s after synchronisation, "
@@ -129,7 +137,7 @@ def import_gaze(csv_path: str | os.PathLike[str], out: str | os.PathLike[str], d
     metadata = {"driver_id": str(log.metadata.get("driver_id", drive.stem)),
                 "scenario": "following" if log.metadata.get("cases") else "free",
                 "sample_rate_hz": round(rate, 3), "episode_file": drive.name,
-                "source": {"format": GAZE_CSV_FORMAT, "file": path.name, "shift_s": shift,
+                "source": {"format": GAZE_CSV_FORMAT, "file": show_path(path.name), "shift_s": shift,
                            "dropped_no_gaze": int(((codes < 0) & ~is_sync).sum()),
                            "dropped_outside_drive": int(((codes >= 0) & ~is_sync & ~keep).sum()),
                            "mapping": "aoi labels" if "aoi" in table.columns else "screen layout"}}
@@ -159,7 +167,7 @@ def _main(args: argparse.Namespace) -> int:
     print(f"hwp import-gaze: {len(gaze.data)} samples at {gaze.metadata['sample_rate_hz']:g} Hz ({source['mapping']}, "
           f"shift {source['shift_s']:+g} s; dropped {source['dropped_no_gaze']} without gaze and "
           f"{source['dropped_outside_drive']} outside the drive); "
-          + ", ".join(f"{a} {100 * s:.1f} %" for a, s in zip(GAZE_AOIS, shares)) + f"; written to {args.out}")
+          + ", ".join(f"{a} {100 * s:.1f} %" for a, s in zip(GAZE_AOIS, shares)) + f"; written to {show_path(args.out)}")
     return 0
 
 

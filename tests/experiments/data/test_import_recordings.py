@@ -81,6 +81,14 @@ def _write(path: Path, text: str) -> Path:
 HEADER = "time_s,ego_lateral_offset_m,ego_speed_mps,leader_lateral_offset_m,leader_speed_mps,gap_m\n"
 
 
+def _steady_drive(tmp_path: Path, seconds: float = 20.0) -> Path:
+    """A drive log of steady following at 25 m/s, 40 m behind the leader, sampled at 10 Hz."""
+    rows = "".join(f"{0.1 * i:.1f},0,25,0,25,40\n" for i in range(int(seconds * 10) + 1))
+    log = tmp_path / "d.parquet"
+    import_drive(_write(tmp_path / "steady.csv", HEADER + rows), log, driver_id="p1")
+    return log
+
+
 @pytest.mark.parametrize(("rows", "message"), [
     ("0,0,25,0,25,40\n0.1,0,abc,0,25,40\n", "column 'ego_speed_mps', row 3: 'abc' is not a number"),
     ("0,0,25,0,25,40\n0.1,0,25,,25,40\n", "column 'leader_lateral_offset_m', row 3: the leader's offset, speed"),
@@ -100,7 +108,7 @@ def test_drive_csv_missing_column_and_sync_event(tmp_path):
     csv = _write(tmp_path / "drive.csv", "time_s,ego_speed_mps\n0,1\n")
     with pytest.raises(DataFormatError, match=r"no column 'ego_lateral_offset_m' \(columns: time_s, ego_speed_mps\)"):
         import_drive(csv, tmp_path / "out.parquet", driver_id="x")
-    rows = "".join(f"{0.1 * i:.1f},0,25,0,25,40,{'sync' if i == 3 else ''}\n" for i in range(5))
+    rows = "".join(f"{0.1 * i:.1f},0,25,0,25,40,{'sync' if i == 3 else ''}\n" for i in range(101))
     csv = _write(tmp_path / "sync.csv", HEADER.replace("\n", ",event\n") + rows)
     log = import_drive(csv, tmp_path / "sync.parquet", driver_id="x", case_options=CaseOptions())
     assert log.metadata["sync_time_s"] == pytest.approx(0.3)
@@ -109,15 +117,15 @@ def test_drive_csv_missing_column_and_sync_event(tmp_path):
 
 def test_gaze_from_screen_coordinates_synchronised(tmp_path):
     drive = _write(tmp_path / "drive.csv", HEADER.replace("\n", ",event\n") +
-                   "".join(f"{0.5 * i:g},0,25,0,25,40,{'sync' if i == 2 else ''}\n" for i in range(11)))
+                   "".join(f"{0.05 * i:g},0,25,0,25,40,{'sync' if i == 20 else ''}\n" for i in range(201)))
     log = tmp_path / "d.parquet"
     import_drive(drive, log, driver_id="p1")  # sync event at drive time 1.0 s
-    # tracker clock: sync at 101.0 s, so tracker 100.0 s is drive 0 s; 99.5 s lies before the drive
-    gaze = _write(tmp_path / "gaze.csv", "time_s,x_px,y_px,event\n99.5,960,300,\n100.0,960,300,\n100.5,960,1000,\n"
-                  "101.0,,,sync\n101.5,30,540,\n102.0,,,\n102.5,400,700,\n")
+    # tracker clock (20 Hz): sync at 101.0 s, so tracker 100.0 s is drive 0 s; 99.95 s lies before the drive
+    gaze = _write(tmp_path / "gaze.csv", "time_s,x_px,y_px,event\n99.95,960,300,\n100.0,960,300,\n"
+                  "100.05,960,1000,\n101.0,,,sync\n101.05,30,540,\n101.1,,,\n101.15,400,700,\n")
     out = tmp_path / "d.gaze.parquet"
     result = import_gaze(gaze, out, log)
-    assert result.data["time_s"].tolist() == [0.0, 0.5, 1.5, 2.5]
+    assert result.data["time_s"].to_numpy() == pytest.approx([0.0, 0.05, 1.05, 1.15], abs=1e-9)
     assert [GAZE_AOIS[c] for c in result.data["aoi"]] == ["front", "panel", "other", "lane_markers"]
     src = result.metadata["source"]
     assert (src["shift_s"], src["dropped_no_gaze"], src["dropped_outside_drive"]) == (-100.0, 1, 1)
@@ -125,16 +133,14 @@ def test_gaze_from_screen_coordinates_synchronised(tmp_path):
 
 
 def test_gaze_errors(tmp_path):
-    drive = _write(tmp_path / "drive.csv", HEADER + "0,0,25,0,25,40\n0.5,0,25,0,25,40\n")
-    log = tmp_path / "d.parquet"
-    import_drive(drive, log, driver_id="p1")
+    log = _steady_drive(tmp_path)
     bad = _write(tmp_path / "g1.csv", "time_s,aoi,event\n0,,sync\n0.1,mirror,\n")
     with pytest.raises(DataFormatError, match=r"g1.csv: column 'aoi', row 3: 'mirror' is not an AOI"):
         import_gaze(bad, tmp_path / "d.gaze.parquet", log)
-    nosync = _write(tmp_path / "g2.csv", "time_s,aoi\n0,front\n")
+    nosync = _write(tmp_path / "g2.csv", "time_s,aoi\n0,front\n0.05,front\n")
     with pytest.raises(DataFormatError, match=r"g2.csv: no row with event 'sync' and no --gaze-sync-s"):
         import_gaze(nosync, tmp_path / "d.gaze.parquet", log)
-    assert import_gaze(nosync, tmp_path / "d.gaze.parquet", log, gaze_sync_s=0.0).data["aoi"].tolist() == [1]
+    assert import_gaze(nosync, tmp_path / "d.gaze.parquet", log, gaze_sync_s=0.0).data["aoi"].tolist() == [1, 1]
     with pytest.raises(ConfigError, match=r"must be named \*.gaze.parquet and lie in the folder of its drive"):
         import_gaze(nosync, tmp_path / "elsewhere.parquet", log, gaze_sync_s=0.0)
 

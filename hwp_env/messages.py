@@ -1,0 +1,33 @@
+"""How user input is shown inside a one-line error: short, printable, correctly pluralised.
+
+An error echoes what the user gave (a cell, a file name) so they can find it; it must not
+echo a kilobyte of binary, nor a file name that the terminal cannot print, nor say
+"1 drivers". Every message of hwp goes through these three helpers.
+"""
+
+from __future__ import annotations
+
+import os
+
+__all__ = ["MAX_ECHO_CHARS", "echo", "plural", "show_path"]
+
+#: Longest echoed user content; a longer one is cut with its total length stated.
+MAX_ECHO_CHARS = 60
+
+
+def echo(text: object, limit: int = MAX_ECHO_CHARS) -> str:
+    """``repr`` of user content, non-printable characters escaped, cut after ``limit`` characters."""
+    shown = repr(str(text).encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace"))
+    if len(shown) <= limit:
+        return shown
+    return f"{shown[:limit]}... ({len(str(text))} characters)"
+
+
+def show_path(path: str | os.PathLike[str]) -> str:
+    """A file name as a terminal can print it: bytes that are not UTF-8 as ``\\xNN``."""
+    return os.fsencode(path).decode("utf-8", "backslashreplace")
+
+
+def plural(count: int, noun: str, nouns: str | None = None) -> str:
+    """``"1 driver"``, ``"2 drivers"`` (``nouns`` for irregular plurals)."""
+    return f"{count} {noun if count == 1 else (nouns or noun + 's')}"
