@@ -27,6 +27,8 @@ import pandas as pd
 from hwp_env.checks import check_scalar, show_value
 from hwp_env.errors import DataFormatError
 from hwp_env.io import atomic_write_text
+from hwp_env.messages import show_path
+from hwp_env.plausibility import GAP, PAIR_SAMPLING, SPEED, check_derivative, check_range, check_sampling
 
 __all__ = [
     "DEFAULT_VEHICLE_LENGTH_M",
@@ -320,6 +322,8 @@ def _from_fhwa(frame: pd.DataFrame, path: Path) -> CarFollowingPair:
         "leader_speed_mps": "vLeaderReal",
         "follower_speed_mps": "vFollowerReal",
         "gap_m": "spacing",
+        "leader_position_m": "xLeaderReal",
+        "follower_position_m": "xFollowerReal",
     }
     return _build(arrays, names, path, pair_id, f"run-{run}-veh-{follower}", None)
 
@@ -339,6 +343,17 @@ def _from_generic(frame: pd.DataFrame, path: Path, vehicle_length_m: float) -> C
     driver = _single_value(frame, "driver_id", path) if "driver_id" in frame.columns else path.stem
     names = {name: name for name in arrays}
     return _build(arrays, names, path, path.stem, driver, length)
+
+
+def _check_physics(arrays: dict[str, np.ndarray], names: dict[str, str], path: Path) -> None:
+    """Sampling, each speed against its position's derivative (km/h, mph, ms), then ranges."""
+    where = show_path(path)
+    check_sampling(arrays["time_s"], PAIR_SAMPLING, where=where, column=names["time_s"])
+    for who in ("leader", "follower"):
+        check_derivative(arrays["time_s"], arrays[f"{who}_position_m"], arrays[f"{who}_speed_mps"], where=where,
+                         position_column=names[f"{who}_position_m"], rate_column=names[f"{who}_speed_mps"])
+        check_range(arrays[f"{who}_speed_mps"], SPEED, where=where, column=names[f"{who}_speed_mps"])
+    check_range(np.maximum(arrays["gap_m"], 0.0), GAP, where=where, column=names.get("gap_m", "gap (from positions)"))
 
 
 def _build(
@@ -370,6 +385,7 @@ def _build(
                 f"{path}: column {names[key]} line {row + 2} is negative "
                 f"({show_value(arrays[key][row])} m/s); speeds must be >= 0 m/s along the lane"
             )
+    _check_physics(arrays, names, path)
     negative = arrays["gap_m"] < 0.0
     if negative.any():
         row = int(np.flatnonzero(negative)[0])
