@@ -39,6 +39,7 @@ __all__ = [
     "check_sampling",
     "check_screen_coordinates",
     "check_series",
+    "check_unit",
     "check_varies",
 ]
 
@@ -173,6 +174,26 @@ def check_range(values: np.ndarray, quantity: Quantity, *, where: str, column: s
                               f"{'below' if low else 'above'} the plausible {quantity.low:g} to {quantity.high:g} "
                               f"{quantity.unit} ({quantity.low_reason if low else quantity.reason}); {hint}")
     return values
+
+
+def check_unit(values: np.ndarray, quantity: Quantity, *, where: str, column: str) -> None:
+    """Refuse a column whose median lies outside ``quantity``'s range: a wrong unit, not an
+    artefact (single implausible values are the caller's to refuse or drop).
+
+    Raises:
+        DataFormatError: naming file, column, the median and the likely unit.
+    """
+    finite = np.asarray(values, dtype=float)
+    finite = finite[np.isfinite(finite)]
+    if not finite.size:
+        return
+    median = float(np.median(finite))
+    if quantity.low <= median <= quantity.high:
+        return
+    guess = quantity.likely_unit(np.array([median]))
+    hint = _fix(guess[0], guess[1], quantity.unit) if guess else f"give the values in {quantity.unit}"
+    raise DataFormatError(f"{where}: column {column!r}: the median {median:g} {quantity.unit} is outside the "
+                          f"plausible {quantity.low:g} to {quantity.high:g} {quantity.unit}; {hint}")
 
 
 def check_sampling(time_s: np.ndarray, sampling: Sampling, *, where: str, column: str = "time_s") -> float:

@@ -9,19 +9,23 @@ the intervals are :func:`experiments.analysis.workload.hrv_metrics`.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import sys
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from experiments.analysis.workload import HrvSettings, load_rr_ms
+from experiments.analysis.workload import RR_COLUMN, HrvSettings, load_rr_ms
 from hwp_env.csv_tables import numeric_column, read_csv_table
 from hwp_env.errors import ConfigError, DataFormatError
+from hwp_env.messages import echo, show_path
+from hwp_env.plausibility import ECG_SAMPLING, RR_INTERVAL, check_unit
 
 __all__ = [
     "ECG_COLUMN",
@@ -40,8 +44,6 @@ __all__ = [
 ]
 
 RECORDINGS_DOC = "docs/recordings.md"
-#: Column of the R-R intervals in an RR-interval CSV [ms] (as chest-strap apps export).
-RR_COLUMN = "rr_ms"
 #: Column of the samples in a raw-ECG CSV (any unit).
 ECG_COLUMN = "ecg"
 #: What :func:`load_heart_recording` reads.
@@ -91,7 +93,7 @@ def read_opensignals_ecg(path: str | os.PathLike[str]) -> EcgRecording:
     if not os.path.isfile(path):
         raise DataFormatError(f"ECG file {path!r} does not exist; check the path")
     header: dict | None = None
-    with open(path, encoding="utf-8") as fh:
+    with open(path, encoding="utf-8", errors="replace") as fh:
         for line in fh:
             if not line.startswith("#"):
                 break
@@ -101,7 +103,7 @@ def read_opensignals_ecg(path: str | os.PathLike[str]) -> EcgRecording:
                     meta = json.loads(text)
                 except json.JSONDecodeError as err:
                     raise DataFormatError(
-                        f"ECG file {path!r}: the OpenSignals JSON header is invalid ({err})") from None
+                        f"ECG file {path!r}: the OpenSignals JSON header is invalid ({echo(err)})") from None
                 header = next(iter(meta.values()), None) if meta else None
     if not isinstance(header, dict) or "sampling rate" not in header:
         raise DataFormatError(f"ECG file {path!r} has no OpenSignals header with a 'sampling rate'; "
@@ -109,12 +111,26 @@ def read_opensignals_ecg(path: str | os.PathLike[str]) -> EcgRecording:
     try:
         data = np.loadtxt(path, comments="#", dtype=float, ndmin=2)
     except ValueError as err:
-        raise DataFormatError(f"ECG file {path!r} has a non-numeric data row: {err}") from None
+        raise DataFormatError(f"ECG file {path!r} has a non-numeric data row: {echo(err)}") from None
     if data.shape[0] == 0:
         raise DataFormatError(f"ECG file {path!r} has a header but no samples")
     labels = header.get("label") or header.get("column") or [""]
     return EcgRecording(signal=data[:, -1].copy(), sampling_rate_hz=float(header["sampling rate"]),
                         label=str(labels[-1]))
+
+
+@contextlib.contextmanager
+def _quiet_stdout() -> Iterator[None]:
+    """File descriptor 1 to /dev/null (a C library's ``printf`` ignores ``sys.stdout``)."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
 
 
 def read_edf_ecg(path: str | os.PathLike[str], channel: str | None = None) -> EcgRecording:
@@ -133,9 +149,11 @@ def read_edf_ecg(path: str | os.PathLike[str], channel: str | None = None) -> Ec
     if not path.is_file():
         raise DataFormatError(f"EDF file {path} does not exist; check the path")
     try:
-        reader = pyedflib.EdfReader(str(path))
+        with _quiet_stdout():  # pyedflib's C reader prints its format complaints to stdout
+            reader = pyedflib.EdfReader(str(path))
     except OSError as err:
-        raise DataFormatError(f"{path}: not a readable EDF/EDF+ file ({' '.join(str(err).split())})") from None
+        raise DataFormatError(f"{show_path(path)}: not a readable EDF/EDF+ file ({echo(' '.join(str(err).split()))})") \
+            from None
     try:
         labels = [str(x).strip() for x in reader.getSignalLabels()]
         if channel is not None:
@@ -165,8 +183,9 @@ def read_rr_csv(path: str | os.PathLike[str]) -> np.ndarray:
     rr = numeric_column(table, RR_COLUMN, path, unit="ms")
     bad = np.flatnonzero(rr <= 0)
     if bad.size:
-        raise DataFormatError(f"{path}: column {RR_COLUMN!r}, row {bad[0] + 2}: {rr[bad[0]]:g} ms is not a positive "
-                              "interval")
+        raise DataFormatError(f"{show_path(path)}: column {RR_COLUMN!r}, row {bad[0] + 2}: {rr[bad[0]]:g} ms is not a "
+                              "positive interval")
+    check_unit(rr, RR_INTERVAL, where=show_path(path), column=RR_COLUMN)
     return rr
 
 
@@ -182,9 +201,12 @@ def read_ecg_csv(path: str | os.PathLike[str], sampling_rate_hz: float) -> EcgRe
 
 
 def _check_ecg(ecg: Sequence[float] | np.ndarray, sampling_rate_hz: float) -> np.ndarray:
-    if not sampling_rate_hz >= 100:
+    if not sampling_rate_hz >= ECG_SAMPLING.min_hz:
         raise ConfigError(f"sampling_rate_hz={sampling_rate_hz} is too low for R-peak detection; "
-                          "use an ECG sampled at 100 Hz or more")
+                          f"use an ECG sampled at {ECG_SAMPLING.min_hz:g} Hz or more")
+    if sampling_rate_hz > ECG_SAMPLING.max_hz:
+        raise ConfigError(f"sampling_rate_hz={sampling_rate_hz:g} is above the {ECG_SAMPLING.max_hz:g} Hz of any ECG "
+                          "device; give the rate in Hz (samples per second)")
     x = np.asarray(ecg, dtype=float)
     if x.ndim != 1:
         raise DataFormatError(f"ECG must be a 1-D signal, got shape {x.shape}")
@@ -237,14 +259,14 @@ def _csv_kind(path: Path) -> str:
     if ECG_COLUMN in header:
         return "ecg-csv"
     raise DataFormatError(f"{path}: no column {RR_COLUMN!r} (R-R intervals) or {ECG_COLUMN!r} (raw ECG) in the "
-                          f"header ({', '.join(header)}); see {RECORDINGS_DOC}")
+                          f"header ({echo(', '.join(header))}); see {RECORDINGS_DOC}")
 
 
 def recording_kind(path: str | os.PathLike[str]) -> str:
     """The kind of a heart recording, from its extension and (for CSV and text) its header."""
     path = Path(path)
     if not path.is_file():
-        raise DataFormatError(f"heart recording {path} does not exist; check the path")
+        raise DataFormatError(f"heart recording {show_path(path)} does not exist; check the path")
     suffix = path.suffix.lower()
     if suffix in (".edf", ".bdf"):
         return "edf"
@@ -283,7 +305,7 @@ def load_heart_recording(path: str | os.PathLike[str], *, sampling_rate_hz: floa
     try:
         rr = rr_from_ecg(ecg)
     except DataFormatError as err:
-        raise DataFormatError(f"{path}: {err}") from None
+        raise DataFormatError(f"{show_path(path)}: {err}") from None
     return HeartRecording(path, kind, rr, ecg.sampling_rate_hz, R_PEAK_DETECTOR)
 
 
@@ -299,8 +321,8 @@ def workload_table(recordings: Sequence[HeartRecording], settings: HrvSettings) 
         try:
             m = settings.metrics(rec.rr_ms)
         except DataFormatError as err:
-            raise DataFormatError(f"{rec.path}: {err}") from None
-        rows.append({"recording": str(rec.path), "kind": rec.kind, "n_intervals": int(rec.rr_ms.size),
+            raise DataFormatError(f"{show_path(rec.path)}: {err}") from None
+        rows.append({"recording": show_path(rec.path), "kind": rec.kind, "n_intervals": int(rec.rr_ms.size),
                      "mean_rri_ms": 1000.0 * m.mean_rr_s, "lf_power_ms2": m.lf_power_ms2,
                      "hf_power_ms2": m.hf_power_ms2, "lf_hf": m.lf_hf, **settings.columns(),
                      "ecg_sampling_rate_hz": rec.sampling_rate_hz if rec.sampling_rate_hz else np.nan,

@@ -22,6 +22,16 @@ import scipy.signal
 
 from experiments.analysis.statistics import ConditionComparison, compare_conditions
 from hwp_env.errors import ConfigError, DataFormatError
+from hwp_env.messages import echo, show_path
+from hwp_env.plausibility import (
+    HRV_MIN_CYCLES,
+    MIN_RR_SD_MS,
+    RR_INTERVAL,
+    band_min_segment_s,
+    check_series,
+    check_unit,
+    check_varies,
+)
 
 __all__ = [
     "BANDS",
@@ -48,6 +58,8 @@ BANDS: dict[str, dict[str, tuple[float, float]]] = {
 }
 
 Interpolation = Literal["cubic", "linear"]
+#: The column of R-R intervals [ms] (named in messages about their unit).
+RR_COLUMN = "rr_ms"
 
 
 # --------------------------------------------------------------------------------------
@@ -76,18 +88,18 @@ def validate_rr_ms(
         max_rr_ms: highest plausible interval [ms].
 
     Raises:
-        DataFormatError: if the series is not 1-D, has fewer than 3 intervals, contains
-            NaN/inf or a non-positive value (always), or an implausible value with
-            ``artefacts="raise"``.
+        DataFormatError: if the series is not numbers or not 1-D, has fewer than 3
+            intervals, contains NaN/inf or a non-positive value, has a median outside
+            the plausible range (a wrong unit: seconds or microseconds), is constant
+            (always), or has an implausible value with ``artefacts="raise"``.
     """
     if artefacts not in ("raise", "remove"):
         raise ConfigError(f"artefacts={artefacts!r} is not supported; use 'raise' or 'remove'")
     try:
-        rr = np.asarray(rr_ms, dtype=float)
-    except (TypeError, ValueError) as err:
-        raise DataFormatError(f"R-R intervals must be numbers in ms: {err}") from None
-    if rr.ndim != 1:
-        raise DataFormatError(f"R-R intervals must be a 1-D series, got shape {rr.shape}")
+        given = np.asarray(rr_ms)
+    except (TypeError, ValueError) as err:  # ragged nested lists
+        raise DataFormatError(f"R-R series: the R-R intervals must be numbers in ms ({echo(err)})") from None
+    rr = check_series(given, where="R-R series", what="R-R intervals")
     bad = np.flatnonzero(~np.isfinite(rr))
     if bad.size:
         raise DataFormatError(
@@ -99,6 +111,7 @@ def validate_rr_ms(
         raise DataFormatError(
             f"R-R interval {bad[0]} is {rr[bad[0]]:g} ms; intervals must be positive (in ms)"
         )
+    check_unit(rr, RR_INTERVAL, where="R-R series", column=RR_COLUMN)
     implausible = (rr < min_rr_ms) | (rr > max_rr_ms)
     if implausible.any() and artefacts == "raise":
         i = int(np.flatnonzero(implausible)[0])
@@ -111,6 +124,8 @@ def validate_rr_ms(
     rr = rr[~implausible]
     if rr.size < 3:
         raise DataFormatError(f"need at least 3 valid R-R intervals, got {rr.size}")
+    check_varies(rr, MIN_RR_SD_MS, where="R-R series", what="R-R intervals", unit="ms",
+                 reason="a beating heart varies by tens of ms")
     return rr
 
 
@@ -126,11 +141,12 @@ def load_rr_ms(path: str | os.PathLike[str]) -> np.ndarray:
     here; :func:`hrv_metrics` validates them.
 
     Raises:
-        DataFormatError: if the file is missing or not numeric.
+        DataFormatError: if the file is missing, not numeric, or not one series (a
+            table of several columns is refused, never flattened).
     """
     path = os.fspath(path)
     if not os.path.isfile(path):
-        raise DataFormatError(f"R-R file {path!r} does not exist; check the path")
+        raise DataFormatError(f"R-R file {show_path(path)} does not exist; check the path")
     try:
         if path.endswith(".npy"):
             rr = np.load(path, allow_pickle=False)
@@ -138,9 +154,9 @@ def load_rr_ms(path: str | os.PathLike[str]) -> np.ndarray:
             rr = np.loadtxt(path, comments="#", dtype=float, ndmin=1)
     except ValueError as err:
         raise DataFormatError(
-            f"R-R file {path!r} is not a numeric series in ms (one value per line): {err}"
+            f"R-R file {show_path(path)}: not a numeric series in ms (one value per line): {echo(err)}"
         ) from None
-    return np.asarray(rr, dtype=float).ravel()
+    return check_series(rr, where=f"R-R file {show_path(path)}", what="R-R intervals")
 
 
 # --------------------------------------------------------------------------------------
@@ -276,6 +292,13 @@ def _check_spectral_options(band_map: dict[str, tuple[float, float]], resample_h
         )
     if not segment_s > 0:
         raise ConfigError(f"segment_s={segment_s} must be positive [s]")
+    for name, band in band_map.items():
+        shortest = band_min_segment_s(band)
+        if segment_s < shortest:
+            raise ConfigError(f"segment_s={segment_s:g} s cannot resolve the {name.upper()} band {band[0]:g}-"
+                              f"{band[1]:g} Hz: a Welch segment must hold {HRV_MIN_CYCLES:g} cycles of its lowest "
+                              f"frequency, so at least {shortest:.3g} s (docs/recordings.md); pass a longer "
+                              "--segment-s (64 s is usual)")
     if detrend not in ("constant", "linear", "none"):
         raise ConfigError(f"detrend={detrend!r} is not supported; use 'constant', 'linear' or 'none'")
     try:

@@ -77,9 +77,14 @@ def test_load_text_series(tmp_path):
         ([800, np.nan, 790, 800], r"R-R interval 1 is nan"),
         ([800, -5, 790, 800], r"R-R interval 1 is -5 ms; intervals must be positive"),
         ([800, 810, 3000, 800], r"R-R interval 2 is 3000 ms, outside the plausible 250-2500 ms"),
-        ([0.8, 0.81, 0.79, 0.8], r"are the values in seconds\? pass milliseconds"),
+        ([0.8, 0.81, 0.79, 0.8], r"^R-R series: column 'rr_ms': the median 0.8 ms is outside the plausible 250 to "
+                                 r"2500 ms; the column looks like s: multiply it by 1000 to get ms$"),
+        ([8e5, 8.1e5, 7.9e5], r"the median 800000 ms .*; the column looks like us: divide it by 1000 to get ms$"),
         ([800, 810], r"at least 3 valid R-R intervals"),
-        ([[800, 810]], r"1-D series"),
+        ([[800, 810]], r"^R-R series: the R-R intervals must be one series \(1-D\), got shape 1x2; pass one column$"),
+        (["800", "810", "790"], r"^R-R series: the R-R intervals are not numbers \(found str96 values\)"),
+        ([800.0] * 100, r"^R-R series: the R-R intervals are constant \(standard deviation 0 ms, below 1 ms: a "
+                        r"beating heart varies by tens of ms\); pass the recorded series$"),
     ],
 )
 def test_validate_rr_errors(values, match):

@@ -69,8 +69,17 @@ def test_raw_ecg_needs_its_rate_and_a_long_enough_segment(files, tmp_path, capsy
     code = main(["workload", str(files["ecg_csv"]), "--sampling-rate-hz", "1000", "--out", str(tmp_path / "w.csv")])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "spans 20.9 s of beats but the spectral segment is segment_s=64 s" in err[0]
+    # a 16 s segment cannot resolve the paper's LF band (2 cycles of 0.04 Hz need 50 s): refused, nothing written
     assert main(["workload", str(files["ecg_csv"]), "--sampling-rate-hz", "1000", "--segment-s", "16",
-                 "--out", str(tmp_path / "w.csv")]) == 0
+                 "--out", str(tmp_path / "w.csv")]) == 2
+    assert capsys.readouterr().err == ("hwp workload: error: segment_s=16 s cannot resolve the LF band 0-0.08 Hz: a "
+                                       "Welch segment must hold 2 cycles of its lowest frequency, so at least 50 s "
+                                       "(docs/recordings.md); pass a longer --segment-s (64 s is usual)\n")
+    assert not (tmp_path / "w.csv").exists()
+    long_csv = tmp_path / "ecg-long.csv"  # the 20.9 s sample three times: 62.7 s
+    long_csv.write_text("ecg\n" + "\n".join(f"{v:g}" for v in np.tile(files["ecg"].signal, 3)) + "\n")
+    assert main(["workload", str(long_csv), "--sampling-rate-hz", "1000", "--segment-s", "50", "--artefacts",
+                 "remove", "--out", str(tmp_path / "w.csv")]) == 0
     assert pd.read_csv(tmp_path / "w.csv")["r_peak_detector"].iloc[0].startswith("neurokit2")
 
 
