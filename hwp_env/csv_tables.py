@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 
 from hwp_env.errors import DataFormatError
+from hwp_env.messages import echo, show_path
 
 __all__ = ["first_row", "numeric_column", "read_csv_table"]
 
@@ -38,19 +39,20 @@ def read_csv_table(path: str | os.PathLike[str], *, what: str, required: Sequenc
     """
     path = Path(path)
     if not path.is_file():
-        raise DataFormatError(f"{what} {path} does not exist; check the path")
+        raise DataFormatError(f"{what} {show_path(path)} does not exist; check the path")
     try:
         table = pd.read_csv(path, dtype=str, keep_default_na=False, skipinitialspace=True)
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as err:
-        message = " ".join(str(err).split())
-        raise DataFormatError(f"{path}: not a readable {what} ({message}); see {doc}") from None
+        message = echo(" ".join(str(err).split()), limit=120)
+        raise DataFormatError(f"{show_path(path)}: not a readable {what} ({message}); see {doc}") from None
     table.columns = [str(c).strip() for c in table.columns]
     missing = [c for c in required if c not in table.columns]
     if missing:
-        raise DataFormatError(f"{path}: no column {missing[0]!r} (columns: {', '.join(table.columns) or 'none'}); "
+        raise DataFormatError(f"{show_path(path)}: no column {missing[0]!r} (columns: "
+                              f"{echo(', '.join(table.columns), limit=120) if len(table.columns) else 'none'}); "
                               f"a {what} needs {', '.join(required)} (see {doc})")
     if table.empty:
-        raise DataFormatError(f"{path}: the {what} has a header but no data row; see {doc}")
+        raise DataFormatError(f"{show_path(path)}: the {what} has a header but no data row; see {doc}")
     return table.apply(lambda col: col.str.strip())
 
 
@@ -71,7 +73,7 @@ def numeric_column(table: pd.DataFrame, name: str, path: str | os.PathLike[str],
     values = np.full(len(cells), np.nan)
     suffix = f" {unit}" if unit else ""
     for i, cell in enumerate(cells):
-        where = f"{path}: column {name!r}, row {i + first_row}"
+        where = f"{show_path(path)}: column {name!r}, row {i + first_row}"
         if cell == "":
             if allow_empty:
                 continue
@@ -79,12 +81,12 @@ def numeric_column(table: pd.DataFrame, name: str, path: str | os.PathLike[str],
         try:
             value = float(cell)
         except ValueError:
-            raise DataFormatError(f"{where}: {cell!r} is not a number") from None
+            raise DataFormatError(f"{where}: {echo(cell)} is not a number") from None
         if not np.isfinite(value):
-            raise DataFormatError(f"{where}: {cell!r} is not a finite number; leave the cell empty if it is missing"
-                                  if allow_empty else f"{where}: {cell!r} is not a finite number")
+            raise DataFormatError(f"{where}: {echo(cell)} is not a finite number; leave the cell empty if it is missing"
+                                  if allow_empty else f"{where}: {echo(cell)} is not a finite number")
         if integer and value != int(value):
-            raise DataFormatError(f"{where}: {cell!r} is not a whole number")
+            raise DataFormatError(f"{where}: {echo(cell)} is not a whole number")
         if min_value is not None and value < min_value:
             raise DataFormatError(f"{where}: {value:g}{suffix} is below the lowest allowed {min_value:g}{suffix}")
         values[i] = value

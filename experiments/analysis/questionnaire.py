@@ -24,6 +24,7 @@ import pandas as pd
 
 from experiments.analysis.statistics import ConditionComparison, compare_conditions
 from hwp_env.errors import DataFormatError
+from hwp_env.messages import echo, show_path
 
 __all__ = [
     "GRADES",
@@ -54,12 +55,16 @@ _WIDE_ITEMS = [f"item_{i}" for i in ITEMS]
 
 
 def _as_int(value: object, *, column: str, row: int, allowed: tuple[int, ...]) -> int:
+    if value is None or (isinstance(value, float) and np.isnan(value)) or \
+            (isinstance(value, str) and not value.strip()):
+        raise DataFormatError(f"column {column!r}, row {row}: the cell is empty; every answer needs an integer "
+                              f"{allowed[0]}-{allowed[-1]} (drop the row of a question not answered)")
     try:
         number = float(value)  # type: ignore[arg-type]
     except (TypeError, ValueError):
         number = float("nan")
     if not np.isfinite(number) or number != int(number) or int(number) not in allowed:
-        shown = f"{number:g}" if np.isfinite(number) or isinstance(value, float) else repr(value)
+        shown = f"{number:g}" if np.isfinite(number) or isinstance(value, float) else echo(value)
         raise DataFormatError(
             f"column {column!r}, row {row}: {shown} is invalid; use an integer "
             f"{allowed[0]}-{allowed[-1]}"
@@ -134,15 +139,16 @@ def read_responses(path: str | os.PathLike[str]) -> pd.DataFrame:
     """
     path = os.fspath(path)
     if not os.path.isfile(path):
-        raise DataFormatError(f"questionnaire file {path!r} does not exist; check the path")
+        raise DataFormatError(f"questionnaire file {show_path(path)} does not exist; check the path")
     try:
         table = pd.read_csv(path, dtype={"driver_id": str, "algorithm": str})
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as err:
-        raise DataFormatError(f"questionnaire file {path!r} is not a readable CSV: {err}") from None
+        raise DataFormatError(f"questionnaire file {show_path(path)} is not a readable CSV: "
+                              f"{echo(' '.join(str(err).split()), limit=120)}") from None
     try:
         return validate_responses(table)
     except DataFormatError as err:
-        raise DataFormatError(f"{path}: {err}") from None
+        raise DataFormatError(f"{show_path(path)}: {err}") from None
 
 
 def mean_score_per_algorithm(responses: pd.DataFrame) -> dict[str, float]:

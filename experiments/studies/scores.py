@@ -19,6 +19,7 @@ from experiments.analysis.questionnaire import questionnaire_table, read_respons
 from experiments.analysis.workload import BANDS, HrvSettings
 from experiments.cli.options import number
 from hwp_env.io import atomic_write_text, check_output_file
+from hwp_env.messages import plural, show_path
 
 __all__ = ["register"]
 
@@ -31,11 +32,11 @@ def _workload(args: argparse.Namespace) -> int:
     table = workload_table(recordings, settings)
     atomic_write_text(out, table.to_csv(index=False, float_format="%.6g"))
     for row in table.itertuples():
-        print(f"hwp workload: {Path(row.recording).name}: mean RRI {row.mean_rri_ms:.1f} ms, "
+        print(f"hwp workload: {show_path(Path(row.recording).name)}: mean RRI {row.mean_rri_ms:.1f} ms, "
               f"LF {row.lf_power_ms2:.1f} ms^2, HF {row.hf_power_ms2:.1f} ms^2, LF/HF {row.lf_hf:.3f}")
-    print(f"hwp workload: {len(table)} recording(s), {args.bands} bands (LF {table['lf_band_hz'].iloc[0]} Hz, "
+    print(f"hwp workload: {plural(len(table), 'recording')}, {args.bands} bands (LF {table['lf_band_hz'].iloc[0]} Hz, "
           f"HF {table['hf_band_hz'].iloc[0]} Hz), cubic spline at 4 Hz, Welch {args.segment_s:g} s Hann; "
-          f"written to {out}")
+          f"written to {show_path(out)}")
     return 0
 
 
@@ -45,7 +46,8 @@ def _questionnaire(args: argparse.Namespace) -> int:
     atomic_write_text(out, table.to_csv(index=False, float_format="%.6g"))
     overall = table[table["item"] == "all"]
     means = ", ".join(f"{r.algorithm} {r.mean_grade:.2f}" for r in overall.itertuples())
-    print(f"hwp questionnaire: mean score {means} ({int(overall['n_drivers'].max())} drivers); written to {out}")
+    print(f"hwp questionnaire: mean score {means} ({plural(int(overall['n_drivers'].max()), 'driver')}); "
+          f"written to {show_path(out)}")
     return 0
 
 

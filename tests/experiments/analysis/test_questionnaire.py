@@ -85,7 +85,11 @@ def _with(row: int, **changes) -> pd.DataFrame:
         (_with(7, grade=0), r"column 'grade', row 7: 0 is invalid"),
         (_with(3, grade=3.5), r"column 'grade', row 3: 3.5 is invalid"),
         (_with(4, grade="good"), r"column 'grade', row 4: 'good' is invalid"),
-        (_with(9, grade=np.nan), r"column 'grade', row 9: nan is invalid"),
+        (_with(9, grade=np.nan), r"^column 'grade', row 9: the cell is empty; every answer needs an integer 1-5 "
+                                 r"\(drop the row of a question not answered\)$"),
+        (_with(9, grade="  "), r"^column 'grade', row 9: the cell is empty"),
+        (_with(4, grade="x" * 1200), r"^column 'grade', row 4: 'x{59}\.\.\. \(1200 characters\) is invalid; use an "
+                                     r"integer 1-5$"),
         (_with(6, item=6), r"column 'item', row 6: 6 is invalid"),
         (_with(2, driver_id=" "), r"column 'driver_id', row 2: the cell is empty"),
         (_with(3, item=1), r"row 3: driver 'S1' answered item 1 for algorithm 'P' twice"),
