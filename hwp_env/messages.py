@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import os
 
-__all__ = ["MAX_ECHO_CHARS", "echo", "plural", "show_path"]
+from hwp_env.errors import ConfigError
+
+__all__ = ["MAX_ECHO_CHARS", "echo", "plural", "require_utf8", "show_path"]
 
 #: Longest echoed user content; a longer one is cut with its total length stated.
 MAX_ECHO_CHARS = 60
@@ -31,3 +33,17 @@ def show_path(path: str | os.PathLike[str]) -> str:
 def plural(count: int, noun: str, nouns: str | None = None) -> str:
     """``"1 driver"``, ``"2 drivers"`` (``nouns`` for irregular plurals)."""
     return f"{count} {noun if count == 1 else (nouns or noun + 's')}"
+
+
+def require_utf8(text: str | os.PathLike[str], what: str, fix: str) -> None:
+    """Refuse a name with bytes that are not UTF-8 (a file name from another encoding),
+    which cannot be written into a log's metadata nor given to pyarrow.
+
+    Raises:
+        ConfigError: ``"<what> '...\\xff...' is not valid UTF-8 ...; <fix>"``.
+    """
+    try:
+        os.fspath(text).encode("utf-8")
+    except UnicodeEncodeError:
+        raise ConfigError(f"{what} '{show_path(text)}' is not valid UTF-8 (a name in another encoding?); "
+                          f"{fix}") from None

@@ -22,10 +22,10 @@ import pandas as pd
 
 from experiments.cli.options import number
 from hwp_env.csv_tables import numeric_column, read_csv_table
-from hwp_env.errors import ConfigError, DataFormatError
+from hwp_env.errors import DataFormatError
 from hwp_env.io import atomic_write_text, check_output_file
 from hwp_env.logs import EPISODE_SCHEMA, EpisodeLog, write_table, load_episode
-from hwp_env.messages import plural, show_path
+from hwp_env.messages import plural, require_utf8, show_path
 from hwp_env.plausibility import (
     ACCELERATION,
     DRIVE_SAMPLING,
@@ -252,14 +252,6 @@ def _episode_frame(cols: dict[str, np.ndarray], stage: np.ndarray, case: np.ndar
     return pd.DataFrame({c.name: np.asarray(data[c.name]).astype(c.dtype) for c in EPISODE_SCHEMA.columns})
 
 
-def _check_driver_id(driver_id: str) -> None:
-    try:
-        str(driver_id).encode("utf-8")
-    except UnicodeEncodeError:
-        raise ConfigError(f"driver id {show_path(driver_id)!r} is not valid UTF-8 (a file name in another "
-                          "encoding?); pass --driver-id") from None
-
-
 def import_drive(csv_path: str | os.PathLike[str], out: str | os.PathLike[str], *, driver_id: str,
                  lane_width_m: float = 3.75, ego_width_m: float = 2.1,
                  case_options: CaseOptions = CaseOptions()) -> EpisodeLog:
@@ -274,7 +266,8 @@ def import_drive(csv_path: str | os.PathLike[str], out: str | os.PathLike[str], 
         ConfigError: a driver id that is not valid UTF-8.
     """
     path, out = Path(csv_path), check_output_file(out)
-    _check_driver_id(driver_id)
+    require_utf8(out, "--out", "name the log in UTF-8")
+    require_utf8(str(driver_id), "driver id", "pass --driver-id")
     cols = _read(path)
     step = float(np.median(np.diff(cols["time_s"])))
     stage = _stages(cols)

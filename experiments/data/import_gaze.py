@@ -24,7 +24,7 @@ from hwp_env.aoi_layout import AoiLayout, default_layout, load_layout
 from hwp_env.csv_tables import first_row, numeric_column, read_csv_table
 from hwp_env.errors import ConfigError, DataFormatError
 from hwp_env.io import atomic_write_text, check_output_file
-from hwp_env.messages import echo, show_path
+from hwp_env.messages import echo, require_utf8, show_path
 from hwp_env.plausibility import GAZE_SAMPLING, check_sampling, check_screen_coordinates
 from hwp_env.logs import (
     GAZE_AOIS,
@@ -106,6 +106,7 @@ def import_gaze(csv_path: str | os.PathLike[str], out: str | os.PathLike[str], d
         ConfigError: ``out`` not beside ``drive`` or not named ``*.gaze.parquet``.
     """
     path, out, drive = Path(csv_path), check_output_file(out), Path(drive)
+    require_utf8(out, "--out", "name the gaze log in UTF-8")
     if not out.name.endswith(GAZE_SUFFIX) or out.resolve().parent != drive.resolve().parent:
         raise ConfigError(f"--out {out} must be named *{GAZE_SUFFIX} and lie in the folder of its drive {drive} "
                           "(hwp personalize pairs them there)")
