@@ -304,8 +304,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     def run(args: argparse.Namespace) -> int:
         if args.truth is None and args.heldout is None:
-            raise ConfigError("pass --truth T.json (scoring against the true preferences) and/or "
+            raise ConfigError("pass --truth T.json (scoring against the true preferences) or "
                               "--heldout SESSION_B_DIR (scoring against held-out drives)")
+        if args.truth is not None and args.heldout is not None:
+            raise ConfigError("--truth and --heldout are two validations with their own reports; choose one per "
+                              "command (run hwp validate twice, with a different --out)")
         options = runner_options(args)
         profiles = load_profiles(args.profiles)
         if args.truth is not None:

@@ -43,7 +43,7 @@ from hwp_env.config import make_config
 from hwp_env.recording import EpisodeRecorder
 from experiments.studies.drive.window import run_headless, run_window
 from controllers.gaze import GAZE_SAMPLE_RATE_HZ
-from hwp_env.logs import GAZE_SCHEMA, write_table
+from hwp_env.logs import GAZE_SCHEMA, glob_escape, write_table
 
 __all__ = ["DriveArgs", "DriveResult", "run_drive", "register", "SCENARIOS", "VIEWS"]
 
@@ -190,6 +190,11 @@ def run_drive(args: DriveArgs) -> DriveResult:
         args.participant = f"virtual-{args.virtual_participant}" if args.virtual_participant else "P01"
     _check(args)
     out = check_output_folder(args.out)
+    prefix = f"{args.participant}-{args.session}-{args.scenario}"
+    done = sorted(out.glob(f"{glob_escape(prefix)}-*.parquet"))
+    if done:  # the recorder refuses too, but names its own parameter, not an option of this command
+        raise ConfigError(f"{out} already holds the {args.scenario} drive of participant {args.participant!r}, "
+                          f"session {args.session!r} ({done[0].name}); pass another --session or --out")
     overrides = dict(args.scenario_overrides or {})
     if args.scenario == "free" and args.duration_s:
         overrides["duration_s"] = args.duration_s
@@ -205,7 +210,7 @@ def run_drive(args: DriveArgs) -> DriveResult:
                           "takeover_rule": vars(TakeoverRule()) if args.pilot else None}}
     render_mode = "rgb_array" if args.view == "top-down" and not args.headless else None
     env = EpisodeRecorder(gym.make(SCENARIOS[args.scenario], config=config.to_dict(), render_mode=render_mode),
-                          out, name_prefix=f"{args.participant}-{args.session}-{args.scenario}",
+                          out, name_prefix=prefix,
                           extra_metadata=metadata, checkpoint_interval_s=args.checkpoint_s,
                           background_checkpoints=True)
     max_steps = int(round(args.duration_s / config.policy_dt_s)) if args.duration_s else None

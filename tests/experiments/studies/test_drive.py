@@ -325,3 +325,15 @@ def test_map_buttons_pause_and_hand_back(tmp_path: Path):
     stick.handle(_axis(3, 1.0))
     loop.handle(pygame.event.Event(pygame.JOYBUTTONDOWN, instance_id=4, button=8))
     assert [(t["event"], t.get("cause")) for t in loop.takeovers] == [("takeover", "brake"), ("engage", None)]
+
+
+def test_a_second_drive_of_the_same_session_names_the_options_to_change(tmp_path: Path, capsys):
+    argv = ["drive", "--virtual-participant", "3", "--headless", "--duration-s", "2", "--out", str(tmp_path)]
+    assert main(argv) == 0
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    capsys.readouterr()
+    assert main(argv) == 2
+    log = sorted(n for n in before if n.endswith(".parquet"))[0]
+    assert capsys.readouterr().err == (f"hwp drive: error: {tmp_path} already holds the following drive of participant "
+                                       f"'virtual-3', session 'a' ({log}); pass another --session or --out\n")
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before
