@@ -221,7 +221,7 @@ def check_sampling(time_s: np.ndarray, sampling: Sampling, *, where: str, column
     duration = float(time_s[-1] - time_s[0])
     if duration < sampling.min_duration_s:
         raise DataFormatError(f"{where}: column {column!r}: the {sampling.kind} lasts {duration:g} s "
-                              f"({time_s.size} rows); a {sampling.kind} needs at least {sampling.min_duration_s:g} s "
+                              f"({plural(time_s.size, 'row')}); a {sampling.kind} needs at least {sampling.min_duration_s:g} s "
                               f"({sampling.reason}); pass the whole recording")
     return rate
 
@@ -265,7 +265,7 @@ def check_derivative(time_s: np.ndarray, position: np.ndarray, rate: np.ndarray,
     else:
         hint = f"give {rate_column!r} in {unit} and the positions in m over time in s"
     raise DataFormatError(f"{where}: column {rate_column!r} is {times:.3g} times the derivative of "
-                          f"{position_column!r} (median over {ratios.size} steps; row {i + first_row}: "
+                          f"{position_column!r} (median over {plural(ratios.size, 'step')}; row {i + first_row}: "
                           f"{mean_rate[i]:g} {unit} against {derivative[i]:g} {unit}); {hint}")
 
 

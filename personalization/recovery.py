@@ -22,6 +22,7 @@ import pandas as pd
 from controllers.profiles import DriverProfile
 from hwp_env.errors import ConfigError
 from hwp_env.io import json_ready
+from hwp_env.messages import plural
 from personalization.lateral_fit import LateralFit
 from personalization.pipeline import METHODS, DriverAnalysis, PersonalizationResult
 
@@ -90,7 +91,7 @@ class RecoveryReport:
         """The figures and the truth-vs-fitted table in Markdown."""
         n, k = self.n_drivers, self.n_affected
         lines = [
-            f"# Personalization recovery ({n} drivers, {k} truly affected; profiles by the "
+            f"# Personalization recovery ({plural(n, 'driver')}, {k} truly affected; profiles by the "
             f"`{self.method}` method, styles by `{self.style_rule}`)",
             "",
             "| figure | pooled | paper |",
@@ -98,10 +99,10 @@ class RecoveryReport:
             f"| style accuracy | {self.style_accuracy:.0%} | {self.style_accuracy:.0%} |",
         ]
         for name, values, unit in (
-            (f"alpha MAE, profiles (all {n} drivers)", self.alpha_mae, ""),
+            (f"alpha MAE, profiles (all {plural(n, 'driver')})", self.alpha_mae, ""),
             (f"alpha MAE, profiles ({k} true responders)", self.affected_profile_alpha_mae, ""),
             (f"alpha MAE, fits ({k} true responders)", self.affected_alpha_mae, ""),
-            (f"tau MAE, profiles (all {n} drivers)", self.tau_mae_s, " s"),
+            (f"tau MAE, profiles (all {plural(n, 'driver')})", self.tau_mae_s, " s"),
             (f"tau MAE, profiles ({k} true responders)", self.affected_profile_tau_mae_s, " s"),
             (f"tau MAE, fits ({k} true responders)", self.affected_tau_mae_s, " s"),
         ):

@@ -31,6 +31,7 @@ from experiments.runner import RunnerOptions, UnitResult, WorkUnit, run_units
 from hwp_env.errors import ConfigError, DataFormatError, LogFormatError
 from hwp_env.io import atomic_write_text
 from hwp_env.units import mps_to_kmh
+from hwp_env.messages import plural
 from personalization import identifiability as ident
 from personalization.car_following import MIN_CALIBRATION_DURATION_S, CarFollowingPair
 from personalization.headway import SteadyFollowingRule, personal_time_headway
@@ -509,7 +510,7 @@ def identifiability_markdown(args: CalibrateIdmArgs, durations: np.ndarray, thet
     groups = {"all": np.ones(len(durations), bool),
               f">= {MIN_CALIBRATION_DURATION_S:g} s": durations >= MIN_CALIBRATION_DURATION_S - 1e-9,
               f"< {MIN_CALIBRATION_DURATION_S:g} s": durations < MIN_CALIBRATION_DURATION_S - 1e-9}
-    lines = [f"# Identifiability of the IDM parameters ({len(durations)} pairs)", "",
+    lines = [f"# Identifiability of the IDM parameters ({plural(len(durations), 'pair')})", "",
              (f"Block bootstrap: {args.bootstrap} resamples of {ident.BOOTSTRAP_BLOCKS} moving blocks per pair; "
               f"90% percentile intervals; not identified = within {ident.AT_BOUND_FRACTION:.0%} of the range from "
               f"a search bound, or an interval wider than {ident.WIDE_INTERVAL_FRACTION:.0%} of the range."), ""]
@@ -610,7 +611,7 @@ def summary_markdown(
     lines = [
         "# IDM calibration on recorded car following",
         "",
-        f"{len(pair_fits)} pairs of {len(driver_fits)} drivers; delta "
+        f"{plural(len(pair_fits), 'pair')} of {plural(len(driver_fits), 'driver')}; delta "
         f"{'fitted' if args.fit_exponent else 'fixed at 4'}; reaction time "
         f"{'fitted' if args.fit_reaction_time else 'fixed at 0'}; seed {args.seed}; "
         f"{elapsed_s:.1f} s with {args.workers} worker(s).",

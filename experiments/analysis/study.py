@@ -17,6 +17,7 @@ import numpy as np
 import pandas as pd
 
 from experiments.analysis.statistics import ConditionComparison, compare_conditions
+from hwp_env.messages import plural
 
 __all__ = ["condition_statistics", "plot_fig11", "plot_fig12"]
 
@@ -94,5 +95,5 @@ def plot_fig12(workload: pd.DataFrame, tests: dict[str, ConditionComparison], pa
         ax.set_title(f"{label}\none-way ANOVA F = {result.one_way.f:.3g}, p = {result.one_way.p:.3g}\n"
                      f"RM-ANOVA F = {result.repeated.f:.3g}, p = {result.repeated.p:.3g}{friedman}", fontsize=8)
         ax.set_ylabel(label)
-    fig.suptitle(f"RRI and LF/HF per pilot, {workload['participant'].nunique()} participants (Fig. 12)", y=1.04)
+    fig.suptitle(f"RRI and LF/HF per pilot, {plural(workload['participant'].nunique(), 'participant')} (Fig. 12)", y=1.04)
     return save_figure(fig, path)

@@ -33,6 +33,7 @@ from experiments.runner import RunnerOptions, make_backend, output_lock
 from hwp_env.checks import check_scalar
 from hwp_env.errors import ConfigError, DataFormatError
 from hwp_env.io import atomic_write_text, check_output_file, check_output_folder
+from hwp_env.messages import plural
 from personalization import identifiability as ident
 from personalization.car_following import (
     MIN_CALIBRATION_DURATION_S,
@@ -85,7 +86,7 @@ def long_enough(pairs: Sequence[CarFollowingPair], min_duration_s: float) -> lis
                               f"{longest.duration_s:.1f} s, {where}); {why}; pass longer recordings "
                               "(or lower --min-duration at your own risk)")
     if len(kept) < len(pairs):
-        print(f"hwp calibrate-idm: warning: {len(pairs) - len(kept)} of {len(pairs)} pairs are shorter than "
+        print(f"hwp calibrate-idm: warning: {len(pairs) - len(kept)} of {plural(len(pairs), 'pair')} are shorter than "
               f"{min_duration_s:g} s and are left out: {why}", file=sys.stderr)
     return kept
 
@@ -104,7 +105,7 @@ def run_duration_study(args: CalibrateIdmArgs) -> dict[str, Any]:
     settings = args.settings()
     rows = ident.truncation_study(pairs, ident.STUDY_DURATIONS_S, settings.calibrator)
     fitted = fitted_names(settings)
-    lines = [f"# Pairs cut shorter ({len(pairs)} pairs >= {ident.STUDY_MIN_PAIR_S:g} s, first D seconds refitted)", "",
+    lines = [f"# Pairs cut shorter ({plural(len(pairs), 'pair')} >= {ident.STUDY_MIN_PAIR_S:g} s, first D seconds refitted)", "",
              ("Median |p_cut - p_whole| / search range per parameter; parameters at a bound per fit; the cut "
               "fit's spacing RMSPE simulated over the whole pair (median, IQR)."), "",
              "| D [s] | " + " | ".join(fitted) + " | at bound per fit | RMSPE over the whole pair |",

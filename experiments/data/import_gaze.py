@@ -24,7 +24,7 @@ from hwp_env.aoi_layout import AoiLayout, default_layout, load_layout
 from hwp_env.csv_tables import first_row, numeric_column, read_csv_table
 from hwp_env.errors import ConfigError, DataFormatError
 from hwp_env.io import atomic_write_text, check_output_file
-from hwp_env.messages import echo, require_utf8, show_path
+from hwp_env.messages import echo, plural, require_utf8, show_path
 from hwp_env.plausibility import GAZE_SAMPLING, check_sampling, check_screen_coordinates
 from hwp_env.logs import (
     GAZE_AOIS,
@@ -165,7 +165,7 @@ def _main(args: argparse.Namespace) -> int:
     gaze = import_gaze(args.csv, args.out, args.drive, layout=layout, gaze_sync_s=args.gaze_sync_s)
     source = gaze.metadata["source"]
     shares = np.bincount(gaze.data["aoi"].to_numpy(), minlength=len(GAZE_AOIS)) / len(gaze.data)
-    print(f"hwp import-gaze: {len(gaze.data)} samples at {gaze.metadata['sample_rate_hz']:g} Hz ({source['mapping']}, "
+    print(f"hwp import-gaze: {plural(len(gaze.data), 'sample')} at {gaze.metadata['sample_rate_hz']:g} Hz ({source['mapping']}, "
           f"shift {source['shift_s']:+g} s; dropped {source['dropped_no_gaze']} without gaze and "
           f"{source['dropped_outside_drive']} outside the drive); "
           + ", ".join(f"{a} {100 * s:.1f} %" for a, s in zip(GAZE_AOIS, shares)) + f"; written to {show_path(args.out)}")

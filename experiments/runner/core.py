@@ -34,6 +34,8 @@ from experiments.runner.backends import Backend, RunnerOptions, make_backend
 from experiments.runner.manifest import MANIFEST_SCHEMA, ManifestWriter, load_manifest
 from hwp_env.io import check_output_folder, ensure_folder, file_sha256
 from hwp_env.errors import ConfigError, HwpError, LogFormatError
+from hwp_env.checks import show_value
+from hwp_env.messages import echo, plural
 
 __all__ = [
     "MANIFEST_SCHEMA",
@@ -138,7 +140,7 @@ class RunReport:
         """``"12 units: 9 run now (1 failed), 3 already complete, 0 remaining; 41.2 units/min (local)"``."""
         total = len(self.executed) + len(self.skipped)
         rate = len(self.executed) / self.elapsed_s * 60.0 if self.elapsed_s > 0 else 0.0
-        return (f"{total} units: {len(self.executed)} run now ({len(self.failed)} failed), "
+        return (f"{plural(total, 'unit')}: {len(self.executed)} run now ({len(self.failed)} failed), "
                 f"{len(self.skipped)} already complete, {len(self.failed)} remaining; "
                 f"{rate:.1f} units/min ({self.backend})")
 
@@ -377,6 +379,34 @@ def _execute_chunk(execute_chunk: Callable[[Sequence[WorkUnit], Path], Sequence[
             (None, f"execute_chunk returned {type(r).__name__}, expected UnitResult") for r in results]
 
 
+def _flat(value: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(value, Mapping):
+        out: dict[str, Any] = {}
+        for key, item in value.items():
+            out.update(_flat(item, f"{prefix}.{key}" if prefix else str(key)))
+        return out
+    return {prefix or "run": value}
+
+
+def _run_difference(old: Any, new: Mapping[str, Any], shown: int = 3) -> str:
+    """What differs between a recorded and a new run, as a user reads it:
+    ``"seed 0 there, 3 now"`` (at most ``shown`` settings; long values cut)."""
+    before, after = _flat(old), _flat(new)
+    keys = [k for k in [*before, *(k for k in after if k not in before)] if before.get(k) != after.get(k)]
+    def text(values: dict[str, Any], key: str) -> str:
+        if key not in values:
+            return "unset"
+        value = values[key]
+        if isinstance(value, str):
+            return echo(value)
+        shown_value = show_value(value) if isinstance(value, (bool, int, float)) else json.dumps(value, default=str)
+        return shown_value if len(shown_value) <= 60 else f"{shown_value[:60]}..."
+
+    parts = [f"{k} {text(before, k)} there, {text(after, k)} now" for k in keys[:shown]]
+    more = f" and {plural(len(keys) - shown, 'other setting')}" if len(keys) > shown else ""
+    return "; ".join(parts) + more if parts else "a different run"
+
+
 def _run_locked(units: list[WorkUnit], keys: list[str], execute: Callable[[WorkUnit, Path], UnitResult],
                 out: Path, run: dict[str, Any], runner: Backend,
                 verify: Callable[[WorkUnit, Path, Sequence[str]], bool] | None,
@@ -388,7 +418,7 @@ def _run_locked(units: list[WorkUnit], keys: list[str], execute: Callable[[WorkU
     if manifest_path.exists():
         old = load_manifest(manifest_path)
         if old.get("run") != run:
-            raise ConfigError(f"{out} holds another run ({manifest_name} records run {old.get('run')}); "
+            raise ConfigError(f"{out} holds another run ({manifest_name}: {_run_difference(old.get('run'), run)}); "
                               "rerun with the same arguments to resume, or choose another output folder")
         old_entries = {e.get("key"): e for e in old["units"] if isinstance(e, dict)}
 

@@ -34,6 +34,7 @@ from hwp_env.csv_tables import read_csv_table
 from hwp_env.errors import DataFormatError
 from hwp_env.io import atomic_write_text, check_output_folder
 from hwp_env.logs import load_episode
+from hwp_env.messages import plural
 from personalization.discovery import discover_driver_logs
 
 __all__ = ["HEART_SUFFIXES", "PILOTS", "StudyResult", "analyse_study", "register"]
@@ -163,7 +164,7 @@ def analyse_study(study: str | Path, settings: HrvSettings | None = None,
 
 def _markdown(result: StudyResult, study: str) -> str:
     w = result.workload
-    lines = [f"# hwp analyse-study: {w['participant'].nunique()} participants from `{study}`", "",
+    lines = [f"# hwp analyse-study: {plural(w['participant'].nunique(), 'participant')} from `{study}`", "",
              "## Workload (Fig. 11/12)", "",
              (f"Settings: {w['bands'].iloc[0]} bands (LF {w['lf_band_hz'].iloc[0]} Hz, "
               f"HF {w['hf_band_hz'].iloc[0]} Hz), "
@@ -204,7 +205,7 @@ def _main(args: argparse.Namespace) -> int:
     atomic_write_text(out / "study.md", _markdown(result, args.study))
     means = result.workload.groupby("pilot", sort=False)[["mean_rri_s", "lf_hf"]].mean()
     scores = result.table3[result.table3["item"] == "all"].set_index("algorithm")["mean_grade"]
-    print(f"hwp analyse-study: {result.workload['participant'].nunique()} participants; "
+    print(f"hwp analyse-study: {plural(result.workload['participant'].nunique(), 'participant')}; "
           + "; ".join(f"{p}: RRI {r.mean_rri_s:.3f} s, LF/HF {r.lf_hf:.3f}, score {scores.get(p, float('nan')):.2f}"
                       for p, r in means.iterrows())
           + f"; RM-ANOVA p (RRI) {tests['mean_rri_s'].repeated.p:.3g}, (LF/HF) {tests['lf_hf'].repeated.p:.3g}; "

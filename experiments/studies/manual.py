@@ -50,6 +50,7 @@ from hwp_env.io import check_output_file
 from hwp_env.logs import GAZE_SCHEMA, load_episode, load_table, write_table
 from hwp_env.recording import EPISODE_SCHEMA, staged_files
 from hwp_env.scenario import get_scenario
+from hwp_env.messages import plural
 
 __all__ = [
     "SCENARIO_ENV_IDS",
@@ -473,7 +474,7 @@ def _main(args: argparse.Namespace) -> int:
     for name, session in (report.sessions or {"": report}).items():
         run = session.run
         where = f" session {name}:" if name else ""
-        print(f"hwp manual:{where} {len(session.profiles)} drivers, {len(run.executed)} episodes run, "
+        print(f"hwp manual:{where} {plural(len(session.profiles), 'driver')}, {plural(len(run.executed), 'episode')} run, "
               f"{len(run.skipped)} already complete; truth {session.truth_path}, manifest {run.manifest_path}")
         print(f"hwp manual:{where} {run.summary_line()}")
         for key, error in run.failed.items():

@@ -24,6 +24,7 @@ from controllers.profiles import load_profiles, save_profiles
 from experiments.cli.options import add_seed_option, integer, number
 from hwp_env.io import atomic_write_json, atomic_write_text, check_output_file
 from hwp_env.errors import ConfigError
+from hwp_env.messages import plural
 from personalization.discovery import iter_driver_logs
 from personalization.lateral_methods import DEFAULT_METHOD, LATERAL_METHODS
 from personalization.pipeline import (
@@ -68,9 +69,9 @@ def _decisions_markdown(result: PersonalizationResult) -> list[str]:
         f"Each driver's pc_a is compared with pc_a against the leader signals of other cases "
         f"({config.n_permutations} seeded derangements, seed {config.random_state}); one-sided "
         f"p = (1 + #(null >= observed)) / (B + 1); Benjamini-Hochberg q-values over the "
-        f"{len(result.drivers)} drivers; responder when q <= {config.fdr_q}. "
+        f"{plural(len(result.drivers), 'driver')}; responder when q <= {config.fdr_q}. "
         f"Tie tolerance of the affected test: {config.affected_test.tie_tolerance_m * 1000:.0f} mm. "
-        f"**{n_resp} of {len(result.drivers)} drivers respond.**", "",
+        f"**{n_resp} of {plural(len(result.drivers), 'driver')} respond.**", "",
         "## Are two styles separable? (gap statistic, k = 1 vs 2)", "",
     ]
     gap = result.separability
@@ -97,7 +98,7 @@ def _decisions_markdown(result: PersonalizationResult) -> list[str]:
 
 def _summary_markdown(result: PersonalizationResult, args: PersonalizeArgs, seconds: float) -> str:
     lines = [
-        f"# hwp personalize: {len(result.drivers)} drivers from `{args.log_dir}`",
+        f"# hwp personalize: {plural(len(result.drivers), 'driver')} from `{args.log_dir}`",
         "",
         f"Arguments: `{json.dumps(asdict(args))}`; {seconds:.2f} s.",
         "",
@@ -181,9 +182,9 @@ def _main(namespace: argparse.Namespace) -> int:
     gap = result.separability
     separable = ("gap statistic not computed (< 3 drivers)" if gap is None else
                  f"two styles {'' if gap.separable else 'NOT '}separable by the gap statistic")
-    print(f"hwp personalize: {len(result.drivers)} drivers, {styles.count('affected')} affected "
+    print(f"hwp personalize: {plural(len(result.drivers), 'driver')}, {styles.count('affected')} affected "
           f"({args.styles} styles; {sum(result.responders)} responders at FDR {args.fdr}; "
-          f"{separable}), {len(result.skipped)} cases skipped; profiles "
+          f"{separable}), {plural(len(result.skipped), 'case')} skipped; profiles "
           f"({args.method}) written to {args.out} in {time.perf_counter() - start:.2f} s")
     for note in result.notes:  # also in each profile's "notes"; a warning, so on stderr
         print(f"hwp personalize: warning: {note}", file=sys.stderr)

@@ -39,6 +39,7 @@ from hwp_env.checks import check_known_keys, unknown_key_error
 from hwp_env.config import ScenarioConfig, make_config
 from hwp_env.errors import ConfigError
 from hwp_env.io import atomic_write_text
+from hwp_env.messages import plural
 
 __all__ = ["SWEEP_SCHEMA", "SweepConfig", "load_sweep_config", "parse_sweep_config", "sweep_units",
            "run_sweep", "SweepResult", "register"]
@@ -341,7 +342,7 @@ def _main(args: argparse.Namespace) -> int:
         print(f"hwp sweep: {len(result.run.failed)} unit(s) failed, {TABLE_FILE} not written; fix the cause "
               "and rerun the same command to redo only those", file=sys.stderr)
         return 1
-    print(f"hwp sweep: {len(result.table)} rows in {result.out_dir / TABLE_FILE}")
+    print(f"hwp sweep: {plural(len(result.table), 'row')} in {result.out_dir / TABLE_FILE}")
     return 0
 
 

@@ -125,7 +125,7 @@ def test_identifiability_flags_profile_and_table(tmp_path: Path, capsys: pytest.
     assert str(table["not_identified"].fillna("")[0]).split() == list(per_pair["not_identified"])
     assert {"check_implausible", "time_headway_s_lo90", "time_headway_s_hi90"} <= set(table)
     text = (tmp_path / "idm-identifiability.md").read_text()
-    assert text.startswith("# Identifiability of the IDM parameters (1 pairs)\n")
+    assert text.startswith("# Identifiability of the IDM parameters (1 pair)\n")
     assert "| time_headway_s |" in text and "## Pairs >= 15 s (1)" in text
     summary = (tmp_path / "idm.md").read_text()
     assert "| not identified | headway 90 km/h [s] | implausible |" in summary
@@ -144,7 +144,7 @@ def test_duration_study_writes_the_table(tmp_path: Path, monkeypatch: pytest.Mon
     rows = pd.read_csv(tmp_path / "idm-duration-study.csv")
     assert list(rows["duration_s"]) == [3.0, pytest.approx(20.2)] and list(rows["whole"]) == [False, True]
     text = (tmp_path / "idm-duration-study.md").read_text()
-    assert text.startswith("# Pairs cut shorter (1 pairs >= 20 s, first D seconds refitted)\n")
+    assert text.startswith("# Pairs cut shorter (1 pair >= 20 s, first D seconds refitted)\n")
     assert "| 3 | " in text and result["outputs"][0] == tmp_path / "idm-duration-study.md"
     monkeypatch.setattr(ident, "STUDY_MIN_PAIR_S", 45.0)
     with pytest.raises(DataFormatError, match=r"^--duration-study needs pairs of at least 45 s to cut; none was given$"):

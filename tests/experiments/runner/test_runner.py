@@ -202,7 +202,7 @@ def test_work_unit_accepts_numpy_integers_and_zero_and_seeds_from_its_fields() -
 @pytest.mark.parametrize("executed, skipped, failed, elapsed_s, line", [
     (["a", "b", "c"], ["d"], {"a": "x"}, 30.0,
      "4 units: 3 run now (1 failed), 1 already complete, 1 remaining; 6.0 units/min (local)"),
-    (["a"], [], {}, 0.5, "1 units: 1 run now (0 failed), 0 already complete, 0 remaining; 120.0 units/min (local)"),
+    (["a"], [], {}, 0.5, "1 unit: 1 run now (0 failed), 0 already complete, 0 remaining; 120.0 units/min (local)"),
     ([], ["a", "b"], {}, 0.0, "2 units: 0 run now (0 failed), 2 already complete, 0 remaining; 0.0 units/min (local)"),
 ])
 def test_summary_line_counts_units_and_rate(executed, skipped, failed, elapsed_s, line) -> None:
@@ -215,7 +215,7 @@ def test_run_argument_errors_name_the_value(tmp_path) -> None:
     run_units(UNITS[:1], _toy, tmp_path, run_info={"seed": 1}, progress=False)
     with pytest.raises(ConfigError) as caught:
         run_units(UNITS[:1], _toy, tmp_path, run_info={"seed": 2}, progress=False)
-    assert str(caught.value) == (f"{tmp_path} holds another run (manifest.json records run {{'seed': 1}}); "
+    assert str(caught.value) == (f"{tmp_path} holds another run (manifest.json: seed 1 there, 2 now); "
                                  "rerun with the same arguments to resume, or choose another output folder")
     with pytest.raises(ConfigError) as caught:
         run_units([UNITS[0], UNITS[1], UNITS[1]], _toy, tmp_path / "x", progress=False)
@@ -375,3 +375,13 @@ def test_chunk_arguments_are_checked(tmp_path) -> None:
         run_units(UNITS, _toy, tmp_path, execute_chunk=_toy_chunk)
     with pytest.raises(ConfigError, match="chunk_size = 0 must be a positive integer"):
         run_units(UNITS, None, tmp_path, execute_chunk=_toy_chunk, chunk_size=0)
+
+
+def test_another_run_is_named_by_the_settings_that_differ_not_a_raw_dict(tmp_path) -> None:
+    run_units(UNITS[:1], _toy, tmp_path, run_info={"settings": {"seed": 0, "exp": True}, "pairs": [["a", "1"]]},
+              progress=False)
+    with pytest.raises(ConfigError) as caught:
+        run_units(UNITS[:1], _toy, tmp_path, run_info={"settings": {"seed": 3, "exp": True}, "pairs": [["a", "1"]]},
+                  progress=False)
+    assert str(caught.value) == (f"{tmp_path} holds another run (manifest.json: settings.seed 0 there, 3 now); "
+                                 "rerun with the same arguments to resume, or choose another output folder")

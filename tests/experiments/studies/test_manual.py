@@ -112,7 +112,7 @@ def test_cli(tmp_path, capsys) -> None:
     assert "hwp manual: error: unknown population 'random:x'" in capsys.readouterr().err
     out = tmp_path / "cli"
     assert main(["manual", "--population", "random:1", "--seed", "1", "--out", str(out), "--no-progress"]) == 0
-    assert "1 drivers, 2 episodes run, 0 already complete" in capsys.readouterr().out
+    assert "1 driver, 2 episodes run, 0 already complete" in capsys.readouterr().out
     assert main(["manual", "--population", "random:1", "--seed", "1", "--out", str(out), "--no-progress"]) == 0
     assert "0 episodes run, 2 already complete" in capsys.readouterr().out
     assert len(load_episode(driver_log_paths(out, "0")["following"]).metadata["cases"]) == 20
@@ -286,7 +286,7 @@ def test_cli_with_a_model_and_sessions(tmp_path, capsys) -> None:
             "--out", str(out), "--no-progress"]
     assert main(args) == 0
     printed = capsys.readouterr().out
-    assert "session a: 1 drivers, 2 episodes run" in printed and "session b: 1 drivers, 2 episodes run" in printed
+    assert "session a: 1 driver, 2 episodes run" in printed and "session b: 1 driver, 2 episodes run" in printed
     truth = load_profiles(out / "session-b" / "truth.json")
     assert truth == make_population("null:1", 1, "two-point") and truth[0].style == "unaffected"
     assert load_episode(driver_log_paths(out / "session-b", "0")["following"]).metadata["session"] == "b"

@@ -72,3 +72,13 @@ def test_cli_reports_a_missing_profiles_file_in_one_line(tmp_path, capsys):
     assert code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("hwp validate: error:")
+
+
+def test_truth_and_heldout_together_are_refused_before_anything_runs(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["validate", "--profiles", str(tmp_path / "p.json"), "--truth", str(tmp_path / "t.json"),
+                 "--heldout", str(tmp_path), "--out", str(out)]) == 2
+    assert capsys.readouterr().err == ("hwp validate: error: --truth and --heldout are two validations with their own "
+                                       "reports; choose one per command (run hwp validate twice, with a different "
+                                       "--out)\n")
+    assert not out.exists()
