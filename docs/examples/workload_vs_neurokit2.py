@@ -58,9 +58,16 @@ def measure(folder: Path) -> pd.DataFrame:
             segment = 10.0 if name == "ECG" else 64.0
             args = ["workload", str(tmp / f"{name}.csv"), "--bands", bands, "--segment-s", f"{segment:g}",
                     "--out", str(tmp / "out.csv")]
-            assert main(args + (["--sampling-rate-hz", "1000"] if name == "ECG" else [])) == 0
-            ours = pd.read_csv(tmp / "out.csv").iloc[0]
+            code = main(args + (["--sampling-rate-hz", "1000"] if name == "ECG" else []))
             rr = series[name]
+            if name == "ECG":  # a 10 s segment cannot resolve LF (2 cycles of 0.04 Hz: 50 s): refused
+                assert code == 2
+                rows.append({"recording": name, "n_intervals": rr.size, "bands": bands, "segment_s": segment,
+                             "hwp_workload": "refused", "nk_hrv_frequency": _nk_hrv_frequency(rr, bands),
+                             "hwp_nk_mode": "refused", "nk_same_settings": _nk_same_settings(rr, bands, segment)})
+                continue
+            assert code == 0
+            ours = pd.read_csv(tmp / "out.csv").iloc[0]
             nk_mode = hrv_metrics(rr, bands=bands, segment_s=segment, nfft=int(2 * segment * 4),
                                   detrend="none").lf_hf
             rows.append({"recording": name, "n_intervals": int(ours["n_intervals"]), "bands": bands,
