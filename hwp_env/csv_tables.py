@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 
 from hwp_env.errors import DataFormatError
-from hwp_env.messages import echo, show_path
+from hwp_env.messages import cut, echo, show_path
 
 __all__ = ["first_row", "numeric_column", "read_csv_table"]
 
@@ -43,13 +43,13 @@ def read_csv_table(path: str | os.PathLike[str], *, what: str, required: Sequenc
     try:
         table = pd.read_csv(path, dtype=str, keep_default_na=False, skipinitialspace=True)
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as err:
-        message = echo(" ".join(str(err).split()), limit=120)
+        message = cut(" ".join(str(err).split()))
         raise DataFormatError(f"{show_path(path)}: not a readable {what} ({message}); see {doc}") from None
     table.columns = [str(c).strip() for c in table.columns]
     missing = [c for c in required if c not in table.columns]
     if missing:
         raise DataFormatError(f"{show_path(path)}: no column {missing[0]!r} (columns: "
-                              f"{echo(', '.join(table.columns), limit=120) if len(table.columns) else 'none'}); "
+                              f"{cut(', '.join(table.columns)) if len(table.columns) else 'none'}); "
                               f"a {what} needs {', '.join(required)} (see {doc})")
     if table.empty:
         raise DataFormatError(f"{show_path(path)}: the {what} has a header but no data row; see {doc}")

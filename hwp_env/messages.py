@@ -11,15 +11,24 @@ import os
 
 from hwp_env.errors import ConfigError
 
-__all__ = ["MAX_ECHO_CHARS", "echo", "plural", "require_utf8", "show_path"]
+__all__ = ["MAX_ECHO_CHARS", "cut", "echo", "plural", "require_utf8", "show_path"]
 
 #: Longest echoed user content; a longer one is cut with its total length stated.
 MAX_ECHO_CHARS = 60
 
 
 def echo(text: object, limit: int = MAX_ECHO_CHARS) -> str:
-    """``repr`` of user content, non-printable characters escaped, cut after ``limit`` characters."""
+    """``repr`` of a user's value (a cell), non-printable characters escaped, cut after ``limit`` characters."""
     shown = repr(str(text).encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace"))
+    if len(shown) <= limit:
+        return shown
+    return f"{shown[:limit]}... ({len(str(text))} characters)"
+
+
+def cut(text: object, limit: int = 2 * MAX_ECHO_CHARS) -> str:
+    """User content inside a longer phrase (a list of column names, a library's message):
+    non-printable characters escaped, cut after ``limit`` characters, no quotes."""
+    shown = repr(str(text).encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace"))[1:-1]
     if len(shown) <= limit:
         return shown
     return f"{shown[:limit]}... ({len(str(text))} characters)"

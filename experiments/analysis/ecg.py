@@ -24,7 +24,7 @@ import pandas as pd
 from experiments.analysis.workload import RR_COLUMN, HrvSettings, load_rr_ms
 from hwp_env.csv_tables import numeric_column, read_csv_table
 from hwp_env.errors import ConfigError, DataFormatError
-from hwp_env.messages import echo, show_path
+from hwp_env.messages import cut, echo, show_path
 from hwp_env.plausibility import ECG_SAMPLING, RR_INTERVAL, check_unit
 
 __all__ = [
@@ -103,7 +103,7 @@ def read_opensignals_ecg(path: str | os.PathLike[str]) -> EcgRecording:
                     meta = json.loads(text)
                 except json.JSONDecodeError as err:
                     raise DataFormatError(
-                        f"ECG file {path!r}: the OpenSignals JSON header is invalid ({echo(err)})") from None
+                        f"ECG file {path!r}: the OpenSignals JSON header is invalid ({cut(err)})") from None
                 header = next(iter(meta.values()), None) if meta else None
     if not isinstance(header, dict) or "sampling rate" not in header:
         raise DataFormatError(f"ECG file {path!r} has no OpenSignals header with a 'sampling rate'; "
@@ -111,7 +111,7 @@ def read_opensignals_ecg(path: str | os.PathLike[str]) -> EcgRecording:
     try:
         data = np.loadtxt(path, comments="#", dtype=float, ndmin=2)
     except ValueError as err:
-        raise DataFormatError(f"ECG file {path!r} has a non-numeric data row: {echo(err)}") from None
+        raise DataFormatError(f"ECG file {path!r} has a non-numeric data row: {cut(err)}") from None
     if data.shape[0] == 0:
         raise DataFormatError(f"ECG file {path!r} has a header but no samples")
     labels = header.get("label") or header.get("column") or [""]
@@ -152,7 +152,7 @@ def read_edf_ecg(path: str | os.PathLike[str], channel: str | None = None) -> Ec
         with _quiet_stdout():  # pyedflib's C reader prints its format complaints to stdout
             reader = pyedflib.EdfReader(str(path))
     except OSError as err:
-        raise DataFormatError(f"{show_path(path)}: not a readable EDF/EDF+ file ({echo(' '.join(str(err).split()))})") \
+        raise DataFormatError(f"{show_path(path)}: not a readable EDF/EDF+ file ({cut(' '.join(str(err).split()))})") \
             from None
     try:
         labels = [str(x).strip() for x in reader.getSignalLabels()]
@@ -259,7 +259,7 @@ def _csv_kind(path: Path) -> str:
     if ECG_COLUMN in header:
         return "ecg-csv"
     raise DataFormatError(f"{path}: no column {RR_COLUMN!r} (R-R intervals) or {ECG_COLUMN!r} (raw ECG) in the "
-                          f"header ({echo(', '.join(header))}); see {RECORDINGS_DOC}")
+                          f"header ({cut(', '.join(header))}); see {RECORDINGS_DOC}")
 
 
 def recording_kind(path: str | os.PathLike[str]) -> str:

@@ -24,7 +24,7 @@ import pandas as pd
 
 from experiments.analysis.statistics import ConditionComparison, compare_conditions
 from hwp_env.errors import DataFormatError
-from hwp_env.messages import echo, show_path
+from hwp_env.messages import cut, echo, show_path
 
 __all__ = [
     "GRADES",
@@ -144,7 +144,7 @@ def read_responses(path: str | os.PathLike[str]) -> pd.DataFrame:
         table = pd.read_csv(path, dtype={"driver_id": str, "algorithm": str})
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as err:
         raise DataFormatError(f"questionnaire file {show_path(path)} is not a readable CSV: "
-                              f"{echo(' '.join(str(err).split()), limit=120)}") from None
+                              f"{cut(' '.join(str(err).split()))}") from None
     try:
         return validate_responses(table)
     except DataFormatError as err:

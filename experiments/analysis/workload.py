@@ -22,7 +22,7 @@ import scipy.signal
 
 from experiments.analysis.statistics import ConditionComparison, compare_conditions
 from hwp_env.errors import ConfigError, DataFormatError
-from hwp_env.messages import echo, show_path
+from hwp_env.messages import cut, echo, show_path
 from hwp_env.plausibility import (
     HRV_MIN_CYCLES,
     MIN_RR_SD_MS,
@@ -98,7 +98,7 @@ def validate_rr_ms(
     try:
         given = np.asarray(rr_ms)
     except (TypeError, ValueError) as err:  # ragged nested lists
-        raise DataFormatError(f"R-R series: the R-R intervals must be numbers in ms ({echo(err)})") from None
+        raise DataFormatError(f"R-R series: the R-R intervals must be numbers in ms ({cut(err)})") from None
     rr = check_series(given, where="R-R series", what="R-R intervals")
     bad = np.flatnonzero(~np.isfinite(rr))
     if bad.size:
@@ -154,7 +154,7 @@ def load_rr_ms(path: str | os.PathLike[str]) -> np.ndarray:
             rr = np.loadtxt(path, comments="#", dtype=float, ndmin=1)
     except ValueError as err:
         raise DataFormatError(
-            f"R-R file {show_path(path)}: not a numeric series in ms (one value per line): {echo(err)}"
+            f"R-R file {show_path(path)}: not a numeric series in ms (one value per line): {cut(err)}"
         ) from None
     return check_series(rr, where=f"R-R file {show_path(path)}", what="R-R intervals")
 

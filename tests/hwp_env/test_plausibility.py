@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from hwp_env.errors import ConfigError, DataFormatError
-from hwp_env.messages import echo, plural, require_utf8, show_path
+from hwp_env.messages import cut, echo, plural, require_utf8, show_path
 from hwp_env.plausibility import (
     ACCELERATION,
     DRIVE_SAMPLING,
@@ -310,6 +310,10 @@ def test_messages():
     assert echo("x" * 59) == "'" + "x" * 59 + "... (59 characters)"
     assert echo("x" * 1200, limit=10) == "'xxxxxxxxx... (1200 characters)"
     assert echo("dr\udcffive") == "'dr\\\\xffive'"
+    assert cut("a, b\x01") == "a, b\\x01"
+    assert cut("y" * 120) == "y" * 120
+    assert cut("y" * 121) == "y" * 120 + "... (121 characters)"
+    assert cut("y" * 30, limit=5) == "yyyyy... (30 characters)"
     assert show_path("dr\udcffive.csv") == "dr\\xffive.csv"
     assert show_path("plain.csv") == "plain.csv"
     require_utf8("plain", "driver id", "pass --driver-id")

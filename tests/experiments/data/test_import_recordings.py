@@ -3,6 +3,7 @@ of our own env's logs through the CSVs into the same ``hwp personalize`` profile
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +18,7 @@ from experiments.studies.reproduce import QUICK_CONFIGS
 from hwp_env.aoi_layout import default_layout, load_layout
 from hwp_env.errors import ConfigError, DataFormatError
 from hwp_env.logs import GAZE_AOIS, GAZE_SCHEMA, load_episode, load_table
+from hwp_env.messages import echo, show_path
 
 PAUSE_S = QUICK_CONFIGS["following"]["offset_pause_s"]
 
@@ -153,3 +155,127 @@ def test_default_layout_round_trips_through_toml(tmp_path):
     broken = _write(tmp_path / "bad.toml", layout.to_toml().replace('aoi = "panel"', 'aoi = "dashboard"'))
     with pytest.raises(ConfigError, match=r"regions\[3\]: aoi = 'dashboard' is not one of panel, front"):
         load_layout(broken)
+
+
+# -- plausibility (issue 27, item 3) ------------------------------------------------------------------------------
+
+FULL = "time_s,ego_lateral_offset_m,ego_speed_mps,leader_lateral_offset_m,leader_speed_mps,gap_m,ego_x_m,collision\n"
+
+
+def _drive_rows(seconds: float = 20.0, rate_hz: float = 10.0) -> dict[str, np.ndarray]:
+    """A plausible drive: the leader 1-2 m/s faster or slower than the ego, the gap and ego_x integrated."""
+    t = np.arange(int(seconds * rate_hz) + 1) / rate_hz
+    ego = 25.0 + np.sin(0.5 * t)
+    leader = 25.0 + 2.0 * np.sin(0.3 * t + 1.0)
+    integral = lambda v: np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(t))])  # noqa: E731
+    return {"time_s": t, "ego_lateral_offset_m": 0.1 * np.sin(t), "ego_speed_mps": ego,
+            "leader_lateral_offset_m": 0.3 * np.sin(0.2 * t), "leader_speed_mps": leader,
+            "gap_m": 40.0 + integral(leader - ego), "ego_x_m": integral(ego), "collision": np.zeros(t.size)}
+
+
+def _drive_csv(path: Path, cols: dict[str, np.ndarray]) -> Path:
+    names = [n for n in FULL.strip().split(",") if not np.isnan(cols[n]).all()]
+    header = ",".join(names) + "\n"
+    rows = zip(*(cols[n] for n in names))
+    return _write(path, header + "".join(",".join(f"{v:.10g}" for v in row) + "\n" for row in rows))
+
+
+def _scaled(**factors: float) -> dict[str, np.ndarray]:
+    cols = _drive_rows()
+    return {k: v * factors.get(k, 1.0) for k, v in cols.items()}
+
+
+def _set(column: str, row: int, value: float) -> dict[str, np.ndarray]:
+    cols = _drive_rows()
+    cols[column] = cols[column].copy()
+    cols[column][row] = value
+    return cols
+
+
+def _short() -> dict[str, np.ndarray]:
+    return {k: v[:10] for k, v in _drive_rows().items()}
+
+
+def _no_x_kmh() -> dict[str, np.ndarray]:
+    cols = _scaled(ego_speed_mps=3.6, leader_speed_mps=3.6)
+    cols["ego_x_m"] = np.full(cols["time_s"].size, np.nan)
+    return cols
+
+
+@pytest.mark.parametrize(("make", "message"), [
+    pytest.param(lambda: _scaled(ego_speed_mps=3.6, leader_speed_mps=3.6),
+                 "column 'ego_speed_mps' is 3.6 times the derivative of 'ego_x_m' (median over 200 steps; row 4: "
+                 "90.4487 m/s against 25.1246 m/s); 'ego_speed_mps' looks like km/h: divide it by 3.6 to get m/s",
+                 id="speeds-in-kmh"),
+    pytest.param(lambda: _scaled(time_s=1000.0),
+                 "column 'time_s': the median step 100 s is 0.01 Hz, outside the plausible 1-1000 Hz of a drive "
+                 "(simulators log at 1-1000 Hz and one following case lasts over 10 s); the times look like "
+                 "milliseconds: divide them by 1000 to get seconds", id="time-in-ms"),
+    pytest.param(lambda: _scaled(ego_lateral_offset_m=100.0, leader_lateral_offset_m=100.0),
+                 "column 'ego_lateral_offset_m', row 12: 8.41471 m is above the plausible -8 to 8 m (two lane "
+                 "widths from the lane centre); the column looks like cm: divide it by 100 to get m",
+                 id="offsets-in-cm"),
+    pytest.param(lambda: _scaled(gap_m=-1.0),
+                 "column 'leader_speed_mps - ego_speed_mps' is -1 times the derivative of 'gap_m' (median over "
+                 "156 steps; row 11: 1.46146 m/s against -1.46146 m/s); they run in opposite directions: check the "
+                 "columns' signs and that leader and follower are not swapped", id="negative-gaps"),
+    pytest.param(lambda: _set("gap_m", 50, -3.0),
+                 "column 'gap_m', row 52: -3 m is below the plausible 0 to 1000 m (a negative gap means the cars "
+                 "overlap: a collision, or leader and follower swapped); check the column's unit (m)",
+                 id="one-negative-gap"),
+    pytest.param(lambda: _set("ego_speed_mps", 30, -2.0),
+                 "column 'ego_speed_mps', row 32: -2 m/s is below the plausible 0 to 70 m/s (speeds along the lane "
+                 "are never negative); check the column's unit (m/s)", id="negative-speed"),
+    pytest.param(lambda: _set("gap_m", 100, 1e300),
+                 "column 'gap_m', row 102: 1e+300 m is above the plausible 0 to 1000 m (no driver follows a leader "
+                 "1 km ahead); check the column's unit (m)", id="gap-1e300"),
+    pytest.param(_short,
+                 "column 'time_s': the drive lasts 0.9 s (10 rows); a drive needs at least 10 s (simulators log at "
+                 "1-1000 Hz and one following case lasts over 10 s); pass the whole recording", id="10-rows"),
+    pytest.param(_no_x_kmh,
+                 "column 'leader_speed_mps - ego_speed_mps' is 3.6 times the derivative of 'gap_m' (median over "
+                 "190 steps; row 11: 5.26127 m/s against 1.46146 m/s); 'leader_speed_mps - ego_speed_mps' looks like "
+                 "km/h: divide it by 3.6 to get m/s", id="kmh-without-ego-x"),
+])
+def test_implausible_drives_are_refused_naming_file_column_value_and_unit(tmp_path, capsys, make, message):
+    csv = _drive_csv(tmp_path / "drive.csv", make())
+    out = tmp_path / "out.parquet"
+    assert main(["import-drive", str(csv), "--out", str(out)]) == 2
+    assert capsys.readouterr().err == f"hwp import-drive: error: {csv}: {message}\n"
+    assert not out.exists()
+
+
+def test_plausible_drive_and_a_collision_with_overlap_are_imported(tmp_path):
+    log = import_drive(_drive_csv(tmp_path / "drive.csv", _drive_rows()), tmp_path / "a.parquet", driver_id="d")
+    assert log.metadata["n_steps"] == 200
+    cols = _drive_rows()
+    cols["gap_m"][-1], cols["collision"][-1] = -0.4, 1.0  # the cars overlap in the collision's last sample
+    log = import_drive(_drive_csv(tmp_path / "crash.csv", cols), tmp_path / "b.parquet", driver_id="d")
+    assert bool(log.data["collision"].iloc[-1]) and log.metadata["terminated"] is True
+
+
+def test_non_utf8_file_name_needs_a_driver_id_and_a_utf8_out(tmp_path, capsys):
+    csv = _drive_csv(Path(os.fsdecode(bytes(tmp_path) + b"/dr\xffive.csv")), _drive_rows())
+    out = tmp_path / "out.parquet"
+    assert main(["import-drive", str(csv), "--out", str(out)]) == 2
+    assert capsys.readouterr().err == ("hwp import-drive: error: driver id 'dr\\xffive' is not valid UTF-8 (a name in "
+                                       "another encoding?); pass --driver-id\n")
+    bad_out = Path(os.fsdecode(bytes(tmp_path) + b"/o\xff.parquet"))
+    assert main(["import-drive", str(csv), "--driver-id", "d1", "--out", str(bad_out)]) == 2
+    assert capsys.readouterr().err == (f"hwp import-drive: error: --out '{show_path(bad_out)}' is not valid UTF-8 (a "
+                                       "name in another encoding?); name the log in UTF-8\n")
+    assert sorted(p.name for p in tmp_path.iterdir()) == [os.fsdecode(b"dr\xffive.csv")]
+    assert main(["import-drive", str(csv), "--driver-id", "d1", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert printed.startswith("hwp import-drive: 201 samples, 1 stage at [90.0] km/h, 2 cases ")
+    assert load_episode(out).metadata["source"]["file"] == "dr\\xffive.csv"
+
+
+def test_a_binary_cell_is_echoed_short(tmp_path, capsys):
+    junk = "".join(chr(c) for c in range(1, 9)) * 150  # 1.2 KB of control characters
+    csv = _write(tmp_path / "drive.csv", HEADER + f"0,0,{junk},0,25,40\n0.1,0,25,0,25,40\n")
+    assert main(["import-drive", str(csv), "--out", str(tmp_path / "o.parquet")]) == 2
+    err = capsys.readouterr().err
+    assert err == (f"hwp import-drive: error: {csv}: column 'ego_speed_mps', row 2: "
+                   f"{echo(junk)} is not a number\n")
+    assert len(err) < 250 and "(1200 characters)" in err
