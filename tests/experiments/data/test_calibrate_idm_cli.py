@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import warnings
 from dataclasses import asdict
 from pathlib import Path
 
@@ -11,6 +12,7 @@ import pandas as pd
 import pytest
 
 from controllers.profiles import load_profiles
+from experiments.cli import main
 from experiments.data import calibrate_idm
 from hwp_env.errors import ConfigError, DataFormatError
 from hwp_env.io import OutputError
@@ -149,3 +151,44 @@ def test_duration_study_writes_the_table(tmp_path: Path, monkeypatch: pytest.Mon
     monkeypatch.setattr(ident, "STUDY_MIN_PAIR_S", 45.0)
     with pytest.raises(DataFormatError, match=r"^--duration-study needs pairs of at least 45 s to cut; none was given$"):
         calibrate_idm.run(args)
+
+
+def _altered(tmp_path: Path, name: str, change) -> Path:
+    frame = pd.read_csv(DATA / "run-18-veh-32-pair-1691.csv")
+    change(frame)
+    path = tmp_path / name
+    frame.to_csv(path, index=False)
+    return path
+
+
+def _kmh(frame: pd.DataFrame) -> None:
+    frame["vLeaderReal"] *= 3.6
+    frame["vFollowerReal"] *= 3.6
+
+
+def _huge(frame: pd.DataFrame) -> None:
+    frame.loc[50, "vFollowerReal"] = 1e308
+
+
+def _ms(frame: pd.DataFrame) -> None:
+    frame["timestamp"] = (frame["timestamp"] * 1000).round()
+
+
+@pytest.mark.parametrize(("change", "message"), [
+    pytest.param(_kmh, "column 'vLeaderReal' is 3.6 times the derivative of 'xLeaderReal' (median over 202 steps; "
+                       "row 89: 97.6644 m/s against 27.142 m/s); 'vLeaderReal' looks like km/h: divide it by 3.6 to "
+                       "get m/s", id="kmh"),
+    pytest.param(_huge, "column 'vFollowerReal', row 52: 1e+308 m/s is above the plausible 0 to 70 m/s (252 km/h, "
+                        "faster than road traffic); check the column's unit (m/s)", id="1e308"),
+    pytest.param(_ms, "column 'timestamp': the median step 100 s is 0.01 Hz, outside the plausible 1-1000 Hz of a "
+                      "car-following pair (trajectory data is sampled at 1-1000 Hz); the times look like "
+                      "milliseconds: divide them by 1000 to get seconds", id="time-in-ms"),
+])
+def test_implausible_pairs_are_refused_before_any_fit_and_without_warnings(tmp_path, capsys, change, message):
+    pair = _altered(tmp_path, "run-18-veh-32-pair-1.csv", change)
+    out = tmp_path / "p.json"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # 1e308 speeds used to overflow in the simulation
+        assert main(["calibrate-idm", str(pair), "--out", str(out), "--no-progress"]) == 2
+    assert capsys.readouterr().err == f"hwp calibrate-idm: error: {pair}: {message}\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == [pair.name]

@@ -279,3 +279,35 @@ def test_a_binary_cell_is_echoed_short(tmp_path, capsys):
     assert err == (f"hwp import-drive: error: {csv}: column 'ego_speed_mps', row 2: "
                    f"{echo(junk)} is not a number\n")
     assert len(err) < 250 and "(1200 characters)" in err
+
+
+def _gaze(tmp_path: Path, rows: str) -> tuple[Path, Path]:
+    log = _steady_drive(tmp_path)
+    return _write(tmp_path / "gaze.csv", rows), log
+
+
+@pytest.mark.parametrize(("rows", "message"), [
+    pytest.param("time_s,aoi,event\n0,,sync\n" + "".join(f"{40 * i},front,\n" for i in range(1, 13)),
+                 "column 'time_s': the median step 40 s is 0.025 Hz, outside the plausible 10-2000 Hz of a gaze "
+                 "recording (eye trackers sample at 10-2000 Hz); the times look like milliseconds: divide them by "
+                 "1000 to get seconds", id="time-in-ms"),
+    pytest.param("time_s,x_px,y_px,event\n0,,,sync\n" + "".join(f"{0.05 * i:g},0.5,0.3,\n" for i in range(1, 13)),
+                 "columns 'x_px', 'y_px': every coordinate lies within 0-1; they look normalised: multiply x by 1920 "
+                 "and y by 1080 to get pixels of the layout's 1920 x 1080 screen", id="normalised"),
+    pytest.param("time_s,x_px,y_px,event\n0,,,sync\n0.05,960,540,\n0.1,1e9,540,\n",
+                 "column 'x_px', row 4: 1e+09 px is more than half a screen beyond the layout's 1920 x 1080 px "
+                 "screen; give screen pixels (or pass the tracker's screen with --layout)", id="huge"),
+    pytest.param("time_s,aoi,event\n0,,sync\n" + "".join(f"{0.05 * i:g},,\n" for i in range(1, 13)),
+                 "no gaze sample: every aoi cell is empty (the tracker lost the eyes, or the export left the gaze "
+                 "out); export the gaze again", id="all-blank"),
+    pytest.param("time_s,x_px,y_px\n" + "".join(f"{0.05 * i:g},,\n" for i in range(1, 13)),
+                 "no gaze sample: every x_px, y_px cell is empty (the tracker lost the eyes, or the export left the "
+                 "gaze out); export the gaze again", id="all-blank-pixels"),
+])
+def test_implausible_gaze_is_refused(tmp_path, capsys, rows, message):
+    gaze, log = _gaze(tmp_path, rows)
+    out = tmp_path / "d.gaze.parquet"
+    argv = ["import-gaze", str(gaze), "--drive", str(log), "--out", str(out)]
+    assert main(argv + (["--gaze-sync-s", "0"] if "sync" not in rows else [])) == 2
+    assert capsys.readouterr().err == f"hwp import-gaze: error: {gaze}: {message}\n"
+    assert not out.exists()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -113,3 +114,73 @@ def test_questionnaire_command_gives_table3_means(tmp_path, capsys):
     assert main(["questionnaire", str(answers), "--out", str(out)]) == 2
     assert capsys.readouterr().err == f"hwp questionnaire: error: {answers}: column 'item_4', row 6: 9 is invalid; " \
         "use an integer 1-5\n"
+
+
+# -- issue 27: R-R series that used to become numbers -----------------------------------------------------------
+
+
+def _rr_file(tmp_path: Path, name: str, values) -> Path:
+    path = tmp_path / name
+    if name.endswith(".npy"):
+        np.save(path, np.asarray(values))
+    else:
+        path.write_text(values)
+    return path
+
+
+@pytest.mark.parametrize(("name", "values", "message"), [
+    pytest.param("table.npy", np.tile(load_rr_ms(DATA / "SampleNNISeriesShort.npy")[:300], (2, 1)).T,
+                 "R-R file {path}: the R-R intervals must be one series (1-D), got shape 300x2; pass one column",
+                 id="2-d-array"),
+    pytest.param("words.npy", np.array(["800", "810", "790"]),
+                 "R-R file {path}: the R-R intervals are not numbers (found str96 values); give one number per "
+                 "value", id="strings"),
+    pytest.param("flat.txt", "800\n" * 400,
+                 "{path}: R-R series: the R-R intervals are constant (standard deviation 0 ms, below 1 ms: a beating "
+                 "heart varies by tens of ms); pass the recorded series", id="constant"),
+    pytest.param("seconds.csv", "rr_ms\n" + "".join(f"{v / 1000:g}\n" for v in
+                                                    load_rr_ms(DATA / "SampleNNISeriesShort.npy")),
+                 "{path}: column 'rr_ms': the median 0.867 ms is outside the plausible 250 to 2500 ms; the column "
+                 "looks like s: multiply it by 1000 to get ms", id="seconds"),
+    pytest.param("two-columns.txt", "800 810\n790 805\n",
+                 "R-R file {path}: the R-R intervals must be one series (1-D), got shape 2x2; pass one column",
+                 id="2-column-text"),
+])
+def test_bad_rr_series_are_refused_and_nothing_written(tmp_path, capsys, name, values, message):
+    path = _rr_file(tmp_path, name, values)
+    out = tmp_path / "w.csv"
+    assert main(["workload", str(path), "--out", str(out)]) == 2
+    assert capsys.readouterr().err == f"hwp workload: error: {message.format(path=path)}\n"
+    assert not out.exists()
+
+
+def test_segment_too_short_for_the_bands_is_refused(files, tmp_path, capsys):
+    for segment, band, edge, shortest in (("1", "LF", "0-0.08", "50"), ("49.9", "LF", "0-0.08", "50")):
+        assert main(["workload", str(files["rr_csv"]), "--segment-s", segment, "--out", str(tmp_path / "w.csv")]) == 2
+        assert capsys.readouterr().err == (
+            f"hwp workload: error: segment_s={segment} s cannot resolve the {band} band {edge} Hz: a Welch segment "
+            f"must hold 2 cycles of its lowest frequency, so at least {shortest} s (docs/recordings.md); pass a "
+            "longer --segment-s (64 s is usual)\n")
+    assert not (tmp_path / "w.csv").exists()
+    assert main(["workload", str(files["rr_csv"]), "--segment-s", "50", "--out", str(tmp_path / "w.csv")]) == 0
+    with pytest.raises(ConfigError, match=r"^segment_s=13 s cannot resolve the HF band 0.15-0.5 Hz: .* at least "
+                                          r"13.3 s"):
+        hrv_metrics(files["rr"], bands={"lf": (0.2, 0.3), "hf": (0.15, 0.5)}, segment_s=13.0)
+
+
+def test_non_utf8_recording_name_is_printed_escaped(files, tmp_path, capsys):
+    path = Path(os.fsdecode(bytes(tmp_path) + b"/r\xffr.csv"))
+    path.write_bytes(files["rr_csv"].read_bytes())
+    assert main(["workload", str(path), "--out", str(tmp_path / "w.csv")]) == 0
+    assert capsys.readouterr().out.startswith("hwp workload: r\\xffr.csv: mean RRI ")
+    assert pd.read_csv(tmp_path / "w.csv")["recording"].iloc[0].endswith("r\\xffr.csv")
+
+
+def test_pyedflib_prints_nothing_on_a_broken_edf(files, tmp_path, capfd):
+    broken = tmp_path / "cut.edf"
+    broken.write_bytes(files["edf"].read_bytes()[:20000])
+    assert main(["workload", str(broken), "--out", str(tmp_path / "w.csv")]) == 2
+    captured = capfd.readouterr()
+    assert captured.out == ""
+    assert captured.err.startswith(f"hwp workload: error: {broken}: not a readable EDF/EDF+ file (") and \
+        captured.err.count("\n") == 1
