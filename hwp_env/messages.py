@@ -17,9 +17,14 @@ __all__ = ["MAX_ECHO_CHARS", "cut", "echo", "plural", "require_utf8", "show_path
 MAX_ECHO_CHARS = 60
 
 
+def _printable(text: object) -> str:
+    """``text`` with the bytes of a non-UTF-8 file name (surrogates) as ``\\xNN``."""
+    return str(text).encode(errors="surrogateescape").decode(errors="backslashreplace")
+
+
 def echo(text: object, limit: int = MAX_ECHO_CHARS) -> str:
     """``repr`` of a user's value (a cell), non-printable characters escaped, cut after ``limit`` characters."""
-    shown = repr(str(text).encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace"))
+    shown = repr(_printable(text))
     if len(shown) <= limit:
         return shown
     return f"{shown[:limit]}... ({len(str(text))} characters)"
@@ -28,7 +33,7 @@ def echo(text: object, limit: int = MAX_ECHO_CHARS) -> str:
 def cut(text: object, limit: int = 2 * MAX_ECHO_CHARS) -> str:
     """User content inside a longer phrase (a list of column names, a library's message):
     non-printable characters escaped, cut after ``limit`` characters, no quotes."""
-    shown = repr(str(text).encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace"))[1:-1]
+    shown = repr(_printable(text))[1:-1]
     if len(shown) <= limit:
         return shown
     return f"{shown[:limit]}... ({len(str(text))} characters)"
@@ -36,7 +41,7 @@ def cut(text: object, limit: int = 2 * MAX_ECHO_CHARS) -> str:
 
 def show_path(path: str | os.PathLike[str]) -> str:
     """A file name as a terminal can print it: bytes that are not UTF-8 as ``\\xNN``."""
-    return os.fsencode(path).decode("utf-8", "backslashreplace")
+    return os.fsencode(path).decode(errors="backslashreplace")
 
 
 def plural(count: int, noun: str, nouns: str | None = None) -> str:
@@ -52,7 +57,7 @@ def require_utf8(text: str | os.PathLike[str], what: str, fix: str) -> None:
         ConfigError: ``"<what> '...\\xff...' is not valid UTF-8 ...; <fix>"``.
     """
     try:
-        os.fspath(text).encode("utf-8")
+        os.fspath(text).encode()
     except UnicodeEncodeError:
         raise ConfigError(f"{what} '{show_path(text)}' is not valid UTF-8 (a name in another encoding?); "
                           f"{fix}") from None

@@ -134,20 +134,23 @@ def _fix(unit: str, factor: float, target: str) -> str:
 
 
 def check_series(values: object, *, where: str, what: str) -> np.ndarray:
-    """A 1-D series of finite-or-NaN real numbers as floats; strings and 2-D input refused.
+    """A 1-D series of real numbers as floats (one column of a table too); strings and
+    tables of several columns refused.
 
     Raises:
         DataFormatError: ``values`` is not numeric, or not one-dimensional (a table of
             several columns is never flattened into one series).
     """
     array = np.asarray(values)
-    if array.dtype.kind not in "biuf":
+    if array.dtype.kind not in ("b", "i", "u", "f"):
         raise DataFormatError(f"{where}: the {what} are not numbers (found {array.dtype.name} values); "
                               "give one number per value")
+    if array.ndim == 2 and array.shape[1] == 1:  # one column: a series
+        array = array[:, 0]
     if array.ndim != 1:
         raise DataFormatError(f"{where}: the {what} must be one series (1-D), got shape "
                               f"{'x'.join(str(n) for n in array.shape)}; pass one column")
-    return array.astype(float)
+    return array.astype(np.float64)
 
 
 def check_range(values: np.ndarray, quantity: Quantity, *, where: str, column: str, first_row: int = 2) -> np.ndarray:
@@ -245,7 +248,7 @@ def check_derivative(time_s: np.ndarray, position: np.ndarray, rate: np.ndarray,
     mean_rate = 0.5 * (v[1:] + v[:-1])
     with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         derivative = np.diff(x) / dt
-        use = np.isfinite(derivative) & np.isfinite(mean_rate) & (np.abs(mean_rate) > min_rate) & (dt > 0)
+        use = np.isfinite(derivative) & np.isfinite(mean_rate) & (np.abs(mean_rate) > min_rate)
         ratios = derivative[use] / mean_rate[use]
     if ratios.size < min_steps:
         return
@@ -261,7 +264,7 @@ def check_derivative(time_s: np.ndarray, position: np.ndarray, rate: np.ndarray,
     elif abs(times / 2.237 - 1.0) < 0.1:
         hint = f"{rate_column!r} looks like mph: divide it by 2.237 to get {unit}"
     elif abs(times / 1000.0 - 1.0) < 0.1:
-        hint = "the times look like milliseconds: divide them by 1000 to get seconds"
+        hint = "the times look like milliseconds (or the positions like km): give seconds and metres"
     else:
         hint = f"give {rate_column!r} in {unit} and the positions in m over time in s"
     raise DataFormatError(f"{where}: column {rate_column!r} is {times:.3g} times the derivative of "

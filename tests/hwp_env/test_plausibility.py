@@ -190,7 +190,7 @@ def test_derivative_accepts_consistent_speeds_and_a_jump():
 @pytest.mark.parametrize(("factor", "hint"), [
     (3.6, "'v' looks like km/h: divide it by 3.6 to get m/s"),
     (2.237, "'v' looks like mph: divide it by 2.237 to get m/s"),
-    (1000.0, "the times look like milliseconds: divide them by 1000 to get seconds"),
+    (1000.0, "the times look like milliseconds (or the positions like km): give seconds and metres"),
     (1.5, "give 'v' in m/s and the positions in m over time in s"),
     (-1.0, "they run in opposite directions: check the columns' signs and that leader and follower are not "
            "swapped"),
@@ -246,6 +246,11 @@ def test_series_refuses_strings_and_tables():
         check_series(np.array(["800", "8"]), where="f", what="R-R intervals")
     with _raises("f: the R-R intervals must be one series (1-D), got shape 2x3; pass one column"):
         check_series(np.ones((2, 3)), where="f", what="R-R intervals")
+    np.testing.assert_array_equal(check_series(np.ones((3, 1)), where="f", what="v"), [1.0, 1.0, 1.0])
+    with _raises("f: the v must be one series (1-D), got shape 1x3; pass one column"):
+        check_series(np.ones((1, 3)), where="f", what="v")
+    with _raises("f: the v must be one series (1-D), got shape 3x1x1; pass one column"):
+        check_series(np.ones((3, 1, 1)), where="f", what="v")
     with _raises("f: the v must be one series (1-D), got shape ; pass one column"):
         check_series(np.float64(3.0), where="f", what="v")
 
@@ -320,3 +325,94 @@ def test_messages():
     with pytest.raises(ConfigError, match=r"^driver id 'dr\\xffive' is not valid UTF-8 \(a name in another "
                                           r"encoding\?\); pass --driver-id$"):
         require_utf8("dr\udcffive", "driver id", "pass --driver-id")
+
+
+# -- edges found by mutation testing ---------------------------------------------------
+
+
+def test_missing_values_given_as_none_are_no_values():
+    np.testing.assert_array_equal(check_range([None, 30], SPEED, where="f", column="v"), [np.nan, 30.0])
+    check_unit([None, 800], RR_INTERVAL, where="f", column="rr_ms")
+    with pytest.raises(DataFormatError, match=r"the median 0.8 ms"):
+        check_unit([None, 0.8], RR_INTERVAL, where="f", column="rr_ms")
+    rate = [None, *V[1:]]
+    check_derivative(list(T), list(X), rate, where="f", position_column="x", rate_column="v")
+    with pytest.raises(DataFormatError, match=r"3.6 times"):
+        check_derivative(list(T), list(X), [None, *(3.6 * V[1:])], where="f", position_column="x", rate_column="v")
+    with pytest.raises(DataFormatError, match=r"look normalised"):
+        check_screen_coordinates([None, 0.5], [None, 0.5], 1920, 1080, where="g")
+    with pytest.raises(DataFormatError, match=r"row 3: 5000 px"):
+        check_screen_coordinates([None, 5000], [None, 5.0], 1920, 1080, where="g")
+    with pytest.raises(DataFormatError, match=r"column 'y_px', row 3: 5000 px"):
+        check_screen_coordinates([None, 5.0], [None, 5000], 1920, 1080, where="g")
+
+
+def test_a_factor_over_one_divides_and_under_one_multiplies():
+    quantity = Quantity("m", 0.0, 1.0, "high", "low", (("x", 1.5),))
+    with _raises("f: column 'c', row 2: 1.2 m is above the plausible 0 to 1 m (high); the column looks like x: "
+                 "divide it by 1.5 to get m"):
+        check_range(np.array([1.2]), quantity, where="f", column="c")
+
+
+def test_sampling_edges():
+    assert check_sampling(np.array([0.0, 1.0]), Sampling("x", 0.5, 2.0, 0.0, "r"), where="f") == 1.0  # 2 rows
+    with _raises("f: column 'time_s': the drive lasts 9 s (10 rows); a drive needs at least 10 s (simulators log "
+                 "at 1-1000 Hz and one following case lasts over 10 s); pass the whole recording"):
+        check_sampling(np.arange(100.0, 110.0), DRIVE_SAMPLING, where="f")  # a clock that does not start at 0
+    two_hz = Sampling("x", 1.0, 2.0, 0.0, "r")
+    with pytest.raises(DataFormatError, match=r"0.002 Hz, .*; the times look like milliseconds"):
+        check_sampling(np.array([0.0, 500.0, 1000.0]), two_hz, where="f")  # 1000 x rate = the top rate
+    with pytest.raises(DataFormatError, match=r"0.001 Hz, .*; the times look like milliseconds"):
+        check_sampling(np.array([0.0, 1000.0, 2000.0]), two_hz, where="f")  # 1000 x rate = the lowest rate
+    with pytest.raises(DataFormatError, match=r"; check that the times are in seconds$"):
+        check_sampling(np.array([0.0, 2000.0, 4000.0]), two_hz, where="f")
+
+
+def test_derivative_edges():
+    slow = np.full(T.size, 1.0)  # 1 m/s: above the default 0.5 m/s, so checked
+    with pytest.raises(DataFormatError, match=r"3.6 times"):
+        check_derivative(T, T * 1.0, slow * 3.6, where="f", position_column="x", rate_column="v")
+    t = np.arange(0.0, 2.0, 0.1)
+    check_derivative(t, 20.0 * t, np.full(t.size, 10.0), where="f", position_column="x", rate_column="v",
+                     tolerance=2.0)  # ratio exactly 2
+    check_derivative(t, 20.0 * t, np.full(t.size, 40.0), where="f", position_column="x", rate_column="v",
+                     tolerance=2.0)  # ratio exactly 1/2
+    x = 20.0 * t
+    x[1] = 0.0  # the first step is not typical: the message names a typical one
+    with _raises("f: column 'v' is 3.6 times the derivative of 'x' (median over 19 steps; row 7: 72 m/s against "
+                 "20 m/s); 'v' looks like km/h: divide it by 3.6 to get m/s"):
+        check_derivative(t, x, np.full(t.size, 72.0), where="f", position_column="x", rate_column="v")
+    with _raises("f: column 'v' is inf times the derivative of 'x' (median over 19 steps; row 2: 25 m/s against "
+                 "0 m/s); they run in opposite directions: check the columns' signs and that leader and follower "
+                 "are not swapped"):
+        check_derivative(t, np.zeros(t.size), np.full(t.size, 25.0), where="f", position_column="x",
+                         rate_column="v")
+
+
+def test_derivative_with_repeated_times_and_gaps_warns_nothing():
+    t, x, v = T.copy(), X.copy(), V.copy()
+    t[20] = t[19]  # a repeated time: 0/0 and x/0
+    x[30], v[40] = np.nan, np.nan
+    with np.errstate(all="raise"):
+        check_derivative(t, x, v, where="f", position_column="x", rate_column="v")
+
+
+def test_series_kinds():
+    for values in (np.array([1, 2], dtype=np.uint8), np.array([1, 2], dtype=np.int64), np.array([True, False]),
+                   np.array([1.0, 2.0], dtype=np.float32)):
+        assert check_series(values, where="f", what="v").dtype == np.float64
+    for values in (np.array([1 + 2j]), np.array(["1"]), np.array([b"1"]), np.array([None], dtype=object)):
+        with pytest.raises(DataFormatError, match=r"are not numbers"):
+            check_series(values, where="f", what="v")
+
+
+def test_screen_coordinates_need_both():
+    # a sample counts where both coordinates are given: the normalised test ignores the others
+    with pytest.raises(DataFormatError, match=r"look normalised"):
+        check_screen_coordinates(np.array([0.5, 0.2]), np.array([0.5, np.nan]), 1920, 1080, where="g")
+    check_screen_coordinates(np.array([np.nan, 5.0]), np.array([0.5, np.nan]), 1920, 1080, where="g")
+
+
+def test_messages_of_non_utf8_names():
+    assert cut("dr\udcffive") == "dr\\\\xffive"
+    assert echo("a\udcff") == "'a\\\\xff'"
