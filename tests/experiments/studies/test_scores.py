@@ -184,3 +184,13 @@ def test_pyedflib_prints_nothing_on_a_broken_edf(files, tmp_path, capfd):
     assert captured.out == ""
     assert captured.err.startswith(f"hwp workload: error: {broken}: not a readable EDF/EDF+ file (") and \
         captured.err.count("\n") == 1
+
+
+def test_one_driver_and_one_recording_are_counted_in_the_singular(files, tmp_path, capsys):
+    answers = tmp_path / "answers.csv"
+    answers.write_text("driver_id,algorithm,item_1,item_2,item_3,item_4,item_5\n1,P,5,4,5,4,5\n1,C1,3,3,4,3,3\n")
+    assert main(["questionnaire", str(answers), "--out", str(tmp_path / "t.csv")]) == 0
+    assert capsys.readouterr().out == f"hwp questionnaire: mean score P 4.60, C1 3.20 (1 driver); written to " \
+                                      f"{tmp_path / 't.csv'}\n"
+    assert main(["workload", str(files["rr_csv"]), "--out", str(tmp_path / "w.csv")]) == 0
+    assert capsys.readouterr().out.splitlines()[-1].startswith("hwp workload: 1 recording, paper bands")
