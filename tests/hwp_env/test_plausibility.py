@@ -370,8 +370,8 @@ def test_sampling_edges():
 
 def test_derivative_edges():
     slow = np.full(T.size, 1.0)  # 1 m/s: above the default 0.5 m/s, so checked
-    with pytest.raises(DataFormatError, match=r"3.6 times"):
-        check_derivative(T, T * 1.0, slow * 3.6, where="f", position_column="x", rate_column="v")
+    with pytest.raises(DataFormatError, match=r"0.278 times"):
+        check_derivative(T, T * 3.6, slow, where="f", position_column="x", rate_column="v")
     t = np.arange(0.0, 2.0, 0.1)
     check_derivative(t, 20.0 * t, np.full(t.size, 10.0), where="f", position_column="x", rate_column="v",
                      tolerance=2.0)  # ratio exactly 2
@@ -391,7 +391,8 @@ def test_derivative_edges():
 
 def test_derivative_with_repeated_times_and_gaps_warns_nothing():
     t, x, v = T.copy(), X.copy(), V.copy()
-    t[20] = t[19]  # a repeated time: 0/0 and x/0
+    t[20], x[20] = t[19], x[19]  # a repeated sample: 0/0
+    t[60] = t[59]  # a repeated time: x/0
     x[30], v[40] = np.nan, np.nan
     with np.errstate(all="raise"):
         check_derivative(t, x, v, where="f", position_column="x", rate_column="v")
