@@ -33,7 +33,7 @@ def echo(text: object, limit: int = MAX_ECHO_CHARS) -> str:
 def cut(text: object, limit: int = 2 * MAX_ECHO_CHARS) -> str:
     """User content inside a longer phrase (a list of column names, a library's message):
     non-printable characters escaped, cut after ``limit`` characters, no quotes."""
-    shown = repr(_printable(text))[1:-1]
+    shown = "".join(c if c.isprintable() else repr(c)[1:-1] for c in _printable(text))
     if len(shown) <= limit:
         return shown
     return f"{shown[:limit]}... ({len(str(text))} characters)"

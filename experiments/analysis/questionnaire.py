@@ -61,7 +61,7 @@ def _as_int(value: object, *, column: str, row: int, allowed: tuple[int, ...]) -
                               f"{allowed[0]}-{allowed[-1]} (drop the row of a question not answered)")
     try:
         number = float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):  # OverflowError: a 1,000-digit integer
         number = float("nan")
     if not np.isfinite(number) or number != int(number) or int(number) not in allowed:
         shown = f"{number:g}" if np.isfinite(number) or isinstance(value, float) else echo(value)

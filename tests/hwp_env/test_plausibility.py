@@ -316,6 +316,7 @@ def test_messages():
     assert echo("x" * 1200, limit=10) == "'xxxxxxxxx... (1200 characters)"
     assert echo("dr\udcffive") == "'dr\\\\xffive'"
     assert cut("a, b\x01") == "a, b\\x01"
+    assert cut("it's \"x\"\n") == "it's \"x\"\\n"
     assert cut("y" * 120) == "y" * 120
     assert cut("y" * 121) == "y" * 120 + "... (121 characters)"
     assert cut("y" * 30, limit=5) == "yyyyy... (30 characters)"
@@ -415,5 +416,5 @@ def test_screen_coordinates_need_both():
 
 
 def test_messages_of_non_utf8_names():
-    assert cut("dr\udcffive") == "dr\\\\xffive"
+    assert cut("dr\udcffive") == "dr\\xffive"  # as show_path prints it
     assert echo("a\udcff") == "'a\\\\xff'"

@@ -191,7 +191,7 @@ def run_drive(args: DriveArgs) -> DriveResult:
     _check(args)
     out = check_output_folder(args.out)
     prefix = f"{args.participant}-{args.session}-{args.scenario}"
-    done = sorted(out.glob(f"{glob_escape(prefix)}-*.parquet"))
+    done = sorted(out.glob(f"{glob_escape(prefix)}-*.parquet"), key=lambda p: (".gaze." in p.name, p.name))
     if done:  # the recorder refuses too, but names its own parameter, not an option of this command
         raise ConfigError(f"{out} already holds the {args.scenario} drive of participant {args.participant!r}, "
                           f"session {args.session!r} ({done[0].name}); pass another --session or --out")

@@ -88,6 +88,7 @@ def _with(row: int, **changes) -> pd.DataFrame:
         (_with(9, grade=np.nan), r"^column 'grade', row 9: the cell is empty; every answer needs an integer 1-5 "
                                  r"\(drop the row of a question not answered\)$"),
         (_with(9, grade="  "), r"^column 'grade', row 9: the cell is empty"),
+        (_with(3, grade=int("9" * 1200)), r"^column 'grade', row 3: '9{59}\.\.\. \(1200 characters\) is invalid"),
         (_with(4, grade="x" * 1200), r"^column 'grade', row 4: 'x{59}\.\.\. \(1200 characters\) is invalid; use an "
                                      r"integer 1-5$"),
         (_with(6, item=6), r"column 'item', row 6: 6 is invalid"),

@@ -229,6 +229,9 @@ def _no_x_kmh() -> dict[str, np.ndarray]:
     pytest.param(lambda: _set("gap_m", 100, 1e300),
                  "column 'gap_m', row 102: 1e+300 m is above the plausible 0 to 1000 m (no driver follows a leader "
                  "1 km ahead); check the column's unit (m)", id="gap-1e300"),
+    pytest.param(lambda: {k: v[:1] for k, v in _drive_rows().items()},
+                 "column 'time_s': the drive has 1 row; it needs samples at 1-1000 Hz (simulators log at 1-1000 Hz "
+                 "and one following case lasts over 10 s)", id="1-row"),
     pytest.param(_short,
                  "column 'time_s': the drive lasts 0.9 s (10 rows); a drive needs at least 10 s (simulators log at "
                  "1-1000 Hz and one following case lasts over 10 s); pass the whole recording", id="10-rows"),

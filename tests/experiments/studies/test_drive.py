@@ -333,7 +333,7 @@ def test_a_second_drive_of_the_same_session_names_the_options_to_change(tmp_path
     before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
     capsys.readouterr()
     assert main(argv) == 2
-    log = sorted(n for n in before if n.endswith(".parquet"))[0]
+    log = sorted(n for n in before if n.endswith(".parquet") and ".gaze." not in n)[0]
     assert capsys.readouterr().err == (f"hwp drive: error: {tmp_path} already holds the following drive of participant "
                                        f"'virtual-3', session 'a' ({log}); pass another --session or --out\n")
     assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before
