@@ -12,6 +12,7 @@ physical reasons: ``docs/recordings.md`` ("Plausibility checks").
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -85,7 +86,8 @@ GAP = Quantity("m", 0.0, 1000.0, "no driver follows a leader 1 km ahead",
 LATERAL_OFFSET = Quantity("m", -8.0, 8.0, "two lane widths from the lane centre",
                           "two lane widths from the lane centre", (("cm", 100.0), ("mm", 1000.0)))
 #: Longitudinal accelerations [m/s^2]: 1.5 g is beyond a car's tyre grip.
-ACCELERATION = Quantity("m/s^2", -15.0, 15.0, "1.5 g, beyond a car's tyre grip", "1.5 g, beyond a car's tyre grip")
+ACCELERATION = Quantity("m/s^2", -15.0, 15.0, "1.5 g, beyond a car's tyre grip", "1.5 g, beyond a car's tyre grip",
+                        (("cm/s^2", 100.0),))
 #: R-R intervals [ms]: 240 bpm down to 24 bpm.
 RR_INTERVAL = Quantity("ms", 250.0, 2500.0, "24 beats per minute", "240 beats per minute",
                        (("s", 0.001), ("us", 1000.0)))
@@ -231,13 +233,16 @@ def check_sampling(time_s: np.ndarray, sampling: Sampling, *, where: str, column
 
 def check_derivative(time_s: np.ndarray, position: np.ndarray, rate: np.ndarray, *, where: str,
                      position_column: str, rate_column: str, unit: str = "m/s", min_rate: float = 0.5,
-                     tolerance: float = 1.4, min_steps: int = 10, first_row: int = 2) -> None:
+                     tolerance: float = 1.4, min_steps: int = 10, first_row: int = 2,
+                     explain: Callable[[], None] | None = None) -> None:
     """Refuse a rate (a speed) that disagrees with the derivative of its position.
 
     Over the steps where both samples are finite and ``|rate| > min_rate``, the median of
     ``d(position)/dt / rate`` must lie within ``[1 / tolerance, tolerance]``: km/h speeds
     give 1/3.6, mph speeds 1/2.24, time in ms 1/1000. A position jump (a new leader) is one
     outlier step and does not move the median. Fewer than ``min_steps`` such steps: no check.
+    A ratio that names no unit (the wrong sign, an odd factor) calls ``explain`` first,
+    whose own error (a value out of range) says better what is wrong.
 
     Raises:
         DataFormatError: naming both columns, the median ratio, a row where the ratio is
@@ -257,12 +262,18 @@ def check_derivative(time_s: np.ndarray, position: np.ndarray, rate: np.ndarray,
         return
     i = int(np.flatnonzero(use)[np.argmin(np.abs(ratios - ratio))])
     times = 1.0 / ratio if ratio != 0 else float("inf")
+    named = any(abs(times / factor - 1.0) < 0.1 for factor in (3.6, 2.237, 0.01, 1000.0))
+    if explain is not None and (ratio <= 0 or not named):
+        explain()
     if ratio <= 0:
-        hint = "they run in opposite directions: check the columns' signs and that leader and follower are not swapped"
+        hint = ("they run in opposite directions: check the columns' signs and that leader and follower are not "
+                "swapped")
     elif abs(times / 3.6 - 1.0) < 0.1:
         hint = f"{rate_column!r} looks like km/h: divide it by 3.6 to get {unit}"
     elif abs(times / 2.237 - 1.0) < 0.1:
         hint = f"{rate_column!r} looks like mph: divide it by 2.237 to get {unit}"
+    elif abs(times * 100.0 - 1.0) < 0.1:
+        hint = f"{position_column!r} looks like cm: divide it by 100 to get m"
     elif abs(times / 1000.0 - 1.0) < 0.1:
         hint = "the times look like milliseconds (or the positions like km): give seconds and metres"
     else:

@@ -349,11 +349,17 @@ def _check_physics(arrays: dict[str, np.ndarray], names: dict[str, str], path: P
     """Sampling, each speed against its position's derivative (km/h, mph, ms), then ranges."""
     where = show_path(path)
     check_sampling(arrays["time_s"], PAIR_SAMPLING, where=where, column=names["time_s"])
-    for who in ("leader", "follower"):
+    def ranges() -> None:
+        for who in ("leader", "follower"):
+            check_range(arrays[f"{who}_speed_mps"], SPEED, where=where, column=names[f"{who}_speed_mps"])
+        check_range(np.maximum(arrays["gap_m"], 0.0), GAP, where=where,
+                    column=names.get("gap_m", "gap (from positions)"))
+
+    for who in ("leader", "follower"):  # the derivative tells km/h from mph; a range names a 1e308 better
         check_derivative(arrays["time_s"], arrays[f"{who}_position_m"], arrays[f"{who}_speed_mps"], where=where,
-                         position_column=names[f"{who}_position_m"], rate_column=names[f"{who}_speed_mps"])
-        check_range(arrays[f"{who}_speed_mps"], SPEED, where=where, column=names[f"{who}_speed_mps"])
-    check_range(np.maximum(arrays["gap_m"], 0.0), GAP, where=where, column=names.get("gap_m", "gap (from positions)"))
+                         position_column=names[f"{who}_position_m"], rate_column=names[f"{who}_speed_mps"],
+                         explain=ranges)
+    ranges()
 
 
 def _build(

@@ -92,19 +92,24 @@ def _check_physics(cols: dict[str, np.ndarray], where: str) -> None:
     """Ranges and the speeds against the positions' derivative (``docs/recordings.md``; the
     sampling is checked first, in :func:`_read`)."""
     t = check_series(cols["time_s"], where=where, what="times")
-    # The derivatives first: their ratio tells km/h (3.6) from mph (2.24), a range cannot.
+
+    def ranges() -> None:
+        for name, quantity in QUANTITIES.items():
+            if name in cols:
+                values = cols[name]
+                if name == "gap_m" and "collision" in cols:  # a collision may end with the cars overlapping
+                    values = np.where(cols["collision"], np.nan, values)
+                check_range(values, quantity, where=where, column=name)
+
+    # The derivatives first: their ratio tells km/h (3.6) from mph (2.24), a range cannot;
+    # a ratio that names no unit (one column in km/h, a 1e308) defers to the ranges.
     if "ego_x_m" in cols:
         check_derivative(t, cols["ego_x_m"], cols["ego_speed_mps"], where=where, position_column="ego_x_m",
-                         rate_column="ego_speed_mps")
+                         rate_column="ego_speed_mps", explain=ranges)
     relative = cols["leader_speed_mps"] - cols["ego_speed_mps"]
     check_derivative(t, cols["gap_m"], relative, where=where, position_column="gap_m",
-                     rate_column="leader_speed_mps - ego_speed_mps")
-    for name, quantity in QUANTITIES.items():
-        if name in cols:
-            values = cols[name]
-            if name == "gap_m" and "collision" in cols:  # a collision may end with the cars overlapping
-                values = np.where(cols["collision"], np.nan, values)
-            check_range(values, quantity, where=where, column=name)
+                     rate_column="leader_speed_mps - ego_speed_mps", explain=ranges)
+    ranges()
 
 
 def _read(path: Path) -> dict[str, np.ndarray]:

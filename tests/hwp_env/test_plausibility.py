@@ -418,3 +418,30 @@ def test_screen_coordinates_need_both():
 def test_messages_of_non_utf8_names():
     assert cut("dr\udcffive") == "dr\\xffive"  # as show_path prints it
     assert echo("a\udcff") == "'a\\\\xff'"
+
+
+def test_derivative_names_positions_in_cm():
+    with pytest.raises(DataFormatError, match=r"column 'v' is 0.01 times the derivative of 'x' .*; 'x' looks like "
+                                              r"cm: divide it by 100 to get m$"):
+        check_derivative(T, X * 100.0, V, where="f", position_column="x", rate_column="v")
+
+
+def test_derivative_lets_a_range_explain_an_unnamed_mismatch():
+    def explain():
+        raise DataFormatError("out of range")
+
+    with _raises("out of range"):  # an odd factor
+        check_derivative(T, X, V * 1.5, where="f", position_column="x", rate_column="v", explain=explain)
+    with _raises("out of range"):  # the wrong sign
+        check_derivative(T, X, -V, where="f", position_column="x", rate_column="v", explain=explain)
+    for factor in (3.6, 2.237, 1000.0):  # a named unit is the better message
+        with pytest.raises(DataFormatError, match=r"times the derivative"):
+            check_derivative(T, X, V * factor, where="f", position_column="x", rate_column="v", explain=explain)
+    with pytest.raises(DataFormatError, match=r"looks like cm"):
+        check_derivative(T, X * 100.0, V, where="f", position_column="x", rate_column="v", explain=explain)
+    calls = []
+    check_derivative(T, X, V, where="f", position_column="x", rate_column="v", explain=lambda: calls.append(1))
+    with pytest.raises(DataFormatError, match=r"1.5 times"):  # explain found nothing: the mismatch stands
+        check_derivative(T, X, V * 1.5, where="f", position_column="x", rate_column="v",
+                         explain=lambda: calls.append(1))
+    assert calls == [1]

@@ -216,9 +216,9 @@ def _no_x_kmh() -> dict[str, np.ndarray]:
                  "widths from the lane centre); the column looks like cm: divide it by 100 to get m",
                  id="offsets-in-cm"),
     pytest.param(lambda: _scaled(gap_m=-1.0),
-                 "column 'leader_speed_mps - ego_speed_mps' is -1 times the derivative of 'gap_m' (median over "
-                 "156 steps; row 11: 1.46146 m/s against -1.46146 m/s); they run in opposite directions: check the "
-                 "columns' signs and that leader and follower are not swapped", id="negative-gaps"),
+                 "column 'gap_m', row 2: -40 m is below the plausible 0 to 1000 m (a negative gap means the cars "
+                 "overlap: a collision, or leader and follower swapped); check the column's unit (m)",
+                 id="negative-gaps"),
     pytest.param(lambda: _set("gap_m", 50, -3.0),
                  "column 'gap_m', row 52: -3 m is below the plausible 0 to 1000 m (a negative gap means the cars "
                  "overlap: a collision, or leader and follower swapped); check the column's unit (m)",
