@@ -276,7 +276,8 @@ def test_non_utf8_file_name_needs_a_driver_id_and_a_utf8_out(tmp_path, capsys):
 
 def test_a_binary_cell_is_echoed_short(tmp_path, capsys):
     junk = "".join(chr(c) for c in range(1, 9)) * 150  # 1.2 KB of control characters
-    csv = _write(tmp_path / "drive.csv", HEADER + f"0,0,{junk},0,25,40\n0.1,0,25,0,25,40\n")
+    rows = "".join(f"{0.1 * i:.1f},0,25,0,25,40\n" for i in range(1, 201))
+    csv = _write(tmp_path / "drive.csv", HEADER + f"0,0,{junk},0,25,40\n" + rows)
     assert main(["import-drive", str(csv), "--out", str(tmp_path / "o.parquet")]) == 2
     err = capsys.readouterr().err
     assert err == (f"hwp import-drive: error: {csv}: column 'ego_speed_mps', row 2: "
