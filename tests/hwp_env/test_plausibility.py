@@ -445,3 +445,16 @@ def test_derivative_lets_a_range_explain_an_unnamed_mismatch():
         check_derivative(T, X, V * 1.5, where="f", position_column="x", rate_column="v",
                          explain=lambda: calls.append(1))
     assert calls == [1]
+
+
+def test_derivative_zero_ratio_is_explained_and_odd_position_factors_are_not_named():
+    def explain():
+        raise DataFormatError("out of range")
+
+    t = np.arange(0.0, 2.0, 0.1)
+    with _raises("out of range"):  # a position that never moves: ratio 0
+        check_derivative(t, np.zeros(t.size), np.full(t.size, 25.0), where="f", position_column="x",
+                         rate_column="v", explain=explain)
+    with pytest.raises(DataFormatError, match=r"0.02 times .*; give 'v' in m/s and the positions in m over time in "
+                                              r"s$"):
+        check_derivative(T, X * 50.0, V, where="f", position_column="x", rate_column="v")
