@@ -89,9 +89,9 @@ QUANTITIES = {"ego_lateral_offset_m": LATERAL_OFFSET, "leader_lateral_offset_m":
 
 
 def _check_physics(cols: dict[str, np.ndarray], where: str) -> None:
-    """Ranges and the speeds against the positions' derivative (``docs/recordings.md``; the
-    sampling is checked first, in :func:`_read`)."""
+    """Sampling, ranges and the speeds against the positions' derivative (``docs/recordings.md``)."""
     t = check_series(cols["time_s"], where=where, what="times")
+    check_sampling(t, DRIVE_SAMPLING, where=where)
 
     def ranges() -> None:
         for name, quantity in QUANTITIES.items():
@@ -116,7 +116,8 @@ def _read(path: Path) -> dict[str, np.ndarray]:
     """Every column of the drive CSV, checked; the leader's NaN where there is none."""
     table = read_csv_table(path, what="drive CSV", required=REQUIRED, doc=RECORDINGS_DOC)
     cols = {"time_s": numeric_column(table, "time_s", path, unit="s")}
-    check_sampling(cols["time_s"], DRIVE_SAMPLING, where=show_path(path))
+    if cols["time_s"].size < 2:
+        check_sampling(cols["time_s"], DRIVE_SAMPLING, where=show_path(path))  # "1 row", not "not constant"
     dt = np.diff(cols["time_s"])
     step = float(np.median(dt)) if dt.size else 0.0
     bad = np.flatnonzero(~(np.abs(dt - step) <= 1e-6 + 1e-3 * step) | (dt <= 0))
