@@ -25,6 +25,18 @@ from hwp_env.csv_tables import numeric_column, read_csv_table
 from hwp_env.errors import ConfigError, DataFormatError
 from hwp_env.io import atomic_write_text, check_output
 from hwp_env.logs import EPISODE_SCHEMA, EpisodeLog, write_table, load_episode
+from hwp_env.messages import plural, require_utf8, show_path
+from hwp_env.plausibility import (
+    ACCELERATION,
+    DRIVE_SAMPLING,
+    GAP,
+    LATERAL_OFFSET,
+    SPEED,
+    check_derivative,
+    check_range,
+    check_sampling,
+    check_series,
+)
 
 __all__ = [
     "DRIVE_CSV_FORMAT",
@@ -71,10 +83,41 @@ def _flag_column(table: pd.DataFrame, name: str, path: Path) -> np.ndarray:
     return values.astype(bool)
 
 
+#: The physical range of each numeric column (:mod:`hwp_env.plausibility`).
+QUANTITIES = {"ego_lateral_offset_m": LATERAL_OFFSET, "leader_lateral_offset_m": LATERAL_OFFSET,
+              "ego_speed_mps": SPEED, "leader_speed_mps": SPEED, "gap_m": GAP, "ego_accel_mps2": ACCELERATION}
+
+
+def _check_physics(cols: dict[str, np.ndarray], where: str) -> None:
+    """Sampling, ranges and the speeds against the positions' derivative (``docs/recordings.md``)."""
+    t = check_series(cols["time_s"], where=where, what="times")
+    check_sampling(t, DRIVE_SAMPLING, where=where)
+
+    def ranges() -> None:
+        for name, quantity in QUANTITIES.items():
+            if name in cols:
+                values = cols[name]
+                if name == "gap_m" and "collision" in cols:  # a collision may end with the cars overlapping
+                    values = np.where(cols["collision"], np.nan, values)
+                check_range(values, quantity, where=where, column=name)
+
+    # The derivatives first: their ratio tells km/h (3.6) from mph (2.24), a range cannot;
+    # a ratio that names no unit (one column in km/h, a 1e308) defers to the ranges.
+    if "ego_x_m" in cols:
+        check_derivative(t, cols["ego_x_m"], cols["ego_speed_mps"], where=where, position_column="ego_x_m",
+                         rate_column="ego_speed_mps", explain=ranges)
+    relative = cols["leader_speed_mps"] - cols["ego_speed_mps"]
+    check_derivative(t, cols["gap_m"], relative, where=where, position_column="gap_m",
+                     rate_column="leader_speed_mps - ego_speed_mps", explain=ranges)
+    ranges()
+
+
 def _read(path: Path) -> dict[str, np.ndarray]:
     """Every column of the drive CSV, checked; the leader's NaN where there is none."""
     table = read_csv_table(path, what="drive CSV", required=REQUIRED, doc=RECORDINGS_DOC)
     cols = {"time_s": numeric_column(table, "time_s", path, unit="s")}
+    if cols["time_s"].size < 2:
+        check_sampling(cols["time_s"], DRIVE_SAMPLING, where=show_path(path))  # "1 row", not "not constant"
     dt = np.diff(cols["time_s"])
     step = float(np.median(dt)) if dt.size else 0.0
     bad = np.flatnonzero(~(np.abs(dt - step) <= 1e-6 + 1e-3 * step) | (dt <= 0))
@@ -109,6 +152,7 @@ def _read(path: Path) -> dict[str, np.ndarray]:
                                   "drive has one sync event")
         if sync.size:
             cols["sync_time_s"] = cols["time_s"][sync[0]]
+    _check_physics(cols, show_path(path))
     return cols
 
 
@@ -224,11 +268,15 @@ def import_drive(csv_path: str | os.PathLike[str], out: str | os.PathLike[str], 
     leader speed rounded to 1 km/h.
 
     Raises:
-        DataFormatError: naming file, column and row of the first bad cell.
+        DataFormatError: naming file, column and row of the first bad cell, or a column
+            that is physically implausible (its likely unit named; ``docs/recordings.md``).
+        ConfigError: a driver id that is not valid UTF-8.
     """
     path, out = Path(csv_path), check_output(out, inputs=[csv_path], force=force, force_flag=FORCE_FLAG)
     if out.suffix.lower() != ".parquet":  # an episode log is Parquet: a name that says otherwise is refused
         raise ConfigError(f"--out {out}: an episode log is written as Parquet; name it *.parquet")
+    require_utf8(out, "--out", "name the log in UTF-8")
+    require_utf8(str(driver_id), "driver id", "pass --driver-id")
     cols = _read(path)
     step = float(np.median(np.diff(cols["time_s"])))
     stage = _stages(cols)
@@ -248,7 +296,7 @@ def import_drive(csv_path: str | os.PathLike[str], out: str | os.PathLike[str], 
         "config": {"stage_speeds_kmh": speeds, "lane_width_m": lane_width_m, "ego_width_m": ego_width_m},
         "driver_id": str(driver_id), "scenario": "following" if labels else "free",
         **({"sync_time_s": float(cols["sync_time_s"])} if "sync_time_s" in cols else {}),
-        "source": {"format": DRIVE_CSV_FORMAT, "file": path.name,
+        "source": {"format": DRIVE_CSV_FORMAT, "file": show_path(path.name),
                    "cases": f"found from the leader's offsets (threshold {case_options.threshold_m:g} m, pause "
                             f"{case_options.pause_s:g} s)" if found else "case_index markers"},
     }
@@ -281,9 +329,10 @@ def _main(args: argparse.Namespace) -> int:
                        lane_width_m=args.lane_width_m, ego_width_m=args.ego_width_m,
                        case_options=CaseOptions(args.case_threshold_m, args.case_pause_s), force=args.force)
     meta = log.metadata
-    print(f"hwp import-drive: {meta['n_steps'] + 1} samples, {len(meta['config']['stage_speeds_kmh'])} stage(s) "
-          f"at {meta['config']['stage_speeds_kmh']} km/h, {len(meta['cases'])} case(s) ({meta['source']['cases']}); "
-          f"driver {meta['driver_id']!r}, written to {args.out}")
+    print(f"hwp import-drive: {plural(meta['n_steps'] + 1, 'sample')}, "
+          f"{plural(len(meta['config']['stage_speeds_kmh']), 'stage')} at {meta['config']['stage_speeds_kmh']} km/h, "
+          f"{plural(len(meta['cases']), 'case')} ({meta['source']['cases']}); "
+          f"driver {meta['driver_id']!r}, written to {show_path(args.out)}")
     return 0
 
 
@@ -292,7 +341,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "import-drive", help="a drive from another simulator (generic CSV) as an hwp.episode/1 log",
         description="Convert a drive CSV (time_s, ego_lateral_offset_m, ego_speed_mps, leader_lateral_offset_m, "
                     "leader_speed_mps, gap_m; optional ego_accel_mps2, ego_x_m, leader_in_lane, stage_index, "
-                    "case_index, collision) into an hwp.episode/1 log that hwp personalize reads. Without "
+                    "case_index, collision, event with one 'sync' row) into an hwp.episode/1 log that hwp personalize reads. Without "
                     "case_index, cases are found from the leader's lateral excursions. Format: docs/recordings.md.")
     parser.add_argument("csv", metavar="CSV", help="the drive CSV")
     parser.add_argument("--out", required=True, help="episode log to write (.parquet)")
