@@ -29,9 +29,14 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from controllers.profiles import get_profile, load_profiles
+from experiments.analysis.ecg import load_heart_recording, recording_kind, workload_table
 from experiments.analysis.questionnaire import ITEMS, TABLE3_ITEMS, read_responses
+from experiments.analysis.workload import HrvSettings
 from experiments.cli.options import integer, number
-from hwp_env.errors import ConfigError, DataFormatError
+from experiments.runner.core import LOCK_FILE, OutputLockedError, output_lock
+from experiments.studies.population import make_population
+from hwp_env.errors import ConfigError, DataFormatError, HwpError
 from hwp_env.io import (
     atomic_move,
     atomic_path,
@@ -78,6 +83,8 @@ class StudyArgs:
     questionnaire: str | None = None
     ecg: dict[str, str] = field(default_factory=dict)
     gaze: dict[str, str] = field(default_factory=dict)
+    #: Drive -> a heart recording replacing the one recorded (the old file is kept beside it).
+    replace: dict[str, str] = field(default_factory=dict)
     device: str = "keyboard"
     device_map: str = "g29"
     joystick: int = 0
@@ -165,11 +172,39 @@ class Session:
                                           "restore it from a backup or start a new participant folder")
 
 
+def check_heart_recording(option: str, drive: str, path: str) -> None:
+    """Refuse a heart recording ``hwp analyse-study`` could not analyse, when it is attached.
+
+    The file is read and its HRV computed as ``hwp analyse-study`` does (its range checks:
+    :mod:`experiments.analysis.workload`); a recording that passes only with its artefacts
+    removed is accepted (``analyse-study --artefacts remove``). A raw-ECG CSV needs the rate
+    that only ``analyse-study --sampling-rate-hz`` gives, so only its header is checked here.
+    """
+    source = Path(path)
+    if source.suffix.lower() not in HEART_SUFFIXES:
+        raise ConfigError(f"{option} {drive}={path}: a heart recording must end in {'/'.join(HEART_SUFFIXES)} "
+                          "(EDF/EDF+, BDF, R-R CSV or text, .npy; docs/recordings.md)")
+    try:
+        if recording_kind(source) == "ecg-csv":
+            return
+        recording = load_heart_recording(source)
+        try:
+            workload_table([recording], HrvSettings())
+        except DataFormatError as strict:
+            try:
+                workload_table([recording], HrvSettings(artefacts="remove"))
+            except DataFormatError:
+                raise strict from None
+    except HwpError as err:
+        raise ConfigError(f"{option} {drive}: {err}; nothing was recorded: fix the file and rerun") from None
+
+
 def _check_args(args: StudyArgs) -> None:
+    """Every check of the arguments alone, before anything is written."""
     if not args.participant or not all(c.isalnum() or c in "_.-" for c in args.participant) \
             or args.participant.startswith("."):
         raise ConfigError(f"--participant {args.participant!r} must be letters, digits, '_', '.' or '-'")
-    for option, mapping in (("--ecg", args.ecg), ("--gaze", args.gaze)):
+    for option, mapping in (("--ecg", args.ecg), ("--gaze", args.gaze), ("--replace", args.replace)):
         for drive, path in mapping.items():
             if drive not in DRIVES:
                 raise ConfigError(f"{option} {drive}={path}: the drive must be one of {', '.join(DRIVES)}")
@@ -180,6 +215,40 @@ def _check_args(args: StudyArgs) -> None:
             raise ConfigError(f"{what} {path}: no such file")
     if args.profiles and args.virtual_participant is None:
         raise ConfigError("--profiles needs --virtual-participant: they are the virtual participant's truth profiles")
+    for drive in sorted(set(args.ecg) & set(args.replace)):
+        raise ConfigError(f"--ecg {drive} and --replace {drive}: give one (--ecg attaches a drive's first "
+                          "recording, --replace replaces a recorded one)")
+    for drive, path in args.gaze.items():
+        if not (path.endswith(".gaze.parquet") or Path(path).suffix.lower() == ".csv"):
+            raise ConfigError(f"--gaze {drive}={path}: give the eye tracker's CSV (.csv) or a hwp.gaze/1 log "
+                              "(.gaze.parquet)")
+    for option, mapping in (("--ecg", args.ecg), ("--replace", args.replace)):
+        for drive, path in mapping.items():
+            check_heart_recording(option, drive, path)
+    if args.questionnaire is not None:
+        try:
+            read_responses(args.questionnaire)
+        except DataFormatError as err:
+            raise ConfigError(f"--questionnaire: {err}; nothing was recorded: fix the file and rerun") from None
+
+
+def _check_participant(args: StudyArgs, virtual: str | None, profiles: str | None) -> None:
+    """The checks that need the participant (given now or recorded), before anything is written."""
+    if virtual is None:
+        return
+    if args.gaze:
+        drive = min(args.gaze)
+        raise ConfigError(f"--gaze {drive}={args.gaze[drive]}: the virtual participant {virtual}'s gaze is "
+                          "simulated; leave --gaze out")
+    if args.questionnaire is not None:
+        raise ConfigError(f"--questionnaire {args.questionnaire}: the virtual participant {virtual} answers "
+                          "itself (synthetic grades); leave --questionnaire out")
+    try:
+        get_profile(load_profiles(profiles) if profiles else make_population("table2", 0), virtual)
+    except HwpError as err:
+        where = f"--profiles {profiles}" if profiles else "hwp manual's table2 population (seed 0)"
+        raise ConfigError(f"--virtual-participant {virtual}: not a driver of {where} ({err}); give one of its "
+                          "driver ids") from None
 
 
 def _options(args: StudyArgs) -> dict[str, Any]:
@@ -189,7 +258,11 @@ def _options(args: StudyArgs) -> dict[str, Any]:
 
 
 def open_session(args: StudyArgs) -> Session:
-    """The participant's session: created with its ids and ride order, or resumed."""
+    """The participant's session: created with its ids and ride order, or resumed.
+
+    Call it holding the participant folder's lock (:func:`run_study` does); every argument
+    is checked before ``session.json`` is first written.
+    """
     _check_args(args)
     study = check_output_folder(args.out)
     folder = study / args.participant
@@ -203,10 +276,17 @@ def open_session(args: StudyArgs) -> Session:
                 raise ConfigError(f"{args.participant} was started with {option} {recorded[key]!r}, not "
                                   f"{given[key]!r}: rerun with the recorded value (or leave {option} out), or use a "
                                   "new --participant")
+        _check_participant(args, recorded["virtual_participant"], recorded.get("profiles"))
         session = Session(folder, manifest)
+        _finish_replacements(session)
         session.verify()
         return session
-    if folder.exists() and any(folder.iterdir()):
+    _check_participant(args, args.virtual_participant, args.profiles)
+    if args.replace:
+        drive = min(args.replace)
+        raise ConfigError(f"--replace {drive}={args.replace[drive]}: {args.participant} has no recorded session; "
+                          f"give the recording with --ecg {drive}=FILE")
+    if folder.exists() and any(p.name != LOCK_FILE for p in folder.iterdir()):
         raise ConfigError(f"{folder} holds files but no {MANIFEST}; give a new --participant or an empty folder")
     seed = args.seed or 0
     order = ride_order(seed)
@@ -315,11 +395,11 @@ def _record(session: Session, args: StudyArgs, step: str) -> None:
             raise ConfigError(f"--ecg {drive}={heart}: a ride's heart recording must end in {'/'.join(HEART_SUFFIXES)}")
         name = source.name if drive in PILOTS else f"recordings/{drive}-{source.name}"
         files[f"{folder}/{name}"] = _copy(source, stage / "heart" / source.name)
-        inputs["ecg"] = {"source": str(source.resolve()), "sha256": file_sha256(source)}
+        inputs["ecg"] = {"source": str(source.resolve()), "sha256": file_sha256(source), "file": f"{folder}/{name}"}
     elif virtual:
         name = "ecg.edf" if drive in PILOTS else f"recordings/{drive}-ecg.edf"
         files[f"{folder}/{name}"] = _synthetic_heart(session, drive, stage)
-        inputs["ecg"] = {"source": "synthetic"}
+        inputs["ecg"] = {"source": "synthetic", "file": f"{folder}/{name}"}
     elif drive in PILOTS:
         raise ConfigError(f"ride {drive} has no heart recording: give --ecg {drive}=FILE (its EDF/EDF+ ECG or R-R "
                           "CSV) and rerun the same command")
@@ -341,6 +421,86 @@ def _record(session: Session, args: StudyArgs, step: str) -> None:
         raise ConfigError(f"the {drive} drive has no gaze log (hwp personalize needs it): give --gaze {drive}=FILE "
                           "(the eye tracker's CSV or a hwp.gaze/1 log) and rerun the same command")
     session.commit(step, files, inputs)
+
+
+def _heart_name(drive: str, source: Path) -> str:
+    """Where a drive's heart recording named like ``source`` goes in the participant folder."""
+    return f"{_drive_folder(drive)}/{source.name}" if drive in PILOTS else \
+        f"{_drive_folder(drive)}/recordings/{drive}-{source.name}"
+
+
+def _recorded_heart(entry: dict[str, Any], drive: str) -> str | None:
+    """The relative path of the heart recording a done ``record-<drive>`` step holds (``None``: none)."""
+    ecg = entry["inputs"].get("ecg")
+    if not ecg:
+        return None
+    if "file" in ecg:
+        return ecg["file"]
+    gaze = entry["inputs"].get("gaze")  # a session recorded before the file was named in the manifest
+    other = f"{_drive_folder(drive)}/recordings/{drive}-{Path(gaze['source']).name}" if gaze else None
+    names = [rel for rel in entry["files"] if Path(rel).suffix.lower() in HEART_SUFFIXES and rel != other]
+    if len(names) != 1:
+        raise ConfigError(f"the {drive} drive's recorded heart recording is not one file ({', '.join(names)}); "
+                          "replace it by hand or start a new participant folder")
+    return names[0]
+
+
+def _replace_heart(session: Session, drive: str, path: str) -> None:
+    """``--replace DRIVE=FILE``: a checked recording replaces the recorded one, which is kept beside it.
+
+    The change is journalled in the step's entry (``replacing``, then ``replacements``: time,
+    both names and checksums), so a rerun after an interruption completes it.
+    """
+    step, source = f"record-{drive}", Path(path)
+    entry = session.manifest["steps"].get(step, {})
+    if entry.get("state") != "done":
+        raise ConfigError(f"--replace {drive}={path}: the {drive} drive's recordings are not recorded yet; give "
+                          f"the file with --ecg {drive}={path} instead")
+    digest, old = file_sha256(source), _recorded_heart(entry, drive)
+    if old is not None and entry["files"][old] == digest:
+        raise ConfigError(f"--replace {drive}={path}: this file is the recorded one ({old}); nothing to replace")
+    new = _heart_name(drive, source)
+    if new != old and (session.folder / new).exists():
+        raise ConfigError(f"--replace {drive}={path}: {session.folder / new} exists already; rename the new "
+                          "recording and rerun")
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    kept = None
+    if old is not None:
+        name = Path(old)
+        kept = name.with_name(f"{name.stem}.replaced-{stamp}{name.suffix}").as_posix()
+    stage = session.fresh_staging(f"replace-{drive}")
+    staged = _copy(source, stage / source.name)
+    entry["replacing"] = {"utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "source": str(source.resolve()),
+                          "old": old, "old_sha256": entry["files"].get(old) if old else None, "kept_as": kept,
+                          "new": new, "new_sha256": digest, "staged": staged.relative_to(session.folder).as_posix()}
+    session.save()
+    _finish_replacements(session)
+
+
+def _finish_replacements(session: Session) -> None:
+    """Complete every journalled replacement: old file renamed, new one moved in, both checked."""
+    for step, entry in session.manifest["steps"].items():
+        change = entry.get("replacing")
+        if change is None:
+            continue
+        folder = session.folder
+        if change["old"] is not None and not (folder / change["kept_as"]).exists():
+            os.replace(folder / change["old"], folder / change["kept_as"])
+        if not (folder / change["new"]).exists():
+            atomic_move(folder / change["staged"], folder / change["new"])
+        for rel, digest in ((change["new"], change["new_sha256"]), (change["kept_as"], change["old_sha256"])):
+            if rel is not None and file_sha256(folder / rel) != digest:
+                raise DataFormatError(f"{folder / rel}: its checksum is not the one journalled for the replacement "
+                                      f"in step {step}; restore it or start a new participant folder")
+        files = {rel: d for rel, d in entry["files"].items() if rel != change["old"]}
+        if change["kept_as"] is not None:
+            files[change["kept_as"]] = change["old_sha256"]
+        entry["files"] = {**files, change["new"]: change["new_sha256"]}
+        entry["inputs"]["ecg"] = {"source": change["source"], "sha256": change["new_sha256"], "file": change["new"]}
+        entry.setdefault("replacements", []).append({k: v for k, v in change.items() if k != "staged"})
+        del entry["replacing"]
+        session.save()
+        shutil.rmtree(session.staging / f"replace-{step.split('-', 1)[1]}", ignore_errors=True)
 
 
 def _answers(session: Session, args: StudyArgs, pilot: str) -> tuple[list[int], str]:
@@ -415,8 +575,10 @@ def _check_recorded_inputs(session: Session, args: StudyArgs) -> None:
             recorded = entry["inputs"].get(option) or {}
             if recorded.get("sha256") != file_sha256(Path(path)):
                 was = recorded.get("source", "nothing")
+                fix = f"replace the recording with --replace {drive}=FILE" if option == "ecg" else \
+                    "use a new --participant"
                 raise ConfigError(f"--{option} {drive}={path}: the {drive} drive's recordings are recorded already "
-                                  f"(--{option}: {was}); leave --{option} {drive} out, or use a new --participant")
+                                  f"(--{option}: {was}); leave --{option} {drive} out, or {fix}")
     if args.questionnaire is not None and session.manifest["options"]["virtual_participant"] is None:
         for pilot in PILOTS:
             entry = session.manifest["steps"].get(f"questionnaire-{pilot}", {})
@@ -425,17 +587,44 @@ def _check_recorded_inputs(session: Session, args: StudyArgs) -> None:
                                   f"recorded ones {entry['inputs']['grades']}; the recorded answers stay")
 
 
+def _say(progress: bool, message: str) -> None:
+    if progress:
+        print(f"hwp study: {message}", file=sys.stderr, flush=True)
+
+
 def run_study(args: StudyArgs, progress: bool = True) -> Session:
-    """Run (or continue) the participant's session; returns it with every step done."""
+    """Run (or continue) the participant's session; returns it with every step done.
+
+    The participant folder is locked meanwhile (:func:`~experiments.runner.output_lock`);
+    ``progress`` prints one line per step on stderr.
+
+    Raises:
+        ConfigError: Bad arguments (before anything is written), another ``hwp study`` on
+            the participant, or a step that needs the user (a recording, an answer).
+    """
+    _check_args(args)
+    folder = check_output_folder(args.out) / args.participant
+    try:
+        with output_lock(folder):
+            return _run_locked(args, progress)
+    except OutputLockedError as err:
+        pid = str(err).partition("(pid ")[2].partition(")")[0] or "unknown"
+        raise ConfigError(f"participant {args.participant} is in use by another hwp study (pid {pid}); wait for it "
+                          "to end, then rerun this command (leave its files alone)") from None
+
+
+def _run_locked(args: StudyArgs, progress: bool) -> Session:
     session = open_session(args)
     _check_recorded_inputs(session, args)
+    for drive, path in sorted(args.replace.items()):
+        _replace_heart(session, drive, path)
+        _say(progress, f"{session.manifest['participant']}: the {drive} drive's heart recording replaced by {path}")
     opts = session.manifest["options"]
     steps = plan(session.manifest["ride_order"], opts["heldout"])
     participant = session.manifest["participant"]
-    if progress:
-        done = sum(session.state(s) == "done" for s in steps)
-        print(f"hwp study: {participant}: {done} of {len(steps)} steps done; ride order "
-              f"{' '.join(session.manifest['ride_order'])}; folder {session.folder}", flush=True)
+    done = sum(session.state(s) == "done" for s in steps)
+    _say(progress, f"{participant}: {done} of {len(steps)} steps done; ride order "
+                   f"{' '.join(session.manifest['ride_order'])}; folder {session.folder}")
     for k, step in enumerate(steps, 1):
         state = session.state(step)
         if state == "done":
@@ -445,9 +634,7 @@ def run_study(args: StudyArgs, progress: bool = True) -> Session:
             session.finish(step)
         else:
             RUNNERS[step.split("-")[0]](session, args, step)
-        if progress:
-            print(f"hwp study: {participant}: step {k}/{len(steps)} {step} done "
-                  f"({time.perf_counter() - started:.1f} s)", flush=True)
+        _say(progress, f"{participant}: step {k}/{len(steps)} {step} done ({time.perf_counter() - started:.1f} s)")
     if not session.manifest.get("complete"):
         session.manifest["complete"] = True
         session.save()
@@ -465,7 +652,7 @@ def _pairs(option: str) -> Callable[[str], tuple[str, str]]:
 
 
 def _main(ns: argparse.Namespace) -> int:
-    for option, pairs in (("--ecg", ns.ecg or []), ("--gaze", ns.gaze or [])):
+    for option, pairs in (("--ecg", ns.ecg or []), ("--gaze", ns.gaze or []), ("--replace", ns.replace or [])):
         drives = [d for d, _ in pairs]
         if len(set(drives)) != len(drives):
             raise ConfigError(f"{option}: one file per drive (given twice: {min({d for d in drives if drives.count(d) > 1})})")
@@ -473,10 +660,10 @@ def _main(ns: argparse.Namespace) -> int:
                      profiles=ns.profiles, seed=ns.seed, short=True if ns.short else None,
                      free_duration_s=ns.free_duration_s, heldout=True if ns.heldout else None,
                      questionnaire=ns.questionnaire, ecg=dict(ns.ecg or []), gaze=dict(ns.gaze or []),
-                     device=ns.device, device_map=ns.device_map, joystick=ns.joystick)
+                     replace=dict(ns.replace or []), device=ns.device, device_map=ns.device_map, joystick=ns.joystick)
     previous = signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     try:
-        session = run_study(args)
+        session = run_study(args, progress=not ns.no_progress)
     except KeyboardInterrupt:
         print("hwp study: interrupted; rerun the same command to continue at the first step not done",
               file=sys.stderr)
@@ -519,6 +706,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--gaze", type=_pairs("--gaze"), action="append", metavar="DRIVE=FILE",
                         help="a drive's eye tracking: a gaze CSV (imported as in hwp import-gaze) or a hwp.gaze/1 "
                              "log (repeatable)")
+    parser.add_argument("--replace", type=_pairs("--replace"), action="append", metavar="DRIVE=FILE",
+                        help="replace the recorded heart recording of DRIVE by FILE (checked first); the old file "
+                             "is kept beside it as NAME.replaced-<UTC time>.EXT and the change recorded in "
+                             "session.json (repeatable)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress lines on stderr")
     parser.add_argument("--device", choices=("keyboard", "joystick"), default="keyboard")
     parser.add_argument("--device-map", default="g29", metavar="MAP", help="joystick axis map (see hwp drive)")
     parser.add_argument("--joystick", type=integer(0), default=0, help="joystick index")

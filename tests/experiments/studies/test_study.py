@@ -33,6 +33,12 @@ def _args(out: Path, participant: str = "v1", driver: str = "1", seed: int = 1, 
                      free_duration_s=5.0, **kw)
 
 
+def _rr(path: Path, base: float = 880.0, n: int = 400) -> Path:
+    """An R-R export [ms] that ``hwp analyse-study`` can analyse."""
+    path.write_text("rr_ms\n" + "\n".join(f"{base + k % 7:g}" for k in range(n)) + "\n")
+    return path
+
+
 def _tree(folder: Path) -> dict[str, tuple[int, str]]:
     """Every visible file below ``folder``: relative path -> (mtime_ns, sha256)."""
     return {str(p.relative_to(folder)): (p.stat().st_mtime_ns, sha256(p)) for p in sorted(folder.rglob("*"))
@@ -141,12 +147,11 @@ def test_bad_options_get_one_line(three, argv, message, capsys):
 
 
 def test_a_recorded_recording_is_never_replaced(three, tmp_path, capsys):
-    other = tmp_path / "other.csv"
-    other.write_text("rr_ms\n900\n")
+    other = _rr(tmp_path / "other.csv")
     assert main(["study", "--participant", "v1", "--out", str(three), "--ecg", f"P={other}"]) == 2
     assert capsys.readouterr().err.strip() == (
         f"hwp study: error: --ecg P={other}: the P drive's recordings are recorded already (--ecg: synthetic); "
-        "leave --ecg P out, or use a new --participant")
+        "leave --ecg P out, or replace the recording with --replace P=FILE")
     assert main(["study", "--participant", "v1", "--out", str(three)]) == 0  # nothing to do, nothing rewritten
 
 
