@@ -10,7 +10,9 @@ File format (CSV, UTF-8, header row required), either
 * wide: columns ``driver_id, algorithm, item_1, ..., item_5``, one row per driver and
   algorithm.
 
-Extra columns are ignored. Every (driver, algorithm, item) may appear once. Item 4 is
+Extra columns are ignored. ``algorithm`` is one of the rides' pilots :data:`ALGORITHMS`, in
+any case (``c1`` is ``C1``); another name is refused rather than counted as a pilot of its
+own. Every (driver, algorithm, item) may appear once. Item 4 is
 graded "strong~weak" willingness to take over, so a high grade is good on every item and
 the grades are averaged as they are (no reverse coding).
 """
@@ -26,6 +28,7 @@ from experiments.analysis.statistics import ConditionComparison, compare_conditi
 from hwp_env.errors import DataFormatError
 
 __all__ = [
+    "ALGORITHMS",
     "GRADES",
     "ITEMS",
     "TABLE3_ITEMS",
@@ -47,6 +50,8 @@ TABLE3_ITEMS: dict[int, str] = {
 }
 ITEMS: tuple[int, ...] = tuple(TABLE3_ITEMS)
 GRADES: tuple[int, ...] = (1, 2, 3, 4, 5)
+#: The pilots a participant rides and grades (paper section 4): P and the comparisons C1, C2.
+ALGORITHMS: tuple[str, ...] = ("P", "C1", "C2")
 
 _KEYS = ["driver_id", "algorithm"]
 _LONG = [*_KEYS, "item", "grade"]
@@ -67,6 +72,15 @@ def _as_int(value: object, *, column: str, row: int, allowed: tuple[int, ...]) -
     return int(number)
 
 
+def _algorithm(value: object, row: int) -> str:
+    """The pilot named in a cell, case normalised (``c1`` -> ``C1``)."""
+    name = str(value).strip().upper()
+    if name not in ALGORITHMS:
+        raise DataFormatError(f"column 'algorithm', row {row}: {str(value).strip()!r} is not a pilot; use one of "
+                              f"{', '.join(ALGORITHMS)} (any case)")
+    return name
+
+
 def validate_responses(table: pd.DataFrame) -> pd.DataFrame:
     """Check a long or wide response table and return it in long format.
 
@@ -78,7 +92,9 @@ def validate_responses(table: pd.DataFrame) -> pd.DataFrame:
 
     Raises:
         DataFormatError: missing columns, an empty table, an empty driver or algorithm,
-            an item or grade that is not an integer 1-5, or a duplicate answer.
+            an algorithm not in :data:`ALGORITHMS`, an item or grade that is not an
+            integer 1-5, or a duplicate answer (also one differing only in the case of
+            the algorithm).
     """
     cols = set(table.columns)
     wide_format = not set(_LONG) <= cols
@@ -109,7 +125,7 @@ def validate_responses(table: pd.DataFrame) -> pd.DataFrame:
         records.append(
             {
                 "driver_id": str(driver).strip(),
-                "algorithm": str(algorithm).strip(),
+                "algorithm": _algorithm(algorithm, row),
                 "item": item,
                 "grade": _as_int(grade, column=f"item_{item}" if wide_format else "grade", row=row, allowed=GRADES),
                 "_row": int(row),

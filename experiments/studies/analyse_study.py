@@ -13,6 +13,7 @@ both, each ride scored against the held-out drive (:func:`experiments.analysis.h
 from __future__ import annotations
 
 import argparse
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -45,6 +46,10 @@ HEART_SUFFIXES = (".edf", ".bdf", ".csv", ".txt", ".npy")
 RIDE_LOG = "drive.parquet"
 ANSWERS = "questionnaire.csv"
 DOC = "docs/recordings.md"
+#: The manifest ``hwp study`` keeps in a participant folder (:mod:`experiments.studies.study`).
+SESSION = "session.json"
+#: Marks a recording ``hwp study --replace`` replaced (kept beside the new one, not analysed).
+REPLACED = ".replaced-"
 
 
 @dataclass
@@ -59,18 +64,42 @@ class StudyResult:
     notes: list[str] = field(default_factory=list)
 
 
-def _participants(study: Path) -> list[Path]:
+def _incomplete(folder: Path) -> str | None:
+    """Why ``hwp study``'s session in ``folder`` is not complete (``None``: complete or no session.json)."""
+    path = folder / SESSION
+    if not path.is_file():
+        return None  # a folder laid out by hand (docs/recordings.md)
+    try:
+        manifest = json.loads(path.read_text(encoding="utf-8"))
+        steps = manifest["steps"]
+        done = sum(isinstance(e, dict) and e.get("state") == "done" for e in steps.values())
+        complete = manifest.get("complete") is True
+    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError, AttributeError):
+        return f"{path} is unreadable"
+    return None if complete else f"its hwp study session is not complete ({done} steps done)"
+
+
+def _participants(study: Path, notes: list[str]) -> list[Path]:
+    """The participant folders analysed; an incomplete ``hwp study`` session is left out with a note."""
     if not study.is_dir():
         raise DataFormatError(f"study folder {study} does not exist; check the path")
-    folders = sorted(p for p in study.iterdir() if p.is_dir() and not p.name.startswith("."))
+    folders = []
+    for folder in sorted(p for p in study.iterdir() if p.is_dir() and not p.name.startswith(".")):
+        why = _incomplete(folder)
+        if why is None:
+            folders.append(folder)
+        else:
+            notes.append(f"{folder.name}: left out: {why}; finish it with the same hwp study command")
     if len(folders) < 2:
-        raise DataFormatError(f"{study} holds {len(folders)} participant folder(s); the statistics across pilots "
-                              f"need at least 2 (layout: {DOC})")
+        left_out = f" ({'; '.join(notes)})" if notes else ""
+        raise DataFormatError(f"{study} holds {len(folders)} participant folder(s) to analyse{left_out}; the "
+                              f"statistics across pilots need at least 2 (layout: {DOC})")
     return folders
 
 
 def _heart_file(ride: Path) -> Path:
-    files = sorted(p for p in ride.iterdir() if p.is_file() and p.suffix.lower() in HEART_SUFFIXES)
+    files = sorted(p for p in ride.iterdir() if p.is_file() and p.suffix.lower() in HEART_SUFFIXES
+                   and REPLACED not in p.name)
     if len(files) != 1:
         found = ", ".join(p.name for p in files) or "none"
         raise DataFormatError(f"{ride}: a ride folder holds exactly one heart recording "
@@ -135,8 +164,9 @@ def analyse_study(study: str | Path, settings: HrvSettings | None = None,
         DataFormatError: a participant or ride folder that does not follow the layout.
     """
     settings = settings or HrvSettings()
-    folders = _participants(Path(study))
-    rows, answers, heldout, notes = [], [], [], []
+    notes: list[str] = []
+    folders = _participants(Path(study), notes)
+    rows, answers, heldout = [], [], []
     for folder in folders:
         for pilot in PILOTS:
             ride = folder / "rides" / pilot

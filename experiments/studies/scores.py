@@ -44,8 +44,12 @@ def _questionnaire(args: argparse.Namespace) -> int:
     table = questionnaire_table(read_responses(args.answers))
     atomic_write_text(out, table.to_csv(index=False, float_format="%.6g"))
     overall = table[table["item"] == "all"]
-    means = ", ".join(f"{r.algorithm} {r.mean_grade:.2f}" for r in overall.itertuples())
-    print(f"hwp questionnaire: mean score {means} ({int(overall['n_drivers'].max())} drivers); written to {out}")
+    counts = {r.algorithm: f"{r.n_drivers} driver{'' if r.n_drivers == 1 else 's'}" for r in overall.itertuples()}
+    same = len(set(counts.values())) == 1  # else each mean with its own count: none is hidden behind a maximum
+    means = ", ".join(f"{r.algorithm} {r.mean_grade:.2f}" + ("" if same else f" ({counts[r.algorithm]})")
+                      for r in overall.itertuples())
+    print(f"hwp questionnaire: mean score {means}" + (f" ({next(iter(counts.values()))})" if same else "")
+          + f"; written to {out}")
     return 0
 
 

@@ -251,6 +251,14 @@ def _check_participant(args: StudyArgs, virtual: str | None, profiles: str | Non
                           "driver ids") from None
 
 
+def _check_new_participant(args: StudyArgs) -> None:
+    _check_participant(args, args.virtual_participant, args.profiles)
+    if args.replace:
+        drive = min(args.replace)
+        raise ConfigError(f"--replace {drive}={args.replace[drive]}: {args.participant} has no recorded session; "
+                          f"give the recording with --ecg {drive}=FILE")
+
+
 def _options(args: StudyArgs) -> dict[str, Any]:
     return {"seed": args.seed, "virtual_participant": args.virtual_participant,
             "profiles_sha256": file_sha256(Path(args.profiles)) if args.profiles else None, "short": args.short,
@@ -281,11 +289,7 @@ def open_session(args: StudyArgs) -> Session:
         _finish_replacements(session)
         session.verify()
         return session
-    _check_participant(args, args.virtual_participant, args.profiles)
-    if args.replace:
-        drive = min(args.replace)
-        raise ConfigError(f"--replace {drive}={args.replace[drive]}: {args.participant} has no recorded session; "
-                          f"give the recording with --ecg {drive}=FILE")
+    _check_new_participant(args)
     if folder.exists() and any(p.name != LOCK_FILE for p in folder.iterdir()):
         raise ConfigError(f"{folder} holds files but no {MANIFEST}; give a new --participant or an empty folder")
     seed = args.seed or 0
@@ -604,6 +608,8 @@ def run_study(args: StudyArgs, progress: bool = True) -> Session:
     """
     _check_args(args)
     folder = check_output_folder(args.out) / args.participant
+    if not (folder / MANIFEST).is_file():  # a new participant: its checks before the lock creates the folder
+        _check_new_participant(args)
     try:
         with output_lock(folder):
             return _run_locked(args, progress)

@@ -115,3 +115,41 @@ def test_read_errors(tmp_path):
     bad.write_text("driver_id,algorithm,item,grade\nS1,P,1,7\n")
     with pytest.raises(DataFormatError, match=rf"^{bad}: column 'grade', row 2: 7 is invalid"):
         read_responses(bad)
+
+
+def test_the_pilot_names_are_normalised_and_unknown_ones_refused(tmp_path, capsys):
+    """Issue 27: ``c1`` and ``C3`` were pilots of their own; C1 averaged over 1 driver under "(2 drivers)"."""
+    from experiments.cli import main
+
+    answers = tmp_path / "answers.csv"
+    rows = [f"S{d},{a},{i},{g}" for d, a, g in (("1", "P", 5), ("1", "C1", 3), ("2", "P", 4), ("2", "c1", 2))
+            for i in range(1, 6)]
+    answers.write_text("driver_id,algorithm,item,grade\n" + "\n".join(rows) + "\n")
+    long = read_responses(answers)
+    assert sorted(set(long["algorithm"])) == ["C1", "P"]
+    assert mean_score_per_algorithm(long) == {"P": 4.5, "C1": 2.5}
+    assert main(["questionnaire", str(answers), "--out", str(tmp_path / "t3.csv")]) == 0
+    assert capsys.readouterr().out == f"hwp questionnaire: mean score P 4.50, C1 2.50 (2 drivers); written to {tmp_path / 't3.csv'}\n"
+    answers.write_text(answers.read_text() + "S2,C3,1,4\n")
+    before = (tmp_path / "t3.csv").read_bytes()
+    assert main(["questionnaire", str(answers), "--out", str(tmp_path / "t3.csv")]) == 2
+    assert capsys.readouterr().err == (f"hwp questionnaire: error: {answers}: column 'algorithm', row 22: 'C3' is not "
+                                       "a pilot; use one of P, C1, C2 (any case)\n")
+    assert (tmp_path / "t3.csv").read_bytes() == before
+
+
+def test_a_mean_over_fewer_drivers_says_so(tmp_path, capsys):
+    from experiments.cli import main
+
+    answers = tmp_path / "answers.csv"
+    answers.write_text("driver_id,algorithm,item_1,item_2,item_3,item_4,item_5\nS1,P,5,5,5,5,5\nS2,P,4,4,4,4,4\n"
+                       "S1,C1,3,3,3,3,3\n")
+    assert main(["questionnaire", str(answers), "--out", str(tmp_path / "t3.csv")]) == 0
+    assert capsys.readouterr().out == ("hwp questionnaire: mean score P 4.50 (2 drivers), C1 3.00 (1 driver); "
+                                       f"written to {tmp_path / 't3.csv'}\n")
+
+
+def test_the_same_answer_in_two_cases_is_a_duplicate():
+    table = pd.DataFrame({"driver_id": ["S1", "S1"], "algorithm": ["C2", "c2"], "item": [1, 1], "grade": [3, 4]})
+    with pytest.raises(DataFormatError, match=r"^row 3: driver 'S1' answered item 1 for algorithm 'C2' twice"):
+        validate_responses(table)

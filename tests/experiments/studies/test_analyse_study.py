@@ -83,3 +83,44 @@ def test_layout_errors(study, tmp_path, capsys):
     assert capsys.readouterr().err == (f"hwp analyse-study: error: {broken / 'p02' / 'rides' / 'C1'}: a ride folder "
                                        "holds exactly one heart recording (.edf/.bdf/.csv/.txt/.npy), found extra.csv, "
                                        "rr.csv\n")
+
+
+def _with_session(folder, complete: bool, steps: int = 3) -> None:
+    import json
+
+    (folder / "session.json").write_text(json.dumps({"schema": "hwp.study/1", "complete": complete, "steps": {
+        f"s{k}": {"state": "done"} for k in range(steps)}}))
+
+
+def test_an_incomplete_session_is_left_out_with_a_note(study, tmp_path, capsys):
+    """Issue 27: a participant whose hwp study session is incomplete was analysed as if complete."""
+    copy = tmp_path / "study"
+    shutil.copytree(study, copy)
+    for name in ("p01", "p02"):
+        _with_session(copy / name, complete=True)
+    _with_session(copy / "p03", complete=False, steps=12)
+    out = tmp_path / "out"
+    assert main(["analyse-study", str(copy), "--out", str(out)]) == 0
+    assert sorted(pd.read_csv(out / "workload.csv")["participant"].unique()) == ["p01", "p02"]
+    assert ("- p03: left out: its hwp study session is not complete (12 steps done); finish it with the same "
+            "hwp study command") in (out / "study.md").read_text()
+    assert capsys.readouterr().out.startswith("hwp analyse-study: 2 participants;")
+    _with_session(copy / "p02", complete=False, steps=0)
+    (copy / "p01" / "session.json").write_text("{not json")
+    assert main(["analyse-study", str(copy), "--out", str(tmp_path / "out2")]) == 2
+    assert capsys.readouterr().err == (
+        f"hwp analyse-study: error: {copy} holds 0 participant folder(s) to analyse (p01: left out: "
+        f"{copy / 'p01' / 'session.json'} is unreadable; finish it with the same hwp study command; p02: left out: its "
+        "hwp study session is not complete (0 steps done); finish it with the same hwp study command; p03: left out: "
+        "its hwp study session is not complete (12 steps done); finish it with the same hwp study command); the "
+        "statistics across pilots need at least 2 (layout: docs/recordings.md)\n")
+    assert not (tmp_path / "out2").exists()
+
+
+def test_a_replaced_recording_is_not_analysed(study, tmp_path):
+    from experiments.studies.analyse_study import analyse_study
+
+    copy = tmp_path / "study"
+    shutil.copytree(study, copy, ignore=shutil.ignore_patterns("*.parquet"))
+    (copy / "p02" / "rides" / "C1" / "rr.replaced-20270101T000000Z.csv").write_text("rr_ms\n0.9\n0.9\n0.9\n")
+    assert len(analyse_study(copy).workload) == 9

@@ -298,3 +298,171 @@ def test_a_persons_session_stops_for_missing_recordings_and_asks_the_questionnai
     assert not any(p in prompt for prompt in prompts for p in PILOTS)  # the participant is not told the pilot
     for pilot in PILOTS:
         assert (folder / "rides" / pilot / f"rr-{pilot}.csv").read_bytes() == rr[pilot].read_bytes()
+
+
+# -- issue 27 item 4: a study can be repaired, never silently wrong ---------------------------
+_VIRTUAL = ["--virtual-participant", "1", "--short", "--free-duration-s", "5", "--seed", "1"]
+
+
+def _refused(argv: list[str], folder: Path, capsys) -> str:
+    """Runs ``hwp study`` expecting a one-line refusal that leaves ``folder`` as it was."""
+    paths = sorted(folder.rglob("*"))
+    before = {p: p.read_bytes() for p in paths if p.is_file()}
+    assert main(["study", *argv]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("hwp study: error: ")
+    assert {p: p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()} == before
+    assert sorted(folder.rglob("*")) == paths  # no new folder either
+    return err.strip().removeprefix("hwp study: error: ")
+
+
+def test_an_rr_file_in_seconds_is_refused_when_attached(tmp_path, capsys):
+    seconds = tmp_path / "rr_seconds.csv"
+    seconds.write_text("rr_ms\n" + "\n".join(f"{0.859 + 0.001 * (k % 5):.3f}" for k in range(400)) + "\n")
+    message = _refused(["--participant", "v9", "--out", str(tmp_path / "s"), *_VIRTUAL, "--ecg", f"P={seconds}"],
+                       tmp_path, capsys)
+    assert message == (f"--ecg P: {seconds}: R-R interval 0 is 0.859 ms, outside the plausible 250-2500 ms (are the "
+                       "values in seconds? pass milliseconds); fix the beat detection or pass artefacts='remove'; "
+                       "nothing was recorded: fix the file and rerun")
+
+
+def test_a_recording_that_passes_with_its_artefacts_removed_is_accepted(tmp_path):
+    from experiments.studies.study import check_heart_recording
+
+    one_artefact = _rr(tmp_path / "rr.csv")
+    one_artefact.write_text(one_artefact.read_text() + "3100\n")  # a missed beat: analyse-study --artefacts remove
+    check_heart_recording("--ecg", "C2", str(one_artefact))
+    with pytest.raises(ConfigError, match=r"^--ecg C2: .*short.csv: need at least 3 valid R-R intervals, got 2; "
+                                          r"nothing was recorded: fix the file and rerun$"):
+        check_heart_recording("--ecg", "C2", str(_rr(tmp_path / "short.csv", n=2)))
+
+
+@pytest.mark.parametrize(("extra", "message"), [
+    (["--ecg", "P={folder}/ecg.xdf"], "--ecg P={folder}/ecg.xdf: a heart recording must end in "
+                                      ".edf/.bdf/.csv/.txt/.npy (EDF/EDF+, BDF, R-R CSV or text, .npy; "
+                                      "docs/recordings.md)"),
+    (["--gaze", "following={folder}/gaze.csv"], "--gaze following={folder}/gaze.csv: the virtual participant 1's "
+                                               "gaze is simulated; leave --gaze out"),
+    (["--gaze", "following={folder}/gaze.xlsx"], "--gaze following={folder}/gaze.xlsx: give the eye tracker's CSV "
+                                                "(.csv) or a hwp.gaze/1 log (.gaze.parquet)"),
+    (["--questionnaire", "{folder}/answers.csv"], "--questionnaire {folder}/answers.csv: the virtual participant 1 "
+                                                  "answers itself (synthetic grades); leave --questionnaire out"),
+    (["--questionnaire", "{folder}/bad.csv"], "--questionnaire: {folder}/bad.csv: column 'item_2', row 2: 9 is "
+                                              "invalid; use an integer 1-5; nothing was recorded: fix the file and "
+                                              "rerun"),
+    (["--replace", "P={folder}/rr.csv"], "--replace P={folder}/rr.csv: v9 has no recorded session; give the "
+                                         "recording with --ecg P=FILE"),
+    (["--replace", "P={folder}/rr.csv", "--ecg", "P={folder}/rr.csv"],
+     "--ecg P and --replace P: give one (--ecg attaches a drive's first recording, --replace replaces a recorded one)"),
+])
+def test_every_refusal_comes_before_anything_is_recorded(tmp_path, capsys, extra, message):
+    for name in ("ecg.xdf", "gaze.csv", "gaze.xlsx"):
+        (tmp_path / name).write_text("time_s,aoi\n0,front\n")
+    _rr(tmp_path / "rr.csv")
+    (tmp_path / "answers.csv").write_text("driver_id,algorithm,item_1,item_2,item_3,item_4,item_5\nv9,P,5,4,3,2,1\n")
+    (tmp_path / "bad.csv").write_text("driver_id,algorithm,item_1,item_2,item_3,item_4,item_5\nv9,P,5,9,3,2,1\n")
+    argv = ["--participant", "v9", "--out", str(tmp_path / "s"), *_VIRTUAL, *extra]
+    assert _refused([a.format(folder=tmp_path) for a in argv], tmp_path, capsys) == message.format(folder=tmp_path)
+
+
+def test_a_bad_questionnaire_of_a_person_is_refused_not_replaced(tmp_path, capsys):
+    (tmp_path / "bad.csv").write_text("driver_id,algorithm,item,grade\np1,P,1,9\n")
+    message = _refused(["--participant", "p1", "--out", str(tmp_path / "s"), "--questionnaire",
+                        str(tmp_path / "bad.csv")], tmp_path, capsys)
+    assert message == (f"--questionnaire: {tmp_path / 'bad.csv'}: column 'grade', row 2: 9 is invalid; use an "
+                       "integer 1-5; nothing was recorded: fix the file and rerun")
+
+
+def test_an_unknown_virtual_participant_never_reaches_the_manifest(tmp_path, capsys):
+    message = _refused(["--participant", "v9", "--out", str(tmp_path / "s"), "--virtual-participant", "99"],
+                       tmp_path, capsys)
+    assert message.startswith("--virtual-participant 99: not a driver of hwp manual's table2 population (seed 0) "
+                              "(unknown driver_id '99'; available: '0', '1',")
+    assert message.endswith("); give one of its driver ids")
+    assert main(["study", "--participant", "v9", "--out", str(tmp_path / "s"), "--virtual-participant", "1",
+                 "--short", "--free-duration-s", "5", "--no-progress"]) == 0  # the rerun with a good id runs
+    assert json.loads((tmp_path / "s" / "v9" / MANIFEST).read_text())["options"]["virtual_participant"] == "1"
+
+
+def test_two_studies_of_one_participant_do_not_run_at_once(three, capsys):
+    import subprocess
+    import sys
+
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from experiments.runner import output_lock\n"
+                               "with output_lock(sys.argv[1]):\n print('locked', flush=True); time.sleep(60)",
+                               str(three / "v1")], stdout=subprocess.PIPE, text=True,
+                              env={"PYTHONPATH": str(Path(__file__).resolve().parents[3])})
+    try:
+        assert holder.stdout.readline() == "locked\n"
+        message = _refused(["--participant", "v1", "--out", str(three)], three / "v1", capsys)
+    finally:
+        holder.kill()
+        holder.wait()
+    assert message == (f"participant v1 is in use by another hwp study (pid {holder.pid}); wait for it to end, "
+                       "then rerun this command (leave its files alone)")
+
+
+def _copy_study(three: Path, out: Path) -> Path:
+    import shutil
+
+    for name in ("v1", "v0"):
+        shutil.copytree(three / name, out / name)
+    return out
+
+
+def test_a_recorded_heart_recording_is_replaced_and_the_old_one_kept(three, tmp_path, capsys):
+    out = _copy_study(three, tmp_path / "s")
+    old = (out / "v1" / "rides" / "C1" / "ecg.edf").read_bytes()
+    good = _rr(tmp_path / "rr-c1.csv", base=870.0)
+    assert main(["study", "--participant", "v1", "--out", str(out), "--replace", f"C1={good}"]) == 0
+    ride = out / "v1" / "rides" / "C1"
+    kept = [p for p in ride.iterdir() if p.name.startswith("ecg.replaced-")]
+    assert len(kept) == 1 and kept[0].read_bytes() == old and kept[0].suffix == ".edf"
+    assert (ride / "rr-c1.csv").read_bytes() == good.read_bytes() and not (ride / "ecg.edf").exists()
+    entry = json.loads((out / "v1" / MANIFEST).read_text())["steps"]["record-C1"]
+    change = entry["replacements"][0]
+    assert change["old"] == "rides/C1/ecg.edf" and change["kept_as"] == f"rides/C1/{kept[0].name}"
+    assert change["new"] == "rides/C1/rr-c1.csv" and change["new_sha256"] == sha256(good)
+    assert change["old_sha256"] == sha256(kept[0]) and change["utc"].endswith("Z")
+    assert entry["inputs"]["ecg"] == {"source": str(good.resolve()), "sha256": sha256(good),
+                                      "file": "rides/C1/rr-c1.csv"}
+    assert "replacing" not in entry and "replaced by" in capsys.readouterr().err
+    assert main(["study", "--participant", "v1", "--out", str(out), "--no-progress"]) == 0  # verify passes
+    result = analyse_study(out)  # the kept file is not a second heart recording of the ride
+    row = result.workload.set_index(["participant", "pilot"]).loc[("v1", "C1")]
+    assert row["recording"] == str(ride / "rr-c1.csv") and abs(row["mean_rri_ms"] - 873.0) < 0.1
+    again = _refused(["--participant", "v1", "--out", str(out), "--replace", f"C1={good}"], out, capsys)
+    assert again == f"--replace C1={good}: this file is the recorded one (rides/C1/rr-c1.csv); nothing to replace"
+
+
+def test_an_interrupted_replacement_completes_on_the_rerun(three, tmp_path, monkeypatch):
+    out = _copy_study(three, tmp_path / "s")
+    good = _rr(tmp_path / "rr.csv", base=900.0)
+
+    def power_loss(source, path):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(study, "atomic_move", power_loss)
+    with pytest.raises(KeyboardInterrupt):
+        run_study(StudyArgs(participant="v1", out=str(out), replace={"P": str(good)}), progress=False)
+    entry = json.loads((out / "v1" / MANIFEST).read_text())["steps"]["record-P"]
+    assert entry["replacing"]["new"] == "rides/P/rr.csv" and not (out / "v1" / "rides" / "P" / "ecg.edf").exists()
+    monkeypatch.undo()
+    run_study(StudyArgs(participant="v1", out=str(out)), progress=False)
+    entry = json.loads((out / "v1" / MANIFEST).read_text())["steps"]["record-P"]
+    assert "replacing" not in entry and len(entry["replacements"]) == 1
+    assert (out / "v1" / "rides" / "P" / "rr.csv").read_bytes() == good.read_bytes()
+
+
+def test_a_replacement_needs_a_recorded_step_and_a_free_name(three, tmp_path, capsys):
+    out = _copy_study(three, tmp_path / "s")
+    manifest = json.loads((out / "v1" / MANIFEST).read_text())
+    session = study.Session(out / "v1", manifest)
+    del manifest["steps"]["record-C2"]
+    good = _rr(tmp_path / "drive.frames.csv")
+    with pytest.raises(ConfigError, match=r"^--replace C2=.*: the C2 drive's recordings are not recorded yet; "
+                                          r"give the file with --ecg C2=.* instead$"):
+        study._replace_heart(session, "C2", str(good))
+    (out / "v1" / "rides" / "P" / "clash.csv").write_text("x")
+    with pytest.raises(ConfigError, match=r"rides/P/clash.csv exists already; rename the new recording and rerun$"):
+        study._replace_heart(session, "P", str(_rr(tmp_path / "clash.csv")))
