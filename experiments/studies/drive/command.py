@@ -41,7 +41,7 @@ from controllers import HighwayPilot, comparison_algorithms, table2_profiles
 import hwp_env
 from hwp_env.config import make_config
 from hwp_env.recording import EpisodeRecorder
-from experiments.studies.drive.window import run_headless, run_window
+from experiments.studies.drive.window import check_display, run_headless, run_window
 from controllers.gaze import GAZE_SAMPLE_RATE_HZ
 from hwp_env.logs import GAZE_SCHEMA, write_table
 
@@ -111,6 +111,8 @@ def _check(args: DriveArgs) -> None:
     if args.pilot is not None and args.virtual_participant is not None:
         raise ConfigError("--pilot and --virtual-participant exclude each other: the virtual participant drives itself")
     CameraSpec(width_px=args.width, height_px=args.height, horizontal_fov_deg=args.fov_deg)
+    if args.device == "joystick" and args.virtual_participant is None and not args.unattended:
+        load_axis_map(args.device_map)  # a bad map is refused before the display is checked
     for name in ("participant", "session"):
         value = getattr(args, name)
         if not value or not all(c.isalnum() or c in "_.-" for c in value):
@@ -190,6 +192,8 @@ def run_drive(args: DriveArgs) -> DriveResult:
         args.participant = f"virtual-{args.virtual_participant}" if args.virtual_participant else "P01"
     _check(args)
     out = check_output_folder(args.out)
+    if not args.headless:
+        check_display()  # a person's drive: refused here, before the log is started
     overrides = dict(args.scenario_overrides or {})
     if args.scenario == "free" and args.duration_s:
         overrides["duration_s"] = args.duration_s

@@ -9,6 +9,8 @@ with ``--realtime``).
 
 from __future__ import annotations
 
+import os
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -17,7 +19,12 @@ from hwp_env.errors import ConfigError
 from hwp_env.io import atomic_path
 from hwp_env.driver_view import CameraSpec, DriverView
 
-__all__ = ["run_window", "run_headless", "status_lines"]
+__all__ = ["HIDDEN_DRIVERS", "check_display", "run_window", "run_headless", "status_lines"]
+
+#: SDL video drivers that show nothing; SDL falls back to them without a display, and a
+#: person's drive would then "complete" unseen. Only an explicit ``SDL_VIDEODRIVER`` selects one.
+HIDDEN_DRIVERS = ("offscreen", "dummy")
+_NO_WINDOW = "run on a desktop (or Xvfb) with DISPLAY set, or drive the virtual participant with --headless"
 
 
 def status_lines(loop: Any) -> tuple[str, ...]:
@@ -32,6 +39,30 @@ def status_lines(loop: Any) -> tuple[str, ...]:
     if loop.message:
         lines.append(loop.message)
     return tuple(lines)
+
+
+def check_display() -> None:
+    """Refuse to start a person's drive where no window can be shown (called before anything is written).
+
+    Raises:
+        ConfigError: No display (Linux without ``DISPLAY``/``WAYLAND_DISPLAY``), a display SDL
+            cannot open, or SDL fell back to a driver that shows nothing.
+    """
+    chosen = os.environ.get("SDL_VIDEODRIVER", "").strip().lower()
+    if sys.platform.startswith("linux") and not chosen and not (os.environ.get("DISPLAY")
+                                                                or os.environ.get("WAYLAND_DISPLAY")):
+        raise ConfigError(f"cannot open a window: no display (DISPLAY and WAYLAND_DISPLAY are not set); {_NO_WINDOW}")
+    import pygame
+
+    try:
+        pygame.display.init()
+    except pygame.error as exc:
+        raise ConfigError(f"cannot open a window ({exc}); {_NO_WINDOW}") from None
+    driver = pygame.display.get_driver()
+    if driver in HIDDEN_DRIVERS and chosen != driver:
+        pygame.display.quit()
+        raise ConfigError(f"cannot open a window: SDL found no display and fell back to its {driver} driver, which "
+                          f"shows nothing; {_NO_WINDOW} (or set SDL_VIDEODRIVER={driver} to mean it)")
 
 
 def _announce(env: Any) -> None:
@@ -86,8 +117,7 @@ def run_window(loop: Any, env: Any, args: Any, out: Path) -> list[Path]:
         pygame.display.init()
         screen = pygame.display.set_mode(size)
     except pygame.error as exc:
-        raise ConfigError(f"cannot open a window ({exc}); run on a desktop (or Xvfb) with DISPLAY set, "
-                          "or drive the virtual participant with --headless") from None
+        raise ConfigError(f"cannot open a window ({exc}); {_NO_WINDOW}") from None
     pygame.font.init()
     pygame.joystick.init()
     pygame.display.set_caption(f"hwp drive: participant {args.participant}, session {args.session}")

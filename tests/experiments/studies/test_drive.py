@@ -325,3 +325,40 @@ def test_map_buttons_pause_and_hand_back(tmp_path: Path):
     stick.handle(_axis(3, 1.0))
     loop.handle(pygame.event.Event(pygame.JOYBUTTONDOWN, instance_id=4, button=8))
     assert [(t["event"], t.get("cause")) for t in loop.takeovers] == [("takeover", "brake"), ("engage", None)]
+
+
+@pytest.mark.parametrize(("env", "message"), [
+    ({}, "cannot open a window: no display (DISPLAY and WAYLAND_DISPLAY are not set); run on a desktop (or Xvfb) "
+         "with DISPLAY set, or drive the virtual participant with --headless"),
+    ({"SDL_VIDEODRIVER": "x11"}, "cannot open a window ("),
+])
+def test_a_persons_drive_without_a_display_is_refused_before_anything_is_written(tmp_path, capsys, monkeypatch,
+                                                                                 env, message):
+    """Issue 27: without a display SDL fell back to its offscreen driver and the drive "completed" unseen."""
+    for name in ("DISPLAY", "WAYLAND_DISPLAY", "SDL_VIDEODRIVER"):
+        monkeypatch.delenv(name, raising=False)
+    for name, value in env.items():
+        monkeypatch.setenv(name, value)
+    out = tmp_path / "drive"
+    assert main(["drive", "--duration-s", "1", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"hwp drive: error: {message}") and err.count("\n") == 1
+    assert not out.exists()
+
+
+def test_a_fallback_to_a_hidden_driver_is_refused_unless_asked_for(monkeypatch):
+    from experiments.studies.drive import window
+
+    monkeypatch.setenv("DISPLAY", ":99")
+    monkeypatch.delenv("SDL_VIDEODRIVER", raising=False)
+    monkeypatch.setattr(pygame.display, "init", lambda: None)
+    monkeypatch.setattr(pygame.display, "get_driver", lambda: "offscreen")
+    with pytest.raises(ConfigError, match=r"^cannot open a window: SDL found no display and fell back to its "
+                                          r"offscreen driver, which shows nothing; .* \(or set "
+                                          r"SDL_VIDEODRIVER=offscreen to mean it\)$"):
+        window.check_display()
+    monkeypatch.setenv("SDL_VIDEODRIVER", "offscreen")
+    window.check_display()  # asked for: allowed (tests, recordings of the view)
+    monkeypatch.setattr(pygame.display, "get_driver", lambda: "x11")
+    monkeypatch.delenv("SDL_VIDEODRIVER")
+    window.check_display()
