@@ -32,6 +32,7 @@ from tqdm.auto import tqdm
 
 from experiments.runner.backends import Backend, RunnerOptions, make_backend
 from experiments.runner.manifest import MANIFEST_SCHEMA, ManifestWriter, load_manifest
+from experiments.runner.timing import describe_runs, record_run, timing_path
 from hwp_env.io import check_output_folder, ensure_folder, file_sha256
 from hwp_env.errors import ConfigError, HwpError, LogFormatError
 
@@ -121,6 +122,8 @@ class RunReport:
         failed: Key -> one-line error of the units that raised.
         backend: Name of the backend that ran them.
         elapsed_s: Wall time of the run [s] (not in the manifest: reruns stay identical).
+        runs: Every run into the folder so far, this one last (the timing file beside the
+            manifest, :mod:`experiments.runner.timing`).
     """
 
     manifest_path: Path
@@ -129,10 +132,20 @@ class RunReport:
     failed: dict[str, str] = field(default_factory=dict)
     backend: str = "local"
     elapsed_s: float = 0.0
+    runs: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
         return not self.failed
+
+    @property
+    def total_elapsed_s(self) -> float:
+        """Wall time of every run into the folder [s] (the original run and each resume)."""
+        return float(sum(r["elapsed_s"] for r in self.runs)) if self.runs else self.elapsed_s
+
+    def time_line(self) -> str:
+        """``"251 s"``, or ``"257 s in 2 runs (first 251 s, resumed 6 s)"`` after a resume."""
+        return describe_runs(self.runs or [{"elapsed_s": self.elapsed_s}])
 
     def summary_line(self) -> str:
         """``"12 units: 9 run now (1 failed), 3 already complete, 0 remaining; 41.2 units/min (local)"``."""
@@ -447,4 +460,7 @@ def _run_locked(units: list[WorkUnit], keys: list[str], execute: Callable[[WorkU
         manifest.close()
         report.executed = [k for k in keys if k in executed]
         report.elapsed_s = time.perf_counter() - started
+        report.runs = record_run(timing_path(manifest_path), report.elapsed_s, executed=len(report.executed),
+                                 skipped=len(report.skipped), failed=len(report.failed), backend=runner.name,
+                                 workers=runner.workers)
     return report

@@ -22,6 +22,7 @@ import pandas as pd
 from controllers.profiles import load_profiles, save_profiles
 from experiments.cli.options import add_runner_options, add_seed_option, runner_options
 from experiments.runner import RunnerOptions, make_backend, output_lock
+from experiments.runner.timing import describe_runs, load_runs, record_run
 from experiments.studies.comparators import COMPARATORS
 from experiments.studies.heldout import FLOOR, heldout_markdown, run_heldout_validation
 from experiments.studies.manual import driver_log_paths, run_manual_experiment
@@ -36,7 +37,11 @@ from personalization.pipeline import PersonalizationConfig, personalize
 from personalization.recovery import recovery_report
 from personalization.styles import STYLE_NAMES
 
-__all__ = ["QUICK_CONFIGS", "QUICK_DRIVERS", "reproduce", "register"]
+__all__ = ["QUICK_CONFIGS", "QUICK_DRIVERS", "TIMING_FILE", "reproduce", "register"]
+
+#: Every run's wall time (``hwp.timing/1``, :mod:`experiments.runner.timing`): a resumed run's
+#: report states the original and the resumed time.
+TIMING_FILE = "timing.json"
 
 #: Scenario overrides of ``--quick``: a 10 s free drive and a two-stage following drive with
 #: 8 cases (the fewest with which the responder test can tell a responder: with 4 cases no
@@ -164,9 +169,11 @@ def _reproduce_locked(args: ReproduceArgs, out: Path, options: RunnerOptions) ->
 
     _log("5/5 figures and report")
     shown = _figures(paper, validation, heldout, figures)
-    report = _report_markdown(args, paper, validation, held, heldout, time.perf_counter() - started, shown)
+    runs = record_run(out / TIMING_FILE, time.perf_counter() - started, quick=args.quick, workers=args.workers)
+    seconds = describe_runs(runs, load_runs(out / TIMING_FILE)[1])
+    report = _report_markdown(args, paper, validation, held, heldout, seconds, shown)
     atomic_write_text(out / "report.md", report)
-    _log(f"done in {time.perf_counter() - started:.0f} s: {out / 'report.md'}")
+    _log(f"done in {time.perf_counter() - started:.0f} s (in all: {seconds}): {out / 'report.md'}")
     return out / "report.md"
 
 
@@ -242,7 +249,7 @@ def _construction_verdict(validation: Any) -> str:
 
 
 def _report_markdown(args: ReproduceArgs, paper: _Stage, validation: Any, held: _Stage, heldout: Any,
-                     seconds: float, shown: str) -> str:
+                     seconds: str, shown: str) -> str:
 
     mode = f"--quick ({QUICK_DRIVERS} drivers, shortened scenario)" if args.quick else "full fidelity"
     held_recovery = "" if held is paper else \
@@ -253,7 +260,7 @@ def _report_markdown(args: ReproduceArgs, paper: _Stage, validation: Any, held: 
 (`controllers.human`, `controllers.lateral_models`) of the `{args.population}` population (seed
 {args.seed}; ground truth in `truth.json`), not people. No measure here is a workload measure:
 the paper's Fig. 11/12 show ECG workload, which needs real participants (`hwp drive`,
-`hwp workload`). Run: {mode}, {seconds:.0f} s.
+`hwp workload`). Run: {mode}, {seconds}.
 
 # Part I. By construction (the paper analog)
 

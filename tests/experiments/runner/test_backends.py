@@ -38,7 +38,8 @@ def toy_failing(unit: WorkUnit, out_dir: Path) -> UnitResult:
 
 
 def _snapshot(folder: Path) -> dict[str, bytes]:
-    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*"))
+            if p.is_file() and not p.name.endswith(".timing.json")}  # wall times (docs/runner.md)
 
 
 def test_runner_options_are_validated_in_one_line():

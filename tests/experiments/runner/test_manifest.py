@@ -43,7 +43,8 @@ def _stop_at(key: str):
 
 
 def _snapshot(folder: Path) -> dict[str, bytes]:
-    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*"))
+            if p.is_file() and not p.name.endswith(".timing.json")}  # wall times (docs/runner.md)
 
 
 def test_journal_names():
@@ -65,7 +66,8 @@ def test_the_compacted_manifest_is_the_documented_format_and_no_journal_remains(
                         "summary": {"index": unit.driver_index, "pair": [1, 2]}, "error": None})
     expected = json.dumps({"schema": MANIFEST_SCHEMA, "run": RUN, "units": entries}, indent=1) + "\n"
     assert (tmp_path / "manifest.json").read_text() == expected
-    assert sorted(p.name for p in tmp_path.iterdir()) == [f"{d}.txt" for d in range(6)] + ["manifest.json"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [f"{d}.txt" for d in range(6)] + ["manifest.json",
+                                                                                      "manifest.timing.json"]
 
 
 def test_load_manifest_during_a_run_sees_every_unit_finished_so_far(tmp_path):

@@ -73,7 +73,8 @@ class _OtherBackend(LocalBackend):
 
 
 def _snapshot(folder: Path) -> dict[str, bytes]:
-    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*"))
+            if p.is_file() and not p.name.endswith(".timing.json")}  # wall times (docs/runner.md)
 
 
 def test_manifest_records_every_unit_in_order(tmp_path) -> None:

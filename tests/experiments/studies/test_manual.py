@@ -29,7 +29,8 @@ POPULATION = "random:2"
 
 
 def _snapshot(folder: Path) -> dict[str, bytes]:
-    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*"))
+            if p.is_file() and not p.name.endswith(".timing.json")}  # wall times (docs/runner.md)
 
 
 @pytest.fixture(scope="module")

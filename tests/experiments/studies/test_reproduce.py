@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import re
 import shutil
 
 import pandas as pd
@@ -55,3 +57,7 @@ def test_an_interrupted_run_resumes_to_the_same_results(quick_run, tmp_path):
                  "tables/recovery.md", "validation/runs/driver-3/C1.parquet", "validation/manifest.json"):
         assert (resumed / name).read_bytes() == (quick_run / name).read_bytes(), name
     assert (resumed / "report.md").exists() and (resumed / "figures" / "fig9_clustering.png").exists()
+    # Issue 27: the report of a resumed run states the original run's time and the resumed one's.
+    first = json.loads((quick_run / "timing.json").read_text())["runs"][0]["elapsed_s"]
+    assert re.search(rf"Run: --quick .*, \d+ s in 2 runs \(first {first:.0f} s, resumed \d+ s\)\.",
+                     (resumed / "report.md").read_text())
