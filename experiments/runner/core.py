@@ -32,6 +32,7 @@ from tqdm.auto import tqdm
 
 from experiments.runner.backends import Backend, RunnerOptions, make_backend
 from experiments.runner.manifest import MANIFEST_SCHEMA, ManifestWriter, load_manifest
+from experiments.runner.progress import heartbeat, progress_mode, stage_line
 from experiments.runner.timing import describe_runs, record_run, timing_path
 from hwp_env.io import check_output_folder, ensure_folder, file_sha256
 from hwp_env.errors import ConfigError, HwpError, LogFormatError
@@ -311,8 +312,9 @@ def run_units(
             files load as complete (on top of the size and SHA-256 check).
         priority: Optional cost estimate per unit; pending units start in decreasing
             order of it (long units first keep workers busy). Output order is unaffected.
-        progress: Show a tqdm progress bar (on a terminal).
-        description: Label of the progress bar.
+        progress: Report progress on stderr: a tqdm bar on a terminal, a line at the start
+            and the end otherwise (:mod:`experiments.runner.progress`); ``False``: nothing.
+        description: Label of the progress bar and lines.
         manifest_name: File name of the manifest in ``out_dir``.
         execute_chunk: Instead of ``execute`` (pass ``None`` there): ``execute_chunk(units,
             out_dir) -> [UnitResult per unit]`` runs several pending units together (one
@@ -434,8 +436,12 @@ def _run_locked(units: list[WorkUnit], keys: list[str], execute: Callable[[WorkU
             manifest.record(_entry(unit, "failed", error=error))
             report.failed[unit.key] = error
 
+    mode = progress_mode(progress)
     bar = tqdm(total=len(units), initial=len(units) - len(pending), desc=description, unit="unit",
-               disable=None if progress else True, dynamic_ncols=True)
+               disable=mode != "bar", dynamic_ncols=True)
+    if mode == "lines":
+        stage_line(mode, f"{description}: {len(pending)} of {len(units)} units to run "
+                         f"({len(units) - len(pending)} already complete; {runner.name}, {runner.workers} worker(s))")
     executed: set[str] = set()
     if chunking is None:
         task = functools.partial(_execute_one, execute, out_dir=out)
@@ -445,14 +451,15 @@ def _run_locked(units: list[WorkUnit], keys: list[str], execute: Callable[[WorkU
         task = functools.partial(_execute_chunk, execute_chunk, out_dir=out)
         work = _chunks(pending, size, key, runner.workers)
     try:
-        for item, outcome in runner.run(task, work):
-            done = zip((item,), (outcome,)) if chunking is None else zip(item, outcome)
-            for unit, (result, error) in done:
-                record(unit, result, error)
-                executed.add(unit.key)
-                bar.update()
-            if report.failed:
-                bar.set_postfix(failed=len(report.failed), refresh=False)
+        with heartbeat(bar, mode):
+            for item, outcome in runner.run(task, work):
+                done = zip((item,), (outcome,)) if chunking is None else zip(item, outcome)
+                for unit, (result, error) in done:
+                    record(unit, result, error)
+                    executed.add(unit.key)
+                    bar.update()
+                if report.failed:
+                    bar.set_postfix(failed=len(report.failed), refresh=False)
     finally:
         bar.close()
         # Also when a worker died or the run was interrupted: the manifest then holds every
@@ -463,4 +470,6 @@ def _run_locked(units: list[WorkUnit], keys: list[str], execute: Callable[[WorkU
         report.runs = record_run(timing_path(manifest_path), report.elapsed_s, executed=len(report.executed),
                                  skipped=len(report.skipped), failed=len(report.failed), backend=runner.name,
                                  workers=runner.workers)
+    if mode == "lines":
+        stage_line(mode, f"{description}: done in {report.elapsed_s:.1f} s; {report.summary_line()}")
     return report

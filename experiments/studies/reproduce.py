@@ -22,6 +22,7 @@ import pandas as pd
 from controllers.profiles import load_profiles, save_profiles
 from experiments.cli.options import add_runner_options, add_seed_option, runner_options
 from experiments.runner import RunnerOptions, make_backend, output_lock
+from experiments.runner.progress import progress_mode, stage_line
 from experiments.runner.timing import describe_runs, load_runs, record_run
 from experiments.studies.comparators import COMPARATORS
 from experiments.studies.heldout import FLOOR, heldout_markdown, run_heldout_validation
@@ -71,8 +72,10 @@ class ReproduceArgs:
         return RunnerOptions(self.backend, self.workers, self.ray_address)
 
 
-def _log(message: str) -> None:
-    print(f"hwp reproduce: {message}", flush=True)
+def _log(args: ReproduceArgs, message: str, started: float | None = None) -> None:
+    """A stage line on stderr (not with ``--no-progress``); each runner stage adds its own bar or lines."""
+    after = "" if started is None else f" (after {time.perf_counter() - started:.0f} s)"
+    stage_line(progress_mode(args.progress), f"hwp reproduce: {message}{after}")
 
 
 def reproduce(args: ReproduceArgs) -> Path:
@@ -136,24 +139,25 @@ def _reproduce_locked(args: ReproduceArgs, out: Path, options: RunnerOptions) ->
     started = time.perf_counter()
     same_model = args.human_model == "eq5"  # the paper analog's own sessions serve the held-out test too
 
-    _log(f"1/5 manual-driving experiment, Eq. 5 drivers ({args.population}, seed {args.seed})")
+    _log(args, f"1/5 manual-driving experiment, Eq. 5 drivers ({args.population}, seed {args.seed})", started)
     _manual(args, out / "manual", options, "eq5", 2 if same_model else 1)
     paper_logs = out / "manual" / "session-a" if same_model else out / "manual"
     atomic_write_bytes(out / "truth.json", (paper_logs / "truth.json").read_bytes())
 
-    _log("2/5 personalization")
+    _log(args, "2/5 personalization", started)
     paper = _personalize(args, paper_logs)
     save_profiles(paper.result.profiles, out / "profiles.json")
     _write_stage_tables(paper, tables)
 
-    _log("3/5 validation by construction: P, C1 and C2 against the Eq. 5 truth")
+    _log(args, "3/5 validation by construction: P, C1 and C2 against the Eq. 5 truth", started)
     validation = run_validation(out / "validation", list(paper.result.profiles), paper.truth, seed=args.seed,
                                 options=options, progress=args.progress, config=configs.get("following", {}))
     atomic_write_text(tables / "metrics.csv", validation.metrics.to_csv(index=False, float_format="%.6g"))
     atomic_write_text(tables / "statistics.csv",
                       statistics_table(validation.comparisons).to_csv(index=False, float_format="%.6g"))
 
-    _log(f"4/5 held-out validation, {args.human_model} drivers: every pilot against each driver's session B")
+    _log(args, f"4/5 held-out validation, {args.human_model} drivers: every pilot against each driver's "
+               "session B", started)
     if same_model:
         sessions, held = out / "manual", paper
     else:
@@ -167,13 +171,13 @@ def _reproduce_locked(args: ReproduceArgs, out: Path, options: RunnerOptions) ->
     atomic_write_text(tables / "heldout-metrics.csv", heldout.metrics.to_csv(index=False, float_format="%.6g"))
     atomic_write_text(tables / "heldout-statistics.csv", heldout.statistics.to_csv(index=False, float_format="%.6g"))
 
-    _log("5/5 figures and report")
+    _log(args, "5/5 figures and report", started)
     shown = _figures(paper, validation, heldout, figures)
     runs = record_run(out / TIMING_FILE, time.perf_counter() - started, quick=args.quick, workers=args.workers)
     seconds = describe_runs(runs, load_runs(out / TIMING_FILE)[1])
     report = _report_markdown(args, paper, validation, held, heldout, seconds, shown)
     atomic_write_text(out / "report.md", report)
-    _log(f"done in {time.perf_counter() - started:.0f} s (in all: {seconds}): {out / 'report.md'}")
+    _log(args, f"done in {time.perf_counter() - started:.0f} s (in all: {seconds}): {out / 'report.md'}")
     return out / "report.md"
 
 

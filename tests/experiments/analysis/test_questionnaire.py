@@ -129,7 +129,8 @@ def test_the_pilot_names_are_normalised_and_unknown_ones_refused(tmp_path, capsy
     assert sorted(set(long["algorithm"])) == ["C1", "P"]
     assert mean_score_per_algorithm(long) == {"P": 4.5, "C1": 2.5}
     assert main(["questionnaire", str(answers), "--out", str(tmp_path / "t3.csv")]) == 0
-    assert capsys.readouterr().out == f"hwp questionnaire: mean score P 4.50, C1 2.50 (2 drivers); written to {tmp_path / 't3.csv'}\n"
+    assert capsys.readouterr().out == ("hwp questionnaire: mean score P 4.50, C1 2.50 (2 drivers); written to "
+                                       f"{tmp_path / 't3.csv'}\n")
     answers.write_text(answers.read_text() + "S2,C3,1,4\n")
     before = (tmp_path / "t3.csv").read_bytes()
     assert main(["questionnaire", str(answers), "--out", str(tmp_path / "t3.csv")]) == 2

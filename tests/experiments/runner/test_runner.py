@@ -277,9 +277,10 @@ def test_priority_orders_execution_not_output(tmp_path) -> None:
 def test_progress_bar_counts_every_unit_from_the_complete_ones(tmp_path, monkeypatch) -> None:
     bars: list[_Bar] = []
     monkeypatch.setattr("experiments.runner.core.tqdm", lambda **kwargs: bars.append(_Bar(**kwargs)) or bars[-1])
+    monkeypatch.setattr("experiments.runner.core.progress_mode", lambda progress: "bar" if progress else "off")
     run_units(UNITS, _Counting(fail="1/free/toy/7"), tmp_path)
-    assert bars[0].kwargs == {"total": 6, "initial": 0, "desc": "units", "unit": "unit", "disable": None,
-                              "dynamic_ncols": True}  # disable=None: shown on a terminal only
+    assert bars[0].kwargs == {"total": 6, "initial": 0, "desc": "units", "unit": "unit", "disable": False,
+                              "dynamic_ncols": True}  # shown on a terminal only
     postfix = ("postfix", {"failed": 1, "refresh": False})
     assert bars[0].calls == ["update"] * 3 + [postfix, "update", postfix, "update", postfix, "update", postfix,
                                               "close"]

@@ -73,3 +73,64 @@ def test_a_good_timing_file_is_appended_to(tmp_path):
     assert runs[0]["ended_utc"].endswith("Z") and "earlier_runs_lost" not in json.loads(path.read_text())
     record_run(path, 0)
     assert load_runs(path)[0][-1]["elapsed_s"] == 0.0
+
+
+# -- progress (issue 27 item 8) ---------------------------------------------------------------
+def test_progress_modes():
+    import io
+
+    from experiments.runner.progress import progress_mode
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    class Closed(io.StringIO):
+        def isatty(self):
+            raise ValueError("I/O operation on closed file")
+
+    assert progress_mode(False, Terminal()) == "off"
+    assert progress_mode(True, Terminal()) == "bar"
+    assert progress_mode(True, io.StringIO()) == "lines"
+    assert progress_mode(True, Closed()) == "lines" and progress_mode(True, object()) == "lines"
+
+
+def test_without_a_terminal_a_run_prints_one_line_at_its_start_and_one_at_its_end(tmp_path, capsys):
+    run_units(UNITS, _toy, tmp_path, run_info={"n": 3}, description="hwp toy")
+    captured = capsys.readouterr()
+    lines = captured.err.splitlines()
+    assert captured.out == "" and len(lines) == 2
+    assert lines[0] == "hwp toy: 3 of 3 units to run (0 already complete; local, 1 worker(s))"
+    assert lines[1].startswith("hwp toy: done in ") and lines[1].endswith(
+        "; 3 units: 3 run now (0 failed), 0 already complete, 0 remaining; " + lines[1].split("remaining; ")[1])
+    run_units(UNITS, _toy, tmp_path, run_info={"n": 3}, description="hwp toy", progress=False)
+    assert capsys.readouterr().err == ""
+
+
+def test_the_heartbeat_redraws_a_bar_while_a_chunk_runs():
+    import threading
+    import time
+
+    from experiments.runner.progress import heartbeat
+
+    class Bar:
+        lock = threading.Lock()
+        refreshed = 0
+
+        def get_lock(self):
+            return self.lock
+
+        def refresh(self):
+            Bar.refreshed += 1
+
+    with heartbeat(Bar(), "bar", interval_s=0.01):
+        deadline = time.monotonic() + 5.0
+        while Bar.refreshed < 3 and time.monotonic() < deadline:
+            time.sleep(0.01)
+    assert Bar.refreshed >= 3
+    count = Bar.refreshed
+    time.sleep(0.05)
+    assert Bar.refreshed == count  # stopped with the block
+    with heartbeat(Bar(), "lines", interval_s=0.01):
+        time.sleep(0.05)
+    assert Bar.refreshed == count  # no bar, no redraw
