@@ -29,14 +29,18 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from controllers.profiles import get_profile, load_profiles
-from experiments.analysis.ecg import load_heart_recording, recording_kind, workload_table
 from experiments.analysis.questionnaire import ITEMS, TABLE3_ITEMS, read_responses
-from experiments.analysis.workload import HrvSettings
 from experiments.cli.options import integer, number
 from experiments.runner.core import LOCK_FILE, OutputLockedError, output_lock
-from experiments.studies.population import make_population
-from hwp_env.errors import ConfigError, DataFormatError, HwpError
+from experiments.studies.study_checks import (
+    DRIVES,
+    HEART_SUFFIXES,
+    MANUAL,
+    PILOTS,
+    check_arguments,
+    check_participant,
+)
+from hwp_env.errors import ConfigError, DataFormatError
 from hwp_env.io import (
     atomic_move,
     atomic_path,
@@ -56,15 +60,11 @@ __all__ = ["MANIFEST", "PILOTS", "SCHEMA", "StudyArgs", "plan", "register", "rid
 
 SCHEMA = "hwp.study/1"
 MANIFEST = "session.json"
-PILOTS = ("P", "C1", "C2")
-MANUAL = ("free", "following")
-DRIVES = (*MANUAL, "heldout", *PILOTS)
 #: The shortened scenario of ``--short`` (one 100 km/h stage, three offsets: 45 s).
 SHORT_FOLLOWING = {"stage_speeds_kmh": (100.0,), "offset_magnitudes_m": (0.3, 0.5, 0.6), "settle_s": 5.0,
                    "offset_hold_s": 1.0, "offset_pause_s": 3.0}
 #: Options recorded when the participant starts; a rerun may leave them out, not change them.
 RECORDED_OPTIONS = ("seed", "virtual_participant", "profiles_sha256", "short", "free_duration_s", "heldout")
-HEART_SUFFIXES = (".edf", ".bdf", ".csv", ".txt", ".npy")
 SYNTHETIC_HEART_MIN_S = 300.0
 
 
@@ -172,87 +172,8 @@ class Session:
                                           "restore it from a backup or start a new participant folder")
 
 
-def check_heart_recording(option: str, drive: str, path: str) -> None:
-    """Refuse a heart recording ``hwp analyse-study`` could not analyse, when it is attached.
-
-    The file is read and its HRV computed as ``hwp analyse-study`` does (its range checks:
-    :mod:`experiments.analysis.workload`); a recording that passes only with its artefacts
-    removed is accepted (``analyse-study --artefacts remove``). A raw-ECG CSV needs the rate
-    that only ``analyse-study --sampling-rate-hz`` gives, so only its header is checked here.
-    """
-    source = Path(path)
-    if source.suffix.lower() not in HEART_SUFFIXES:
-        raise ConfigError(f"{option} {drive}={path}: a heart recording must end in {'/'.join(HEART_SUFFIXES)} "
-                          "(EDF/EDF+, BDF, R-R CSV or text, .npy; docs/recordings.md)")
-    try:
-        if recording_kind(source) == "ecg-csv":
-            return
-        recording = load_heart_recording(source)
-        try:
-            workload_table([recording], HrvSettings())
-        except DataFormatError as strict:
-            try:
-                workload_table([recording], HrvSettings(artefacts="remove"))
-            except DataFormatError:
-                raise strict from None
-    except HwpError as err:
-        raise ConfigError(f"{option} {drive}: {err}; nothing was recorded: fix the file and rerun") from None
-
-
-def _check_args(args: StudyArgs) -> None:
-    """Every check of the arguments alone, before anything is written."""
-    if not args.participant or not all(c.isalnum() or c in "_.-" for c in args.participant) \
-            or args.participant.startswith("."):
-        raise ConfigError(f"--participant {args.participant!r} must be letters, digits, '_', '.' or '-'")
-    for option, mapping in (("--ecg", args.ecg), ("--gaze", args.gaze), ("--replace", args.replace)):
-        for drive, path in mapping.items():
-            if drive not in DRIVES:
-                raise ConfigError(f"{option} {drive}={path}: the drive must be one of {', '.join(DRIVES)}")
-            if not Path(path).is_file():
-                raise ConfigError(f"{option} {drive}={path}: no such file")
-    for path, what in ((args.profiles, "--profiles"), (args.questionnaire, "--questionnaire")):
-        if path is not None and not Path(path).is_file():
-            raise ConfigError(f"{what} {path}: no such file")
-    if args.profiles and args.virtual_participant is None:
-        raise ConfigError("--profiles needs --virtual-participant: they are the virtual participant's truth profiles")
-    for drive in sorted(set(args.ecg) & set(args.replace)):
-        raise ConfigError(f"--ecg {drive} and --replace {drive}: give one (--ecg attaches a drive's first "
-                          "recording, --replace replaces a recorded one)")
-    for drive, path in args.gaze.items():
-        if not (path.endswith(".gaze.parquet") or Path(path).suffix.lower() == ".csv"):
-            raise ConfigError(f"--gaze {drive}={path}: give the eye tracker's CSV (.csv) or a hwp.gaze/1 log "
-                              "(.gaze.parquet)")
-    for option, mapping in (("--ecg", args.ecg), ("--replace", args.replace)):
-        for drive, path in mapping.items():
-            check_heart_recording(option, drive, path)
-    if args.questionnaire is not None:
-        try:
-            read_responses(args.questionnaire)
-        except DataFormatError as err:
-            raise ConfigError(f"--questionnaire: {err}; nothing was recorded: fix the file and rerun") from None
-
-
-def _check_participant(args: StudyArgs, virtual: str | None, profiles: str | None) -> None:
-    """The checks that need the participant (given now or recorded), before anything is written."""
-    if virtual is None:
-        return
-    if args.gaze:
-        drive = min(args.gaze)
-        raise ConfigError(f"--gaze {drive}={args.gaze[drive]}: the virtual participant {virtual}'s gaze is "
-                          "simulated; leave --gaze out")
-    if args.questionnaire is not None:
-        raise ConfigError(f"--questionnaire {args.questionnaire}: the virtual participant {virtual} answers "
-                          "itself (synthetic grades); leave --questionnaire out")
-    try:
-        get_profile(load_profiles(profiles) if profiles else make_population("table2", 0), virtual)
-    except HwpError as err:
-        where = f"--profiles {profiles}" if profiles else "hwp manual's table2 population (seed 0)"
-        raise ConfigError(f"--virtual-participant {virtual}: not a driver of {where} ({err}); give one of its "
-                          "driver ids") from None
-
-
 def _check_new_participant(args: StudyArgs) -> None:
-    _check_participant(args, args.virtual_participant, args.profiles)
+    check_participant(args, args.virtual_participant, args.profiles)
     if args.replace:
         drive = min(args.replace)
         raise ConfigError(f"--replace {drive}={args.replace[drive]}: {args.participant} has no recorded session; "
@@ -271,7 +192,7 @@ def open_session(args: StudyArgs) -> Session:
     Call it holding the participant folder's lock (:func:`run_study` does); every argument
     is checked before ``session.json`` is first written.
     """
-    _check_args(args)
+    check_arguments(args)
     study = check_output_folder(args.out)
     folder = study / args.participant
     given = _options(args)
@@ -284,7 +205,7 @@ def open_session(args: StudyArgs) -> Session:
                 raise ConfigError(f"{args.participant} was started with {option} {recorded[key]!r}, not "
                                   f"{given[key]!r}: rerun with the recorded value (or leave {option} out), or use a "
                                   "new --participant")
-        _check_participant(args, recorded["virtual_participant"], recorded.get("profiles"))
+        check_participant(args, recorded["virtual_participant"], recorded.get("profiles"))
         session = Session(folder, manifest)
         _finish_replacements(session)
         session.verify()
@@ -606,7 +527,7 @@ def run_study(args: StudyArgs, progress: bool = True) -> Session:
         ConfigError: Bad arguments (before anything is written), another ``hwp study`` on
             the participant, or a step that needs the user (a recording, an answer).
     """
-    _check_args(args)
+    check_arguments(args)
     folder = check_output_folder(args.out) / args.participant
     if not (folder / MANIFEST).is_file():  # a new participant: its checks before the lock creates the folder
         _check_new_participant(args)

@@ -327,7 +327,7 @@ def test_an_rr_file_in_seconds_is_refused_when_attached(tmp_path, capsys):
 
 
 def test_a_recording_that_passes_with_its_artefacts_removed_is_accepted(tmp_path):
-    from experiments.studies.study import check_heart_recording
+    from experiments.studies.study_checks import check_heart_recording
 
     one_artefact = _rr(tmp_path / "rr.csv")
     one_artefact.write_text(one_artefact.read_text() + "3100\n")  # a missed beat: analyse-study --artefacts remove
