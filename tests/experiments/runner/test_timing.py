@@ -134,3 +134,34 @@ def test_the_heartbeat_redraws_a_bar_while_a_chunk_runs():
     with heartbeat(Bar(), "lines", interval_s=0.01):
         time.sleep(0.05)
     assert Bar.refreshed == count  # no bar, no redraw
+
+
+def test_progress_goes_to_stderr_by_default(monkeypatch, capsys):
+    import io
+
+    from experiments.runner.progress import progress_mode, stage_line
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    monkeypatch.setattr("sys.stderr", Terminal())
+    assert progress_mode(True) == "bar"
+    monkeypatch.undo()
+    stage_line("lines", "hwp x: stage 1")
+    stage_line("bar", "hwp x: stage 2")
+    stage_line("off", "hwp x: hidden")
+    captured = capsys.readouterr()
+    assert captured.err == "hwp x: stage 1\nhwp x: stage 2\n" and captured.out == ""
+    stream = io.StringIO()
+    stage_line("lines", "to the stream", stream)
+    assert stream.getvalue() == "to the stream\n" and capsys.readouterr().err == ""
+
+
+def test_the_timing_file_format(tmp_path):
+    path = tmp_path / "t.json"
+    record_run(path, 1.23456, executed=2)
+    text = path.read_text()
+    assert text.startswith('{\n "schema": "hwp.timing/1",\n "runs": [\n  {\n   "ended_utc": ')
+    assert json.loads(text)["runs"][0]["elapsed_s"] == 1.235
+    assert describe_runs([{"elapsed_s": None}, {"elapsed_s": 2}]) == "2 s in 2 runs (first 0 s, resumed 2 s)"
