@@ -165,3 +165,22 @@ def test_the_timing_file_format(tmp_path):
     assert text.startswith('{\n "schema": "hwp.timing/1",\n "runs": [\n  {\n   "ended_utc": ')
     assert json.loads(text)["runs"][0]["elapsed_s"] == 1.235
     assert describe_runs([{"elapsed_s": None}, {"elapsed_s": 2}]) == "2 s in 2 runs (first 0 s, resumed 2 s)"
+
+
+def test_a_stage_line_is_flushed_at_once_and_runs_are_stamped_in_utc(tmp_path):
+    import io
+    import re
+
+    from experiments.runner.progress import stage_line
+
+    class Tracked(io.StringIO):
+        flushed = 0
+
+        def flush(self):
+            Tracked.flushed += 1
+            super().flush()
+
+    stage_line("lines", "now", Tracked())
+    assert Tracked.flushed >= 1  # a pipe to a log file shows the stage when it starts
+    stamp = record_run(tmp_path / "t.json", 1.0)[0]["ended_utc"]
+    assert re.fullmatch(r"20\d\d-[01]\d-[0-3]\dT[0-2]\d:[0-5]\d:[0-5]\dZ", stamp)
