@@ -59,6 +59,10 @@ _WIDE_ITEMS = [f"item_{i}" for i in ITEMS]
 
 
 def _as_int(value: object, *, column: str, row: int, allowed: tuple[int, ...]) -> int:
+    if value is None or (isinstance(value, float) and np.isnan(value)) or (isinstance(value, str)
+                                                                           and not value.strip()):
+        raise DataFormatError(f"column {column!r}, row {row}: the cell is empty; use an integer "
+                              f"{allowed[0]}-{allowed[-1]}")
     try:
         number = float(value)  # type: ignore[arg-type]
     except (TypeError, ValueError):
