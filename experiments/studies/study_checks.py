@@ -113,7 +113,11 @@ def check_participant(args: StudyInputs, virtual: str | None, profiles: str | No
         raise ConfigError(f"--questionnaire {args.questionnaire}: the virtual participant {virtual} answers "
                           "itself (synthetic grades); leave --questionnaire out")
     try:
-        get_profile(load_profiles(profiles) if profiles else make_population("table2", 0), virtual)
+        population = load_profiles(profiles) if profiles else make_population("table2", 0)
+    except HwpError as err:
+        raise ConfigError(f"--profiles: {err}; nothing was recorded: fix the file and rerun") from None
+    try:
+        get_profile(population, virtual)
     except HwpError as err:
         where = f"--profiles {profiles}" if profiles else "hwp manual's table2 population (seed 0)"
         raise ConfigError(f"--virtual-participant {virtual}: not a driver of {where} ({err}); give one of its "

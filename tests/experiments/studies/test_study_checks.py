@@ -182,5 +182,6 @@ def test_the_virtual_participant_is_a_driver_of_its_population(tmp_path):
                                           r"\(unknown driver_id '19'; available: .*\); give one of its driver ids$"):
         check_participant(Inputs(), "19", str(truth))
     truth.write_text("{broken")
-    with pytest.raises(ConfigError, match=rf"^--virtual-participant 0: not a driver of --profiles {truth} \("):
+    with pytest.raises(ConfigError, match=rf"^--profiles: {truth}: not valid JSON \(.*\); nothing was recorded: "
+                                          r"fix the file and rerun$"):
         check_participant(Inputs(), "0", str(truth))
