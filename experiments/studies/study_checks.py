@@ -77,9 +77,13 @@ def check_arguments(args: StudyInputs) -> None:
         for drive, path in mapping.items():
             if drive not in DRIVES:
                 raise ConfigError(f"{option} {drive}={path}: the drive must be one of {', '.join(DRIVES)}")
+            if Path(path).is_dir():
+                raise ConfigError(f"{option} {drive}={path}: is a folder; give the recording's file")
             if not Path(path).is_file():
                 raise ConfigError(f"{option} {drive}={path}: no such file")
     for path, what in ((args.profiles, "--profiles"), (args.questionnaire, "--questionnaire")):
+        if path is not None and Path(path).is_dir():
+            raise ConfigError(f"{what} {path}: is a folder; give a file")
         if path is not None and not Path(path).is_file():
             raise ConfigError(f"{what} {path}: no such file")
     if args.profiles and args.virtual_participant is None:

@@ -61,8 +61,12 @@ def test_files_must_exist_and_drives_be_known(tmp_path):
             check_arguments(Inputs(**{name: {"X": rr}}))
         with pytest.raises(ConfigError, match=rf"^{option} P={tmp_path}/none.csv: no such file$"):
             check_arguments(Inputs(**{name: {"P": str(tmp_path / "none.csv")}}))
-    with pytest.raises(ConfigError, match=rf"^--ecg P={tmp_path}: no such file$"):  # a folder is not a file
-        check_arguments(Inputs(ecg={"P": str(tmp_path)}))
+    for option, name in (("--ecg", "ecg"), ("--gaze", "gaze"), ("--replace", "replace")):
+        with pytest.raises(ConfigError, match=rf"^{option} P={tmp_path}: is a folder; give the recording's file$"):
+            check_arguments(Inputs(**{name: {"P": str(tmp_path)}}))
+    for option, name in (("--profiles", "profiles"), ("--questionnaire", "questionnaire")):
+        with pytest.raises(ConfigError, match=rf"^{option} {tmp_path}: is a folder; give a file$"):
+            check_arguments(Inputs(**{name: str(tmp_path)}))
     for option, name in (("--profiles", "profiles"), ("--questionnaire", "questionnaire")):
         with pytest.raises(ConfigError, match=rf"^{option} {tmp_path}/x: no such file$"):
             check_arguments(Inputs(**{name: str(tmp_path / "x")}))
