@@ -9,7 +9,10 @@ participant folder has the layout ``hwp analyse-study`` reads. A step writes int
 the participant manifest, as ``committing``) and the step is marked ``done`` only after
 every file is moved and synced, so a rerun after Ctrl-C, a kill or a power loss continues
 at the first step not done; no recorded file is ever overwritten, and options that would
-change a recorded step are refused. Walk-through: ``docs/study.md``.
+change a recorded step are refused. Every argument and recording is checked before anything
+is recorded (:mod:`experiments.studies.study_checks`), the participant folder is locked for
+the run, and ``--replace`` swaps a recorded heart recording for a checked one, keeping the
+old file and journalling the change. Walk-through: ``docs/study.md``.
 """
 
 from __future__ import annotations
