@@ -255,7 +255,7 @@ def _construction_verdict(validation: Any) -> str:
 def _report_markdown(args: ReproduceArgs, paper: _Stage, validation: Any, held: _Stage, heldout: Any,
                      seconds: str, shown: str) -> str:
 
-    mode = f"--quick ({QUICK_DRIVERS} drivers, shortened scenario)" if args.quick else "full fidelity"
+    mode = f"--quick ({len(paper.truth)} drivers, shortened scenario)" if args.quick else "full fidelity"
     held_recovery = "" if held is paper else \
         f"Personalization of the {args.human_model} drivers on session A:\n\n{_demote(held.recovery.to_markdown(), 2)}"
     return f"""# hwp reproduce: the paper's pipeline, simulated
