@@ -143,7 +143,7 @@ def test_the_pilot_names_are_normalised_and_unknown_ones_refused(tmp_path, capsy
                                        f"{tmp_path / 't3.csv'}\n")
     answers.write_text(answers.read_text() + "S2,C3,1,4\n")
     before = (tmp_path / "t3.csv").read_bytes()
-    assert main(["questionnaire", str(answers), "--out", str(tmp_path / "t3.csv")]) == 2
+    assert main(["questionnaire", str(answers), "--out", str(tmp_path / "t3.csv"), "--force"]) == 2
     assert capsys.readouterr().err == (f"hwp questionnaire: error: {answers}: column 'algorithm', row 22: 'C3' is not "
                                        "a pilot; use one of P, C1, C2 (any case)\n")
     assert (tmp_path / "t3.csv").read_bytes() == before

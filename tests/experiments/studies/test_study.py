@@ -321,9 +321,9 @@ def test_an_rr_file_in_seconds_is_refused_when_attached(tmp_path, capsys):
     seconds.write_text("rr_ms\n" + "\n".join(f"{0.859 + 0.001 * (k % 5):.3f}" for k in range(400)) + "\n")
     message = _refused(["--participant", "v9", "--out", str(tmp_path / "s"), *_VIRTUAL, "--ecg", f"P={seconds}"],
                        tmp_path, capsys)
-    assert message == (f"--ecg P: {seconds}: R-R interval 0 is 0.859 ms, outside the plausible 250-2500 ms (are the "
-                       "values in seconds? pass milliseconds); fix the beat detection or pass artefacts='remove'; "
-                       "nothing was recorded: fix the file and rerun")
+    assert message == (f"--ecg P: {seconds}: column 'rr_ms': the median 0.861 ms is outside the plausible 250 to "
+                       "2500 ms; the column looks like s: multiply it by 1000 to get ms; nothing was recorded: fix "
+                       "the file and rerun")
 
 
 def test_a_recording_that_passes_with_its_artefacts_removed_is_accepted(tmp_path):

@@ -118,9 +118,9 @@ def test_heart_recordings_are_analysed_when_attached(tmp_path):
     artefact = _rr(tmp_path / "artefact.csv", [880.0 + k % 7 for k in range(400)] + [3100.0])
     check_heart_recording("--ecg", "P", artefact)  # analysable with --artefacts remove
     seconds = _rr(tmp_path / "s.csv", [0.859 + 0.001 * (k % 5) for k in range(400)])
-    with pytest.raises(ConfigError, match=rf"^--replace C1: {seconds}: R-R interval 0 is 0\.859 ms, outside the "
-                                          r"plausible 250-2500 ms \(are the values in seconds\? pass milliseconds\); "
-                                          r".*; nothing was recorded: fix the file and rerun$"):
+    with pytest.raises(ConfigError, match=rf"^--replace C1: {seconds}: column 'rr_ms': the median 0\.861 ms is "
+                                          r"outside the plausible 250 to 2500 ms; the column looks like s: multiply "
+                                          r"it by 1000 to get ms; nothing was recorded: fix the file and rerun$"):
         check_heart_recording("--replace", "C1", seconds)
     with pytest.raises(ConfigError, match=r"^--ecg P: .*two.csv: need at least 3 valid R-R intervals, got 2; "):
         check_heart_recording("--ecg", "P", _rr(tmp_path / "two.csv", [900.0, 910.0]))
@@ -139,7 +139,7 @@ def test_check_arguments_analyses_every_given_recording(tmp_path):
     good, seconds = _rr(tmp_path / "good.csv"), _rr(tmp_path / "s.csv", [0.9] * 400)
     check_arguments(Inputs(ecg={"P": good, "C1": good}, replace={"C2": good}))
     for option, name in (("--ecg", "ecg"), ("--replace", "replace")):
-        with pytest.raises(ConfigError, match=rf"^{option} C2: {seconds}: R-R interval 0 is 0\.9 ms"):
+        with pytest.raises(ConfigError, match=rf"^{option} C2: {seconds}: column 'rr_ms': the median 0\.9 ms is outside"):
             check_arguments(Inputs(**{name: {"P": good, "C2": seconds}}))
 
 
