@@ -29,7 +29,7 @@ from hwp_env.checks import check_scalar
 from hwp_env.errors import ConfigError, DataFormatError
 from hwp_env.io import json_ready
 from hwp_env.logs import EpisodeLog
-from hwp_env.scenario import STEADY_CASES, steady_following_window
+from hwp_env.scenario import steady_following_window
 from personalization.discovery import DriverLogs
 from personalization.headway import (
     SteadyFollowingRule,
@@ -89,8 +89,9 @@ class PersonalizationConfig:
         method: Lateral fit written to the profiles, a name of :data:`METHODS`
             (``"pooled"``, the default, or ``"paper"``).
         affected_test: Parameters of the affected test.
-        steady_cases: T_p uses the last this many case windows of each stage; ``None``:
-            the whole stage.
+        steady_cases: T_p uses the last this many case windows of each stage; ``"all"``
+            (the default) every case window, from the first case's start to the last one's
+            end; ``None``: the whole stage.
         steady_rule: Steady car-following thresholds for T_p.
         min_case_duration_s: Shortest usable case [s], > 0.
         on_bad_case: ``"error"`` or ``"skip"`` (skipped cases are listed).
@@ -111,7 +112,7 @@ class PersonalizationConfig:
 
     method: str = DEFAULT_METHOD
     affected_test: AffectedTest = AffectedTest()
-    steady_cases: int | None = STEADY_CASES
+    steady_cases: int | Literal["all"] | None = "all"
     steady_rule: SteadyFollowingRule = SteadyFollowingRule()
     min_case_duration_s: float = 4.0
     on_bad_case: Literal["error", "skip"] = "error"
@@ -133,8 +134,8 @@ class PersonalizationConfig:
         check_scalar(self.n_gap_references, "n_gap_references", min_val=10, integer=True)
         if self.on_bad_case not in ("error", "skip"):
             raise ConfigError(f"on_bad_case = {self.on_bad_case!r} is not one of ('error', 'skip')")
-        if self.steady_cases is not None:
-            check_scalar(self.steady_cases, "steady_cases", min_val=1, integer=True, unit="or None")
+        if self.steady_cases is not None and self.steady_cases != "all":
+            check_scalar(self.steady_cases, "steady_cases", min_val=1, integer=True, unit="or 'all' or None")
         check_scalar(self.min_case_duration_s, "min_case_duration_s", min_val=0.0,
                      include_boundaries="neither", unit="s")
         if self.bound_m is not None:
@@ -364,7 +365,8 @@ def _time_headways(
         if config.steady_cases is None:
             inside = stage == s
         else:
-            start, end = steady_following_window(cases, s, config.steady_cases)
+            start, end = steady_following_window(cases, s, len(cases) if config.steady_cases == "all"
+                                                 else config.steady_cases)
             inside = (t >= start) & (t < end)
         bands[inside] = speeds[s]
     measured = time_headway_per_band(

@@ -306,7 +306,9 @@ def test_the_t_p_window_rule_is_configurable(log_dir):
     logs = discover_driver_logs(log_dir)[1]
     whole = analyse_driver(logs, PersonalizationConfig(steady_cases=None))
     last = analyse_driver(logs, PersonalizationConfig(steady_cases=2))
+    every = analyse_driver(logs, PersonalizationConfig())  # "all": every case window
     assert whole.headway_samples[90] > 2 * last.headway_samples[90]
+    assert whole.headway_samples[90] > every.headway_samples[90] > last.headway_samples[90]
     for band, value in TRUTH[1].time_headway_s.items():
         assert whole.time_headway_s[band] == pytest.approx(value, abs=0.05)
 
@@ -384,7 +386,7 @@ def test_population_errors(log_dir):
     [
         ({"method": "grid"}, r"method = 'grid' is not one of \('pooled', 'paper'\)"),
         ({"on_bad_case": "ignore"}, "on_bad_case = 'ignore' is not one of"),
-        ({"steady_cases": 0}, r"steady_cases = 0 is out of range \[1, inf\) or None"),
+        ({"steady_cases": 0}, r"steady_cases = 0 is out of range \[1, inf\) or 'all' or None"),
         ({"min_case_duration_s": 0.0}, r"min_case_duration_s = 0.0 is out of range \(0, inf\) s"),
         ({"bound_m": -1.0}, r"bound_m = -1.0 is out of range \(0, inf\) m"),
         ({"styles": "gap"}, r"styles = 'gap' is not one of \('permutation', 'kmeans'\)"),
