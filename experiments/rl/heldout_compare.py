@@ -41,7 +41,8 @@ from hwp_env.logs import load_episode
 __all__ = ["heldout_compare", "method_label", "plot_learning_curves", "MEASURES"]
 
 #: The columns of the table: (key, header, format).
-MEASURES = (("heldout_distance", "held-out distance", "{:.2f}"),
+MEASURES = (("response_mismatch_m", "response mismatch [m]", "{:.3f}"),
+            ("heldout_distance", "held-out distance", "{:.2f}"),
             ("lateral_rms_centred_m", "lateral RMS centred [m]", "{:.3f}"),
             ("mean_headway_error_s", "headway error [s]", "{:.2f}"))
 _PILOTS = ("P", "C1", "C2")
