@@ -202,7 +202,7 @@ def run_heldout_validation(out_dir: str | os.PathLike[str], profiles: Sequence[D
                            heldout_dir: str | os.PathLike[str], *, seed: int = 0,
                            options: RunnerOptions | None = None, progress: bool = True,
                            floor: bool = True, smallest_effects: Mapping[str, float] | None = None,
-                           retest: PersonalizationConfig | None = None,
+                           retest: PersonalizationConfig | bool = True,
                            comparators: Sequence[str] | None = None) -> HeldoutResult:
     """Drive every pilot on every driver's held-out realisation, score, compare (resumable).
 
@@ -215,7 +215,8 @@ def run_heldout_validation(out_dir: str | os.PathLike[str], profiles: Sequence[D
         floor: also drive each simulated driver again (needs ``truth.json`` in ``heldout_dir``).
         smallest_effects: endpoint -> smallest difference of interest, over
             :data:`SMALLEST_EFFECTS`.
-        retest: the pipeline's choices for the session-B fit (default: the defaults, seeded).
+        retest: the pipeline's choices for the session-B fit (``True``: the defaults,
+            seeded; ``False``: no B fit, so no alpha/tau endpoints and no reliability).
         comparators: drive only these comparators beside P (default: all of :data:`COMPARATORS`).
     """
     profiles, heldout_dir = list(profiles), Path(heldout_dir)
@@ -245,7 +246,12 @@ def run_heldout_validation(out_dir: str | os.PathLike[str], profiles: Sequence[D
             first = next(iter(report.failed.items()))
             raise DataFormatError(f"{len(report.failed)} held-out run(s) failed, first {first[0]}: {first[1]}; "
                                   "fix the cause and rerun to redo only those")
-        retest_profiles = _retest_profiles(logs, retest or PersonalizationConfig(random_state=seed), notes)
+        if retest is False:
+            retest_profiles = {}
+            notes.append("no session-B fit (retest=False): no alpha/tau endpoints, no test-retest reliability")
+        else:
+            config = PersonalizationConfig(random_state=seed) if retest is True else retest
+            retest_profiles = _retest_profiles(logs, config, notes)
         table = _metrics_table(out, profiles, pilot_runs, specs, truth, retest_profiles)
         stats = heldout_statistics(table, seed=seed, smallest_effects=effects)
         reliability = retest_table(profiles, retest_profiles, seed=seed)

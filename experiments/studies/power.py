@@ -15,7 +15,10 @@ Outputs and how to read them: ``docs/validation.md`` ("power").
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import json
+import multiprocessing
+import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -118,14 +121,19 @@ def _check_manifest(out: Path, inputs: dict[str, Any]) -> None:
 
 
 def _replicate(args: PowerArgs, manual: Path, folder: Path, ids: Sequence[str], a_logs: dict[str, Any]) -> dict:
-    """One simulated study of the design: personalize the drivers ``ids`` on A, validate on B."""
+    """One simulated study of the design: personalize the drivers ``ids`` on A, validate on B
+    (no session-B refit: power counts the endpoints of the logs)."""
     verdict_path = folder / "validation" / VERDICT_FILE
     if not verdict_path.is_file():
         result = personalize((a_logs[i].load() for i in ids), PersonalizationConfig(random_state=args.seed))
         save_profiles(result.profiles, folder / "profiles.json")
         run_heldout_validation(folder / "validation", result.profiles, session_folder(manual, 1), seed=args.seed,
-                               options=args.options, progress=False, floor=False, comparators=args.comparators)
+                               progress=False, floor=False, comparators=args.comparators, retest=False)
     return json.loads(verdict_path.read_text())
+
+
+def _replicate_job(job: tuple) -> dict:
+    return _replicate(*job)
 
 
 def run_power(args: PowerArgs) -> pd.DataFrame:
@@ -148,18 +156,27 @@ def run_power(args: PowerArgs) -> pd.DataFrame:
                               sessions=2, options=args.options, progress=args.progress, noise=args.noise,
                               same_script=args.same_script, scenario_configs=args.scenario_configs)
         a_logs = {d.driver_id: d for d in find_driver_logs(session_folder(manual, 0))}
+        studies = [(n, r) for n in designs for r in range(args.replicates)]
+        jobs = [(args, manual, out / "designs" / f"n{n}" / f"replicate-{r}", [str(r * largest + i) for i in range(n)],
+                 a_logs) for n, r in studies]
+        # The studies are independent: one per worker process (each is a personalization
+        # and a small validation; their drives are already on disk).
+        workers = max(1, min(args.options.workers, len(jobs)))
+        if workers > 1:
+            with concurrent.futures.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+                docs = list(pool.map(_replicate_job, jobs))
+        else:
+            docs = [_replicate_job(job) for job in jobs]
         rows = []
-        for n in designs:
-            for r in range(args.replicates):
-                ids = [str(r * largest + i) for i in range(n)]
-                doc = _replicate(args, manual, out / "designs" / f"n{n}" / f"replicate-{r}", ids, a_logs)
-                for comparator, endpoints in doc["verdicts"].items():
-                    for endpoint, entry in endpoints.items():
-                        rows.append({"participants": n, "replicate": r, "comparator": comparator,
-                                     "endpoint": endpoint, **{k: entry.get(k) for k in
-                                                              ("verdict", "n", "estimate", "ci_low", "ci_high", "p")}})
-            if args.progress:
-                print(f"hwp power: {n} participants, {args.replicates} replicate(s) done", flush=True)
+        for (n, r), doc in zip(studies, docs):
+            for comparator, endpoints in doc["verdicts"].items():
+                for endpoint, entry in endpoints.items():
+                    if entry.get("n", 0) == 0 and endpoint in ("alpha_error", "tau_error_s"):
+                        continue  # the parameter endpoints need a session-B fit, which power does not make
+                    rows.append({"participants": n, "replicate": r, "comparator": comparator, "endpoint": endpoint,
+                                 **{k: entry.get(k) for k in ("verdict", "n", "estimate", "ci_low", "ci_high", "p")}})
+        if args.progress:
+            print(f"hwp power: {len(studies)} studies done", file=sys.stderr, flush=True)
         replicates = pd.DataFrame(rows)
         table = power_table(replicates)
         atomic_write_text(out / REPLICATES_FILE, replicates.to_csv(index=False, float_format="%.6g"))
