@@ -143,23 +143,33 @@ def check_output_file(path: str | os.PathLike[str]) -> Path:
 class OwnManifest:
     """How a command recognises an output folder as its own (one it may resume into): the
     JSON file ``name`` in it has this ``schema`` and names this ``experiment`` (under
-    ``run``, as ``hwp.manifest/1`` does, or at the top level). Never by file names alone."""
+    ``run``, as ``hwp.manifest/1`` does, or at the top level); ``experiment=None`` for a
+    schema only this command writes (``hwp.study/1``, ``hwp.power/1``). Never by file names alone."""
 
     name: str
     schema: str
-    experiment: str
+    experiment: str | None = None
+
+    @property
+    def run_name(self) -> str:
+        """What :meth:`experiment_of` returns for the command's own folder."""
+        return self.schema if self.experiment is None else self.experiment
 
     def describe(self) -> str:
-        return f"{self.schema} {self.name} of a {self.experiment!r} run"
+        what = "" if self.experiment is None else f" of a {self.experiment!r} run"
+        return f"{self.schema} {self.name}{what}"
 
     def experiment_of(self, folder: Path) -> str | None:
-        """The experiment the folder's manifest names; ``None`` without a manifest of the schema."""
+        """The experiment the folder's manifest names (the schema, for a schema of its own);
+        ``None`` without a manifest of the schema."""
         try:
             document = json.loads((folder / self.name).read_text(encoding="utf-8"))
         except (OSError, UnicodeDecodeError, ValueError):
             return None
         if not isinstance(document, dict) or document.get("schema") != self.schema:
             return None
+        if self.experiment is None:
+            return self.schema
         run = document.get("run")
         experiment = (run if isinstance(run, dict) else document).get("experiment")
         return None if experiment is None else str(experiment)
@@ -170,9 +180,25 @@ def _real(path: str | os.PathLike[str]) -> Path:
     return Path(os.path.realpath(os.path.abspath(os.fspath(path))))
 
 
+def _holds_data(entry: os.DirEntry[str]) -> bool:
+    """Whether an entry is data: not hidden (hwp's locks and temporary files start with '.'),
+    and for a folder, one holding such an entry (an unreadable folder counts as data)."""
+    if entry.name.startswith("."):
+        return False
+    if not entry.is_dir(follow_symlinks=False):
+        return True
+    try:
+        with os.scandir(entry.path) as entries:
+            return any(_holds_data(e) for e in entries)
+    except OSError:
+        return True
+
+
 def _visible_entries(folder: Path) -> list[str]:
-    """The folder's entries but hidden ones (hwp's locks and temporary files start with '.')."""
-    return sorted(name for name in os.listdir(folder) if not name.startswith("."))
+    """The folder's entries that are data (:func:`_holds_data`): what an interrupted run left
+    before its manifest (a lock, empty folders) is not."""
+    with os.scandir(folder) as entries:
+        return sorted(e.name for e in entries if _holds_data(e))
 
 
 def check_output(path: str | os.PathLike[str], *, inputs: Iterable[str | os.PathLike[str] | None] = (),
@@ -230,7 +256,7 @@ def check_output(path: str | os.PathLike[str], *, inputs: Iterable[str | os.Path
     if exists and _visible_entries(path):
         own = list(resumable)
         found = {m.experiment_of(path) for m in own} - {None}
-        if any(m.experiment in found for m in own):
+        if any(m.run_name in found for m in own):
             pass  # the command's own folder: it resumes
         elif found:
             raise OutputError(f"{option} {path} holds a {' / '.join(sorted(map(repr, found)))} run, not "

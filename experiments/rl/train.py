@@ -41,7 +41,7 @@ from experiments.rl.policy import (
     SCENARIO_FILE,
     VECNORMALIZE_FILE,
 )
-from hwp_env.io import atomic_move, atomic_path, atomic_write_json, json_ready, check_output_folder, ensure_folder
+from hwp_env.io import atomic_move, atomic_path, atomic_write_json, check_output, ensure_folder, json_ready
 from experiments.cli.options import json_object_option, add_seed_option, integer
 from hwp_env.config import ACTION_MODES, ScenarioConfig, make_config
 from hwp_env.checks import check_scalar
@@ -301,9 +301,7 @@ def _train_imitation(args: TrainArgs, clock: _Clock) -> TrainResult:
         if not truth_path.is_file():
             raise ConfigError(f"--demos {demos}: dagger queries the human-driver model but {truth_path} is missing")
         truth = get_profile(load_profiles(truth_path), profile.driver_id)
-    out = check_output_folder(args.out)
-    if (out / "model.pt").exists():
-        raise ConfigError(f"--out {out} already holds a run; choose another folder")
+    out = _check_out(args, "model.pt")
     ensure_folder(out)
     torch.set_num_threads(args.torch_threads)
     history_len = history_length(args.history_s, args.decision_hz)
@@ -335,6 +333,17 @@ def _train_imitation(args: TrainArgs, clock: _Clock) -> TrainResult:
 def load_episode_config(path: Path) -> dict[str, Any]:
     """The scenario config a logged episode was driven on."""
     return dict(load_episode(path).metadata["config"])
+
+
+def _check_out(args: TrainArgs, *run_files: str) -> Path:
+    """``--out`` checked before any work: never an input (``--profiles``, ``--demos``) or a
+    folder holding one; a folder with a run says so; else a new or empty folder, or with
+    ``--resume`` the run's own (its hyperparameters are compared next)."""
+    out = check_output(args.out, inputs=[args.profiles, args.demos], kind="folder", force=True)  # the inputs first
+    if not args.resume and any((out / name).exists() for name in run_files):
+        hint = "choose another folder" if args.is_imitation else "use --resume to continue it or another folder"
+        raise ConfigError(f"--out {out} already holds a run; {hint}")
+    return check_output(out, kind="folder", force=args.resume)
 
 
 def _resolve_profile(args: TrainArgs) -> DriverProfile:
@@ -618,12 +627,10 @@ def train(args: TrainArgs) -> TrainResult:
     scenario = make_config(args.scenario, action_mode=args.action_mode)
     history_len = history_length(args.history_s, args.decision_hz)
     frames = frames_per_decision(scenario, args.decision_hz)
-    out = check_output_folder(args.out)
+    out = _check_out(args, MODEL_FILE, CHECKPOINT_DIR)
     if args.resume:
         _check_resumable(args, out)
         checkpoint = _latest_checkpoint(out)
-    elif (out / MODEL_FILE).exists() or (out / CHECKPOINT_DIR).exists():
-        raise ConfigError(f"--out {out} already holds a run; use --resume to continue it or another folder")
     ensure_folder(out)
     torch.set_num_threads(args.torch_threads)
 

@@ -31,7 +31,7 @@ import pandas as pd
 
 from controllers.gaze import GAZE_SAMPLE_RATE_HZ, gaze_sequence
 from controllers.profiles import DriverProfile, load_profiles, save_profiles
-from experiments.runner import RunnerOptions, make_backend
+from experiments.runner import MANIFEST_SCHEMA, RunnerOptions, make_backend
 from experiments.cli.options import add_runner_options, integer, runner_options, add_seed_option
 from experiments.studies.population import (
     NOISE_LEVELS,
@@ -49,7 +49,7 @@ from experiments.runner import DEFAULT_CHUNK_SIZE, RunReport, UnitResult, WorkUn
 from hwp_env.config import ScenarioConfig, make_config
 from hwp_env.checks import check_known_keys
 from hwp_env.errors import ConfigError, HwpError
-from hwp_env.io import check_output_file
+from hwp_env.io import OwnManifest, check_output, check_output_file
 from hwp_env.logs import GAZE_SCHEMA, load_episode, load_table, write_table
 from hwp_env.recording import EPISODE_SCHEMA, staged_files
 from hwp_env.scenario import draw_leader_script, get_scenario
@@ -453,13 +453,14 @@ def _run_locked(out: Path, run_info: Mapping[str, Any], configs: dict[str, dict[
         if existing is not None and existing != profiles:
             raise ConfigError(f"{truth_path} holds another population; rerun with the same --population, "
                               "--seed, --human-model and --noise to resume, or choose another --out")
-    save_profiles(profiles, truth_path)
     execute = functools.partial(execute_manual_units, truth={p.driver_id: p for p in profiles}, configs=configs,
                                 session=session)
     description = "hwp manual" if session is None else f"hwp manual, session {run_info['session']}"
     report = run_units(manual_units(profiles, int(run_info["seed"])), None, out, run_info=run_info,
                        options=options, verify=verify_manual_unit, progress=progress, description=description,
                        manifest_name=MANIFEST_FILE, execute_chunk=execute, chunk_size=chunk_size)
+    # After the manifest: the folder's first file is the one that names it a manual run.
+    save_profiles(profiles, truth_path)
     return ManualRunReport(out_dir=out, truth_path=truth_path, profiles=profiles, run=report)
 
 
@@ -516,7 +517,13 @@ def replicate_drives(drives: Sequence[tuple[DriverProfile, int, int, str | os.Pa
     return [job.episode_path for job in jobs]
 
 
+#: How ``hwp manual`` recognises its own folder (single- or multi-session) to resume into.
+OWN_MANIFESTS = (OwnManifest(MANIFEST_FILE, MANIFEST_SCHEMA, "manual"),
+                 OwnManifest(f"{SESSION_PREFIX}a/{MANIFEST_FILE}", MANIFEST_SCHEMA, "manual"))
+
+
 def _main(args: argparse.Namespace) -> int:
+    check_output(args.out, kind="folder", resumable=OWN_MANIFESTS)
     report = run_manual_experiment(args.out, args.population, args.seed, human_model=args.human_model,
                                    noise=args.noise, sessions=args.sessions, same_script=args.same_script,
                                    options=runner_options(args),

@@ -33,9 +33,10 @@ from experiments.studies.heldout import VERDICT_FILE, run_heldout_validation
 from experiments.studies.manual import run_manual_experiment, session_folder
 from experiments.studies.population import NOISE_LEVELS, POPULATION_MODELS, check_human_model, parse_population
 from hwp_env.errors import ConfigError
-from hwp_env.io import atomic_write_text, json_ready
+from hwp_env.io import OwnManifest, atomic_write_text, check_output, json_ready
 from personalization.discovery import find_driver_logs
 from personalization.pipeline import PersonalizationConfig, personalize
+from personalization.provenance import fitted_provenance
 
 __all__ = ["POWER_KINDS", "PowerArgs", "run_power", "power_table", "register"]
 
@@ -121,8 +122,10 @@ def _replicate(args: PowerArgs, manual: Path, folder: Path, ids: Sequence[str], 
     """One simulated study of the design: personalize the drivers ``ids`` on A, validate on B."""
     verdict_path = folder / "validation" / VERDICT_FILE
     if not verdict_path.is_file():
-        result = personalize((a_logs[i].load() for i in ids), PersonalizationConfig(random_state=args.seed))
-        save_profiles(result.profiles, folder / "profiles.json")
+        files = [a_logs[i] for i in ids]
+        provenance = fitted_provenance(files, session_folder(manual, 0))  # hwp personalize's block
+        result = personalize((f.load() for f in files), PersonalizationConfig(random_state=args.seed))
+        save_profiles(result.profiles, folder / "profiles.json", provenance=provenance)
         run_heldout_validation(folder / "validation", result.profiles, session_folder(manual, 1), seed=args.seed,
                                options=args.options, progress=False, floor=False, comparators=args.comparators)
     return json.loads(verdict_path.read_text())
@@ -141,6 +144,7 @@ def run_power(args: PowerArgs) -> pd.DataFrame:
     designs = sorted(args.participants)
     largest = designs[-1]
     inputs = _inputs(args, kind)
+    check_output(args.out, kind="folder", resumable=[OwnManifest(MANIFEST_FILE, POWER_SCHEMA)])
     with output_lock(args.out) as out:
         _check_manifest(out, inputs)
         manual = out / "manual"

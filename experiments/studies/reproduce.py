@@ -21,24 +21,25 @@ import pandas as pd
 
 from controllers.profiles import load_profiles, save_profiles
 from experiments.cli.options import add_runner_options, add_seed_option, runner_options
-from experiments.runner import RunnerOptions, make_backend, output_lock
+from experiments.runner import MANIFEST_SCHEMA, RunnerOptions, make_backend, output_lock
 from experiments.runner.progress import progress_mode, stage_line
 from experiments.runner.timing import describe_runs, load_runs, record_run
 from experiments.studies.comparators import COMPARATORS
 from experiments.studies.heldout import FLOOR, heldout_markdown, run_heldout_validation
-from experiments.studies.manual import driver_log_paths, run_manual_experiment
+from experiments.studies.manual import OWN_MANIFESTS as MANUAL_MANIFESTS, driver_log_paths, run_manual_experiment
 from experiments.studies.population import NOISE_LEVELS, check_human_model, check_noise, parse_population
 from experiments.studies.validate import p_lowest_share, run_validation, statistics_table, summary_markdown
 from hwp_env.checks import check_scalar
 from hwp_env.errors import ConfigError
-from hwp_env.io import atomic_write_bytes, atomic_write_text, check_output_folder, ensure_folder
+from hwp_env.io import OwnManifest, atomic_write_bytes, atomic_write_text, check_output
 from hwp_env.logs import load_episode
-from personalization.discovery import iter_driver_logs
+from personalization.discovery import find_driver_logs
 from personalization.pipeline import PersonalizationConfig, personalize
+from personalization.provenance import fitted_provenance
 from personalization.recovery import recovery_report
 from personalization.styles import STYLE_NAMES
 
-__all__ = ["QUICK_CONFIGS", "QUICK_DRIVERS", "TIMING_FILE", "reproduce", "register"]
+__all__ = ["QUICK_CONFIGS", "QUICK_DRIVERS", "TIMING_FILE", "OWN_MANIFESTS", "reproduce", "register"]
 
 #: Every run's wall time (``hwp.timing/1``, :mod:`experiments.runner.timing`): a resumed run's
 #: report states the original and the resumed time.
@@ -54,6 +55,9 @@ QUICK_CONFIGS: dict[str, dict[str, Any]] = {
 }
 #: Drivers of ``--quick`` (the first ones of the population).
 QUICK_DRIVERS = 8
+#: How ``hwp reproduce`` recognises its own folder to resume into: by the manifest of its first
+#: stage, the manual-driving run in ``manual/`` (two sessions, or one with ``--human-model``).
+OWN_MANIFESTS = tuple(OwnManifest(f"manual/{m.name}", m.schema, m.experiment) for m in MANUAL_MANIFESTS)
 
 
 @dataclass(frozen=True)
@@ -89,7 +93,7 @@ def reproduce(args: ReproduceArgs) -> Path:
     check_noise(args.noise)
     options = args.runner_options()
     make_backend(options)
-    check_output_folder(out)
+    check_output(out, kind="folder", resumable=OWN_MANIFESTS)
     with output_lock(out):
         return _reproduce_locked(args, out, options)
 
@@ -102,6 +106,7 @@ class _Stage:
     truth: list
     recovery: Any
     logs: Path
+    provenance: dict[str, Any]
 
 
 def _manual(args: ReproduceArgs, folder: Path, options: RunnerOptions, human_model: str, sessions: int) -> Any:
@@ -119,8 +124,10 @@ def _manual(args: ReproduceArgs, folder: Path, options: RunnerOptions, human_mod
 def _personalize(args: ReproduceArgs, logs: Path) -> _Stage:
 
     truth = load_profiles(logs / "truth.json")
-    result = personalize(iter_driver_logs(logs), PersonalizationConfig(random_state=args.seed))
-    return _Stage(result, truth, recovery_report(result, truth), logs)
+    files = find_driver_logs(logs)
+    provenance = fitted_provenance(files, logs)  # what the profiles were fitted on (hwp personalize's block)
+    result = personalize((f.load() for f in files), PersonalizationConfig(random_state=args.seed))
+    return _Stage(result, truth, recovery_report(result, truth), logs, provenance)
 
 
 def _write_stage_tables(stage: _Stage, tables: Path, prefix: str = "") -> None:
@@ -136,7 +143,7 @@ def _write_stage_tables(stage: _Stage, tables: Path, prefix: str = "") -> None:
 
 def _reproduce_locked(args: ReproduceArgs, out: Path, options: RunnerOptions) -> Path:
 
-    tables, figures = ensure_folder(out / "tables"), ensure_folder(out / "figures")
+    tables, figures = out / "tables", out / "figures"  # created by their first file (after the manifest)
     configs = QUICK_CONFIGS if args.quick else {}
     started = time.perf_counter()
     same_model = args.human_model == "eq5"  # the paper analog's own sessions serve the held-out test too
@@ -149,7 +156,7 @@ def _reproduce_locked(args: ReproduceArgs, out: Path, options: RunnerOptions) ->
 
     _log(args, "2/5 personalization", started)
     paper = _personalize(args, paper_logs)
-    save_profiles(paper.result.profiles, out / "profiles.json")
+    save_profiles(paper.result.profiles, out / "profiles.json", provenance=paper.provenance)
     _write_stage_tables(paper, tables)
 
     _log(args, "3/5 validation by construction: P, C1 and C2 against the Eq. 5 truth", started)
@@ -167,7 +174,7 @@ def _reproduce_locked(args: ReproduceArgs, out: Path, options: RunnerOptions) ->
         _manual(args, out / "heldout" / "sessions", options, args.human_model, 2)
         sessions = out / "heldout" / "sessions"
         held = _personalize(args, sessions / "session-a")
-        save_profiles(held.result.profiles, out / "heldout" / "profiles.json")
+        save_profiles(held.result.profiles, out / "heldout" / "profiles.json", provenance=held.provenance)
         _write_stage_tables(held, tables, prefix="heldout-")
     heldout = run_heldout_validation(out / "heldout" / "validation", list(held.result.profiles),
                                      sessions / "session-b", seed=args.seed, options=options, progress=args.progress)

@@ -45,10 +45,12 @@ from experiments.studies.study_checks import (
 )
 from hwp_env.errors import ConfigError, DataFormatError
 from hwp_env.io import (
+    OwnManifest,
     atomic_move,
     atomic_path,
     atomic_write_json,
     atomic_write_text,
+    check_output,
     check_output_folder,
     ensure_folder,
     file_sha256,
@@ -532,6 +534,9 @@ def run_study(args: StudyArgs, progress: bool = True) -> Session:
     """
     check_arguments(args)
     folder = check_output_folder(args.out) / args.participant
+    inputs = [args.profiles, args.questionnaire, *args.ecg.values(), *args.gaze.values(), *args.replace.values()]
+    check_output(folder, inputs=inputs, kind="folder", resumable=[OwnManifest(MANIFEST, SCHEMA)],
+                 option="--participant")  # the participant's folder: its own, new or empty; never an input's
     if not (folder / MANIFEST).is_file():  # a new participant: its checks before the lock creates the folder
         _check_new_participant(args)
     try:

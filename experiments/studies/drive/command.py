@@ -31,7 +31,7 @@ from experiments.studies.drive.devices import (
 )
 from experiments.studies.drive.session import DriveLoop, TakeoverRule
 from hwp_env.errors import ConfigError
-from hwp_env.io import atomic_write_text, check_output_folder
+from hwp_env.io import atomic_write_text, check_output
 from hwp_env.driver_view import CameraSpec
 from controllers.profiles import get_profile, load_profiles
 from experiments.studies.population import human_driver, make_population
@@ -191,7 +191,7 @@ def run_drive(args: DriveArgs) -> DriveResult:
     if args.participant is None:
         args.participant = f"virtual-{args.virtual_participant}" if args.virtual_participant else "P01"
     _check(args)
-    out = check_output_folder(args.out)
+    out = check_output(args.out, inputs=[args.profiles], kind="folder", force=True)  # a folder of many drives
     if not args.headless:
         check_display()  # a person's drive: refused here, before the log is started
     prefix = f"{args.participant}-{args.session}-{args.scenario}"

@@ -272,7 +272,7 @@ def test_a_rerun_with_or_without_same_script_is_refused(sessions, same_script, t
     for folder, flag in ((sessions, True), (same_script, False)):
         out = tmp_path / folder.name
         shutil.copytree(folder, out)
-        with pytest.raises(ConfigError, match=r"session-a holds another run \(manifest.json records run"):
+        with pytest.raises(ConfigError, match=r"session-a holds another run \(manifest.json: same_script (unset|True) there"):
             run_manual_experiment(out, POPULATION, seed=3, human_model="mixed", sessions=2, same_script=flag,
                                   progress=False, scenario_configs=CONFIGS)
         assert _snapshot(out) == _snapshot(folder)

@@ -6,6 +6,7 @@ Every session here uses ``--short`` (a 45 s FollowingDriving) and a 5 s free dri
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pandas as pd
@@ -21,7 +22,7 @@ from experiments.studies.study import (
     plan,
     run_study,
 )
-from hwp_env.io import file_sha256 as sha256
+from hwp_env.io import OutputError, file_sha256 as sha256
 from experiments.studies.analyse_study import analyse_study
 from experiments.studies.drive import session as drive_session
 from hwp_env.errors import ConfigError
@@ -161,7 +162,9 @@ def test_profiles_need_a_virtual_participant_and_a_folder_needs_its_manifest(tmp
                                                "the virtual participant's truth profiles")
     (tmp_path / "p2").mkdir()
     (tmp_path / "p2" / "notes.txt").write_text("x")
-    with pytest.raises(ConfigError, match="holds files but no session.json"):
+    with pytest.raises(OutputError, match=f"^--participant {re.escape(str(tmp_path / 'p2'))} exists and holds "
+                                          r"files and no hwp\.study/1 session\.json \(e\.g\. notes\.txt\); choose a "
+                                          "new or empty folder$"):
         run_study(StudyArgs(participant="p2", out=str(tmp_path)), progress=False)
 
 
