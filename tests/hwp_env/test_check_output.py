@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import tempfile
 
 import pytest
 
@@ -169,3 +170,115 @@ def test_an_unwritable_place_is_reported_before_any_work(tree):
             check_output(locked / "sub", kind="folder")
     finally:
         locked.chmod(0o700)
+
+
+def test_a_schema_of_its_own_recognises_the_folder_without_an_experiment(tree):
+    power = OwnManifest("power-manifest.json", "hwp.power/1")
+    assert power.describe() == "hwp.power/1 power-manifest.json" and power.run_name == "hwp.power/1"
+    assert MANIFEST.run_name == "validation"
+    own = tree / "own"
+    own.mkdir()
+    (own / "power-manifest.json").write_text(json.dumps({"schema": "hwp.power/1", "population": "random"}))
+    (own / "power.csv").write_text("x")
+    assert check_output(own, kind="folder", resumable=[power]) == own
+    assert check_output(own, kind="folder", resumable=[MANIFEST, power]) == own
+    (own / "power-manifest.json").write_text(json.dumps({"schema": "hwp.power/2"}))
+    with pytest.raises(OutputError, match=f"^--out {re.escape(str(own))} exists and holds files and no "
+                                          r"hwp\.power/1 power-manifest\.json \(e\.g\. power-manifest\.json\); "
+                                          "choose a new or empty folder$"):
+        check_output(own, kind="folder", resumable=[power])
+
+
+def test_a_manifest_in_a_subfolder_and_empty_folders_left_by_a_killed_run(tree):
+    """What a run killed before its first manifest leaves (its lock, empty folders) is no data;
+    a manifest may be named by its path in the folder (a multi-session run's session-a/)."""
+    out = tree / "killed"
+    (out / "session-a" / "logs").mkdir(parents=True)
+    (out / "session-a" / ".hwp.lock").write_text("1\n")
+    (out / "tables").mkdir()
+    assert check_output(out, kind="folder", resumable=[MANIFEST]) == out
+    session = OwnManifest("session-a/manifest.json", "hwp.manifest/1", "validation")
+    (out / "session-a" / "logs" / "x.parquet").write_text("x")
+    with pytest.raises(OutputError, match=r"\(e\.g\. session-a\); choose a new or empty folder$"):
+        check_output(out, kind="folder", resumable=[session])
+    (out / "session-a" / "manifest.json").write_text(json.dumps({"schema": "hwp.manifest/1",
+                                                                 "run": {"experiment": "validation"}}))
+    assert check_output(out, kind="folder", resumable=[session]) == out
+    link = tree / "link"  # a symlink to a folder is an entry of its own, never followed
+    (link / "sub").mkdir(parents=True)
+    (link / "sub" / "to-empty").symlink_to(tree / "killed" / "tables")
+    with pytest.raises(OutputError, match=r"\(e\.g\. sub\); choose a new or empty folder$"):
+        check_output(link, kind="folder")
+
+
+def test_a_parent_that_is_a_file_names_the_output_and_what_it_would_do(tree):
+    parent = tree / "in.csv"
+    with pytest.raises(OutputError, match=f"^cannot write {re.escape(str(parent / 'p.json'))}: "
+                                          f"{re.escape(str(parent))} is a file, not a folder; choose another path$"):
+        check_output(parent / "p.json")
+    with pytest.raises(OutputError, match=f"^cannot create {re.escape(str(parent / 'out'))}: "
+                                          f"{re.escape(str(parent))} is a file, not a folder; choose another path$"):
+        check_output(parent / "out", kind="folder")
+
+
+def test_an_unwritable_folder_is_probed_with_a_hidden_file(tree, monkeypatch):
+    """The probe is the one check that sees read-only mounts (also as root): a hidden
+    ``.hwp-probe-`` file, removed at once; a refusal says whether the folder is new."""
+    prefixes = []
+    real_mkstemp = tempfile.mkstemp
+
+    def mkstemp(*args, **kwargs):
+        prefixes.append(kwargs.get("prefix"))
+        return real_mkstemp(*args, **kwargs)
+
+    monkeypatch.setattr(tempfile, "mkstemp", mkstemp)
+    assert check_output(tree / "logs", kind="folder", force=True) == tree / "logs"
+    assert prefixes == [".hwp-probe-"] and sorted(p.name for p in (tree / "logs").iterdir()) == ["truth.json"]
+
+    def denied(*args, **kwargs):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(tempfile, "mkstemp", denied)
+    hint = "permission denied; choose a folder you can write to$"
+    with pytest.raises(OutputError, match=f"^cannot write into {re.escape(str(tree / 'logs'))}: {hint}"):
+        check_output(tree / "logs", kind="folder", force=True)
+    with pytest.raises(OutputError, match=f"^cannot create {re.escape(str(tree / 'new'))}: {hint}"):
+        check_output(tree / "new", kind="folder")
+    with pytest.raises(OutputError, match=f"^cannot write {re.escape(str(tree / 'p.json'))}: {hint}"):
+        check_output(tree / "p.json")
+
+
+def test_none_inputs_are_skipped_not_the_end_of_the_list(tree):
+    with pytest.raises(OutputError, match="is the input"):
+        check_output(tree / "in.csv", inputs=[None, tree / "in.csv"])
+
+
+def test_two_manifests_are_named_in_both_refusals(tree):
+    own = [MANIFEST, OwnManifest("heldout-manifest.json", "hwp.manifest/1", "heldout-validation")]
+    names = ("hwp.manifest/1 manifest.json of a 'validation' run or hwp.manifest/1 heldout-manifest.json of a "
+             "'heldout-validation' run")
+    with pytest.raises(OutputError, match=f"^--out {re.escape(str(tree / 'logs'))} exists and holds files and no "
+                                          f"{re.escape(names)} \\(e\\.g\\. truth\\.json\\); choose a new or empty "
+                                          "folder$"):
+        check_output(tree / "logs", kind="folder", resumable=own)
+    two = tree / "two"
+    _manifest(two, {"schema": "hwp.manifest/1", "run": {"experiment": "sweep"}})
+    (two / "heldout-manifest.json").write_text(json.dumps({"schema": "hwp.manifest/1", "experiment": "manual"}))
+    with pytest.raises(OutputError, match=f"^--out {re.escape(str(two))} holds a 'manual' / 'sweep' run, not a "
+                                          f"{re.escape(names)}; choose another folder$"):
+        check_output(two, kind="folder", resumable=own)
+
+
+def test_an_unreadable_subfolder_counts_as_data(tree, monkeypatch):
+    out = tree / "out"
+    (out / "locked").mkdir(parents=True)
+    real_scandir = os.scandir
+
+    def scandir(path):
+        if os.fspath(path).endswith("locked"):
+            raise PermissionError(13, "Permission denied")
+        return real_scandir(path)
+
+    monkeypatch.setattr(os, "scandir", scandir)
+    with pytest.raises(OutputError, match=r"exists and holds files \(e\.g\. locked\); choose a new or empty folder$"):
+        check_output(out, kind="folder")

@@ -224,6 +224,59 @@ ONTO_INPUTS = {
                                    "folder, or pass --force to write into it"),
     "render over a file": (["render", "--out", "LOGS/a.gif"],
                            "--out LOGS/a.gif exists already; choose another name, or pass --force to replace it"),
+    # issue 27 follow-up: the commands that resume into their own folder, and two untested messages.
+    "a folder as the profile file": (["validate", "--profiles", "LOGS/logs", "--truth", "LOGS/truth.json",
+                                      "--out", "LOGS/v"],
+                                     "LOGS/logs is a folder, not a profile file; give the file's path"),
+    "personalize --out p.md": (["personalize", "LOGS", "--out", "LOGS/p.md"],
+                               "--out LOGS/p.md: the summary would replace the profiles; name the profiles FILE.json"),
+    "manual into a foreign folder": (["manual", "--population", "random:2", "--out", "LOGS/logs"],
+                                     "--out LOGS/logs exists and holds files and no hwp.manifest/1 manifest.json of a "
+                                     "'manual' run or hwp.manifest/1 session-a/manifest.json of a 'manual' run "
+                                     "(e.g. driver-0); choose a new or empty folder"),
+    "manual into a sweep": (["manual", "--population", "random:2", "--out", "LOGS/sweep"],
+                            "--out LOGS/sweep holds a 'sweep' run, not a hwp.manifest/1 manifest.json of a 'manual' "
+                            "run or hwp.manifest/1 session-a/manifest.json of a 'manual' run; choose another folder"),
+    "reproduce into a manual run": (["reproduce", "--quick", "--out", "LOGS"],
+                                    "--out LOGS exists and holds files and no hwp.manifest/1 manual/manifest.json of "
+                                    "a 'manual' run or hwp.manifest/1 manual/session-a/manifest.json of a 'manual' "
+                                    "run (e.g. a.gif); choose a new or empty folder"),
+    "train onto its demos": (["train", "--method", "bc", "--demos", "LOGS", "--out", "LOGS"],
+                             "--out LOGS is the input LOGS; writing it would destroy the input: choose another path"),
+    "train inside its demos": (["train", "--method", "bc", "--demos", "LOGS", "--out", "LOGS/bc"],
+                               "--out LOGS/bc is inside the input folder LOGS; choose a path outside the inputs"),
+    "train around its profiles": (["train", "--profiles", "LOGS/truth.json", "--timesteps", "64", "--out", "LOGS"],
+                                  "--out LOGS holds the input LOGS/truth.json; choose a folder that holds no input"),
+    "train resumed around its profiles": (["train", "--profiles", "LOGS/truth.json", "--timesteps", "64", "--resume",
+                                           "--out", "LOGS"],
+                                          "--out LOGS holds the input LOGS/truth.json; choose a folder that holds no "
+                                          "input"),
+    "train into a foreign folder": (["train", "--timesteps", "64", "--out", "LOGS/logs"],
+                                    "--out LOGS/logs exists and holds files (e.g. driver-0); choose a new or empty "
+                                    "folder"),
+    "study around its profiles": (["study", "--participant", "logs", "--virtual-participant", "1", "--short",
+                                   "--profiles", "LOGS/logs/truth.json", "--out", "LOGS"],
+                                  "--participant LOGS/logs holds the input LOGS/logs/truth.json; choose a folder "
+                                  "that holds no input"),
+    "study into a foreign participant folder": (["study", "--participant", "logs", "--virtual-participant", "1",
+                                                 "--short", "--out", "LOGS"],
+                                                "--participant LOGS/logs exists and holds files and no hwp.study/1 "
+                                                "session.json (e.g. driver-0); choose a new or empty folder"),
+    "drive onto its profiles": (["drive", "--virtual-participant", "1", "--headless", "--duration-s", "1",
+                                 "--profiles", "LOGS/truth.json", "--out", "LOGS/truth.json"],
+                                "--out LOGS/truth.json is the input LOGS/truth.json; writing it would destroy the "
+                                "input: choose another path"),
+    "drive around its profiles": (["drive", "--virtual-participant", "1", "--headless", "--duration-s", "1",
+                                   "--profiles", "LOGS/truth.json", "--out", "LOGS"],
+                                  "--out LOGS holds the input LOGS/truth.json; choose a folder that holds no input"),
+    "power into a foreign folder": (["power", "--population", "random", "--participants", "2", "--replicates", "1",
+                                     "--out", "LOGS/logs"],
+                                    "--out LOGS/logs exists and holds files and no hwp.power/1 power-manifest.json "
+                                    "(e.g. driver-0); choose a new or empty folder"),
+    "power into a manual run": (["power", "--population", "random", "--participants", "2", "--replicates", "1",
+                                 "--out", "LOGS"],
+                                "--out LOGS exists and holds files and no hwp.power/1 power-manifest.json (e.g. "
+                                "a.gif); choose a new or empty folder"),
 }
 
 
@@ -238,8 +291,9 @@ def test_no_output_onto_an_input_or_an_existing_file(case, inputs, own, capsys):
     shutil.copytree(inputs["highd"], own / "highd")
     (own / "sweep").mkdir()
     (own / "sweep" / "manifest.json").write_text('{"schema": "hwp.manifest/1", "run": {"experiment": "sweep"}}')
+    shutil.copy(own / "truth.json", own / "logs" / "truth.json")
     argv, message = ONTO_INPUTS[case]
-    before = _files(own)
+    before, names = _files(own), sorted(own.rglob("*"))
     code, err = _run([a.replace("LOGS", str(own)) for a in argv], capsys)
     assert code == 2 and err == [f"hwp {argv[0]}: error: {message.replace('LOGS', str(own))}"]
-    assert _files(own) == before and not (own / "v").exists() and not (own / "c").exists()
+    assert _files(own) == before and sorted(own.rglob("*")) == names  # nothing changed, nothing created

@@ -21,8 +21,10 @@ from experiments.studies.manual import (
     session_script,
     session_seeds,
 )
+from experiments.studies import manual
 from experiments.studies.population import human_driver, human_model_of, make_population
 from hwp_env.errors import ConfigError
+from hwp_env.io import OutputError, check_output
 from hwp_env.logs import GAZE_SCHEMA, load_episode, load_table
 
 #: Short episodes: 20 s of free driving; one 90 km/h stage with two offsets and a short settle.
@@ -453,3 +455,36 @@ def test_a_batched_log_is_the_single_env_drive_of_the_same_seeds(reference, tmp_
     assert alone.data.equals(batched.data)
     assert {k: v for k, v in alone.metadata.items() if k not in ("driver_id", "scenario")} == \
         {k: v for k, v in batched.metadata.items() if k not in ("driver_id", "scenario")}
+
+
+def test_a_run_killed_before_its_truth_file_resumes(tmp_path, monkeypatch) -> None:
+    """truth.json comes after the manifest, so a kill between them leaves a folder hwp manual
+    recognises as its own (by the manifest); the rerun writes the truth and drives nothing again."""
+    out = tmp_path / "m"
+
+    def killed(profiles, path, **kwargs):
+        assert (path.parent / "manifest.json").is_file()  # the manifest is there first
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(manual, "save_profiles", killed)
+    with pytest.raises(KeyboardInterrupt):
+        run_manual_experiment(out, POPULATION, seed=3, progress=False, scenario_configs=CONFIGS)
+    monkeypatch.undo()
+    assert not (out / "truth.json").exists()
+    assert check_output(out, kind="folder", resumable=manual.OWN_MANIFESTS) == out
+    report = run_manual_experiment(out, POPULATION, seed=3, progress=False, scenario_configs=CONFIGS)
+    assert report.run.executed == [] and len(report.run.skipped) == 4
+    assert load_profiles(out / "truth.json") == make_population(POPULATION, 3)
+    # Killed before the first manifest (a multi-session run's lock in an empty session-a/): nothing to refuse.
+    early = tmp_path / "early"
+    (early / "session-a").mkdir(parents=True)
+    (early / "session-a" / ".hwp.lock").write_text("1\n")
+    assert check_output(early, kind="folder", resumable=manual.OWN_MANIFESTS) == early
+    # A truth.json alone (what an older hwp killed there left) names no run: refused, in one line.
+    older = tmp_path / "older"
+    older.mkdir()
+    (older / "truth.json").write_text("{}")
+    with pytest.raises(OutputError, match=r"holds files and no hwp\.manifest/1 manifest\.json of a 'manual' run or "
+                                          r"hwp\.manifest/1 session-a/manifest\.json of a 'manual' run \(e\.g\. "
+                                          r"truth\.json\); choose a new or empty folder$"):
+        check_output(older, kind="folder", resumable=manual.OWN_MANIFESTS)

@@ -11,6 +11,8 @@ from experiments.cli import main
 from experiments.studies.power import PowerArgs, power_table, run_power
 from experiments.studies.reproduce import QUICK_CONFIGS
 from hwp_env.errors import ConfigError
+from personalization.discovery import find_driver_logs
+from personalization.provenance import fitted_provenance, read_provenance
 
 
 def test_power_table_counts_the_verdicts_of_each_design():
@@ -53,6 +55,11 @@ def test_power_simulates_whole_studies_and_resumes(tmp_path):
     manual = json.loads((tmp_path / "p" / "manual" / "session-a" / "manifest.json").read_text())
     assert len({u["driver_id"] for u in manual["units"]}) == 8
     assert (tmp_path / "p" / "designs" / "n3" / "replicate-1" / "validation" / "heldout-verdict.json").is_file()
+    # Each replicate's profiles record the drivers and logs of session A they were fitted on (replicate 1: 4, 5, 6).
+    session_a = tmp_path / "p" / "manual" / "session-a"
+    fitted = [d for d in find_driver_logs(session_a) if d.driver_id in ("4", "5", "6")]
+    assert read_provenance(tmp_path / "p" / "designs" / "n3" / "replicate-1" / "profiles.json") == \
+        fitted_provenance(fitted, session_a)
     assert (tmp_path / "p" / "power.png").stat().st_size > 1000 and len(replicates) > 0
     before = (tmp_path / "p" / "power.csv").read_bytes()
     assert run_power(args).equals(table) and (tmp_path / "p" / "power.csv").read_bytes() == before

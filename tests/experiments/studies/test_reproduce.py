@@ -10,6 +10,8 @@ import pandas as pd
 import pytest
 
 from controllers.profiles import load_profiles
+from personalization.discovery import find_driver_logs
+from personalization.provenance import HeldoutError, check_heldout, fitted_provenance, read_provenance
 from experiments.studies.reproduce import QUICK_DRIVERS, ReproduceArgs, reproduce
 
 FIGURES = ("fig4_10_gaze.png", "fig5_cases.png", "fig6_affected.png", "fig9_clustering.png",
@@ -36,6 +38,12 @@ def test_quick_run_writes_report_profiles_truth_tables_and_figures(quick_run):
     assert {p.extra["truth"]["noise"] for p in load_profiles(out / "truth.json")} == {"literature"}
     assert len(load_profiles(out / "profiles.json")) == QUICK_DRIVERS
     assert len(load_profiles(out / "truth.json")) == QUICK_DRIVERS
+    # The profiles record what they were fitted on (hwp personalize's block): session A, held out from B.
+    provenance = read_provenance(out / "profiles.json")
+    assert provenance == fitted_provenance(find_driver_logs(out / "manual" / "session-a"), out / "manual" / "session-a")
+    assert check_heldout(out / "profiles.json", out / "manual" / "session-b") is None
+    with pytest.raises(HeldoutError, match="is one .* was fitted on"):
+        check_heldout(out / "profiles.json", out / "manual" / "session-a")
     for name in FIGURES:
         assert (out / "figures" / name).stat().st_size > 10_000, name
     for name in TABLES:

@@ -27,6 +27,7 @@ from experiments.studies.analyse_study import analyse_study
 from experiments.studies.drive import session as drive_session
 from hwp_env.errors import ConfigError
 from hwp_env.logs import load_episode
+from personalization.provenance import HeldoutError, check_heldout, read_provenance
 
 
 def _args(out: Path, participant: str = "v1", driver: str = "1", seed: int = 1, **kw) -> StudyArgs:
@@ -68,6 +69,12 @@ def test_a_complete_session_has_the_analyse_study_layout(three):
         assert log.metadata["complete"] and log.metadata["drive"]["pilot"] == pilot
     assert len(list((folder / "manual").glob("*.gaze.parquet"))) == 2
     assert (folder / "personalization" / "profiles.json").is_file() and len(list((folder / "heldout").glob("*.parquet"))) == 2
+    # hwp personalize's provenance block, also after the move out of the staging folder: the held-out drive is held out.
+    provenance = read_provenance(folder / "personalization" / "profiles.json")
+    assert provenance["driver_ids"] == ["v1"] and provenance["log_dir"] == str((folder / "manual").resolve())
+    assert check_heldout(folder / "personalization" / "profiles.json", folder / "heldout") is None
+    with pytest.raises(HeldoutError, match="is one .* was fitted on"):
+        check_heldout(folder / "personalization" / "profiles.json", folder / "manual")
     answers = read_responses(folder / "questionnaire.csv")
     assert len(answers) == 15 and set(answers["driver_id"]) == {"v1"}
     recorded = {rel: digest for s in manifest["steps"].values() for rel, digest in s["files"].items()}
