@@ -65,7 +65,11 @@ def test_an_interrupted_run_resumes_to_the_same_results(quick_run, tmp_path):
     (resumed / "report.md").unlink()
     (resumed / "figures" / "fig9_clustering.png").unlink()
     reproduce(ReproduceArgs(out=str(resumed), quick=True, workers=1, progress=False))
-    for name in ("profiles.json", "truth.json", "tables/metrics.csv", "tables/statistics.csv",
+    # profiles.json: the same profiles; its provenance names the folder the logs are in now (a copy here).
+    assert load_profiles(resumed / "profiles.json") == load_profiles(quick_run / "profiles.json")
+    moved = (resumed / "profiles.json").read_text().replace(str(resumed.resolve()), str(quick_run.resolve()))
+    assert moved == (quick_run / "profiles.json").read_text()
+    for name in ("truth.json", "tables/metrics.csv", "tables/statistics.csv",
                  "tables/recovery.md", "validation/runs/driver-3/C1.parquet", "validation/manifest.json"):
         assert (resumed / name).read_bytes() == (quick_run / name).read_bytes(), name
     assert (resumed / "report.md").exists() and (resumed / "figures" / "fig9_clustering.png").exists()
