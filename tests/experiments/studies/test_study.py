@@ -6,6 +6,7 @@ Every session here uses ``--short`` (a 45 s FollowingDriving) and a 5 s free dri
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pandas as pd
@@ -21,11 +22,12 @@ from experiments.studies.study import (
     plan,
     run_study,
 )
-from hwp_env.io import file_sha256 as sha256
+from hwp_env.io import OutputError, file_sha256 as sha256
 from experiments.studies.analyse_study import analyse_study
 from experiments.studies.drive import session as drive_session
 from hwp_env.errors import ConfigError
 from hwp_env.logs import load_episode
+from personalization.provenance import HeldoutError, check_heldout, read_provenance
 
 
 def _args(out: Path, participant: str = "v1", driver: str = "1", seed: int = 1, **kw) -> StudyArgs:
@@ -67,6 +69,12 @@ def test_a_complete_session_has_the_analyse_study_layout(three):
         assert log.metadata["complete"] and log.metadata["drive"]["pilot"] == pilot
     assert len(list((folder / "manual").glob("*.gaze.parquet"))) == 2
     assert (folder / "personalization" / "profiles.json").is_file() and len(list((folder / "heldout").glob("*.parquet"))) == 2
+    # hwp personalize's provenance block, also after the move out of the staging folder: the held-out drive is held out.
+    provenance = read_provenance(folder / "personalization" / "profiles.json")
+    assert provenance["driver_ids"] == ["v1"] and provenance["log_dir"] == str((folder / "manual").resolve())
+    assert check_heldout(folder / "personalization" / "profiles.json", folder / "heldout") is None
+    with pytest.raises(HeldoutError, match="is one .* was fitted on"):
+        check_heldout(folder / "personalization" / "profiles.json", folder / "manual")
     answers = read_responses(folder / "questionnaire.csv")
     assert len(answers) == 15 and set(answers["driver_id"]) == {"v1"}
     recorded = {rel: digest for s in manifest["steps"].values() for rel, digest in s["files"].items()}
@@ -161,7 +169,9 @@ def test_profiles_need_a_virtual_participant_and_a_folder_needs_its_manifest(tmp
                                                "the virtual participant's truth profiles")
     (tmp_path / "p2").mkdir()
     (tmp_path / "p2" / "notes.txt").write_text("x")
-    with pytest.raises(ConfigError, match="holds files but no session.json"):
+    with pytest.raises(OutputError, match=f"^--participant {re.escape(str(tmp_path / 'p2'))} exists and holds "
+                                          r"files and no hwp\.study/1 session\.json \(e\.g\. notes\.txt\); choose a "
+                                          "new or empty folder$"):
         run_study(StudyArgs(participant="p2", out=str(tmp_path)), progress=False)
 
 
