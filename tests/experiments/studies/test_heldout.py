@@ -257,3 +257,17 @@ def test_smallest_effect_option_is_parsed_in_one_line(sessions, tmp_path, capsys
     assert capsys.readouterr().err.strip() == ("hwp validate: error: --smallest-effect 'response_mismatch_m' must be "
                                                "ENDPOINT=VALUE, e.g. response_mismatch_m=0.01")
     assert not (tmp_path / "v").exists()
+
+
+def test_a_single_profiled_driver_gets_inconclusive_verdicts_and_notes(sessions, tmp_path):
+    """Issue 27: profiles for 1 of the drivers ended in KeyError 'group' after the runs."""
+    profiles = load_profiles(sessions / "profiles.json")[:1]
+    result = run_heldout_validation(tmp_path / "v", profiles, sessions / "session-b", progress=False, floor=False,
+                                    retest=False)
+    headline = json.loads((tmp_path / "v" / VERDICT_FILE).read_text())["headline"]
+    assert headline["verdict"] == "inconclusive" and headline["n"] in (0, 1)
+    assert set(result.statistics["verdict"]) == {"inconclusive"}
+    assert any(n.startswith("shuffled-headway: not defined for any driver: a single driver has nobody to swap with")
+               for n in result.notes)
+    assert "no session-B fit" in " ".join(result.notes)
+    assert "personalization helps? **inconclusive**" in (tmp_path / "v" / "heldout.md").read_text()
