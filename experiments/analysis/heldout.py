@@ -148,21 +148,29 @@ def case_responses(data: pd.DataFrame, cases: Sequence[Mapping[str, Any]]) -> di
     Returns:
         ``offset_index`` -> the responses of its cases [m], in stage order.
     """
-    t = data["time_s"].to_numpy(dtype=float)
     y = data["ego_lateral_offset_m"].to_numpy(dtype=float)
     out: dict[int, list[np.ndarray]] = {}
-    for case in sorted(cases, key=lambda c: float(c["start_s"])):
+    for case, window, baseline in _reached_cases(data, sorted(cases, key=lambda c: float(c["start_s"]))):
+        response = y[window]
+        if not np.isfinite(response).all() or not np.isfinite(baseline):
+            continue
+        out.setdefault(int(case["offset_index"]), []).append(response - baseline)
+    return out
+
+
+def _reached_cases(data: pd.DataFrame, cases: Sequence[Mapping[str, Any]]):
+    """``(case, window mask, baseline)`` of every case the episode reached to its end; the
+    baseline is the ego's mean offset over the :data:`BASELINE_S` before the window (its
+    first sample where the episode has none)."""
+    t = data["time_s"].to_numpy(dtype=float)
+    y = data["ego_lateral_offset_m"].to_numpy(dtype=float)
+    for case in cases:
         start, end = float(case["start_s"]), float(case["end_s"])
         window = (t >= start) & (t < end)
         before = (t >= start - BASELINE_S) & (t < start)
         if not window.any() or t[-1] < end - 1e-6:
             continue
-        response = y[window]
-        baseline = float(np.mean(y[before])) if before.any() else float(response[0])
-        if not np.isfinite(response).all() or not np.isfinite(baseline):
-            continue
-        out.setdefault(int(case["offset_index"]), []).append(response - baseline)
-    return out
+        yield case, window, float(np.mean(y[before])) if before.any() else float(y[window][0])
 
 
 def _mean_response(responses: Sequence[np.ndarray], length: int) -> np.ndarray:
@@ -196,18 +204,12 @@ def static_gain(data: pd.DataFrame, cases: Sequence[Mapping[str, Any]]) -> float
     y = data["ego_lateral_offset_m"].to_numpy(dtype=float)
     leader = data["leader_lateral_offset_m"].to_numpy(dtype=float)
     gains = []
-    for case in cases:
-        start, end = float(case["start_s"]), float(case["end_s"])
-        window = (t >= start) & (t < end)
-        before = (t >= start - BASELINE_S) & (t < start)
-        if not window.any() or t[-1] < end - 1e-6:
-            continue
+    for _, window, baseline in _reached_cases(data, cases):
         lead = leader[window]
         extreme = float(lead[np.nanargmax(np.abs(lead))]) if np.isfinite(lead).any() else 0.0
         if abs(extreme) < 1e-3:
             continue
         plateau = np.flatnonzero(np.abs(lead - extreme) <= 1e-3)
         tail = t[window][plateau] > t[window][plateau[-1]] - GAIN_WINDOW_S
-        baseline = float(np.mean(y[before])) if before.any() else float(y[window][0])
         gains.append((float(np.mean(y[window][plateau][tail])) - baseline) / extreme)
     return float(np.mean(gains)) if gains else float("nan")
